@@ -1,0 +1,577 @@
+"""The one batched Euler-Maruyama integrator of the closed-loop SDE.
+
+Closed loop of section II (protocol (3) applied to (1)-(2))::
+
+    dx_i = K_i sum_j a_ij (x_j - x_i) dt + K_i sum_j a_ij f_ji(x_j - x_i) dw_ji,
+
+i.e. ``dx = -(L (x) K) x dt + sum_ij a_ij [e_i (x) K f_ji(x_j - x_i)] dw_ji``
+for a common gain ``K_i = K``.  One Euler-Maruyama substep of length ``h``
+with increments ``dW_c ~ N(0, h)`` (one per Brownian motion ``c``; channel
+``e`` uses ``c = brownian_index[e]``) is::
+
+    r_e   = x_{j(e)} - x_{i(e)}                                (gather)
+    m_e   = r_e h + f_e(r_e) dW_{c(e)}                         (measurement increment)
+    x_i  += K_i sum_{e: i(e) = i} a_e m_e                      (scatter)
+
+``m_e`` is the increment of ``int (y_ji - x_i) dt`` over the substep, so the
+interval-averaged noisy relative measurement that agent ``i`` can observe over
+a control interval of length ``D`` (DESIGN.md) is ``(1/D) sum m_e``, built from
+the very increments that drive the state.  This is the only integrator of the
+project; environments, Monte Carlo and verification all call it.
+
+Layout and randomness
+---------------------
+States are ``(batch, N, n)`` at the interface.  Internally an interval runs on
+an agent-major copy ``(N, n, batch)`` so the gather is a row copy and the
+scatter one sparse-times-dense product; nothing of size ``batch x N x E`` is
+ever built.  Standard normals for an interval are drawn up front with
+:meth:`ConsensusSDE.draw_normals` from one or several
+:class:`numpy.random.Generator`: each generator owns a contiguous block of
+rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
+drawing ``(rows, C)`` substep by substep.  Hence a path's increments depend only
+on its generator, not on how intervals or batches are split, and the number of
+draws never depends on the gain (common random numbers).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from consensus_env.network import Network
+from consensus_env.noise import BoundNoise, NoiseModel
+
+__all__ = [
+    "ConsensusSDE",
+    "IntervalResult",
+    "SimulationResult",
+    "disagreement",
+    "network_average",
+    "simulate",
+]
+
+GainLike = float | np.ndarray
+
+
+@dataclass(frozen=True)
+class IntervalResult:
+    """Result of one control interval.
+
+    Attributes
+    ----------
+    state : ndarray, shape (batch, N, n)
+        State at the end of the interval.  A diverged path keeps its state
+        from the start of the interval (finite), and is flagged.
+    measurements : ndarray, shape (batch, E, n) or None
+        ``(1/D) int (y_ji - x_i) dt`` of each channel ``e = (i, j)`` over the
+        interval (network channel order), when requested; zero for a diverged
+        path.
+    diverged : ndarray of bool, shape (batch,)
+        Paths that became non-finite or exceeded the blow-up threshold.
+    """
+
+    state: np.ndarray
+    measurements: np.ndarray | None
+    diverged: np.ndarray
+
+
+def disagreement(x: np.ndarray) -> np.ndarray:
+    """``delta = [(I_N - J_N) (x) I_n] x``: states minus their network average."""
+    return x - x.mean(axis=-2, keepdims=True)
+
+
+def network_average(x: np.ndarray) -> np.ndarray:
+    """Network average ``(1/N) sum_i x_i``, shape (..., n)."""
+    return x.mean(axis=-2)
+
+
+class ConsensusSDE:
+    """Batched Euler-Maruyama integrator of the noisy consensus network.
+
+    Parameters
+    ----------
+    network : Network
+        Communication graph.
+    noise : NoiseModel or BoundNoise
+        Intensity model and Brownian coupling.
+    state_dim : int
+        ``n``, the dimension of each agent's state.
+    dtype : {numpy.float64, numpy.float32}
+        Working precision (float64 by default).
+    blowup : float, optional
+        A path whose ``max |x|`` exceeds this is flagged as diverged
+        (default ``finfo(dtype).max ** 0.25``, so that squared norms of
+        flagged states still fit in the dtype).
+    """
+
+    def __init__(
+        self,
+        network: Network,
+        noise: NoiseModel | BoundNoise,
+        state_dim: int = 1,
+        *,
+        dtype: Any = np.float64,
+        blowup: float | None = None,
+    ) -> None:
+        if not isinstance(network, Network):
+            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
+            raise ValueError(f"dtype must be float64 or float32, found {self.dtype}")
+        if isinstance(noise, NoiseModel):
+            noise = noise.bind(network, state_dim)
+        elif not isinstance(noise, BoundNoise):
+            raise TypeError(
+                f"noise must be a NoiseModel or BoundNoise, found {type(noise).__name__}"
+            )
+        if noise.num_channels != network.num_channels or noise.state_dim != state_dim:
+            raise ValueError(
+                f"noise is bound for E={noise.num_channels}, n={noise.state_dim}; the "
+                f"network has E={network.num_channels} and state_dim={state_dim}"
+            )
+        self.network = network
+        self.noise = noise
+        self.state_dim = int(state_dim)
+        self.blowup = (
+            float(blowup) if blowup is not None else float(np.finfo(self.dtype).max ** 0.25)
+        )
+        if not self.blowup > 0:
+            raise ValueError(f"blowup must be > 0, found {blowup}")
+        dt = self.dtype
+        self._snd = network.senders
+        self._rcv = network.receivers
+        self._bidx = None if noise.coupling == "independent" else noise.brownian_index
+        # Scatter operator: row i sums a_e m_e over channels e with receiver i.
+        self._scatter = sp.csr_matrix(
+            (network.weights.astype(dt), (network.receivers, np.arange(network.num_channels))),
+            shape=(network.num_agents, network.num_channels),
+        )
+        if noise.kind == "scalar":
+            self._sigma = noise.sigma.astype(dt)[:, None]  # (E, 1)
+        elif noise.kind == "matrix":
+            self._mats = noise.matrices.astype(dt)  # (E, n, n)
+
+    # ---------------------------------------------------------------- noise
+    @property
+    def num_brownian(self) -> int:
+        """Brownian motions ``C`` drawn per substep and path."""
+        return self.noise.num_brownian
+
+    def draw_normals(
+        self,
+        rngs: np.random.Generator | Sequence[np.random.Generator],
+        batch: int,
+        substeps: int,
+    ) -> np.ndarray:
+        """Standard normals for one interval, shape (substeps, batch, C).
+
+        Parameters
+        ----------
+        rngs : Generator or sequence of Generators
+            One generator for the whole batch, or ``G`` generators that own
+            ``batch / G`` consecutive rows each (``G`` must divide ``batch``).
+        batch, substeps : int
+            Paths and Euler-Maruyama substeps of the interval.
+        """
+        c = self.num_brownian
+        if isinstance(rngs, np.random.Generator):
+            rngs = (rngs,)
+        groups = len(rngs)
+        if groups == 0 or batch % groups:
+            raise ValueError(f"{groups} generators cannot split a batch of {batch} rows evenly")
+        rows = batch // groups
+        out = np.empty((substeps, batch, c), dtype=self.dtype)
+        if groups == 1:
+            rngs[0].standard_normal(out=out, dtype=self.dtype)
+            return out
+        buf = np.empty((substeps, rows, c), dtype=self.dtype)
+        for g, rng in enumerate(rngs):
+            rng.standard_normal(out=buf, dtype=self.dtype)
+            out[:, g * rows : (g + 1) * rows, :] = buf
+        return out
+
+    # ----------------------------------------------------------------- gain
+    def _gain(
+        self, gain: GainLike | None, gain_matrix: np.ndarray | None, batch: int
+    ) -> tuple[str, np.ndarray]:
+        """Normalise a gain to internal agent-major broadcasting form."""
+        n_agents, n = self.network.num_agents, self.state_dim
+        if (gain is None) == (gain_matrix is None):
+            raise TypeError("give exactly one of gain (scalar k or k_i) and gain_matrix (K)")
+        if gain is not None:
+            g = np.asarray(gain, dtype=np.float64)
+            if not np.all(np.isfinite(g)):
+                raise ValueError("gain must be finite, found NaN or inf")
+            if g.ndim == 0:
+                return "scalar", g.astype(self.dtype)
+            if g.shape == (batch,):
+                return "scalar", g.astype(self.dtype)  # broadcasts over (N, n, B)
+            if g.shape == (batch, n_agents):
+                return "scalar", np.ascontiguousarray(g.T[:, None, :], dtype=self.dtype)
+            raise ValueError(
+                f"gain must be a scalar, shape (batch,) = ({batch},) or per-agent "
+                f"(batch, N) = ({batch}, {n_agents}); found {g.shape}"
+            )
+        k = np.asarray(gain_matrix, dtype=np.float64)
+        if not np.all(np.isfinite(k)):
+            raise ValueError("gain_matrix must be finite, found NaN or inf")
+        if k.shape == (n, n):
+            return "matrix", k.astype(self.dtype)
+        if k.shape == (batch, n, n):
+            return "path_matrix", k.astype(self.dtype)
+        if k.shape == (batch, n_agents, n, n):
+            return "agent_matrix", k.astype(self.dtype)
+        raise ValueError(
+            f"gain_matrix must have shape (n, n) = ({n}, {n}), (batch, n, n) or "
+            f"(batch, N, n, n); found {k.shape}"
+        )
+
+    # ------------------------------------------------------------ integrate
+    def integrate(
+        self,
+        x: np.ndarray,
+        dt: float,
+        normals: np.ndarray,
+        *,
+        gain: GainLike | None = None,
+        gain_matrix: np.ndarray | None = None,
+        measure: bool = False,
+    ) -> IntervalResult:
+        """Advance one control interval of length ``dt`` with given normals.
+
+        Parameters
+        ----------
+        x : ndarray, shape (batch, N, n)
+            State at the start of the interval (not modified).
+        dt : float
+            Interval length ``D``; the substep is ``h = D / substeps``.
+        normals : ndarray, shape (substeps, batch, C)
+            Standard normals from :meth:`draw_normals`.
+        gain : float or ndarray, optional
+            ``K = k I_n`` with ``k`` a scalar, per path ``(batch,)`` or per
+            agent ``(batch, N)`` (``K_i = k_i I_n``).
+        gain_matrix : ndarray, optional
+            ``K`` as ``(n, n)``, per path ``(batch, n, n)`` or per agent
+            ``(batch, N, n, n)``.
+        measure : bool
+            Also return the interval-averaged measurements of every channel.
+
+        Returns
+        -------
+        IntervalResult
+        """
+        x = np.asarray(x)
+        net, n = self.network, self.state_dim
+        if x.ndim != 3 or x.shape[1:] != (net.num_agents, n):
+            raise ValueError(
+                f"state must have shape (batch, N, n) = (batch, {net.num_agents}, {n}), "
+                f"found {x.shape}"
+            )
+        batch = x.shape[0]
+        if normals.ndim != 3 or normals.shape[1:] != (batch, self.num_brownian):
+            raise ValueError(
+                f"normals must have shape (substeps, batch, C) = (S, {batch}, "
+                f"{self.num_brownian}), found {normals.shape}"
+            )
+        if not dt > 0:
+            raise ValueError(f"dt must be > 0, found {dt}")
+        kind, k = self._gain(gain, gain_matrix, batch)
+        substeps = normals.shape[0]
+        h = float(dt) / substeps
+        sqrt_h = np.sqrt(h)
+        dtype = self.dtype
+        e = net.num_channels
+
+        state = np.ascontiguousarray(x.transpose(1, 2, 0), dtype=dtype)  # (N, n, B)
+        start = state.copy()
+        acc = np.zeros((e, n, batch), dtype=dtype) if measure else None
+        coef = np.empty((e, batch), dtype=dtype)
+        rel = np.empty((e, n, batch), dtype=dtype)
+        snd, rcv, scatter, bidx = self._snd, self._rcv, self._scatter, self._bidx
+        noise_kind = self.noise.kind
+        for s in range(substeps):
+            z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
+            np.subtract(state[snd], state[rcv], out=rel)
+            if noise_kind == "scalar":
+                # m_e = r_e (h + sigma_e dW_e)
+                np.multiply(z, self._sigma * sqrt_h, out=coef)
+                coef += h
+                rel *= coef[:, None, :]
+                incr = rel
+            else:
+                if noise_kind == "matrix":
+                    f = np.matmul(self._mats, rel)  # (E, n, B)
+                else:
+                    f = np.asarray(self.noise.function(rel.transpose(2, 0, 1)))
+                    f = f.astype(dtype, copy=False).transpose(1, 2, 0)
+                np.multiply(z, sqrt_h, out=coef)
+                incr = rel * h
+                incr += f * coef[:, None, :]
+            if acc is not None:
+                acc += incr
+            v = (scatter @ incr.reshape(e, n * batch)).reshape(net.num_agents, n, batch)
+            if kind == "scalar":
+                v *= k
+            elif kind == "matrix":
+                v = np.matmul(k, v)
+            elif kind == "path_matrix":
+                v = np.einsum("bij,njb->nib", k, v)
+            else:
+                v = np.einsum("bnij,njb->nib", k, v)
+            state += v
+
+        with np.errstate(invalid="ignore", over="ignore"):
+            peak = np.abs(state).max(axis=(0, 1))
+        diverged = ~(peak <= self.blowup)  # NaN compares False -> diverged
+        measurements = None
+        if diverged.any():
+            state[:, :, diverged] = start[:, :, diverged]
+            if acc is not None:
+                acc[:, :, diverged] = 0.0
+        if acc is not None:
+            acc /= dt
+            measurements = np.ascontiguousarray(acc.transpose(2, 0, 1))
+        return IntervalResult(
+            state=np.ascontiguousarray(state.transpose(2, 0, 1)),
+            measurements=measurements,
+            diverged=diverged,
+        )
+
+    def step(
+        self,
+        x: np.ndarray,
+        dt: float,
+        substeps: int,
+        rngs: np.random.Generator | Sequence[np.random.Generator],
+        *,
+        gain: GainLike | None = None,
+        gain_matrix: np.ndarray | None = None,
+        measure: bool = False,
+    ) -> IntervalResult:
+        """Draw the interval's normals from ``rngs`` and :meth:`integrate`."""
+        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer):
+            raise TypeError(f"substeps must be an integer, found {substeps!r}")
+        if substeps < 1:
+            raise ValueError(f"substeps must be >= 1, found {substeps}")
+        normals = self.draw_normals(rngs, np.shape(x)[0], int(substeps))
+        return self.integrate(x, dt, normals, gain=gain, gain_matrix=gain_matrix, measure=measure)
+
+
+# ---------------------------------------------------------------- Monte Carlo
+@dataclass(frozen=True)
+class SimulationResult:
+    """Monte Carlo result of :func:`simulate`.
+
+    Attributes
+    ----------
+    times : ndarray, shape (T,)
+        Recorded times (``0`` first).
+    disagreement : ndarray, shape (paths, T)
+        Per-path ``||delta(t)||^2``.
+    average : ndarray, shape (paths, T, n)
+        Per-path network average ``(1/N) sum_i x_i(t)``.
+    diverged_time : ndarray, shape (paths,)
+        Recorded time at which a path was first flagged diverged (``inf``
+        if never); after it the path's records are frozen.
+    """
+
+    times: np.ndarray
+    disagreement: np.ndarray
+    average: np.ndarray
+    diverged_time: np.ndarray
+
+    @property
+    def paths(self) -> int:
+        """Number of Monte Carlo paths."""
+        return int(self.disagreement.shape[0])
+
+    @property
+    def diverged(self) -> np.ndarray:
+        """Per-path divergence flag, shape (paths,)."""
+        return np.isfinite(self.diverged_time)
+
+    @property
+    def diverged_fraction(self) -> np.ndarray:
+        """Fraction of paths diverged by each recorded time, shape (T,)."""
+        return (self.diverged_time[:, None] <= self.times[None, :]).mean(axis=0)
+
+    @property
+    def msd(self) -> np.ndarray:
+        """Monte Carlo ``E ||delta(t)||^2``, shape (T,); ``inf`` once a path diverged."""
+        m = self.disagreement.mean(axis=0)
+        return np.where(self.diverged_fraction > 0, np.inf, m)
+
+    @property
+    def msd_se(self) -> np.ndarray:
+        """Standard error of :attr:`msd`, shape (T,)."""
+        return self.disagreement.std(axis=0, ddof=1) / np.sqrt(self.paths)
+
+    @property
+    def average_drift(self) -> np.ndarray:
+        """Per-path drift of the network average from its start, shape (paths, T, n)."""
+        return self.average - self.average[:, :1, :]
+
+    @property
+    def drift_ms(self) -> np.ndarray:
+        """``E ||avg x(t) - avg x(0)||^2``, shape (T,)."""
+        return (self.average_drift**2).sum(axis=-1).mean(axis=0)
+
+
+def simulate(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    gain: GainLike | Callable[[float], GainLike] | None = None,
+    *,
+    gain_matrix: np.ndarray | Callable[[float], np.ndarray] | None = None,
+    state_dim: int = 1,
+    x0: np.ndarray | None = None,
+    paths: int = 1000,
+    horizon: float = 10.0,
+    dt: float = 1e-2,
+    record_every: int | None = None,
+    seed: int | None = 0,
+    dtype: Any = np.float64,
+    block_paths: int = 256,
+    chunk_paths: int | None = None,
+    max_normals: int = 1 << 22,
+) -> SimulationResult:
+    """Monte Carlo of the closed loop with memory bounded by what is recorded.
+
+    Parameters
+    ----------
+    network, noise :
+        The model.
+    gain, gain_matrix :
+        As in :meth:`ConsensusSDE.integrate` (per-path forms need shape
+        ``(paths, ...)``), or a callable ``t -> gain`` giving a schedule that
+        is piecewise constant between recorded times.
+    state_dim : int
+        ``n``.
+    x0 : ndarray, optional
+        Initial state ``(N, n)`` shared by all paths or ``(paths, N, n)``;
+        by default i.i.d. standard normal, drawn per path.
+    paths : int
+        Number of paths.
+    horizon, dt : float
+        Final time and Euler-Maruyama step (``horizon / dt`` is rounded to
+        an integer number of steps).
+    record_every : int, optional
+        Record every this many steps (default: about 100 records).
+    seed : int or None
+        Path block ``b`` (rows ``b*block_paths ...``) draws from
+        ``Generator(PCG64(SeedSequence(seed, spawn_key=(b,))))``, so results
+        do not depend on ``chunk_paths`` or ``record_every``.
+    dtype : {float64, float32}
+        Working precision.
+    block_paths : int
+        Rows per random stream.
+    chunk_paths : int, optional
+        Paths integrated together (rounded to a multiple of ``block_paths``;
+        default: all).  Bounds memory with ``max_normals``.
+    max_normals : int
+        Largest noise buffer (``substeps x C x chunk``) drawn at once.
+
+    Returns
+    -------
+    SimulationResult
+    """
+    for name, val in (("paths", paths), ("block_paths", block_paths)):
+        if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
+            raise ValueError(f"{name} must be a positive integer, found {val!r}")
+    if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
+        raise ValueError(f"horizon and dt must be finite and > 0, found {horizon}, {dt}")
+    sde = ConsensusSDE(network, noise, state_dim, dtype=dtype)
+    n_agents, n = network.num_agents, state_dim
+    steps = max(1, round(horizon / dt))
+    if record_every is None:
+        record_every = max(1, steps // 100)
+    if record_every < 1:
+        raise ValueError(f"record_every must be >= 1, found {record_every}")
+    record_steps = list(range(0, steps, record_every)) + [steps]
+    times = np.array(record_steps, dtype=np.float64) * dt
+    if x0 is not None:
+        x0 = np.asarray(x0, dtype=np.float64)
+        if x0.shape not in ((n_agents, n), (paths, n_agents, n)):
+            raise ValueError(
+                f"x0 must have shape (N, n) = ({n_agents}, {n}) or (paths, N, n), found {x0.shape}"
+            )
+        if not np.all(np.isfinite(x0)):
+            raise ValueError("x0 must be finite")
+    if chunk_paths is None:
+        chunk_paths = paths
+    chunk_paths = max(block_paths, (int(chunk_paths) // block_paths) * block_paths)
+
+    n_rec = len(record_steps)
+    dis = np.empty((paths, n_rec))
+    avg = np.empty((paths, n_rec, n))
+    dtime = np.full(paths, np.inf)
+    n_blocks = -(-paths // block_paths)
+    root = np.random.SeedSequence(seed)
+    rngs = [
+        np.random.Generator(
+            np.random.PCG64(np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, b)))
+        )
+        for b in range(n_blocks)
+    ]
+
+    def chunk_gain(g: Any, is_matrix: bool, lo: int, hi: int, rows: int) -> Any:
+        """The gain at time ``t_now`` for rows ``lo:hi``, padded to ``rows``."""
+        if g is None:
+            return None
+        arr = np.asarray(g(float(t_now)) if callable(g) else g, dtype=np.float64)
+        if arr.ndim < (3 if is_matrix else 1):
+            return arr  # shared by every path
+        if arr.shape[0] != paths:
+            raise ValueError(
+                f"a per-path gain needs leading dimension paths = {paths}, found {arr.shape}"
+            )
+        part = arr[lo:hi]
+        if rows > hi - lo:
+            part = np.concatenate([part, np.repeat(part[-1:], rows - (hi - lo), axis=0)])
+        return part
+
+    for lo in range(0, paths, chunk_paths):
+        hi = min(paths, lo + chunk_paths)
+        blocks = range(lo // block_paths, -(-hi // block_paths))
+        # Pad the last block so each generator owns exactly block_paths rows.
+        rows = len(blocks) * block_paths
+        chunk_rngs = [rngs[b] for b in blocks]
+        if x0 is None:
+            state = np.concatenate(
+                [r.standard_normal((block_paths, n_agents, n)) for r in chunk_rngs]
+            ).astype(sde.dtype)
+        else:
+            full = np.broadcast_to(x0, (paths, n_agents, n)) if x0.ndim == 2 else x0
+            state = np.zeros((rows, n_agents, n), dtype=sde.dtype)
+            state[: hi - lo] = full[lo:hi]
+        alive = np.ones(rows, dtype=bool)
+        died = np.full(rows, np.inf)
+
+        def record(idx: int, st: np.ndarray) -> None:
+            d = disagreement(st[: hi - lo].astype(np.float64))
+            dis[lo:hi, idx] = (d**2).sum(axis=(1, 2))
+            avg[lo:hi, idx] = network_average(st[: hi - lo].astype(np.float64))
+
+        record(0, state)
+        max_sub = max(1, max_normals // max(1, sde.num_brownian * rows))
+        for r in range(1, n_rec):
+            t_now = record_steps[r - 1] * dt
+            todo = record_steps[r] - record_steps[r - 1]
+            g = chunk_gain(gain, False, lo, hi, rows)
+            gm = chunk_gain(gain_matrix, True, lo, hi, rows)
+            while todo > 0:
+                sub = min(todo, max_sub)
+                normals = sde.draw_normals(chunk_rngs, rows, sub)
+                res = sde.integrate(state, sub * dt, normals, gain=g, gain_matrix=gm)
+                newly = res.diverged & alive
+                died[newly] = times[r]
+                alive &= ~res.diverged
+                state = np.where(alive[:, None, None], res.state, state)
+                todo -= sub
+            record(r, state)
+        dtime[lo:hi] = died[: hi - lo]
+    return SimulationResult(times=times, disagreement=dis, average=avg, diverged_time=dtime)
