@@ -239,6 +239,8 @@ class ConsensusSDE:
         *,
         gain: GainLike | None = None,
         gain_matrix: np.ndarray | None = None,
+        noise_scale: np.ndarray | None = None,
+        drive: np.ndarray | None = None,
         measure: bool = False,
     ) -> IntervalResult:
         """Advance one control interval of length ``dt`` with given normals.
@@ -257,6 +259,12 @@ class ConsensusSDE:
         gain_matrix : ndarray, optional
             ``K`` as ``(n, n)``, per path ``(batch, n, n)`` or per agent
             ``(batch, N, n, n)``.
+        noise_scale : ndarray, shape (batch,), optional
+            Per-path factor ``s_b >= 0`` on every intensity, ``f -> s_b f``
+            (a noise level redrawn per episode).
+        drive : ndarray, shape (batch, N, n), optional
+            Exogenous input ``v_i`` held over the interval, ``dx_i += v_i dt``
+            (agents that set their control input directly; use ``gain=0``).
         measure : bool
             Also return the interval-averaged measurements of every channel.
 
@@ -280,6 +288,20 @@ class ConsensusSDE:
         if not dt > 0:
             raise ValueError(f"dt must be > 0, found {dt}")
         kind, k = self._gain(gain, gain_matrix, batch)
+        if noise_scale is not None:
+            noise_scale = np.asarray(noise_scale, dtype=self.dtype)
+            if noise_scale.shape != (batch,) or not np.all(np.isfinite(noise_scale)):
+                raise ValueError(
+                    f"noise_scale must be finite with shape (batch,) = ({batch},), found "
+                    f"{noise_scale.shape}"
+                )
+        push = None
+        if drive is not None:
+            drive = np.asarray(drive, dtype=np.float64)
+            if drive.shape != x.shape or not np.all(np.isfinite(drive)):
+                raise ValueError(
+                    f"drive must be finite with the state's shape {x.shape}, found {drive.shape}"
+                )
         substeps = normals.shape[0]
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
@@ -291,10 +313,14 @@ class ConsensusSDE:
         acc = np.zeros((e, n, batch), dtype=dtype) if measure else None
         coef = np.empty((e, batch), dtype=dtype)
         rel = np.empty((e, n, batch), dtype=dtype)
+        if drive is not None:
+            push = np.ascontiguousarray(drive.transpose(1, 2, 0) * h, dtype=dtype)
         snd, rcv, scatter, bidx = self._snd, self._rcv, self._scatter, self._bidx
         noise_kind = self.noise.kind
         for s in range(substeps):
             z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
+            if noise_scale is not None:
+                z = z * noise_scale
             np.subtract(state[snd], state[rcv], out=rel)
             if noise_kind == "scalar":
                 # m_e = r_e (h + sigma_e dW_e)
@@ -323,6 +349,8 @@ class ConsensusSDE:
             else:
                 v = np.einsum("bnij,njb->nib", k, v)
             state += v
+            if push is not None:
+                state += push
 
         with np.errstate(invalid="ignore", over="ignore"):
             peak = np.abs(state).max(axis=(0, 1))
@@ -350,6 +378,8 @@ class ConsensusSDE:
         *,
         gain: GainLike | None = None,
         gain_matrix: np.ndarray | None = None,
+        noise_scale: np.ndarray | None = None,
+        drive: np.ndarray | None = None,
         measure: bool = False,
     ) -> IntervalResult:
         """Draw the interval's normals from ``rngs`` and :meth:`integrate`."""

@@ -1,0 +1,521 @@
+"""Scenario configuration: one dataclass that drives every environment.
+
+A :class:`Scenario` fixes the graph, the noise model, the state dimension,
+the episode timing, the initial-state distribution, the gain range and its
+mapping from actions, the reward settings and optional per-episode
+randomisation.  The Gymnasium env, its vector twin, the PettingZoo env and
+the evaluation harness all read the same object.  Load one from a preset
+(:func:`get_scenario`), a dict (:meth:`Scenario.from_dict`) or a YAML/JSON
+file (:meth:`Scenario.from_file`); every unknown key and bad value is
+rejected with a message that says what was expected and what was found.
+
+Presets (:data:`PRESETS`):
+
+``ring10``
+    Ring of 10 agents, homogeneous ``sigma = 0.5``, independent channels --
+    the paper's own setting (Corollary 4.1); the default.
+``hetero_ring10``
+    Ring of 10 where the two links of agent 0 are much noisier
+    (``sigma = 1.2``) than the rest (``sigma = 0.3``): per-agent gains pay.
+``hetero_star8``
+    Star of 8 agents with heterogeneous leaf links (``sigma`` from 0.2 to 1.0).
+``unknown_sigma``
+    Ring of 10 with ``sigma`` redrawn each episode from ``U[0.2, 1.0]``
+    (nominal 0.5; k* ranges from 1.1 to 13.9): the gain must adapt to noise
+    it does not know.  Log gain mapping on ``[0.1, 16]``, ``log`` reward.
+``speed_vs_error``
+    Ring of 10, ``sigma = 0.5``, reward weighting disagreement against the
+    drift of the network average (the consensus-value error): a decreasing
+    schedule should pay.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from consensus_env.network import TOPOLOGIES, Network, make_network
+from consensus_env.noise import (
+    COUPLINGS,
+    ChannelNoise,
+    HomogeneousNoise,
+    MatrixNoise,
+    NoiseModel,
+    log_quantizer,
+)
+
+__all__ = ["PRESETS", "Scenario", "get_scenario"]
+
+NOISE_KINDS = ("homogeneous", "channel", "matrix", "log_quantizer")
+INIT_KINDS = ("normal", "uniform", "fixed")
+GAIN_MAPPINGS = ("linear", "log")
+REWARD_MODES = ("ms", "log")
+OBSERVATION_MODES = ("features", "measurements")
+ACTION_MODES = ("scalar", "matrix", "gain", "control")
+# Random families whose draws keep the number of links (so batched episodes
+# with redrawn graphs keep one channel count).
+RANDOM_TOPOLOGIES = ("watts_strogatz", "random_regular")
+
+
+def _fail(key: str, expected: str, found: Any) -> None:
+    raise ValueError(f"scenario field {key!r}: expected {expected}, found {found!r}")
+
+
+def _number(key: str, value: Any, *, low: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        _fail(key, "a number", value)
+    v = float(value)
+    if not math.isfinite(v):
+        _fail(key, "a finite number", value)
+    if low is not None and (v < low or (strict and v == low)):
+        _fail(key, f"a number {'>' if strict else '>='} {low}", value)
+    return v
+
+
+def _integer(key: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer):
+        _fail(key, "an integer", value)
+    if value < low:
+        _fail(key, f"an integer >= {low}", value)
+    return int(value)
+
+
+def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        _fail(key, f"one of {choices}", value)
+    return str(value)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """Configuration of a consensus-gain-tuning task.
+
+    Parameters
+    ----------
+    name : str
+        Label used in logs and results.
+    graph : str
+        Topology name from :data:`consensus_env.network.TOPOLOGIES`, or
+        ``"adjacency"`` with ``adjacency`` given.
+    graph_params : dict
+        Parameters of the topology (e.g. ``{"num_agents": 10}``).
+    adjacency : list of lists, optional
+        Explicit 0-1 (or weighted) adjacency when ``graph == "adjacency"``.
+    resample_graph : bool
+        Redraw a random topology (``watts_strogatz`` or ``random_regular``,
+        families with a fixed number of links) at every episode from the
+        environment's RNG.
+    noise : {"homogeneous", "channel", "matrix", "log_quantizer"}
+        Intensity model: ``sigma x``; ``sigma_ji x`` with ``sigma`` the
+        default and ``sigma_links`` overrides; ``Sigma x`` with
+        ``sigma_matrix`` (n x n); the log quantiser of Remark 2.1 with
+        density ``quantizer_rho``.
+    sigma : float
+        Homogeneous (or default per-channel) noise coefficient.
+    sigma_links : list of [i, j, sigma]
+        Per-link overrides (both channels of the link) for ``noise="channel"``.
+    sigma_matrix : list of lists, optional
+        ``Sigma`` shared by every channel for ``noise="matrix"``.
+    quantizer_rho : float
+        Quantiser density for ``noise="log_quantizer"``.
+    coupling : {"independent", "symmetric"}
+        Brownian coupling (Assumption 2.2 or 4.1).
+    sigma_range : [low, high], optional
+        Redraw the homogeneous ``sigma`` uniformly from this range each
+        episode (the agent is not told); ``sigma`` is then the nominal value.
+    state_dim : int
+        ``n``.
+    horizon : float
+        Episode length in time units; ``horizon / control_interval`` steps.
+    control_interval : float
+        ``D``, the time between gain updates (one env step).
+    substeps : int
+        Euler-Maruyama substeps per control interval (``h = D / substeps``).
+    init : {"normal", "uniform", "fixed"}
+        Initial states i.i.d. ``N(0, init_scale^2)``, ``U[-init_scale,
+        init_scale]``, or ``init_state``.
+    init_scale : float
+        Scale of the random initial states.
+    init_state : list, optional
+        Fixed ``(N, n)`` initial state for ``init="fixed"``.
+    gain_low, gain_high : float, optional
+        Gain range that actions in ``[-1, 1]`` map onto.  Defaults: 0 and
+        twice the m.s. threshold ``N / ((N - 1) sigma_bar^2)`` of Theorem 3.2
+        (with the largest ``sigma`` of ``sigma_range`` when set).
+    gain_mapping : {"linear", "log"}
+        ``k = low + (a + 1)/2 (high - low)`` or
+        ``k = low (high/low)^((a + 1)/2)`` (needs ``low > 0``).
+    action_mode : {"scalar", "matrix", "gain", "control"}
+        Gymnasium: a scalar gain (``K = k I``) or a full matrix ``K``;
+        PettingZoo: each agent's gain, or its control input directly.
+    observation : {"features", "measurements"}
+        Compact features or the full vector of interval-averaged measurements.
+    reward : {"ms", "log"}
+        ``-||delta||^2 / ||delta(0)||^2`` per step (mean-square criterion) or
+        the decay ``-(log||delta_end|| - log||delta_start||)`` (a.s. criterion).
+    reward_clip : float, optional
+        Clip each step's reward to ``[-reward_clip, reward_clip]``.
+    drift_weight : float
+        Weight of ``||avg x - avg x(0)||^2 / ||delta(0)||^2`` subtracted from
+        each step's reward (the consensus-value error).
+    effort_weight : float
+        Weight of the squared gain (control effort) subtracted per step.
+    divergence_threshold : float
+        A path with ``||delta|| > threshold * ||delta(0)||`` (or any
+        non-finite value) is terminated as diverged.
+    """
+
+    name: str = "custom"
+    graph: str = "ring"
+    graph_params: Mapping[str, Any] = field(default_factory=lambda: {"num_agents": 10})
+    adjacency: list[list[float]] | None = None
+    resample_graph: bool = False
+    noise: str = "homogeneous"
+    sigma: float = 0.5
+    sigma_links: list[list[float]] = field(default_factory=list)
+    sigma_matrix: list[list[float]] | None = None
+    quantizer_rho: float = 0.5
+    coupling: str = "independent"
+    sigma_range: tuple[float, float] | None = None
+    state_dim: int = 1
+    horizon: float = 5.0
+    control_interval: float = 0.1
+    substeps: int = 10
+    init: str = "normal"
+    init_scale: float = 1.0
+    init_state: list[list[float]] | None = None
+    gain_low: float | None = None
+    gain_high: float | None = None
+    gain_mapping: str = "linear"
+    action_mode: str = "scalar"
+    observation: str = "features"
+    reward: str = "ms"
+    reward_clip: float | None = None
+    drift_weight: float = 0.0
+    effort_weight: float = 0.0
+    divergence_threshold: float = 1e6
+
+    # ------------------------------------------------------------ validate
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            _fail("name", "a string", self.name)
+        if self.graph != "adjacency" and self.graph not in TOPOLOGIES:
+            _fail("graph", f"one of {sorted(TOPOLOGIES)} or 'adjacency'", self.graph)
+        if not isinstance(self.graph_params, Mapping):
+            _fail("graph_params", "a mapping", self.graph_params)
+        object.__setattr__(self, "graph_params", dict(self.graph_params))
+        if self.graph == "adjacency" and self.adjacency is None:
+            _fail("adjacency", "a matrix when graph='adjacency'", None)
+        if not isinstance(self.resample_graph, bool):
+            _fail("resample_graph", "a bool", self.resample_graph)
+        if self.resample_graph and self.graph not in RANDOM_TOPOLOGIES:
+            _fail("resample_graph", f"True only for graph in {RANDOM_TOPOLOGIES}", self.graph)
+        _choice("noise", self.noise, NOISE_KINDS)
+        _number("sigma", self.sigma, low=0.0)
+        _choice("coupling", self.coupling, COUPLINGS)
+        _integer("state_dim", self.state_dim, 1)
+        if not isinstance(self.sigma_links, list | tuple):
+            _fail("sigma_links", "a list of [i, j, sigma]", self.sigma_links)
+        for item in self.sigma_links:
+            if not (isinstance(item, list | tuple) and len(item) == 3):
+                _fail("sigma_links", "entries [i, j, sigma]", item)
+            _number("sigma_links sigma", item[2], low=0.0)
+        if self.noise == "channel" and self.resample_graph:
+            _fail("resample_graph", "False for per-link noise='channel'", True)
+        if self.sigma_links and self.noise != "channel":
+            _fail("sigma_links", "empty unless noise='channel'", self.sigma_links)
+        if self.noise == "matrix":
+            m = np.asarray(self.sigma_matrix, dtype=float) if self.sigma_matrix else None
+            if m is None or m.shape != (self.state_dim, self.state_dim):
+                _fail(
+                    "sigma_matrix",
+                    f"a {self.state_dim}x{self.state_dim} matrix for noise='matrix'",
+                    self.sigma_matrix,
+                )
+            if not np.all(np.isfinite(m)):
+                _fail("sigma_matrix", "finite entries", self.sigma_matrix)
+        rho = _number("quantizer_rho", self.quantizer_rho)
+        if not 0 < rho < 1:
+            _fail("quantizer_rho", "a number in (0, 1)", self.quantizer_rho)
+        if self.sigma_range is not None:
+            if not (isinstance(self.sigma_range, list | tuple) and len(self.sigma_range) == 2):
+                _fail("sigma_range", "[low, high]", self.sigma_range)
+            lo = _number("sigma_range[0]", self.sigma_range[0], low=0.0)
+            hi = _number("sigma_range[1]", self.sigma_range[1], low=0.0)
+            if hi < lo:
+                _fail("sigma_range", "low <= high", self.sigma_range)
+            if self.noise != "homogeneous":
+                _fail("sigma_range", "None unless noise='homogeneous'", self.sigma_range)
+            object.__setattr__(self, "sigma_range", (lo, hi))
+        _number("horizon", self.horizon, low=0.0, strict=True)
+        _number("control_interval", self.control_interval, low=0.0, strict=True)
+        if self.control_interval > self.horizon:
+            _fail("control_interval", f"<= horizon = {self.horizon}", self.control_interval)
+        _integer("substeps", self.substeps, 1)
+        _choice("init", self.init, INIT_KINDS)
+        _number("init_scale", self.init_scale, low=0.0, strict=True)
+        if self.init == "fixed":
+            s = np.asarray(self.init_state, dtype=float) if self.init_state else None
+            if s is None or s.ndim != 2 or s.shape[1] != self.state_dim:
+                _fail("init_state", f"an (N, {self.state_dim}) list for init='fixed'", s)
+            if not np.all(np.isfinite(s)):
+                _fail("init_state", "finite entries", self.init_state)
+        for key in ("gain_low", "gain_high"):
+            if getattr(self, key) is not None:
+                _number(key, getattr(self, key))
+        _choice("gain_mapping", self.gain_mapping, GAIN_MAPPINGS)
+        lo, hi = self.gain_range
+        if not hi > lo:
+            _fail("gain_high", f"> gain_low = {lo}", hi)
+        if self.gain_mapping == "log" and lo <= 0:
+            _fail("gain_low", "> 0 for gain_mapping='log'", lo)
+        _choice("action_mode", self.action_mode, ACTION_MODES)
+        _choice("observation", self.observation, OBSERVATION_MODES)
+        _choice("reward", self.reward, REWARD_MODES)
+        if self.reward_clip is not None:
+            _number("reward_clip", self.reward_clip, low=0.0, strict=True)
+        _number("drift_weight", self.drift_weight, low=0.0)
+        _number("effort_weight", self.effort_weight, low=0.0)
+        _number("divergence_threshold", self.divergence_threshold, low=1.0, strict=True)
+
+    # ------------------------------------------------------------- loading
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Scenario:
+        """Build from a mapping; ``preset`` names a base preset to override.
+
+        Raises
+        ------
+        ValueError
+            Unknown keys (listed, with the valid ones) or bad values.
+        """
+        if not isinstance(data, Mapping):
+            raise ValueError(f"a scenario must be a mapping, found {type(data).__name__}")
+        data = dict(data)
+        base = data.pop("preset", None)
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"unknown scenario key(s) {unknown}; valid keys are {sorted(known)}")
+        if base is not None:
+            return get_scenario(str(base), **data)
+        if isinstance(data.get("sigma_range"), list):
+            data["sigma_range"] = tuple(data["sigma_range"])
+        return cls(**data)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> Scenario:
+        """Load a scenario from a ``.yaml``/``.yml`` or ``.json`` file (safe loader)."""
+        p = Path(path)
+        if not p.is_file():
+            raise FileNotFoundError(f"scenario file not found: {p}")
+        text = p.read_text()
+        try:
+            if p.suffix.lower() in (".yaml", ".yml"):
+                import yaml
+
+                data = yaml.safe_load(text)
+            elif p.suffix.lower() == ".json":
+                data = json.loads(text)
+            else:
+                raise ValueError(f"scenario file must end in .yaml, .yml or .json, found {p.name}")
+        except (json.JSONDecodeError, ImportError) as exc:
+            raise ValueError(f"cannot parse scenario file {p}: {exc}") from None
+        except Exception as exc:  # yaml.YAMLError and friends
+            if isinstance(exc, ValueError):
+                raise
+            raise ValueError(f"cannot parse scenario file {p}: {exc}") from None
+        return cls.from_dict(data)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-data form (round-trips through :meth:`from_dict`)."""
+        d = dataclasses.asdict(self)
+        if d["sigma_range"] is not None:
+            d["sigma_range"] = list(d["sigma_range"])
+        return d
+
+    def replace(self, **changes: Any) -> Scenario:
+        """A copy with some fields changed (validated)."""
+        return dataclasses.replace(self, **changes)
+
+    # ------------------------------------------------------------- derived
+    @property
+    def num_agents(self) -> int:
+        """``N`` (fixed even when the graph is redrawn)."""
+        if self.graph == "adjacency":
+            return len(self.adjacency)
+        if self.graph == "grid":
+            return int(self.graph_params["rows"]) * int(self.graph_params["cols"])
+        return int(self.graph_params["num_agents"])
+
+    @property
+    def max_steps(self) -> int:
+        """Control intervals per episode."""
+        return max(1, round(self.horizon / self.control_interval))
+
+    @property
+    def dt(self) -> float:
+        """Integration step ``h = control_interval / substeps``."""
+        return self.control_interval / self.substeps
+
+    @property
+    def sigma_bar(self) -> float:
+        """Largest noise growth rate the scenario can produce (nominal model)."""
+        if self.noise == "homogeneous":
+            return float(self.sigma if self.sigma_range is None else self.sigma_range[1])
+        if self.noise == "channel":
+            return max([float(self.sigma)] + [float(s[2]) for s in self.sigma_links])
+        if self.noise == "matrix":
+            return float(np.linalg.norm(np.asarray(self.sigma_matrix, dtype=float), 2))
+        return (1 - self.quantizer_rho) / (1 + self.quantizer_rho)
+
+    @property
+    def gain_range(self) -> tuple[float, float]:
+        """``(k_min, k_max)`` that actions ``-1`` and ``+1`` map to."""
+        n_agents = self.num_agents
+        sb = self.sigma_bar
+        threshold = n_agents / ((n_agents - 1) * sb**2) if sb > 0 else 10.0
+        lo = 0.0 if self.gain_low is None else float(self.gain_low)
+        hi = 2.0 * threshold if self.gain_high is None else float(self.gain_high)
+        return lo, hi
+
+    def gain_from_action(self, action: np.ndarray) -> np.ndarray:
+        """Map actions in ``[-1, 1]`` to gains (clipping out-of-range actions).
+
+        ``linear``: ``k = k_min + (a + 1)/2 (k_max - k_min)``;
+        ``log``: ``k = k_min (k_max / k_min)^((a + 1)/2)``.
+        """
+        a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        lo, hi = self.gain_range
+        u = (a + 1.0) / 2.0
+        if self.gain_mapping == "linear":
+            return lo + u * (hi - lo)
+        return lo * (hi / lo) ** u
+
+    def action_from_gain(self, gain: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`gain_from_action` (gains clipped to the range)."""
+        lo, hi = self.gain_range
+        k = np.clip(np.asarray(gain, dtype=np.float64), lo, hi)
+        if self.gain_mapping == "linear":
+            u = (k - lo) / (hi - lo)
+        else:
+            u = np.log(k / lo) / np.log(hi / lo)
+        return 2.0 * u - 1.0
+
+    # -------------------------------------------------------------- builders
+    def build_network(self, rng: np.random.Generator | None = None) -> Network:
+        """The communication graph; random topologies are seeded from ``rng``
+        when ``resample_graph`` (else from ``graph_params["seed"]``)."""
+        if self.graph == "adjacency":
+            return Network.from_adjacency(self.adjacency, name=f"{self.name} adjacency")
+        params = dict(self.graph_params)
+        if self.resample_graph:
+            if rng is None:
+                raise ValueError("resample_graph needs an rng to draw the graph from")
+            params["seed"] = int(rng.integers(2**31 - 1))
+        try:
+            return make_network(self.graph, **params)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"scenario {self.name!r}: cannot build the graph: {exc}") from None
+
+    def build_noise(self, network: Network | None = None) -> NoiseModel:
+        """The noise model at the nominal ``sigma`` (per-link models need ``network``;
+        a per-episode ``sigma`` enters the integrator as ``noise_scale``)."""
+        if self.noise == "homogeneous":
+            return HomogeneousNoise(self.sigma, self.coupling)
+        if self.noise == "log_quantizer":
+            return log_quantizer(self.quantizer_rho, self.coupling)
+        if self.noise == "matrix":
+            return MatrixNoise(np.asarray(self.sigma_matrix, dtype=float), self.coupling)
+        n_agents = self.num_agents
+        sig = np.zeros((n_agents, n_agents))
+        adj = (network or self.build_network()).adjacency(sparse=False) > 0
+        sig[adj] = float(self.sigma)
+        for i, j, s in self.sigma_links:
+            i, j = int(i), int(j)
+            if not (0 <= i < n_agents and 0 <= j < n_agents and adj[i, j]):
+                raise ValueError(
+                    f"scenario {self.name!r}: sigma_links entry ({i}, {j}) is not a link"
+                )
+            sig[i, j] = sig[j, i] = float(s)
+        return ChannelNoise(sig, self.coupling)
+
+    def sample_sigma(self, rng: np.random.Generator) -> float | None:
+        """This episode's homogeneous ``sigma`` (``None`` when not randomised)."""
+        if self.sigma_range is None:
+            return None
+        lo, hi = self.sigma_range
+        return float(rng.uniform(lo, hi))
+
+    def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """An initial state, shape (N, n)."""
+        shape = (self.num_agents, self.state_dim)
+        if self.init == "normal":
+            return self.init_scale * rng.standard_normal(shape)
+        if self.init == "uniform":
+            return rng.uniform(-self.init_scale, self.init_scale, shape)
+        state = np.asarray(self.init_state, dtype=np.float64)
+        if state.shape != shape:
+            raise ValueError(f"init_state must have shape {shape}, found {state.shape}")
+        return state.copy()
+
+
+#: Named scenarios; see the module docstring.
+PRESETS: dict[str, Scenario] = {
+    "ring10": Scenario(name="ring10"),
+    "hetero_ring10": Scenario(
+        name="hetero_ring10",
+        noise="channel",
+        sigma=0.3,
+        sigma_links=[[0, 1, 1.2], [0, 9, 1.2]],
+        action_mode="gain",
+    ),
+    "hetero_star8": Scenario(
+        name="hetero_star8",
+        graph="star",
+        graph_params={"num_agents": 8},
+        noise="channel",
+        sigma=0.2,
+        sigma_links=[[0, j, 0.2 + 0.8 * (j - 1) / 6] for j in range(1, 8)],
+        action_mode="gain",
+    ),
+    "unknown_sigma": Scenario(
+        name="unknown_sigma",
+        sigma=0.5,
+        sigma_range=(0.2, 1.0),
+        reward="log",
+        gain_low=0.1,
+        gain_high=16.0,
+        gain_mapping="log",
+    ),
+    "speed_vs_error": Scenario(name="speed_vs_error", sigma=0.5, drift_weight=10.0),
+}
+
+
+def get_scenario(name: str = "ring10", **overrides: Any) -> Scenario:
+    """A preset by name, optionally with fields overridden.
+
+    Raises
+    ------
+    ValueError
+        Unknown preset or bad override.
+    """
+    if isinstance(name, Scenario):
+        return name.replace(**overrides) if overrides else name
+    if name not in PRESETS:
+        raise ValueError(f"unknown scenario preset {name!r}; expected one of {sorted(PRESETS)}")
+    if not overrides:
+        return PRESETS[name]
+    known = {f.name for f in dataclasses.fields(Scenario)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown scenario key(s) {unknown}; valid keys are {sorted(known)}")
+    if isinstance(overrides.get("sigma_range"), list):
+        overrides["sigma_range"] = tuple(overrides["sigma_range"])
+    return PRESETS[name].replace(**overrides)
