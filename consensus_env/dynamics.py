@@ -317,42 +317,42 @@ class ConsensusSDE:
             push = np.ascontiguousarray(drive.transpose(1, 2, 0) * h, dtype=dtype)
         snd, rcv, scatter, bidx = self._snd, self._rcv, self._scatter, self._bidx
         noise_kind = self.noise.kind
-        for s in range(substeps):
-            z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
-            if noise_scale is not None:
-                z = z * noise_scale
-            np.subtract(state[snd], state[rcv], out=rel)
-            if noise_kind == "scalar":
-                # m_e = r_e (h + sigma_e dW_e)
-                np.multiply(z, self._sigma * sqrt_h, out=coef)
-                coef += h
-                rel *= coef[:, None, :]
-                incr = rel
-            else:
-                if noise_kind == "matrix":
-                    f = np.matmul(self._mats, rel)  # (E, n, B)
+        # Overflow is possible only on paths that blow up; they are flagged below.
+        with np.errstate(over="ignore", invalid="ignore"):
+            for s in range(substeps):
+                z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
+                if noise_scale is not None:
+                    z = z * noise_scale
+                np.subtract(state[snd], state[rcv], out=rel)
+                if noise_kind == "scalar":
+                    # m_e = r_e (h + sigma_e dW_e)
+                    np.multiply(z, self._sigma * sqrt_h, out=coef)
+                    coef += h
+                    rel *= coef[:, None, :]
+                    incr = rel
                 else:
-                    f = np.asarray(self.noise.function(rel.transpose(2, 0, 1)))
-                    f = f.astype(dtype, copy=False).transpose(1, 2, 0)
-                np.multiply(z, sqrt_h, out=coef)
-                incr = rel * h
-                incr += f * coef[:, None, :]
-            if acc is not None:
-                acc += incr
-            v = (scatter @ incr.reshape(e, n * batch)).reshape(net.num_agents, n, batch)
-            if kind == "scalar":
-                v *= k
-            elif kind == "matrix":
-                v = np.matmul(k, v)
-            elif kind == "path_matrix":
-                v = np.einsum("bij,njb->nib", k, v)
-            else:
-                v = np.einsum("bnij,njb->nib", k, v)
-            state += v
-            if push is not None:
-                state += push
-
-        with np.errstate(invalid="ignore", over="ignore"):
+                    if noise_kind == "matrix":
+                        f = np.matmul(self._mats, rel)  # (E, n, B)
+                    else:
+                        f = np.asarray(self.noise.function(rel.transpose(2, 0, 1)))
+                        f = f.astype(dtype, copy=False).transpose(1, 2, 0)
+                    np.multiply(z, sqrt_h, out=coef)
+                    incr = rel * h
+                    incr += f * coef[:, None, :]
+                if acc is not None:
+                    acc += incr
+                v = (scatter @ incr.reshape(e, n * batch)).reshape(net.num_agents, n, batch)
+                if kind == "scalar":
+                    v *= k
+                elif kind == "matrix":
+                    v = np.matmul(k, v)
+                elif kind == "path_matrix":
+                    v = np.einsum("bij,njb->nib", k, v)
+                else:
+                    v = np.einsum("bnij,njb->nib", k, v)
+                state += v
+                if push is not None:
+                    state += push
             peak = np.abs(state).max(axis=(0, 1))
         diverged = ~(peak <= self.blowup)  # NaN compares False -> diverged
         measurements = None
@@ -521,7 +521,7 @@ def simulate(
         record_every = max(1, steps // 100)
     if record_every < 1:
         raise ValueError(f"record_every must be >= 1, found {record_every}")
-    record_steps = list(range(0, steps, record_every)) + [steps]
+    record_steps = [*range(0, steps, record_every), steps]
     times = np.array(record_steps, dtype=np.float64) * dt
     if x0 is not None:
         x0 = np.asarray(x0, dtype=np.float64)
@@ -548,11 +548,11 @@ def simulate(
         for b in range(n_blocks)
     ]
 
-    def chunk_gain(g: Any, is_matrix: bool, lo: int, hi: int, rows: int) -> Any:
+    def chunk_gain(g: Any, is_matrix: bool, t_now: float, lo: int, hi: int, rows: int) -> Any:
         """The gain at time ``t_now`` for rows ``lo:hi``, padded to ``rows``."""
         if g is None:
             return None
-        arr = np.asarray(g(float(t_now)) if callable(g) else g, dtype=np.float64)
+        arr = np.asarray(g(t_now) if callable(g) else g, dtype=np.float64)
         if arr.ndim < (3 if is_matrix else 1):
             return arr  # shared by every path
         if arr.shape[0] != paths:
@@ -563,6 +563,11 @@ def simulate(
         if rows > hi - lo:
             part = np.concatenate([part, np.repeat(part[-1:], rows - (hi - lo), axis=0)])
         return part
+
+    def record(idx: int, st: np.ndarray, lo: int, hi: int) -> None:
+        x = st[: hi - lo].astype(np.float64)
+        dis[lo:hi, idx] = (disagreement(x) ** 2).sum(axis=(1, 2))
+        avg[lo:hi, idx] = network_average(x)
 
     for lo in range(0, paths, chunk_paths):
         hi = min(paths, lo + chunk_paths)
@@ -580,28 +585,21 @@ def simulate(
             state[: hi - lo] = full[lo:hi]
         alive = np.ones(rows, dtype=bool)
         died = np.full(rows, np.inf)
-
-        def record(idx: int, st: np.ndarray) -> None:
-            d = disagreement(st[: hi - lo].astype(np.float64))
-            dis[lo:hi, idx] = (d**2).sum(axis=(1, 2))
-            avg[lo:hi, idx] = network_average(st[: hi - lo].astype(np.float64))
-
-        record(0, state)
+        record(0, state, lo, hi)
         max_sub = max(1, max_normals // max(1, sde.num_brownian * rows))
         for r in range(1, n_rec):
-            t_now = record_steps[r - 1] * dt
+            t_now = float(record_steps[r - 1] * dt)
             todo = record_steps[r] - record_steps[r - 1]
-            g = chunk_gain(gain, False, lo, hi, rows)
-            gm = chunk_gain(gain_matrix, True, lo, hi, rows)
+            g = chunk_gain(gain, False, t_now, lo, hi, rows)
+            gm = chunk_gain(gain_matrix, True, t_now, lo, hi, rows)
             while todo > 0:
                 sub = min(todo, max_sub)
                 normals = sde.draw_normals(chunk_rngs, rows, sub)
                 res = sde.integrate(state, sub * dt, normals, gain=g, gain_matrix=gm)
-                newly = res.diverged & alive
-                died[newly] = times[r]
+                died[res.diverged & alive] = times[r]
                 alive &= ~res.diverged
                 state = np.where(alive[:, None, None], res.state, state)
                 todo -= sub
-            record(r, state)
+            record(r, state, lo, hi)
         dtime[lo:hi] = died[: hi - lo]
     return SimulationResult(times=times, disagreement=dis, average=avg, diverged_time=dtime)
