@@ -141,19 +141,11 @@ class ConsensusSDE:
         )
         if not self.blowup > 0:
             raise ValueError(f"blowup must be > 0, found {blowup}")
-        dt = self.dtype
-        self._snd = network.senders
-        self._rcv = network.receivers
-        self._bidx = None if noise.coupling == "independent" else noise.brownian_index
-        # Scatter operator: row i sums a_e m_e over channels e with receiver i.
-        self._scatter = sp.csr_matrix(
-            (network.weights.astype(dt), (network.receivers, np.arange(network.num_channels))),
-            shape=(network.num_agents, network.num_channels),
+        self._layout: _Layout = (
+            _DenseLayout(network, noise, self.dtype)
+            if network.num_agents <= DENSE_AGENTS
+            else _SparseLayout(network, noise, self.dtype)
         )
-        if noise.kind == "scalar":
-            self._sigma = noise.sigma.astype(dt)[:, None]  # (E, 1)
-        elif noise.kind == "matrix":
-            self._mats = noise.matrices.astype(dt)  # (E, n, n)
 
     # ---------------------------------------------------------------- noise
     @property
@@ -306,67 +298,58 @@ class ConsensusSDE:
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
         dtype = self.dtype
-        e = net.num_channels
 
-        state = np.ascontiguousarray(x.transpose(1, 2, 0), dtype=dtype)  # (N, n, B)
+        lay = self._layout
+        state = lay.to_internal(x)
         start = state.copy()
-        acc = np.zeros((e, n, batch), dtype=dtype) if measure else None
-        coef = np.empty((e, batch), dtype=dtype)
-        rel = np.empty((e, n, batch), dtype=dtype)
-        if drive is not None:
-            push = np.ascontiguousarray(drive.transpose(1, 2, 0) * h, dtype=dtype)
-        snd, rcv, scatter, bidx = self._snd, self._rcv, self._scatter, self._bidx
+        acc = np.zeros(lay.channel_shape(batch, n), dtype=dtype) if measure else None
+        rel = np.empty(lay.channel_shape(batch, n), dtype=dtype)
+        coef = np.empty(lay.coef_shape(batch), dtype=dtype)
+        v = np.empty_like(state)
+        k_int = lay.gain(kind, k)
+        scale = None if noise_scale is None else lay.path_vector(noise_scale)
+        push = None if drive is None else lay.to_internal(drive) * h
         noise_kind = self.noise.kind
         # Overflow is possible only on paths that blow up; they are flagged below.
         with np.errstate(over="ignore", invalid="ignore"):
             for s in range(substeps):
-                z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
-                if noise_scale is not None:
-                    z = z * noise_scale
-                np.subtract(state[snd], state[rcv], out=rel)
+                z = lay.channel_normals(normals[s])  # dW_c(e) / sqrt(h), coef layout
+                lay.gather(state, rel)  # r_e = x_j - x_i
                 if noise_kind == "scalar":
                     # m_e = r_e (h + sigma_e dW_e)
-                    np.multiply(z, self._sigma * sqrt_h, out=coef)
+                    np.multiply(z, lay.sigma_sqrt(sqrt_h), out=coef)
+                    if scale is not None:
+                        coef *= scale
                     coef += h
-                    rel *= coef[:, None, :]
+                    rel *= lay.expand(coef)
                     incr = rel
                 else:
-                    if noise_kind == "matrix":
-                        f = np.matmul(self._mats, rel)  # (E, n, B)
-                    else:
-                        f = np.asarray(self.noise.function(rel.transpose(2, 0, 1)))
-                        f = f.astype(dtype, copy=False).transpose(1, 2, 0)
+                    f = lay.intensity(rel, self.noise)
                     np.multiply(z, sqrt_h, out=coef)
-                    incr = rel * h
-                    incr += f * coef[:, None, :]
+                    if scale is not None:
+                        coef *= scale
+                    f *= lay.expand(coef)
+                    incr = rel
+                    incr *= h
+                    incr += f
                 if acc is not None:
                     acc += incr
-                v = (scatter @ incr.reshape(e, n * batch)).reshape(net.num_agents, n, batch)
-                if kind == "scalar":
-                    v *= k
-                elif kind == "matrix":
-                    v = np.matmul(k, v)
-                elif kind == "path_matrix":
-                    v = np.einsum("bij,njb->nib", k, v)
-                else:
-                    v = np.einsum("bnij,njb->nib", k, v)
-                state += v
+                lay.scatter(incr, v)  # sum_e a_e m_e into receivers
+                state += lay.apply_gain(kind, k_int, v)
                 if push is not None:
                     state += push
-            peak = np.abs(state).max(axis=(0, 1))
+            peak = lay.peak(state)
         diverged = ~(peak <= self.blowup)  # NaN compares False -> diverged
-        measurements = None
         if diverged.any():
-            state[:, :, diverged] = start[:, :, diverged]
+            lay.restore(state, start, diverged)
             if acc is not None:
-                acc[:, :, diverged] = 0.0
+                lay.zero_paths(acc, diverged)
+        measurements = None
         if acc is not None:
             acc /= dt
-            measurements = np.ascontiguousarray(acc.transpose(2, 0, 1))
+            measurements = lay.channels_out(acc)
         return IntervalResult(
-            state=np.ascontiguousarray(state.transpose(2, 0, 1)),
-            measurements=measurements,
-            diverged=diverged,
+            state=lay.from_internal(state), measurements=measurements, diverged=diverged
         )
 
     def step(
@@ -398,6 +381,197 @@ class ConsensusSDE:
             drive=drive,
             measure=measure,
         )
+
+
+#: Up to this many agents the integrator runs batch-major with dense
+#: difference/scatter operators (BLAS products); above it, agent-major with a
+#: sparse scatter.  Both layouts evaluate the same arithmetic.
+DENSE_AGENTS = 32
+
+
+class _Layout:
+    """Memory layout of one interval: how to gather, scatter and broadcast.
+
+    ``_DenseLayout`` keeps states as ``(B, n, N)`` and channels as
+    ``(B, n, E)``; ``_SparseLayout`` keeps ``(N, n, B)`` and ``(E, n, B)``.
+    In both, the channel axis of a per-channel coefficient array is where
+    :meth:`expand` broadcasts it against the ``n`` axis.
+    """
+
+    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
+        self.n_agents = network.num_agents
+        self.n_channels = network.num_channels
+        self.bidx = None if noise.coupling == "independent" else noise.brownian_index
+        self.dtype = dtype
+        self._sigma = noise.sigma.astype(dtype) if noise.kind == "scalar" else None
+        self._mats = noise.matrices.astype(dtype) if noise.kind == "matrix" else None
+
+
+class _DenseLayout(_Layout):
+    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
+        super().__init__(network, noise, dtype)
+        e = np.arange(network.num_channels)
+        diff = np.zeros((network.num_agents, network.num_channels), dtype=dtype)
+        np.add.at(diff, (network.senders, e), 1.0)
+        np.add.at(diff, (network.receivers, e), -1.0)
+        self._diff = diff  # rel = x @ diff
+        scat = np.zeros((network.num_channels, network.num_agents), dtype=dtype)
+        scat[e, network.receivers] = network.weights
+        self._scat = scat  # v = incr @ scat
+
+    def to_internal(self, x: np.ndarray) -> np.ndarray:
+        return np.array(np.asarray(x).transpose(0, 2, 1), dtype=self.dtype, order="C")  # a copy
+
+    def from_internal(self, state: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(state.transpose(0, 2, 1))
+
+    def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
+        return (batch, n, self.n_channels)
+
+    def coef_shape(self, batch: int) -> tuple[int, ...]:
+        return (batch, self.n_channels)
+
+    def channel_normals(self, slab: np.ndarray) -> np.ndarray:
+        return slab if self.bidx is None else slab[:, self.bidx]
+
+    def sigma_sqrt(self, sqrt_h: float) -> np.ndarray:
+        return self._sigma * sqrt_h
+
+    def path_vector(self, values: np.ndarray) -> np.ndarray:
+        return values[:, None]
+
+    @staticmethod
+    def expand(coef: np.ndarray) -> np.ndarray:
+        return coef[:, None, :]
+
+    def gather(self, state: np.ndarray, out: np.ndarray) -> None:
+        b, n, _ = state.shape
+        np.matmul(state.reshape(b * n, -1), self._diff, out=out.reshape(b * n, -1))
+
+    def scatter(self, incr: np.ndarray, out: np.ndarray) -> None:
+        b, n, _ = incr.shape
+        np.matmul(incr.reshape(b * n, -1), self._scat, out=out.reshape(b * n, -1))
+
+    def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
+        if self._mats is not None:
+            return np.einsum("eij,bje->bie", self._mats, rel)
+        f = np.asarray(noise.function(rel.transpose(0, 2, 1)))
+        return np.array(f.transpose(0, 2, 1), dtype=self.dtype)
+
+    def gain(self, kind: str, k: np.ndarray) -> np.ndarray:
+        if kind == "scalar" and k.ndim == 1:
+            return k[:, None, None]
+        if kind == "scalar" and k.ndim == 3:  # (N, 1, B) agent-major from _gain
+            return np.ascontiguousarray(k.transpose(2, 1, 0))
+        return k
+
+    @staticmethod
+    def apply_gain(kind: str, k: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if kind == "scalar":
+            v *= k
+            return v
+        if kind in ("matrix", "path_matrix"):
+            return np.matmul(k, v)
+        return np.einsum("bNij,bjN->biN", k, v)
+
+    @staticmethod
+    def peak(state: np.ndarray) -> np.ndarray:
+        return np.abs(state).max(axis=(1, 2))
+
+    @staticmethod
+    def restore(state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
+        state[paths] = start[paths]
+
+    @staticmethod
+    def zero_paths(acc: np.ndarray, paths: np.ndarray) -> None:
+        acc[paths] = 0.0
+
+    @staticmethod
+    def channels_out(acc: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(acc.transpose(0, 2, 1))
+
+
+class _SparseLayout(_Layout):
+    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
+        super().__init__(network, noise, dtype)
+        self._snd = network.senders
+        self._rcv = network.receivers
+        self._scat = sp.csr_matrix(
+            (network.weights.astype(dtype), (network.receivers, np.arange(network.num_channels))),
+            shape=(network.num_agents, network.num_channels),
+        )
+        if self._sigma is not None:
+            self._sigma = self._sigma[:, None]
+
+    def to_internal(self, x: np.ndarray) -> np.ndarray:
+        return np.array(np.asarray(x).transpose(1, 2, 0), dtype=self.dtype, order="C")  # a copy
+
+    def from_internal(self, state: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(state.transpose(2, 0, 1))
+
+    def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
+        return (self.n_channels, n, batch)
+
+    def coef_shape(self, batch: int) -> tuple[int, ...]:
+        return (self.n_channels, batch)
+
+    def channel_normals(self, slab: np.ndarray) -> np.ndarray:
+        return slab.T if self.bidx is None else slab.T[self.bidx]
+
+    def sigma_sqrt(self, sqrt_h: float) -> np.ndarray:
+        return self._sigma * sqrt_h
+
+    @staticmethod
+    def path_vector(values: np.ndarray) -> np.ndarray:
+        return values
+
+    @staticmethod
+    def expand(coef: np.ndarray) -> np.ndarray:
+        return coef[:, None, :]
+
+    def gather(self, state: np.ndarray, out: np.ndarray) -> None:
+        np.subtract(state[self._snd], state[self._rcv], out=out)
+
+    def scatter(self, incr: np.ndarray, out: np.ndarray) -> None:
+        e, n, b = incr.shape
+        out[...] = (self._scat @ incr.reshape(e, n * b)).reshape(out.shape)
+
+    def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
+        if self._mats is not None:
+            return np.matmul(self._mats, rel)
+        f = np.asarray(noise.function(rel.transpose(2, 0, 1)))
+        return np.array(f.transpose(1, 2, 0), dtype=self.dtype)
+
+    @staticmethod
+    def gain(kind: str, k: np.ndarray) -> np.ndarray:
+        return k
+
+    @staticmethod
+    def apply_gain(kind: str, k: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if kind == "scalar":
+            v *= k
+            return v
+        if kind == "matrix":
+            return np.matmul(k, v)
+        if kind == "path_matrix":
+            return np.einsum("bij,njb->nib", k, v)
+        return np.einsum("bnij,njb->nib", k, v)
+
+    @staticmethod
+    def peak(state: np.ndarray) -> np.ndarray:
+        return np.abs(state).max(axis=(0, 1))
+
+    @staticmethod
+    def restore(state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
+        state[:, :, paths] = start[:, :, paths]
+
+    @staticmethod
+    def zero_paths(acc: np.ndarray, paths: np.ndarray) -> None:
+        acc[:, :, paths] = 0.0
+
+    @staticmethod
+    def channels_out(acc: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(acc.transpose(2, 0, 1))
 
 
 # ---------------------------------------------------------------- Monte Carlo

@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+import consensus_env.dynamics as dynamics
 from consensus_env.dynamics import ConsensusSDE, disagreement, simulate
 from consensus_env.network import Network, make_network
 from consensus_env.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
@@ -102,6 +103,13 @@ def em_moment_oracle(a, gs, x0, h, steps):
 
 
 # ----------------------------------------------------------------- tests
+@pytest.fixture(params=["dense", "sparse"])
+def layout(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
+    """Run a test with the batch-major dense layout and the agent-major sparse one."""
+    monkeypatch.setattr(dynamics, "DENSE_AGENTS", 10**6 if request.param == "dense" else 0)
+    return request.param
+
+
 CASES = [
     ("ring-hom-ind", make_network("ring", num_agents=4), "hom", "independent", 1),
     ("star-chan-sym", make_network("star", num_agents=4), "chan", "symmetric", 1),
@@ -134,7 +142,9 @@ def _noise(kind: str, net: Network, coupling: str, n: int):
 @pytest.mark.parametrize(
     "gain_form", ["scalar", "path", "agent", "matrix", "path_matrix", "agent_matrix"]
 )
-def test_integrator_matches_naive_reference(label, net, kind, coupling, n, gain_form) -> None:
+def test_integrator_matches_naive_reference(
+    label, net, kind, coupling, n, gain_form, layout
+) -> None:
     rng = np.random.default_rng(11)
     batch, n_agents = 3, net.num_agents
     noise = _noise(kind, net, coupling, n)
@@ -179,7 +189,7 @@ def test_integrator_matches_naive_reference(label, net, kind, coupling, n, gain_
     np.testing.assert_array_equal(x, x_copy)  # the input state is not modified
 
 
-def test_function_noise_matches_linear_equivalent() -> None:
+def test_function_noise_matches_linear_equivalent(layout) -> None:
     net = make_network("ring", num_agents=5)
     lin = ConsensusSDE(net, HomogeneousNoise(0.4), 2)
     fun = ConsensusSDE(net, FunctionNoise(lambda r: 0.4 * r, sigma_bar=0.4), 2)
@@ -195,7 +205,7 @@ def test_function_noise_matches_linear_equivalent() -> None:
 @pytest.mark.parametrize(
     ("label", "net", "kind", "coupling", "n"), CASES, ids=[c[0] for c in CASES]
 )
-def test_monte_carlo_matches_em_second_moment(label, net, kind, coupling, n) -> None:
+def test_monte_carlo_matches_em_second_moment(label, net, kind, coupling, n, layout) -> None:
     """z-test of E||delta_k||^2 and E||avg_k - avg_0||^2 against the exact EM recursion."""
     noise = _noise(kind, net, coupling, n)
     sde = ConsensusSDE(net, noise, n)
@@ -325,7 +335,7 @@ def test_common_random_numbers_do_not_depend_on_gain() -> None:
     assert draws[0] == draws[1]
 
 
-def test_divergence_flagged_never_nan() -> None:
+def test_divergence_flagged_never_nan(layout) -> None:
     net = make_network("ring", num_agents=5)
     sde = ConsensusSDE(net, HomogeneousNoise(0.5))
     rng = np.random.default_rng(0)

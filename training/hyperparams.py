@@ -1,0 +1,149 @@
+"""Hyperparameters in RL Zoo's YAML format, parsed safely.
+
+A file maps env ids to settings, as in ``rl-baselines3-zoo/hyperparams/ppo.yml``::
+
+    consensus_env/GainTuning-v0:
+      n_envs: 64
+      n_timesteps: !!float 2e5
+      policy: 'MlpPolicy'
+      normalize: true
+      n_steps: 32
+      policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
+
+Files are read with :func:`yaml.safe_load` (never an unsafe loader).  RL Zoo
+writes ``policy_kwargs`` as a Python expression string; here it may be a YAML
+mapping or such a string, which is parsed with :mod:`ast` -- only
+``dict(...)`` of literals and a whitelist of ``nn.<Activation>`` names are
+accepted; nothing is evaluated.
+"""
+
+from __future__ import annotations
+
+import ast
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
+
+#: Algorithms ``consensus-env train`` knows.
+ALGORITHMS = ("ppo", "sac", "td3")
+
+#: Keys of a settings block that are not algorithm constructor arguments.
+ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "frame_stack")
+
+_ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
+
+
+def parse_policy_kwargs(value: Any) -> dict[str, Any]:
+    """``policy_kwargs`` from a mapping or an RL Zoo ``"dict(...)"`` string.
+
+    Raises
+    ------
+    ValueError
+        Anything but ``dict(key=literal, ...)`` with whitelisted activations.
+    """
+    import torch.nn as nn
+
+    if value is None:
+        return {}
+    if isinstance(value, dict):
+        out = dict(value)
+    elif isinstance(value, str):
+        try:
+            tree = ast.parse(value.strip(), mode="eval").body
+        except SyntaxError as exc:
+            raise ValueError(f"policy_kwargs is not a valid expression: {value!r} ({exc})") from None
+        if isinstance(tree, ast.Dict):
+            out = {ast.literal_eval(k): v for k, v in zip(tree.keys, tree.values, strict=True)}
+        elif (
+            isinstance(tree, ast.Call)
+            and isinstance(tree.func, ast.Name)
+            and tree.func.id == "dict"
+            and not tree.args
+        ):
+            out = {kw.arg: kw.value for kw in tree.keywords}
+        else:
+            raise ValueError(f"policy_kwargs must look like 'dict(key=value, ...)', found {value!r}")
+        for key, node in list(out.items()):
+            if isinstance(node, ast.AST):
+                out[key] = _literal_or_activation(node, value)
+    else:
+        raise ValueError(f"policy_kwargs must be a mapping or a string, found {value!r}")
+    act = out.get("activation_fn")
+    if isinstance(act, str):
+        name = act.split(".")[-1]
+        if name not in _ACTIVATIONS:
+            raise ValueError(f"activation_fn must be one of nn.{_ACTIVATIONS}, found {act!r}")
+        out["activation_fn"] = getattr(nn, name)
+    return out
+
+
+def _literal_or_activation(node: ast.AST, text: str) -> Any:
+    if (
+        isinstance(node, ast.Attribute)
+        and isinstance(node.value, ast.Name)
+        and node.value.id in ("nn", "th.nn", "torch")
+    ):
+        return f"nn.{node.attr}"
+    try:
+        return ast.literal_eval(node)
+    except ValueError:
+        raise ValueError(
+            f"policy_kwargs may hold only literals and nn.<Activation>, found "
+            f"{ast.unparse(node)!r} in {text!r}"
+        ) from None
+
+
+def default_file(algo: str) -> Path:
+    """The bundled hyperparameter file of ``algo``."""
+    return Path(str(resources.files("training") / "hyperparams" / f"{algo}.yml"))
+
+
+def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
+    """Settings of ``env_id`` for ``algo`` from an RL Zoo-format YAML file.
+
+    Parameters
+    ----------
+    algo : str
+        One of :data:`ALGORITHMS`.
+    env_id : str
+        Key in the file (e.g. ``"consensus_env/GainTuning-v0"``).
+    path : path, optional
+        File to read (default: the bundled ``training/hyperparams/<algo>.yml``).
+
+    Raises
+    ------
+    ValueError
+        Unknown algorithm, malformed YAML, missing env id or bad values.
+    FileNotFoundError
+        The file does not exist.
+    """
+    if algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {algo!r}; expected one of {ALGORITHMS}")
+    p = Path(path) if path is not None else default_file(algo)
+    if not p.is_file():
+        raise FileNotFoundError(f"hyperparameter file not found: {p}")
+    try:
+        data = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as exc:
+        raise ValueError(f"malformed YAML in {p}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} must map env ids to settings, found {type(data).__name__}")
+    if env_id not in data:
+        raise ValueError(f"{p} has no settings for env id {env_id!r}; it has {sorted(data)}")
+    block = data[env_id]
+    if not isinstance(block, dict):
+        raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
+    out = dict(block)
+    if "n_timesteps" in out:
+        out["n_timesteps"] = int(float(out["n_timesteps"]))
+    if "n_envs" in out and (not isinstance(out["n_envs"], int) or out["n_envs"] < 1):
+        raise ValueError(f"n_envs must be a positive integer, found {out['n_envs']!r}")
+    out["policy_kwargs"] = parse_policy_kwargs(out.get("policy_kwargs"))
+    if isinstance(out.get("normalize"), str):
+        # RL Zoo writes e.g. normalize: "dict(norm_obs=True, norm_reward=False)".
+        out["normalize"] = parse_policy_kwargs(out["normalize"])
+    return out

@@ -1,0 +1,365 @@
+"""Training of RL gain tuners with stable-baselines3, with exact resume.
+
+``train`` builds the batched environment of an env id (the native vector env
+through its SB3 adapter for ``consensus_env/GainTuning-v0``; the
+shared-parameter agent VecEnv for ``consensus_env/NoisyConsensus-v0``), wraps
+it in :class:`~stable_baselines3.common.vec_env.VecNormalize` when the
+hyperparameters say so, and trains PPO, SAC or TD3 with
+
+* a progress bar (tqdm + rich, SB3's ``progress_bar``);
+* TensorBoard logs under ``<out>/tb``;
+* periodic checkpoints under ``<out>/checkpoints/step_<n>/`` holding the
+  model, the VecNormalize statistics, the environment's full state (episode
+  states and random generators), the last observation and the Python, NumPy
+  and torch RNG states -- so ``resume=True`` continues from the last
+  checkpoint with nothing lost: the step counter goes on and the result equals
+  an uninterrupted run with the same seed;
+* :class:`~stable_baselines3.common.callbacks.EvalCallback` on a separately
+  seeded environment, keeping the best model as ``<out>/best_model.zip``;
+* the final model ``<out>/model.zip`` with ``<out>/vecnormalize.pkl``.
+
+Security: SB3 model files (``.zip``) and the ``.pkl`` files written here are
+**pickles**; loading one runs code from it.  Load only files from a trusted
+source.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import random
+import time
+import zipfile
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.envs import ENV_IDS, make_sb3_env
+from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
+
+__all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
+
+
+@dataclass
+class TrainConfig:
+    """Settings of one training run.
+
+    Parameters
+    ----------
+    algo : {"ppo", "sac", "td3"}
+        Algorithm.
+    env_id : str
+        ``"consensus_env/GainTuning-v0"`` or ``"consensus_env/NoisyConsensus-v0"``.
+    scenario : str or dict
+        Preset name, scenario file path, or a dict of Scenario fields.
+    out_dir : path
+        Run folder.
+    total_timesteps : int, optional
+        Environment steps (default: ``n_timesteps`` of the hyperparameters).
+    budget_seconds : float, optional
+        Stop at the first rollout end after this wall time (not
+        reproducible; use ``total_timesteps`` for exact runs).
+    seed : int
+        Seeds the algorithm, the training envs (``seed + i``) and the
+        evaluation envs (``seed + 10_000 + i``).
+    hyperparams : path, optional
+        RL Zoo-format YAML file (default: bundled).
+    n_envs : int, optional
+        Override of the file's ``n_envs``.
+    checkpoint_every : int
+        Environment steps between checkpoints (rounded up to whole rollouts).
+    eval_every : int
+        Environment steps between evaluations (0 disables the EvalCallback).
+    eval_episodes : int
+        Episodes per evaluation.
+    progress_bar : bool
+        Show the progress bar.
+    """
+
+    algo: str = "ppo"
+    env_id: str = "consensus_env/GainTuning-v0"
+    scenario: str | dict[str, Any] = "ring10"
+    out_dir: Path = Path("runs/train")
+    total_timesteps: int | None = None
+    budget_seconds: float | None = None
+    seed: int = 0
+    hyperparams: Path | None = None
+    n_envs: int | None = None
+    checkpoint_every: int = 50_000
+    eval_every: int = 20_000
+    eval_episodes: int = 64
+    progress_bar: bool = True
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def validate(self) -> None:
+        """Reject unknown algorithms and env ids with a clear message."""
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algorithm {self.algo!r}; expected one of {ALGORITHMS}")
+        if self.env_id not in ENV_IDS:
+            raise ValueError(f"unknown env id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
+        if self.algo != "ppo" and self.env_id.endswith("NoisyConsensus-v0"):
+            raise ValueError("shared-parameter training on the ParallelEnv supports ppo only")
+        if self.total_timesteps is not None and self.total_timesteps < 1:
+            raise ValueError(f"total_timesteps must be >= 1, found {self.total_timesteps}")
+        if self.budget_seconds is not None and not self.budget_seconds > 0:
+            raise ValueError(f"budget_seconds must be > 0, found {self.budget_seconds}")
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """Where a run left its files and how far it got."""
+
+    out_dir: Path
+    model_path: Path
+    vecnormalize_path: Path | None
+    best_model_path: Path | None
+    timesteps: int
+    wall_seconds: float
+
+
+def _algo_class(algo: str) -> type:
+    from stable_baselines3 import PPO, SAC, TD3
+
+    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+
+
+def _rng_state() -> dict[str, Any]:
+    import torch
+
+    return {
+        "python": random.getstate(),
+        "numpy": np.random.get_state(),
+        "torch": torch.get_rng_state(),
+    }
+
+
+def _set_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def _checkpoints(out_dir: Path) -> list[Path]:
+    root = out_dir / "checkpoints"
+    if not root.is_dir():
+        return []
+    found = [p for p in root.iterdir() if p.name.startswith("step_") and (p / "done").exists()]
+    return sorted(found, key=lambda p: int(p.name.split("_")[1]))
+
+
+def _save_checkpoint(model: Any, out_dir: Path) -> Path:
+    """Everything needed to continue exactly: model, env state, RNG states."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    path = out_dir / "checkpoints" / f"step_{model.num_timesteps}"
+    path.mkdir(parents=True, exist_ok=True)
+    model.save(path / "model.zip")
+    env = model.get_env()
+    raw = env.venv if isinstance(env, VecNormalize) else env
+    if isinstance(env, VecNormalize):
+        env.save(str(path / "vecnormalize.pkl"))
+    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
+        model.save_replay_buffer(path / "replay_buffer.pkl")
+    state = {
+        "num_timesteps": model.num_timesteps,
+        "episode_num": model._episode_num,
+        "last_obs": model._last_obs,
+        "last_original_obs": getattr(model, "_last_original_obs", None),
+        "last_episode_starts": model._last_episode_starts,
+        "ep_info_buffer": list(model.ep_info_buffer or []),
+        "ep_success_buffer": list(model.ep_success_buffer or []),
+        "rng": _rng_state(),
+        "env": raw.__getstate__() if hasattr(raw, "__getstate__") else raw.__dict__,
+    }
+    with open(path / "state.pkl", "wb") as fh:
+        pickle.dump(state, fh)
+    (path / "done").write_text("ok")
+    return path
+
+
+def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
+    """Load an SB3 model file, turning a missing or corrupt file into a clear error.
+
+    The file is a pickle: load only trusted files.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"model file not found: {path}")
+    if not zipfile.is_zipfile(path):
+        raise ValueError(f"model file {path} is corrupt: not an SB3 zip archive")
+    try:
+        return _algo_class(algo).load(path, env=env, device="cpu", force_reset=False)
+    except (zipfile.BadZipFile, KeyError, EOFError, pickle.UnpicklingError, RuntimeError) as exc:
+        raise ValueError(f"model file {path} is corrupt or not a {algo} model: {exc}") from None
+
+
+def _build_env(cfg: TrainConfig, hp: dict[str, Any], n_envs: int, seed: int, training: bool):
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    venv = make_sb3_env(cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed)
+    if hp.get("normalize", False):
+        norm = hp["normalize"] if isinstance(hp["normalize"], dict) else {}
+        gamma = hp.get("gamma", 0.99)
+        venv = VecNormalize(venv, training=training, gamma=gamma, **norm)
+        if not training:
+            venv.norm_reward = False
+    return venv
+
+
+class _Budget:
+    """SB3 callback: checkpoints at rollout ends and an optional wall-time budget."""
+
+    def __new__(cls, *args: Any, **kwargs: Any) -> Any:
+        from stable_baselines3.common.callbacks import BaseCallback
+
+        class Budget(BaseCallback):
+            def __init__(self, out_dir: Path, every: int, budget: float | None) -> None:
+                super().__init__()
+                self.out_dir, self.every, self.budget = out_dir, every, budget
+                self.start = time.perf_counter()
+                self.last_saved = 0
+                self.stop = False
+
+            def _on_training_start(self) -> None:
+                self.last_saved = self.model.num_timesteps
+
+            def _on_step(self) -> bool:
+                over = self.budget is not None and time.perf_counter() - self.start > self.budget
+                return not over
+
+            def _on_rollout_start(self) -> None:
+                # Between the previous update and the next collection the model, the
+                # env and the RNGs are in a state that ``_resume`` can restore exactly.
+                if self.model.num_timesteps - self.last_saved >= self.every:
+                    _save_checkpoint(self.model, self.out_dir)
+                    self.last_saved = self.model.num_timesteps
+
+        return Budget(*args, **kwargs)
+
+
+def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
+    """Train a gain tuner; see the module docstring.
+
+    Raises
+    ------
+    ValueError
+        Unknown algorithm or env id, bad hyperparameters, corrupt checkpoint.
+    FileNotFoundError
+        ``resume=True`` without any checkpoint in ``out_dir``.
+    """
+    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.utils import set_random_seed
+
+    cfg.validate()
+    out = Path(cfg.out_dir)
+    hp = load_hyperparams(cfg.algo, cfg.env_id, cfg.hyperparams)
+    n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
+    total = cfg.total_timesteps or int(hp.get("n_timesteps", 100_000))
+    algo_kwargs = {k: v for k, v in hp.items() if k not in ZOO_KEYS}
+    policy = hp.get("policy", "MlpPolicy")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.json").write_text(
+        json.dumps({**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)}, default=str, indent=2)
+    )
+    env = _build_env(cfg, hp, n_envs, cfg.seed, training=True)
+    cls = _algo_class(cfg.algo)
+    if resume:
+        ckpts = _checkpoints(out)
+        if not ckpts:
+            raise FileNotFoundError(f"--resume: no complete checkpoint under {out / 'checkpoints'}")
+        ck = ckpts[-1]
+        model = _resume(cfg, ck, env)
+    else:
+        set_random_seed(cfg.seed)
+        model = cls(
+            policy,
+            env,
+            seed=cfg.seed,
+            verbose=0,
+            device="cpu",
+            tensorboard_log=str(out / "tb"),
+            **algo_kwargs,
+        )
+    callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds)]
+    best = None
+    if cfg.eval_every > 0:
+        eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)
+        callbacks.append(
+            EvalCallback(
+                eval_env,
+                n_eval_episodes=cfg.eval_episodes,
+                eval_freq=max(1, cfg.eval_every // n_envs),
+                best_model_save_path=str(out),
+                log_path=str(out / "eval"),
+                deterministic=True,
+                verbose=0,
+            )
+        )
+        best = out / "best_model.zip"
+    remaining = max(0, total - model.num_timesteps)
+    t0 = time.perf_counter()
+    if remaining:
+        model.learn(
+            total_timesteps=remaining,
+            callback=CallbackList(callbacks),
+            reset_num_timesteps=not resume,
+            tb_log_name=cfg.algo,
+            progress_bar=cfg.progress_bar,
+        )
+    wall = time.perf_counter() - t0
+    model.save(out / "model.zip")
+    vn = None
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    if isinstance(model.get_env(), VecNormalize):
+        vn = out / "vecnormalize.pkl"
+        model.get_env().save(str(vn))
+    return TrainResult(
+        out_dir=out,
+        model_path=out / "model.zip",
+        vecnormalize_path=vn,
+        best_model_path=best if best is not None and best.exists() else None,
+        timesteps=int(model.num_timesteps),
+        wall_seconds=wall,
+    )
+
+
+def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    state_file = ck / "state.pkl"
+    if not state_file.is_file():
+        raise ValueError(f"checkpoint {ck} is incomplete: state.pkl missing")
+    try:
+        with open(state_file, "rb") as fh:
+            state = pickle.load(fh)
+    except (pickle.UnpicklingError, EOFError) as exc:
+        raise ValueError(f"checkpoint {ck} is corrupt: {exc}") from None
+    raw = env.venv if isinstance(env, VecNormalize) else env
+    if hasattr(raw, "__setstate__"):
+        raw.__setstate__(state["env"])
+    else:
+        raw.__dict__.update(state["env"])
+    if isinstance(env, VecNormalize):
+        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), raw)
+        env.obs_rms, env.ret_rms, env.returns = stats.obs_rms, stats.ret_rms, stats.returns
+    model = load_checkpoint_model(cfg.algo, ck / "model.zip", env=env)
+    if (ck / "replay_buffer.pkl").exists():
+        model.load_replay_buffer(ck / "replay_buffer.pkl")
+    model.num_timesteps = state["num_timesteps"]
+    model._episode_num = state["episode_num"]
+    model._last_obs = state["last_obs"]
+    if state["last_original_obs"] is not None:
+        model._last_original_obs = state["last_original_obs"]
+    model._last_episode_starts = state["last_episode_starts"]
+    from collections import deque
+
+    model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=100)
+    model.ep_success_buffer = deque(state["ep_success_buffer"], maxlen=100)
+    _set_rng_state(state["rng"])
+    model.tensorboard_log = str(Path(cfg.out_dir) / "tb")
+    return model
