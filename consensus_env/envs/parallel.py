@@ -1,0 +1,677 @@
+"""PettingZoo ``NoisyConsensus-v0``: every agent tunes its own gain.
+
+The multi-agent form of the paper: agent ``i`` sees its neighbours only
+through its own noisy channels ``y_ji`` and chooses its own gain ``k_i`` (or
+its control input ``u_i``).  :class:`AgentBatch` maps a batched
+:class:`~consensus_env.envs.core.EpisodeBatch` to per-agent observations,
+actions and rewards; :class:`NoisyConsensusParallelEnv` is that map with one
+episode, :class:`~consensus_env.envs.shared_policy.SharedPolicyVecEnv` the
+same map with many (one row per agent, for parameter-sharing PPO).
+
+Creating the env
+----------------
+PettingZoo has no global ``make``/registry like Gymnasium's: its own
+environments are versioned modules that expose ``env``, ``raw_env`` and
+``parallel_env`` (``from pettingzoo.butterfly import pistonball_v6``), listed
+in ``pettingzoo.utils.all_modules.all_environments`` under ids such as
+``"butterfly/pistonball_v6"``.  This package follows that convention::
+
+    from consensus_env.envs import noisy_consensus_v0
+    env = noisy_consensus_v0.parallel_env()          # ParallelEnv
+    aec = noisy_consensus_v0.env()                   # AEC (order enforced)
+
+and keeps its own id -> module table, :data:`PARALLEL_ENVS`, with the id
+``"consensus_env/NoisyConsensus-v0"``, used by :func:`make_parallel`
+(PettingZoo's own table is not modified).  ``consensus_env.parallel_env`` is
+the same factory as ``noisy_consensus_v0.parallel_env``.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
+
+from consensus_env.envs.core import LOG_CLIP, EpisodeBatch, StepOutcome
+from consensus_env.scenarios import Scenario, get_scenario
+
+__all__ = [
+    "ENV_ID",
+    "PARALLEL_ENVS",
+    "AgentBatch",
+    "NoisyConsensusParallelEnv",
+    "env",
+    "make_parallel",
+    "parallel_env",
+    "raw_env",
+    "resolve_scenario",
+]
+
+#: Id of the environment in :data:`PARALLEL_ENVS`.
+ENV_ID = "consensus_env/NoisyConsensus-v0"
+#: Id -> module exposing ``parallel_env``, ``env`` and ``raw_env``.
+PARALLEL_ENVS: dict[str, str] = {ENV_ID: "consensus_env.envs.noisy_consensus_v0"}
+
+ACTION_MODES = ("gain", "control")
+REWARD_SCOPES = ("team", "local")
+#: Default bound on normalised measurements in the observation.
+MEASUREMENT_CLIP = 10.0
+_TINY = 1e-300
+
+
+def resolve_scenario(
+    scenario: str | Path | Scenario | Mapping[str, Any], **overrides: Any
+) -> Scenario:
+    """A :class:`Scenario` from a preset name, a file path, a mapping or a Scenario.
+
+    Raises
+    ------
+    ValueError
+        Unknown preset, bad file or bad field.
+    TypeError
+        ``scenario`` of another type.
+    """
+    if isinstance(scenario, Scenario):
+        return scenario.replace(**overrides) if overrides else scenario
+    if isinstance(scenario, Mapping):
+        return Scenario.from_dict({**scenario, **overrides})
+    if isinstance(scenario, Path) or (
+        isinstance(scenario, str) and scenario.lower().endswith((".yaml", ".yml", ".json"))
+    ):
+        sc = Scenario.from_file(scenario)
+        return sc.replace(**overrides) if overrides else sc
+    if isinstance(scenario, str):
+        return get_scenario(scenario, **overrides)
+    raise TypeError(
+        "scenario must be a preset name, a .yaml/.json path, a mapping or a Scenario, "
+        f"found {type(scenario).__name__}"
+    )
+
+
+def _max_degree(sc: Scenario, engine: EpisodeBatch) -> int:
+    """Padding width: the largest number of neighbours any episode can give an agent."""
+    if not sc.resample_graph:
+        return max(1, int(engine.network.neighbor_counts.max()))
+    if sc.graph == "random_regular":
+        return int(sc.graph_params["degree"])
+    return sc.num_agents - 1  # watts_strogatz: degrees vary between draws
+
+
+class AgentBatch:
+    """Per-agent view of ``num_envs`` episodes: observations, actions, rewards.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The task.
+    num_envs : int
+        Parallel episodes (one :class:`EpisodeBatch`, one integrator call per step).
+    action_mode : {"gain", "control"}
+        Agents choose their gain ``k_i`` or their control input ``u_i``.
+    reward_scope : {"team", "local"}
+        Shared team reward or each agent's own measured-disagreement reward.
+    measurement_clip : float
+        Bound ``c`` on the normalised measurements.
+
+    Notes
+    -----
+    Arrays are laid out ``(num_envs, N, ...)``; agent ``i`` of episode ``b`` is
+    row ``b * N + i`` when flattened.  See :class:`NoisyConsensusParallelEnv`
+    for the meaning of every observation entry.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_envs: int = 1,
+        *,
+        action_mode: str = "gain",
+        reward_scope: str = "team",
+        measurement_clip: float = MEASUREMENT_CLIP,
+    ) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, found {action_mode!r}")
+        if reward_scope not in REWARD_SCOPES:
+            raise ValueError(
+                f"reward_scope must be one of {REWARD_SCOPES}, found {reward_scope!r}"
+            )
+        if (
+            isinstance(measurement_clip, bool)
+            or not isinstance(measurement_clip, int | float)
+            or not np.isfinite(measurement_clip)
+            or measurement_clip <= 0
+        ):
+            raise ValueError(
+                f"measurement_clip must be a finite number > 0, found {measurement_clip!r}"
+            )
+        self.scenario = sc = scenario
+        self.engine = eng = EpisodeBatch(sc, num_envs)
+        self.num_envs = b = num_envs
+        self.num_agents = n_agents = sc.num_agents
+        self.state_dim = n = sc.state_dim
+        self.action_mode = action_mode
+        self.reward_scope = reward_scope
+        self.measurement_clip = float(measurement_clip)
+        self.max_degree = d = _max_degree(sc, eng)
+        self.action_dim = 1 if action_mode == "gain" else n
+        e = eng.network.num_channels
+        # table[b, i, s]: channel of agent i's s-th neighbour in episode b (E = zero pad).
+        self._table = np.full((b, n_agents, d), e, dtype=np.int64)
+        self._fill_tables(np.arange(b))
+        self._shared_table = not sc.resample_graph
+        self.scale = np.ones((b, n_agents))  # sensing-interval RMS of own measurements
+        self.q0 = np.ones((b, n_agents))
+        self.q = np.ones((b, n_agents))
+        self._q_prev = np.ones((b, n_agents))
+        self._reset_action = float(sc.action_from_gain(0.0)) if action_mode == "gain" else 0.0
+        self.last_action = np.full((b, n_agents, self.action_dim), self._reset_action)
+        self.gains = np.zeros((b, n_agents))
+        self.controls = np.zeros((b, n_agents, n))
+        self._gathered = np.zeros((b, n_agents, d, n))
+        self.obs_dim = d * n + d + 1 + self.action_dim + 1
+
+    # ---------------------------------------------------------- structure
+    def _fill_tables(self, envs: np.ndarray) -> None:
+        e = self.engine.network.num_channels
+        for b in envs.tolist():
+            net = self.engine.network_of(b)
+            off = net.channel_offsets
+            deg = np.diff(off)
+            if deg.max(initial=0) > self.max_degree:
+                raise ValueError(
+                    f"episode graph has degree {int(deg.max())} > padding {self.max_degree}"
+                )
+            tab = np.full((self.num_agents, self.max_degree), e, dtype=np.int64)
+            slot = np.arange(net.num_channels) - off[net.receivers]
+            tab[net.receivers, slot] = np.arange(net.num_channels)
+            self._table[b] = tab
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``1`` where a padded slot holds a real neighbour, shape (B, N, d)."""
+        return (self._table < self.engine.network.num_channels).astype(np.float64)
+
+    @property
+    def degree(self) -> np.ndarray:
+        """Number of neighbours of each agent, shape (B, N)."""
+        return (self._table < self.engine.network.num_channels).sum(axis=-1)
+
+    def neighbours(self, env: int = 0) -> np.ndarray:
+        """Sender of each padded slot (``-1`` for padding), shape (N, d)."""
+        net = self.engine.network_of(env)
+        tab = self._table[env]
+        snd = np.append(net.senders, -1)
+        return snd[tab]
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finite ``(low, high)`` of one agent's observation (float32)."""
+        d, n, c = self.max_degree, self.state_dim, self.measurement_clip
+        low = np.concatenate(
+            [np.full(d * n, -c), np.zeros(d), [-LOG_CLIP], -np.ones(self.action_dim), [0.0]]
+        )
+        high = np.concatenate(
+            [np.full(d * n, c), np.ones(d), [LOG_CLIP], np.ones(self.action_dim), [1.0]]
+        )
+        return low.astype(np.float32), high.astype(np.float32)
+
+    # -------------------------------------------------------- measurements
+    def _gather(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """Own measurements padded per agent, shape (len(envs), N, d, n)."""
+        meas = self.engine.measurements if envs is None else self.engine.measurements[envs]
+        pad = np.concatenate([meas, np.zeros_like(meas[:, :1])], axis=1)  # (B, E + 1, n)
+        if self._shared_table:
+            return pad[:, self._table[0]]
+        tab = self._table if envs is None else self._table[envs]
+        return pad[np.arange(pad.shape[0])[:, None, None], tab]
+
+    @staticmethod
+    def _own_q(gathered: np.ndarray, degree: np.ndarray) -> np.ndarray:
+        """Measured disagreement of each agent: mean over its channels of ``||m_e||^2``."""
+        return (gathered**2).sum(axis=(-2, -1)) / np.maximum(degree, 1)
+
+    # --------------------------------------------------------------- reset
+    def reset(self, envs: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """Start new episodes ``envs`` (one generator each) and their sensing interval."""
+        envs = np.asarray(envs, dtype=np.int64).reshape(-1)
+        self.engine.reset(envs, rngs)
+        if not self._shared_table:
+            self._fill_tables(envs)
+        g = self._gather(envs)
+        q = self._own_q(g, self.degree[envs])
+        self._gathered[envs] = g
+        self.q[envs] = q
+        self.q0[envs] = np.maximum(q, _TINY)
+        self._q_prev[envs] = self.q0[envs]
+        self.scale[envs] = np.sqrt(self.q0[envs])
+        self.last_action[envs] = self._reset_action
+        self.gains[envs] = 0.0
+        self.controls[envs] = 0.0
+
+    # ---------------------------------------------------------------- step
+    def control_scale(self) -> np.ndarray:
+        """``c_i = k_max deg_i s_i``: the input of action ``+-1`` in control mode, (B, N)."""
+        return self.scenario.gain_range[1] * self.degree * self.scale
+
+    def step(self, actions: np.ndarray) -> tuple[StepOutcome, np.ndarray]:
+        """Apply actions of shape (B, N, action_dim) in ``[-1, 1]``; return the
+        engine's outcome and per-agent rewards (B, N)."""
+        a = np.asarray(actions, dtype=np.float64)
+        shape = (self.num_envs, self.num_agents, self.action_dim)
+        if a.shape != shape:
+            a = a.reshape(shape) if a.size == np.prod(shape) else a
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape}, found {np.shape(actions)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions must be finite, found NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        sc = self.scenario
+        if self.action_mode == "gain":
+            k = sc.gain_from_action(a[..., 0])
+            self.gains = k
+            own_effort = k**2
+            out = self.engine.step(gain=k)
+        else:
+            u = a * self.control_scale()[:, :, None]
+            self.controls = u
+            own_effort = (a**2).sum(axis=-1)
+            out = self.engine.step(
+                gain=np.zeros(self.num_envs), drive=u, effort=own_effort.mean(axis=1)
+            )
+        self.last_action = a
+        g = self._gather()
+        self._gathered = g
+        q = self._own_q(g, self.degree)
+        self.q = q
+        if self.reward_scope == "team":
+            rew = np.repeat(out.reward[:, None], self.num_agents, axis=1)
+        else:
+            rew = self._local_reward(q, own_effort, out)
+        self._q_prev = np.maximum(q, _TINY)
+        return out, rew
+
+    def _local_reward(self, q: np.ndarray, own_effort: np.ndarray, out: StepOutcome) -> np.ndarray:
+        sc = self.scenario
+        qq = np.maximum(q, _TINY)
+        if sc.reward == "ms":
+            r = -qq / self.q0
+        else:
+            r = -0.5 * np.log(qq / self._q_prev)
+        if sc.effort_weight:
+            r = r - sc.effort_weight * own_effort
+        if sc.reward_clip is not None:
+            r = np.clip(r, -sc.reward_clip, sc.reward_clip)
+        big = np.finfo(np.float64).max / 4
+        r = np.nan_to_num(r, nan=-big, posinf=big, neginf=-big)
+        # A diverged interval has no measurements: every agent gets the team reward.
+        return np.where(out.terminated[:, None], out.reward[:, None], r)
+
+    # --------------------------------------------------------- observation
+    def observe(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """Observations, shape (len(envs), N, obs_dim), float32."""
+        sel = slice(None) if envs is None else np.asarray(envs, dtype=np.int64)
+        g = self._gathered[sel]
+        b = g.shape[0]
+        c = self.measurement_clip
+        meas = np.clip(g / self.scale[sel][:, :, None, None], -c, c).reshape(
+            b, self.num_agents, -1
+        )
+        mask = self.mask[sel]
+        log_q = np.clip(
+            np.log(np.maximum(self.q[sel], _TINY) / self.q0[sel]), -LOG_CLIP, LOG_CLIP
+        )[:, :, None]
+        frac = (self.engine.steps[sel] / self.engine.max_steps)[:, None, None]
+        frac = np.broadcast_to(frac, (b, self.num_agents, 1))
+        obs = np.concatenate([meas, mask, log_q, self.last_action[sel], frac], axis=-1)
+        return obs.astype(np.float32)
+
+
+class NoisyConsensusParallelEnv(ParallelEnv):
+    """``NoisyConsensus-v0``: each agent tunes its own consensus gain.
+
+    ``N`` agents run the protocol ``u_i = k_i sum_j a_ij (y_ji - x_i)`` of Li,
+    Wu and Zhang, with measurements ``y_ji = x_j + f_ji(x_j - x_i) xi_ji``
+    corrupted by relative-state-dependent noise.  Unlike the Gymnasium env (one
+    controller choosing a common gain), here every agent is a learner that
+    sees only its own channels and sets its own gain ``k_i`` every control
+    interval ``D``.  With heterogeneous noise ``sigma_ji`` the best gains are
+    per-agent: an agent whose links are noisy should listen less.  That is the
+    point of this env; its default scenario and the presets made for it are
+
+    * ``hetero_ring10`` (default): ring of 10, the two links of agent 0 have
+      ``sigma = 1.2``, the other links ``sigma = 0.3``;
+    * ``hetero_star8``: star of 8, the hub's links to leaves 1..7 have
+      ``sigma`` rising from 0.2 to 1.0 (an irregular graph: the hub has 7
+      neighbours, each leaf 1).
+
+    Any other :class:`~consensus_env.scenarios.Scenario` works too (homogeneous
+    ``ring10``, ``unknown_sigma``, YAML/JSON files, overrides as keywords).
+
+    Agents
+    ------
+    ``possible_agents = ["agent_0", ..., "agent_{N-1}"]``; agent ``agent_i`` is
+    node ``i`` of the graph.  All agents act every step; all of them end
+    together (the env is cooperative) and are then removed from ``agents``.
+
+    Observation space
+    -----------------
+    ``Box(low, high, (d n + d + 1 + a + 1,), float32)`` with finite bounds,
+    where ``d`` is the maximum degree (padding width), ``n`` the state
+    dimension and ``a`` the action dimension.  For agent ``i``, in order:
+
+    1. ``meas`` (``d x n``, row-major): the interval-averaged noisy relative
+       measurements ``m_ji = (1/D) int (y_ji - x_i) dt`` of the last interval,
+       one row per neighbour ``j`` in increasing order of ``j`` (the
+       network's channel order), divided by ``s_i``, the RMS of agent ``i``'s
+       own measurements over the sensing interval at reset (a scale the agent
+       knows), clipped to ``[-c, c]`` (``measurement_clip``, default 10);
+       padding rows are 0.  These are the very increments that drove the state
+       (the integrator reports them; no fresh noise).
+    2. ``mask`` (``d``): 1 for a real neighbour, 0 for padding.
+    3. ``log(q_i / q_i0)`` clipped to ``[-50, 50]``: the log of agent ``i``'s
+       measured disagreement ``q_i = mean_j ||m_ji||^2`` relative to its
+       sensing interval (a summary of row 1 on a log scale).
+    4. the agent's own last action in ``[-1, 1]`` (gain mode: its last gain,
+       ``action_from_gain(k_i)``; at reset ``action_from_gain(0)``, since the
+       sensing interval runs with zero gain. Control mode: its last
+       normalised input, 0 at reset).
+    5. the elapsed time fraction ``t / T`` in ``[0, 1]``.
+
+    Nothing else: no true state, no neighbour's gains, no noise level.
+
+    Action space
+    ------------
+    ``action_mode="gain"`` (default): ``Box(-1, 1, (1,), float32)`` mapped to
+    the agent's gain by ``Scenario.gain_from_action`` (``linear``:
+    ``k_i = k_min + (a + 1)/2 (k_max - k_min)``, or ``log``), out-of-range
+    actions clipped.  Gains are held over the interval and enter the SDE as
+    ``K_i = k_i I_n``, so the noise enters the dynamics through the protocol.
+
+    ``action_mode="control"``: ``Box(-1, 1, (n,), float32)``; the agent sets
+    ``u_i = c_i a_i`` directly (sample-and-hold over the interval, via the
+    integrator's ``drive``), ``c_i = k_max deg_i s_i``: action ``+-1`` is the
+    input the gain protocol with ``k_max`` would produce if all of agent
+    ``i``'s measurements had the size they had in the sensing interval.  The
+    noise then reaches the state only through the agent's own policy.
+
+    Reward
+    ------
+    ``reward_scope="team"`` (default): every agent gets the team reward of
+    :meth:`EpisodeBatch.reward` -- the Gymnasium env's modes: ``ms``
+    (``-||delta||^2/||delta(0)||^2``) or ``log`` (decay of ``log||delta||``),
+    minus ``drift_weight`` times the normalised drift of the network average,
+    minus ``effort_weight`` times the mean squared gain (control mode: mean
+    squared action), clipped to ``reward_clip``.
+
+    ``reward_scope="local"``: agent ``i`` gets the same criterion computed on
+    its own measured disagreement, ``-q_i / q_i0`` (``ms``) or
+    ``-(1/2) log(q_i / q_i,prev)`` (``log``), minus ``effort_weight k_i^2``
+    (control mode: ``||a_i||^2``), clipped.  The drift is not locally
+    measurable and is not in the local reward; on a diverging step (no
+    measurements) every agent gets the team reward.
+
+    Per-agent gains break average preservation (``1^T L_K != 0`` for unequal
+    ``k_i``): the network average -- the consensus value -- drifts even
+    without noise.  ``info[agent]["drift"]`` reports ``||avg x - avg x(0)||``
+    so users can see it; ``drift_weight`` penalises it.
+
+    Starting state
+    --------------
+    ``reset(seed)`` seeds the env's ``np_random``, draws the scenario's initial
+    state (and per-episode ``sigma``/graph when randomised), then runs one
+    *sensing interval* of length ``D`` with zero gain (the state does not move;
+    no time elapses) so the first observation is a real measurement.  The RNG
+    is used in a fixed order and the number of normals per step does not
+    depend on the actions (common random numbers across policies).
+
+    Episode end
+    -----------
+    Truncation for all agents after ``horizon / control_interval`` steps.
+    Termination for all agents when the episode diverges
+    (``||delta|| > divergence_threshold ||delta(0)||`` or non-finite), with
+    ``info[agent]["diverged"] = True``.  Done agents leave ``agents``; a step
+    with no live agents returns empty dicts.
+
+    Info
+    ----
+    Per agent: ``gain`` (its gain this step; 0 in control mode), ``control``
+    (its input, control mode), ``diverged``, ``drift``
+    (``||avg x - avg x(0)||``), ``disagreement_sq`` (true ``||delta||^2``, for
+    evaluation only -- not an observation), ``team_reward``.
+
+    Arguments
+    ---------
+    scenario : str, Path, Scenario or mapping, default ``"hetero_ring10"``
+        Preset name, ``.yaml``/``.json`` file, mapping or :class:`Scenario`.
+    action_mode : {"gain", "control"}, optional
+        Default: ``"control"`` if the scenario says so, else ``"gain"`` (the
+        Gymnasium-only modes ``scalar``/``matrix`` mean ``"gain"`` here).
+    reward_scope : {"team", "local"}, default ``"team"``
+    measurement_clip : float, default 10
+    render_mode : {None, "rgb_array"}
+        ``rgb_array``: states over time, the graph, the per-agent gains
+        (matplotlib Agg, headless).
+    **overrides
+        Scenario fields (e.g. ``horizon=2.0``, ``reward="log"``).
+
+    Version history
+    ---------------
+    * v0: initial release.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "noisy_consensus_v0",
+        "render_modes": ["rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | Path | Scenario | Mapping[str, Any] = "hetero_ring10",
+        *,
+        action_mode: str | None = None,
+        reward_scope: str = "team",
+        measurement_clip: float = MEASUREMENT_CLIP,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        sc = resolve_scenario(scenario, **overrides)
+        if action_mode is None:
+            action_mode = "control" if sc.action_mode == "control" else "gain"
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None or one of {self.metadata['render_modes']}, "
+                f"found {render_mode!r}"
+            )
+        self.scenario = sc
+        self.render_mode = render_mode
+        self._batch = AgentBatch(
+            sc,
+            1,
+            action_mode=action_mode,
+            reward_scope=reward_scope,
+            measurement_clip=measurement_clip,
+        )
+        self.action_mode = action_mode
+        self.reward_scope = reward_scope
+        self.possible_agents = [f"agent_{i}" for i in range(sc.num_agents)]
+        self.agents: list[str] = []
+        low, high = self._batch.observation_bounds()
+        a_dim = self._batch.action_dim
+        self.observation_spaces = {
+            a: spaces.Box(low, high, dtype=np.float32) for a in self.possible_agents
+        }
+        self.action_spaces = {
+            a: spaces.Box(-1.0, 1.0, (a_dim,), dtype=np.float32) for a in self.possible_agents
+        }
+        self.np_random: np.random.Generator | None = None
+        self.np_random_seed: int | None = None
+        self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
+
+    # -------------------------------------------------------------- spaces
+    def observation_space(self, agent: str) -> spaces.Box:
+        """The (cached) observation space of ``agent``."""
+        return self.observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Box:
+        """The (cached) action space of ``agent``."""
+        return self.action_spaces[agent]
+
+    @property
+    def engine(self) -> EpisodeBatch:
+        """The underlying one-episode :class:`EpisodeBatch`."""
+        return self._batch.engine
+
+    @property
+    def agent_batch(self) -> AgentBatch:
+        """The per-agent view (padding table, scales, last measurements)."""
+        return self._batch
+
+    # ---------------------------------------------------------------- api
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+        """Start an episode; ``seed`` reseeds ``np_random`` (else it continues)."""
+        if seed is not None or self.np_random is None:
+            self.np_random, self.np_random_seed = seeding.np_random(seed)
+        self._batch.reset(np.array([0]), [self.np_random])
+        self.agents = self.possible_agents[:]
+        if self.render_mode is not None:
+            self._history = [(0.0, self.engine.state[0].copy(), np.zeros(len(self.agents)))]
+        return self._observations(), self._infos(None)
+
+    def step(
+        self, actions: Mapping[str, Any]
+    ) -> tuple[
+        dict[str, np.ndarray],
+        dict[str, float],
+        dict[str, bool],
+        dict[str, bool],
+        dict[str, dict[str, Any]],
+    ]:
+        """Advance one control interval with every live agent's action."""
+        if not self.agents:
+            return {}, {}, {}, {}, {}
+        if not isinstance(actions, Mapping):
+            raise TypeError(
+                f"actions must be a dict keyed by agent, found {type(actions).__name__}"
+            )
+        missing = sorted(set(self.agents) - set(actions))
+        extra = sorted(set(actions) - set(self.agents))
+        if missing or extra:
+            raise ValueError(
+                f"actions must have exactly the live agents as keys; missing {missing}, "
+                f"unexpected {extra}"
+            )
+        a_dim = self._batch.action_dim
+        arr = np.empty((1, len(self.possible_agents), a_dim))
+        for i, agent in enumerate(self.possible_agents):
+            act = np.asarray(actions[agent], dtype=np.float64)
+            if act.size != a_dim:
+                raise ValueError(
+                    f"action of {agent} must have {a_dim} entr{'y' if a_dim == 1 else 'ies'}, "
+                    f"found shape {act.shape}"
+                )
+            arr[0, i] = act.reshape(a_dim)
+        out, rew = self._batch.step(arr)
+        term, trunc = bool(out.terminated[0]), bool(out.truncated[0])
+        obs = self._observations()
+        rewards = {a: float(rew[0, i]) for i, a in enumerate(self.agents)}
+        terminations = dict.fromkeys(self.agents, term)
+        truncations = dict.fromkeys(self.agents, trunc)
+        infos = self._infos(out)
+        if self.render_mode is not None:
+            t = float(self.engine.steps[0]) * self.scenario.control_interval
+            self._history.append((t, self.engine.state[0].copy(), self._batch.gains[0].copy()))
+        if term or trunc:
+            self.agents = []
+        return obs, rewards, terminations, truncations, infos
+
+    def _observations(self) -> dict[str, np.ndarray]:
+        obs = self._batch.observe()[0]
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+
+    def _infos(self, out: StepOutcome | None) -> dict[str, dict[str, Any]]:
+        eng, ab = self.engine, self._batch
+        drift = float(np.sqrt(eng.drift_sq[0]))
+        common = {
+            "diverged": bool(eng.diverged[0]),
+            "drift": drift,
+            "disagreement_sq": float(eng.delta_sq[0]),
+            "team_reward": 0.0 if out is None else float(out.reward[0]),
+        }
+        infos = {}
+        for i, a in enumerate(self.possible_agents):
+            if a not in self.agents:
+                continue
+            info = dict(common, gain=float(ab.gains[0, i]))
+            if self.action_mode == "control":
+                info["control"] = ab.controls[0, i].copy()
+            infos[a] = info
+        return infos
+
+    def render(self) -> np.ndarray | None:
+        """An RGB frame of the episode so far (``render_mode="rgb_array"``)."""
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "You are calling render() without a render_mode; pass render_mode='rgb_array'."
+            )
+            return None
+        from consensus_env.envs.render import render_frame
+
+        if not self._history:
+            raise RuntimeError("call reset() before render()")
+        times = np.array([h[0] for h in self._history])
+        states = np.stack([h[1] for h in self._history])
+        gains = np.stack([h[2] for h in self._history[1:]]) if len(self._history) > 1 else None
+        return render_frame(
+            self.engine.network_of(0),
+            times,
+            states,
+            gains,
+            title=f"NoisyConsensus-v0 {self.scenario.name} ({self.action_mode})",
+        )
+
+    def close(self) -> None:
+        """Nothing to release (rendering opens no window)."""
+
+
+def parallel_env(**config: Any) -> NoisyConsensusParallelEnv:
+    """Create ``NoisyConsensus-v0`` as a PettingZoo ``ParallelEnv``.
+
+    ``config`` are the keyword arguments of :class:`NoisyConsensusParallelEnv`
+    (``scenario``, ``action_mode``, ``reward_scope``, ``measurement_clip``,
+    ``render_mode``) and scenario field overrides.
+    """
+    return NoisyConsensusParallelEnv(**config)
+
+
+def raw_env(**config: Any) -> parallel_to_aec_wrapper:
+    """``NoisyConsensus-v0`` as an AEC env (PettingZoo's conversion, no wrappers)."""
+    return parallel_to_aec_wrapper(parallel_env(**config))
+
+
+def env(**config: Any) -> Any:
+    """``NoisyConsensus-v0`` as an AEC env with PettingZoo's order enforcing."""
+    return parallel_to_aec(parallel_env(**config))
+
+
+def make_parallel(env_id: str = ENV_ID, **config: Any) -> ParallelEnv:
+    """Create a registered parallel env by id (see :data:`PARALLEL_ENVS`).
+
+    Raises
+    ------
+    ValueError
+        Unknown id.
+    """
+    if env_id not in PARALLEL_ENVS:
+        raise ValueError(f"unknown env id {env_id!r}; registered ids are {sorted(PARALLEL_ENVS)}")
+    return importlib.import_module(PARALLEL_ENVS[env_id]).parallel_env(**config)
