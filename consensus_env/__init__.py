@@ -13,6 +13,7 @@ from consensus_env.dynamics import (
     network_average,
     simulate,
 )
+from consensus_env.envs.parallel import make_parallel, parallel_env
 from consensus_env.network import Network, make_network
 from consensus_env.noise import (
     ChannelNoise,
@@ -40,6 +41,8 @@ __all__ = [
     "gaussian_fading",
     "log_quantizer",
     "make_network",
+    "make_parallel",
     "network_average",
+    "parallel_env",
     "simulate",
 ]

@@ -45,11 +45,13 @@ from consensus_env.scenarios import Scenario, get_scenario
 
 __all__ = [
     "ENV_ID",
+    "MEASUREMENT_CLIP",
     "PARALLEL_ENVS",
     "AgentBatch",
     "NoisyConsensusParallelEnv",
     "env",
     "make_parallel",
+    "nominal_scale",
     "parallel_env",
     "raw_env",
     "resolve_scenario",
@@ -63,7 +65,7 @@ PARALLEL_ENVS: dict[str, str] = {ENV_ID: "consensus_env.envs.noisy_consensus_v0"
 ACTION_MODES = ("gain", "control")
 REWARD_SCOPES = ("team", "local")
 #: Default bound on normalised measurements in the observation.
-MEASUREMENT_CLIP = 10.0
+MEASUREMENT_CLIP = 100.0
 _TINY = 1e-300
 
 
@@ -94,6 +96,27 @@ def resolve_scenario(
         "scenario must be a preset name, a .yaml/.json path, a mapping or a Scenario, "
         f"found {type(scenario).__name__}"
     )
+
+
+def nominal_scale(sc: Scenario) -> float:
+    """RMS of a relative state ``x_j - x_i`` at the start, from the scenario alone.
+
+    ``normal``: ``sqrt(2) init_scale``; ``uniform``: ``sqrt(2/3) init_scale``;
+    ``fixed``: the RMS of ``x_j - x_i`` over the links of ``init_state`` (1 if
+    that is 0).  Every agent knows it (it is part of the task), and it is not
+    random -- unlike an agent's own sensing-interval measurement, which for
+    an agent with one neighbour is ``r (1 + sigma Z / sqrt(D))`` and can be
+    arbitrarily close to 0.
+    """
+    if sc.init == "normal":
+        return float(np.sqrt(2.0) * sc.init_scale)
+    if sc.init == "uniform":
+        return float(np.sqrt(2.0 / 3.0) * sc.init_scale)
+    net = sc.build_network(np.random.default_rng(0))
+    x = np.asarray(sc.init_state, dtype=np.float64)
+    rel = x[net.senders] - x[net.receivers]
+    rms = float(np.sqrt((rel**2).sum(axis=-1).mean())) if rel.size else 0.0
+    return rms if rms > 0 else 1.0
 
 
 def _max_degree(sc: Scenario, engine: EpisodeBatch) -> int:
@@ -167,8 +190,10 @@ class AgentBatch:
         self._table = np.full((b, n_agents, d), e, dtype=np.int64)
         self._fill_tables(np.arange(b))
         self._shared_table = not sc.resample_graph
-        self.scale = np.ones((b, n_agents))  # sensing-interval RMS of own measurements
-        self.q0 = np.ones((b, n_agents))
+        #: Measurement normaliser s (nominal relative-state RMS, see nominal_scale).
+        self.nominal_scale = s_nom = nominal_scale(sc)
+        self.scale = np.full((b, n_agents), s_nom)
+        self.q0 = np.full((b, n_agents), s_nom**2)
         self.q = np.ones((b, n_agents))
         self._q_prev = np.ones((b, n_agents))
         self._reset_action = float(sc.action_from_gain(0.0)) if action_mode == "gain" else 0.0
@@ -248,16 +273,14 @@ class AgentBatch:
         q = self._own_q(g, self.degree[envs])
         self._gathered[envs] = g
         self.q[envs] = q
-        self.q0[envs] = np.maximum(q, _TINY)
-        self._q_prev[envs] = self.q0[envs]
-        self.scale[envs] = np.sqrt(self.q0[envs])
+        self._q_prev[envs] = np.maximum(q, _TINY)
         self.last_action[envs] = self._reset_action
         self.gains[envs] = 0.0
         self.controls[envs] = 0.0
 
     # ---------------------------------------------------------------- step
     def control_scale(self) -> np.ndarray:
-        """``c_i = k_max deg_i s_i``: the input of action ``+-1`` in control mode, (B, N)."""
+        """``c_i = k_max deg_i s``: the input of action ``+-1`` in control mode, (B, N)."""
         return self.scenario.gain_range[1] * self.degree * self.scale
 
     def step(self, actions: np.ndarray) -> tuple[StepOutcome, np.ndarray]:
@@ -369,15 +392,19 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     1. ``meas`` (``d x n``, row-major): the interval-averaged noisy relative
        measurements ``m_ji = (1/D) int (y_ji - x_i) dt`` of the last interval,
        one row per neighbour ``j`` in increasing order of ``j`` (the
-       network's channel order), divided by ``s_i``, the RMS of agent ``i``'s
-       own measurements over the sensing interval at reset (a scale the agent
-       knows), clipped to ``[-c, c]`` (``measurement_clip``, default 10);
-       padding rows are 0.  These are the very increments that drove the state
-       (the integrator reports them; no fresh noise).
+       network's channel order), divided by ``s``, the scenario's nominal
+       RMS of a relative state at the start (:func:`nominal_scale`:
+       ``sqrt(2) init_scale`` for normal initial states -- a constant every
+       agent knows), clipped to ``[-c, c]`` (``measurement_clip``, default
+       100); padding rows are 0.  These are the very increments that drove
+       the state (the integrator reports them; no fresh noise).  Not divided
+       by the agent's own sensing measurement: for an agent with one
+       neighbour that is ``r (1 + sigma Z / sqrt(D))``, which can be
+       arbitrarily close to 0.
     2. ``mask`` (``d``): 1 for a real neighbour, 0 for padding.
-    3. ``log(q_i / q_i0)`` clipped to ``[-50, 50]``: the log of agent ``i``'s
-       measured disagreement ``q_i = mean_j ||m_ji||^2`` relative to its
-       sensing interval (a summary of row 1 on a log scale).
+    3. ``log(q_i / s^2)`` clipped to ``[-50, 50]``: the log of agent ``i``'s
+       measured disagreement ``q_i = mean_j ||m_ji||^2`` (a summary of row 1
+       on a log scale, readable after row 1 has shrunk below float32 detail).
     4. the agent's own last action in ``[-1, 1]`` (gain mode: its last gain,
        ``action_from_gain(k_i)``; at reset ``action_from_gain(0)``, since the
        sensing interval runs with zero gain. Control mode: its last
@@ -396,9 +423,9 @@ class NoisyConsensusParallelEnv(ParallelEnv):
 
     ``action_mode="control"``: ``Box(-1, 1, (n,), float32)``; the agent sets
     ``u_i = c_i a_i`` directly (sample-and-hold over the interval, via the
-    integrator's ``drive``), ``c_i = k_max deg_i s_i``: action ``+-1`` is the
+    integrator's ``drive``), ``c_i = k_max deg_i s``: action ``+-1`` is the
     input the gain protocol with ``k_max`` would produce if all of agent
-    ``i``'s measurements had the size they had in the sensing interval.  The
+    ``i``'s measurements were aligned and of the nominal size ``s``.  The
     noise then reaches the state only through the agent's own policy.
 
     Reward
@@ -411,8 +438,10 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     squared action), clipped to ``reward_clip``.
 
     ``reward_scope="local"``: agent ``i`` gets the same criterion computed on
-    its own measured disagreement, ``-q_i / q_i0`` (``ms``) or
-    ``-(1/2) log(q_i / q_i,prev)`` (``log``), minus ``effort_weight k_i^2``
+    its own measured disagreement, ``-q_i / s^2`` (``ms``) or
+    ``-(1/2) log(q_i / q_i,prev)`` (``log``; ``q_i,prev`` of the sensing
+    interval at the first step, so the sum telescopes to
+    ``-(1/2) log(q_i,T / q_i,sensing)``), minus ``effort_weight k_i^2``
     (control mode: ``||a_i||^2``), clipped.  The drift is not locally
     measurable and is not in the local reward; on a diverging step (no
     measurements) every agent gets the team reward.
@@ -454,7 +483,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         Default: ``"control"`` if the scenario says so, else ``"gain"`` (the
         Gymnasium-only modes ``scalar``/``matrix`` mean ``"gain"`` here).
     reward_scope : {"team", "local"}, default ``"team"``
-    measurement_clip : float, default 10
+    measurement_clip : float, default 100
     render_mode : {None, "rgb_array"}
         ``rgb_array``: states over time, the graph, the per-agent gains
         (matplotlib Agg, headless).
