@@ -388,7 +388,16 @@ class ConsensusSDE:
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, found {substeps}")
         normals = self.draw_normals(rngs, np.shape(x)[0], int(substeps))
-        return self.integrate(x, dt, normals, gain=gain, gain_matrix=gain_matrix, measure=measure)
+        return self.integrate(
+            x,
+            dt,
+            normals,
+            gain=gain,
+            gain_matrix=gain_matrix,
+            noise_scale=noise_scale,
+            drive=drive,
+            measure=measure,
+        )
 
 
 # ---------------------------------------------------------------- Monte Carlo
