@@ -13,6 +13,7 @@ from consensus_env.dynamics import (
     network_average,
     simulate,
 )
+from consensus_env.envs.registration import register_envs
 from consensus_env.network import Network, make_network
 from consensus_env.noise import (
     ChannelNoise,
@@ -25,6 +26,8 @@ from consensus_env.noise import (
 )
 
 __version__ = "0.1.0"
+
+register_envs()
 
 __all__ = [
     "ChannelNoise",
