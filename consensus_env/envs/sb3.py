@@ -1,0 +1,206 @@
+"""stable-baselines3 ``VecEnv`` over the native batched gain-tuning env.
+
+SB3 cannot consume a Gymnasium ``VectorEnv``; :class:`ConsensusVecEnv` wraps
+:class:`~consensus_env.envs.vector.GainTuningVectorEnv` (in ``SAME_STEP``
+autoreset mode, which is SB3's convention) so that ::
+
+    from stable_baselines3 import PPO
+    from consensus_env.envs.sb3 import ConsensusVecEnv
+
+    model = PPO("MlpPolicy", ConsensusVecEnv(num_envs=64, scenario="ring10"))
+    model.learn(100_000)
+
+trains on all episodes advanced by one integrator call per step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+from stable_baselines3.common.vec_env.base_vec_env import (
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
+
+from consensus_env.envs.vector import GainTuningVectorEnv
+
+__all__ = ["ConsensusVecEnv"]
+
+#: Attributes that ``get_attr`` reports per sub-env rather than shared.
+_PER_ENV_ATTRS = ("np_random", "sigma", "network")
+
+
+class ConsensusVecEnv(VecEnv):
+    """SB3 ``VecEnv`` whose sub-envs are the episodes of one native vector env.
+
+    Semantics are SB3's (as :class:`~stable_baselines3.common.vec_env.DummyVecEnv`
+    of ``GainTuning-v0`` would give, but batched): ``step_wait`` returns
+    ``(obs, rewards, dones, infos)`` with ``dones = terminated | truncated``;
+    an ended sub-env is reset at once, its ``infos[i]`` is the info of the
+    final step plus ``"terminal_observation"`` (the final observation) and
+    ``"TimeLimit.truncated"`` (``truncated and not terminated``, set on every
+    step), and the info of the new episode's reset goes to
+    ``reset_infos[i]``.  :meth:`seed` seeds sub-env ``i`` with ``seed + i`` at
+    the next :meth:`reset`, so sub-env ``i`` reproduces the single env seeded
+    ``seed + i``.  Wrap in ``VecMonitor`` for episode statistics and in
+    ``VecNormalize`` for normalisation (both supported).
+
+    Attribute access: the sub-envs share one engine, so :meth:`get_attr`
+    returns the vector env's attribute for each index, except ``np_random``,
+    ``sigma`` and ``network``, which are per sub-env; :meth:`set_attr` sets a
+    shared attribute and needs all indices; :meth:`env_method` calls the
+    vector env's method once and splits a per-sub-env sequence result
+    (length ``num_envs``) by index, else repeats it.
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of sub-envs (ignored when ``vector_env`` is given).
+    scenario : str, Scenario, mapping or path
+        As for ``GainTuning-v0``.
+    vector_env : GainTuningVectorEnv, optional
+        An existing native vector env in ``SAME_STEP`` autoreset mode.
+    render_mode : {None, "rgb_array"}
+        Rendering (``render()`` tiles the sub-envs' frames).
+    **overrides
+        :class:`~consensus_env.scenarios.Scenario` fields.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 8,
+        scenario: Any = "ring10",
+        *,
+        vector_env: GainTuningVectorEnv | None = None,
+        render_mode: str | None = None,
+        **overrides: Any,
+    ) -> None:
+        if vector_env is None:
+            vector_env = GainTuningVectorEnv(
+                num_envs,
+                scenario,
+                render_mode=render_mode,
+                autoreset_mode=AutoresetMode.SAME_STEP,
+                **overrides,
+            )
+        elif not isinstance(vector_env, GainTuningVectorEnv):
+            raise TypeError(
+                f"vector_env must be a GainTuningVectorEnv, found {type(vector_env).__name__}"
+            )
+        elif vector_env.autoreset_mode is not AutoresetMode.SAME_STEP:
+            raise ValueError(
+                "vector_env must use autoreset_mode=SAME_STEP (SB3's convention), found "
+                f"{vector_env.autoreset_mode}"
+            )
+        self.venv = vector_env
+        self._actions: np.ndarray | None = None
+        super().__init__(
+            vector_env.num_envs,
+            vector_env.single_observation_space,
+            vector_env.single_action_space,
+        )
+
+    # ------------------------------------------------------------ core API
+    def reset(self) -> VecEnvObs:
+        seeds = self._seeds
+        seed = None if all(s is None for s in seeds) else list(seeds)
+        options = self._options
+        if any(options):
+            if any(o != options[0] for o in options):
+                raise ValueError("ConsensusVecEnv needs the same reset options for every sub-env")
+            opts: dict[str, Any] | None = dict(options[0])
+        else:
+            opts = None
+        obs, info = self.venv.reset(seed=seed, options=opts)
+        self.reset_infos = self._split(info)
+        self._reset_seeds()
+        self._reset_options()
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.asarray(actions)
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self._actions is None:
+            raise RuntimeError("step_wait() called without step_async()")
+        obs, rewards, terminated, truncated, info = self.venv.step(self._actions)
+        self._actions = None
+        dones = terminated | truncated
+        infos = self._split(info)
+        if dones.any():
+            final = self._split(info["final_info"])
+            final_obs = info["final_obs"]
+            for i in np.flatnonzero(dones).tolist():
+                self.reset_infos[i] = infos[i]
+                infos[i] = final[i]
+                infos[i]["terminal_observation"] = final_obs[i]
+        for i in range(self.num_envs):
+            infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+        return obs, rewards.astype(np.float32), dones, infos
+
+    def _split(self, info: dict[str, Any]) -> list[dict[str, Any]]:
+        """Gymnasium vector info -> SB3 list of per-env dicts (single-env format)."""
+        return [self.venv.sub_env_info(info, i) for i in range(self.num_envs)]
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        frames = self.venv.render()
+        return [None] * self.num_envs if frames is None else list(frames)
+
+    # ------------------------------------------------------ attribute access
+    def _indices(self, indices: VecEnvIndices) -> list[int]:
+        if indices is None:
+            return list(range(self.num_envs))
+        if isinstance(indices, int | np.integer):
+            return [int(indices)]
+        return [int(i) for i in indices]
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        idx = self._indices(indices)
+        venv = self.venv
+        if attr_name == "np_random":
+            return [venv.np_randoms[i] for i in idx]
+        if attr_name == "sigma":
+            return [float(venv.engine.sigma[i]) for i in idx]
+        if attr_name == "network":
+            return [venv.engine.network_of(i) for i in idx]
+        value = getattr(venv, attr_name)  # AttributeError propagates (has_attr relies on it)
+        return [value for _ in idx]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        idx = self._indices(indices)
+        if sorted(idx) != list(range(self.num_envs)):
+            raise ValueError(
+                f"the sub-envs of ConsensusVecEnv share one engine: set {attr_name!r} for all "
+                f"indices, found {idx}"
+            )
+        if attr_name in _PER_ENV_ATTRS:
+            raise ValueError(f"{attr_name!r} is per sub-env and read-only here")
+        setattr(self.venv, attr_name, value)
+
+    def env_method(
+        self,
+        method_name: str,
+        *method_args: Any,
+        indices: VecEnvIndices = None,
+        **method_kwargs: Any,
+    ) -> list[Any]:
+        idx = self._indices(indices)
+        result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
+        if isinstance(result, list | tuple) and len(result) == self.num_envs:
+            return [result[i] for i in idx]
+        return [result for _ in idx]
+
+    def env_is_wrapped(
+        self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None
+    ) -> list[bool]:
+        # The sub-envs are episodes of one engine, never wrapped gymnasium envs.
+        return [False for _ in self._indices(indices)]
