@@ -42,6 +42,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+try:  # the compiled kernel behind ``csr_matrix @ dense``, without its Python dispatch
+    from scipy.sparse._sparsetools import csr_matvecs as _csr_matvecs
+except ImportError:  # pragma: no cover - private scipy API moved
+    _csr_matvecs = None
+
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -230,6 +235,24 @@ class ConsensusSDE:
             f"(batch, N, n, n); found {k.shape}"
         )
 
+    @staticmethod
+    def _scatter_sum(scatter: sp.csr_matrix, incr: np.ndarray) -> np.ndarray:
+        """``scatter @ incr`` for a C-contiguous ``(E, cols)`` array.
+
+        Calls scipy's compiled CSR kernel directly: the ``@`` dispatch costs
+        several microseconds per call, which dominates small batches (10
+        calls per control interval).  Each output entry is the same ordered
+        sum as ``@`` computes, so results do not depend on the batch size.
+        """
+        if _csr_matvecs is None or not incr.flags.c_contiguous or incr.dtype != scatter.dtype:
+            return scatter @ incr
+        rows, cols = scatter.shape
+        out = np.zeros((rows, incr.shape[1]), dtype=incr.dtype)
+        _csr_matvecs(
+            rows, cols, incr.shape[1], scatter.indptr, scatter.indices, scatter.data, incr, out
+        )
+        return out
+
     # ------------------------------------------------------------ integrate
     def integrate(
         self,
@@ -295,6 +318,10 @@ class ConsensusSDE:
                     f"noise_scale must be finite with shape (batch,) = ({batch},), found "
                     f"{noise_scale.shape}"
                 )
+            if np.all(noise_scale == 1):
+                noise_scale = None
+            else:  # scale once per interval, not per substep (same products)
+                normals = normals * noise_scale[None, :, None]
         push = None
         if drive is not None:
             drive = np.asarray(drive, dtype=np.float64)
@@ -319,8 +346,6 @@ class ConsensusSDE:
         noise_kind = self.noise.kind
         for s in range(substeps):
             z = normals[s].T if bidx is None else normals[s].T[bidx]  # (E, B)
-            if noise_scale is not None:
-                z = z * noise_scale
             np.subtract(state[snd], state[rcv], out=rel)
             if noise_kind == "scalar":
                 # m_e = r_e (h + sigma_e dW_e)
@@ -339,7 +364,9 @@ class ConsensusSDE:
                 incr += f * coef[:, None, :]
             if acc is not None:
                 acc += incr
-            v = (scatter @ incr.reshape(e, n * batch)).reshape(net.num_agents, n, batch)
+            v = self._scatter_sum(scatter, incr.reshape(e, n * batch)).reshape(
+                net.num_agents, n, batch
+            )
             if kind == "scalar":
                 v *= k
             elif kind == "matrix":
