@@ -335,7 +335,7 @@ class ConsensusSDE:
         dtype = self.dtype
         e = net.num_channels
 
-        state = np.ascontiguousarray(x.transpose(1, 2, 0), dtype=dtype)  # (N, n, B)
+        state = np.array(x.transpose(1, 2, 0), dtype=dtype, order="C")  # (N, n, B), a copy
         start = state.copy()
         acc = np.zeros((e, n, batch), dtype=dtype) if measure else None
         coef = np.empty((e, batch), dtype=dtype)
