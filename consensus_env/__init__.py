@@ -14,6 +14,7 @@ from consensus_env.dynamics import (
     simulate,
 )
 from consensus_env.envs.parallel import make_parallel, parallel_env
+from consensus_env.envs.registration import register_envs
 from consensus_env.network import Network, make_network
 from consensus_env.noise import (
     ChannelNoise,
@@ -26,6 +27,8 @@ from consensus_env.noise import (
 )
 
 __version__ = "0.1.0"
+
+register_envs()
 
 __all__ = [
     "ChannelNoise",
