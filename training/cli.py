@@ -72,11 +72,11 @@ def _load_scenario(spec: str, **overrides):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from consensus_env.theory import k_star, ms_threshold
     from rich.console import Console
     from rich.table import Table
 
     from consensus_env.dynamics import simulate
-    from consensus_env.theory import k_star, ms_threshold
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}

@@ -24,14 +24,32 @@ def resolve_scenario(spec: Any):
         return Scenario.from_file(spec)
     if isinstance(spec, str):
         return get_scenario(spec)
-    raise TypeError(f"scenario must be a preset name, a file, a dict or a Scenario; found {spec!r}")
+    raise TypeError(
+        f"scenario must be a preset name, a file, a dict or a Scenario; found {spec!r}"
+    )
 
 
 def make_sb3_env(env_id: str, scenario: Any, *, n_envs: int, seed: int):
-    """An SB3 VecEnv of ``n_envs`` batched episodes of ``scenario``, seeded ``seed + i``."""
+    """An SB3 VecEnv of ``n_envs`` batched episodes of ``scenario``, seeded ``seed + i``.
+
+    ``GainTuning-v0``: :class:`~consensus_env.envs.sb3.ConsensusVecEnv` over the
+    native vector env (one integrator call per step for all envs).
+    ``NoisyConsensus-v0``: :class:`~consensus_env.envs.shared_policy.SharedPolicyVecEnv`
+    (every agent of every episode one row of a shared policy).  Both are wrapped
+    in :class:`~stable_baselines3.common.vec_env.VecMonitor` for episode statistics.
+    """
+    from stable_baselines3.common.vec_env import VecMonitor
+
     sc = resolve_scenario(scenario)
     if env_id == GAIN_TUNING_ID:
-        raise NotImplementedError
-    if env_id == NOISY_CONSENSUS_ID:
-        raise NotImplementedError
-    raise ValueError(f"unknown env id {env_id!r}; expected one of {ENV_IDS}")
+        from consensus_env.envs.sb3 import ConsensusVecEnv
+
+        venv = ConsensusVecEnv(n_envs, sc)
+    elif env_id == NOISY_CONSENSUS_ID:
+        from consensus_env.envs.shared_policy import SharedPolicyVecEnv
+
+        venv = SharedPolicyVecEnv(sc, n_envs, seed=seed)
+    else:
+        raise ValueError(f"unknown env id {env_id!r}; expected one of {ENV_IDS}")
+    venv.seed(seed)
+    return VecMonitor(venv)

@@ -55,7 +55,9 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
         try:
             tree = ast.parse(value.strip(), mode="eval").body
         except SyntaxError as exc:
-            raise ValueError(f"policy_kwargs is not a valid expression: {value!r} ({exc})") from None
+            raise ValueError(
+                f"policy_kwargs is not a valid expression: {value!r} ({exc})"
+            ) from None
         if isinstance(tree, ast.Dict):
             out = {ast.literal_eval(k): v for k, v in zip(tree.keys, tree.values, strict=True)}
         elif (
@@ -66,7 +68,9 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
         ):
             out = {kw.arg: kw.value for kw in tree.keywords}
         else:
-            raise ValueError(f"policy_kwargs must look like 'dict(key=value, ...)', found {value!r}")
+            raise ValueError(
+                f"policy_kwargs must look like 'dict(key=value, ...)', found {value!r}"
+            )
         for key, node in list(out.items()):
             if isinstance(node, ast.AST):
                 out[key] = _literal_or_activation(node, value)

@@ -130,7 +130,7 @@ def _rng_state() -> dict[str, Any]:
 
     return {
         "python": random.getstate(),
-        "numpy": np.random.get_state(),
+        "numpy": np.random.get_state(),  # noqa: NPY002 - SB3 shuffles minibatches with it
         "torch": torch.get_rng_state(),
     }
 
@@ -139,7 +139,7 @@ def _set_rng_state(state: dict[str, Any]) -> None:
     import torch
 
     random.setstate(state["python"])
-    np.random.set_state(state["numpy"])
+    np.random.set_state(state["numpy"])  # noqa: NPY002
     torch.set_rng_state(state["torch"])
 
 
@@ -151,6 +151,29 @@ def _checkpoints(out_dir: Path) -> list[Path]:
     return sorted(found, key=lambda p: int(p.name.split("_")[1]))
 
 
+def _env_layers(env: Any) -> list[Any]:
+    """The VecEnv and its wrappers below VecNormalize, outermost first."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    layers = []
+    while True:
+        if not isinstance(env, VecNormalize):
+            layers.append(env)
+        if not isinstance(env, VecEnvWrapper):
+            return layers
+        env = env.venv
+
+
+def _layer_state(layer: Any) -> dict[str, Any]:
+    from stable_baselines3.common.vec_env import VecEnvWrapper
+
+    if not isinstance(layer, VecEnvWrapper):
+        return dict(layer.__dict__)
+    # Wrappers keep a dict of class members (unpicklable) and their inner env,
+    # which is saved as a layer of its own.
+    return {k: v for k, v in layer.__dict__.items() if k not in ("class_attributes", "venv")}
+
+
 def _save_checkpoint(model: Any, out_dir: Path) -> Path:
     """Everything needed to continue exactly: model, env state, RNG states."""
     from stable_baselines3.common.vec_env import VecNormalize
@@ -159,7 +182,6 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
     path.mkdir(parents=True, exist_ok=True)
     model.save(path / "model.zip")
     env = model.get_env()
-    raw = env.venv if isinstance(env, VecNormalize) else env
     if isinstance(env, VecNormalize):
         env.save(str(path / "vecnormalize.pkl"))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
@@ -173,7 +195,9 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         "ep_info_buffer": list(model.ep_info_buffer or []),
         "ep_success_buffer": list(model.ep_success_buffer or []),
         "rng": _rng_state(),
-        "env": raw.__getstate__() if hasattr(raw, "__getstate__") else raw.__dict__,
+        # VecNormalize.save leaves out the running discounted returns.
+        "vecnormalize_returns": env.returns.copy() if isinstance(env, VecNormalize) else None,
+        "env_layers": [_layer_state(layer) for layer in _env_layers(env)],
     }
     with open(path / "state.pkl", "wb") as fh:
         pickle.dump(state, fh)
@@ -217,8 +241,11 @@ class _Budget:
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Budget(BaseCallback):
-            def __init__(self, out_dir: Path, every: int, budget: float | None) -> None:
+            def __init__(
+                self, out_dir: Path, every: int, budget: float | None, interrupt_at: int | None
+            ) -> None:
                 super().__init__()
+                self.interrupt_at = interrupt_at
                 self.out_dir, self.every, self.budget = out_dir, every, budget
                 self.start = time.perf_counter()
                 self.last_saved = 0
@@ -228,6 +255,9 @@ class _Budget:
                 self.last_saved = self.model.num_timesteps
 
             def _on_step(self) -> bool:
+                stop_at = self.interrupt_at
+                if stop_at is not None and self.model.num_timesteps >= stop_at:
+                    raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
                 over = self.budget is not None and time.perf_counter() - self.start > self.budget
                 return not over
 
@@ -260,17 +290,27 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
     total = cfg.total_timesteps or int(hp.get("n_timesteps", 100_000))
     algo_kwargs = {k: v for k, v in hp.items() if k not in ZOO_KEYS}
+    if cfg.algo == "ppo" and "n_steps" in algo_kwargs:
+        # A minibatch never exceeds one rollout (n_steps * n_envs).
+        rollout = int(algo_kwargs["n_steps"]) * n_envs
+        algo_kwargs["batch_size"] = min(int(algo_kwargs.get("batch_size", 64)), rollout)
     policy = hp.get("policy", "MlpPolicy")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
-        json.dumps({**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)}, default=str, indent=2)
+        json.dumps(
+            {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
+            default=str,
+            indent=2,
+        )
     )
     env = _build_env(cfg, hp, n_envs, cfg.seed, training=True)
     cls = _algo_class(cfg.algo)
     if resume:
         ckpts = _checkpoints(out)
         if not ckpts:
-            raise FileNotFoundError(f"--resume: no complete checkpoint under {out / 'checkpoints'}")
+            raise FileNotFoundError(
+                f"--resume: no complete checkpoint under {out / 'checkpoints'}"
+            )
         ck = ckpts[-1]
         model = _resume(cfg, ck, env)
     else:
@@ -284,7 +324,10 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             tensorboard_log=str(out / "tb"),
             **algo_kwargs,
         )
-    callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds)]
+    # extra["interrupt_at"]: raise KeyboardInterrupt at that step (tests of --resume).
+    callbacks = [
+        _Budget(out, cfg.checkpoint_every, cfg.budget_seconds, cfg.extra.get("interrupt_at"))
+    ]
     best = None
     if cfg.eval_every > 0:
         eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)
@@ -339,14 +382,15 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
             state = pickle.load(fh)
     except (pickle.UnpicklingError, EOFError) as exc:
         raise ValueError(f"checkpoint {ck} is corrupt: {exc}") from None
-    raw = env.venv if isinstance(env, VecNormalize) else env
-    if hasattr(raw, "__setstate__"):
-        raw.__setstate__(state["env"])
-    else:
-        raw.__dict__.update(state["env"])
+    layers = _env_layers(env)
+    if len(layers) != len(state["env_layers"]):
+        raise ValueError(f"checkpoint {ck} was written for a different environment stack")
+    for layer, saved in zip(layers, state["env_layers"], strict=True):
+        layer.__dict__.update(saved)
     if isinstance(env, VecNormalize):
-        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), raw)
-        env.obs_rms, env.ret_rms, env.returns = stats.obs_rms, stats.ret_rms, stats.returns
+        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), env.venv)
+        env.obs_rms, env.ret_rms = stats.obs_rms, stats.ret_rms
+        env.returns = state["vecnormalize_returns"]
     model = load_checkpoint_model(cfg.algo, ck / "model.zip", env=env)
     if (ck / "replay_buffer.pkl").exists():
         model.load_replay_buffer(ck / "replay_buffer.pkl")

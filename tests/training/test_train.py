@@ -1,0 +1,86 @@
+"""Training: hyperparameter parsing, save/load, exact resume, bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from training.hyperparams import load_hyperparams, parse_policy_kwargs
+from training.train import TrainConfig, load_checkpoint_model, train
+
+
+def _cfg(out: Path, **kw) -> TrainConfig:
+    base = dict(
+        out_dir=out,
+        total_timesteps=800,
+        n_envs=4,
+        checkpoint_every=200,
+        eval_every=0,
+        progress_bar=False,
+        seed=7,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _params(path: Path) -> list[torch.Tensor]:
+    model = load_checkpoint_model("ppo", path)
+    return [p.detach().clone() for p in model.policy.parameters()]
+
+
+def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+    full = train(_cfg(tmp_path / "full"))
+    assert full.timesteps == 800
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 500}))
+    ckpts = sorted((tmp_path / "cut" / "checkpoints").iterdir())
+    assert ckpts, "a checkpoint was written before the interruption"
+    resumed = train(_cfg(tmp_path / "cut"), resume=True)
+    assert resumed.timesteps == 800  # the step counter continued
+    for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+    # A different seed gives a different policy (the comparison can fail).
+    other = train(_cfg(tmp_path / "other", seed=8))
+    diffs = [
+        float((a - b).abs().max())
+        for a, b in zip(_params(full.model_path), _params(other.model_path), strict=True)
+    ]
+    assert max(diffs) > 0
+
+
+def test_bad_inputs(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        train(_cfg(tmp_path, algo="dqn"))
+    with pytest.raises(ValueError, match="unknown env id"):
+        train(_cfg(tmp_path, env_id="CartPole-v1"))
+    with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
+        train(_cfg(tmp_path / "empty"), resume=True)
+    with pytest.raises(FileNotFoundError, match="not found"):
+        load_checkpoint_model("ppo", tmp_path / "missing.zip")
+    bad = tmp_path / "corrupt.zip"
+    bad.write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="corrupt"):
+        load_checkpoint_model("ppo", bad)
+    yml = tmp_path / "bad.yml"
+    yml.write_text("consensus_env/GainTuning-v0: [unclosed\n")
+    with pytest.raises(ValueError, match="malformed YAML"):
+        load_hyperparams("ppo", "consensus_env/GainTuning-v0", yml)
+    with pytest.raises(ValueError, match="no settings"):
+        load_hyperparams("ppo", "Other-v0")
+
+
+def test_policy_kwargs_parsed_not_evaluated() -> None:
+    out = parse_policy_kwargs("dict(net_arch=[32, 32], activation_fn=nn.ReLU)")
+    assert out["net_arch"] == [32, 32]
+    assert out["activation_fn"] is torch.nn.ReLU
+    with pytest.raises(ValueError, match="literals"):
+        parse_policy_kwargs("dict(net_arch=__import__('os').system('true'))")
+    with pytest.raises(ValueError, match="activation_fn"):
+        parse_policy_kwargs({"activation_fn": "nn.Evil"})
+    hp = load_hyperparams("ppo", "consensus_env/GainTuning-v0")
+    assert hp["normalize"] == {"norm_obs": True, "norm_reward": True}
+    assert isinstance(hp["n_timesteps"], int)
+    assert np.isfinite(hp["learning_rate"])
