@@ -1,0 +1,420 @@
+"""Fair evaluation of gain policies with common random numbers.
+
+Every policy is run on the same episodes: episode ``j`` is seeded ``seed + j``
+(``gymnasium.utils.seeding.np_random``), so all policies see the same initial
+states, the same noise levels and -- because the number of random draws per
+step never depends on the action -- the same Brownian increments.  Differences
+between policies are therefore paired, and their confidence intervals are far
+tighter than those of independent runs.
+
+Central policies run on the native vector env of ``GainTuning-v0``
+(observations exactly as in training); per-agent policies on the batched
+per-agent view behind ``NoisyConsensus-v0``.
+
+Metrics (per policy): mean return with a 95% CI; the paired difference against
+a reference policy (the paper's ``k*``) with its 95% CI; ``E ||delta(t)||^2 /
+||delta(0)||^2`` over time; the time to reach ``||delta||^2 / ||delta(0)||^2 <=
+epsilon``; the consensus-value error ``E ||avg x(T) - avg x(0)||^2`` at the
+horizon; the divergence rate; and, for open-loop policies with the ``ms``
+reward, the exact expected return from the moment engine.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.base import Policy, StepContext
+from consensus_env.scenarios import Scenario
+
+__all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "rollout"]
+
+Z95 = 1.959963984540054
+
+
+@dataclass
+class PolicyRollouts:
+    """Per-episode records of one policy.
+
+    Attributes
+    ----------
+    name : str
+        Policy name.
+    returns : ndarray, shape (E,)
+        Episode returns (sum of rewards until the episode ended).
+    rel_disagreement : ndarray, shape (E, T + 1)
+        ``||delta(t_k)||^2 / ||delta(0)||^2`` at the control times (held at
+        its last value after a divergence).
+    drift_sq : ndarray, shape (E, T + 1)
+        ``||avg x(t_k) - avg x(0)||^2``.
+    gains : ndarray, shape (E, T) or (E, T, N)
+        Gains applied.
+    diverged : ndarray of bool, shape (E,)
+        Episodes that ended by divergence.
+    times : ndarray, shape (T + 1,)
+        Control times.
+    open_loop : bool
+        Whether the policy is open loop.
+    exact_return : float or None
+        Exact expected return (open-loop policies, ``ms`` reward).
+    """
+
+    name: str
+    returns: np.ndarray
+    rel_disagreement: np.ndarray
+    drift_sq: np.ndarray
+    gains: np.ndarray
+    diverged: np.ndarray
+    times: np.ndarray
+    open_loop: bool = False
+    oracle: bool = False
+    exact_return: float | None = None
+
+
+def _mean_ci(x: np.ndarray) -> tuple[float, float]:
+    x = np.asarray(x, dtype=np.float64)
+    if x.size < 2:
+        return float(x.mean()), float("nan")
+    return float(x.mean()), float(Z95 * x.std(ddof=1) / np.sqrt(x.size))
+
+
+def _episode_rngs(seeds: Sequence[int]) -> list[np.random.Generator]:
+    from gymnasium.utils import seeding
+
+    return [seeding.np_random(int(s))[0] for s in seeds]
+
+
+def rollout(
+    policy: Policy,
+    scenario: Scenario,
+    *,
+    episodes: int,
+    seed: int = 0,
+    num_envs: int = 256,
+    multi_agent: bool = False,
+) -> PolicyRollouts:
+    """Run ``policy`` on episodes ``seed .. seed + episodes - 1``.
+
+    Parameters
+    ----------
+    policy : Policy
+        Central (``multi_agent=False``) or per-agent policy.
+    scenario : Scenario
+        The task.
+    episodes : int
+        Number of episodes.
+    seed : int
+        Episode ``j`` is seeded ``seed + j``.
+    num_envs : int
+        Episodes advanced together (does not change the result).
+    multi_agent : bool
+        Use the per-agent environment.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, found {episodes}")
+    steps = scenario.max_steps
+    rets, dis, drift, gains, div = [], [], [], [], []
+    for lo in range(0, episodes, num_envs):
+        seeds = list(range(seed + lo, seed + min(episodes, lo + num_envs)))
+        runner = _MultiAgentRunner if multi_agent else _CentralRunner
+        out = runner(scenario, len(seeds)).run(policy, seeds, steps)
+        rets.append(out[0])
+        dis.append(out[1])
+        drift.append(out[2])
+        gains.append(out[3])
+        div.append(out[4])
+    times = np.arange(steps + 1) * scenario.control_interval
+    return PolicyRollouts(
+        name=policy.name,
+        returns=np.concatenate(rets),
+        rel_disagreement=np.concatenate(dis),
+        drift_sq=np.concatenate(drift),
+        gains=np.concatenate(gains),
+        diverged=np.concatenate(div),
+        times=times,
+        open_loop=policy.open_loop,
+        oracle=policy.oracle,
+    )
+
+
+class _Runner:
+    def __init__(self, scenario: Scenario, batch: int) -> None:
+        self.scenario, self.batch = scenario, batch
+
+    def _record(
+        self,
+        steps: int,
+        first: Callable[[], tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]],
+        advance: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, Any]],
+        policy: Policy,
+        gain_shape: tuple[int, ...],
+    ) -> tuple[np.ndarray, ...]:
+        b = self.batch
+        obs, delta0, priv = first()
+        rets = np.zeros(b)
+        dis = np.ones((b, steps + 1))
+        drift = np.zeros((b, steps + 1))
+        gains = np.zeros((b, steps, *gain_shape))
+        alive = np.ones(b, dtype=bool)
+        diverged = np.zeros(b, dtype=bool)
+        policy.reset(b)
+        for t in range(steps):
+            ctx = StepContext(step=np.full(b, t), privileged=priv)
+            action = policy.act(obs, ctx)
+            obs, reward, done, (delta_sq, drift_sq, gain, div) = advance(action)
+            rets[alive] += reward[alive]
+            dis[:, t + 1] = np.where(alive, delta_sq / delta0, dis[:, t])
+            drift[:, t + 1] = np.where(alive, drift_sq, drift[:, t])
+            gains[:, t] = np.where(alive.reshape(-1, *([1] * len(gain_shape))), gain, 0.0)
+            diverged |= alive & div
+            alive &= ~done
+            if not alive.any():
+                dis[:, t + 2 :] = dis[:, t + 1 : t + 2]
+                drift[:, t + 2 :] = drift[:, t + 1 : t + 2]
+                break
+        return rets, dis, drift, gains, diverged
+
+
+class _CentralRunner(_Runner):
+    def run(self, policy: Policy, seeds: list[int], steps: int) -> tuple[np.ndarray, ...]:
+        from consensus_env.envs.vector import GainTuningVectorEnv
+
+        env = GainTuningVectorEnv(self.batch, self.scenario)
+        state: dict[str, Any] = {}
+
+        def first():
+            obs, info = env.reset(seed=seeds)
+            state["delta0"] = np.maximum(info["delta_sq"], 1e-300)
+            return obs, state["delta0"], {"sigma": np.asarray(info["sigma"])}
+
+        def advance(action):
+            obs, reward, term, trunc, info = env.step(action)
+            done = term | trunc
+            extra = (info["delta_sq"], info["drift_sq"], info["gain"], info["diverged"])
+            return obs, np.asarray(reward, dtype=np.float64), done, extra
+
+        try:
+            return self._record(steps, first, advance, policy, _gain_shape(self.scenario))
+        finally:
+            env.close()
+
+
+def _gain_shape(sc: Scenario) -> tuple[int, ...]:
+    if sc.action_mode == "matrix":
+        return (sc.state_dim, sc.state_dim)
+    if sc.action_mode == "gain":
+        return (sc.num_agents,)
+    return ()
+
+
+class _MultiAgentRunner(_Runner):
+    def run(self, policy: Policy, seeds: list[int], steps: int) -> tuple[np.ndarray, ...]:
+        from consensus_env.envs.parallel import AgentBatch
+
+        ab = AgentBatch(self.scenario, self.batch)
+        eng = ab.engine
+
+        def first():
+            ab.reset(np.arange(self.batch), _episode_rngs(seeds))
+            delta0 = np.maximum(eng.delta_sq.copy(), 1e-300)
+            return ab.observe(), delta0, {"sigma": eng.sigma.copy()}
+
+        def advance(action):
+            out, _ = ab.step(action)
+            done = out.terminated | out.truncated
+            extra = (out.delta_sq, out.drift_sq, ab.gains.copy(), out.terminated)
+            return ab.observe(), out.reward, done, extra
+
+        return self._record(steps, first, advance, policy, (self.scenario.num_agents,))
+
+
+@dataclass
+class EvaluationReport:
+    """Metrics of every evaluated policy (see the module docstring)."""
+
+    scenario: str
+    episodes: int
+    seed: int
+    reference: str
+    epsilon: float
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    rollouts: dict[str, PolicyRollouts] = field(default_factory=dict)
+
+    def table(self) -> str:
+        """A markdown table of the main metrics."""
+        head = (
+            "| policy | mean return ± 95% CI | paired diff vs "
+            f"{self.reference} ± 95% CI | exact E[return] | diverged | "
+            f"median time to ε={self.epsilon:g} | E‖avg(T)−avg(0)‖² |\n"
+            "|---|---|---|---|---|---|---|\n"
+        )
+        lines = []
+        for r in self.rows:
+            exact = "—" if r["exact_return"] is None else f"{r['exact_return']:.4f}"
+            lines.append(
+                f"| {r['policy']}{' (oracle)' if r['oracle'] else ''} | "
+                f"{r['mean_return']:.4f} ± {r['return_ci']:.4f} | "
+                f"{r['paired_diff']:+.4f} ± {r['paired_ci']:.4f} | {exact} | "
+                f"{100 * r['diverged_fraction']:.1f}% | {r['median_time_to_eps']:.3g} | "
+                f"{r['consensus_error']:.4g} ± {r['consensus_error_ci']:.2g} |"
+            )
+        return head + "\n".join(lines) + "\n"
+
+    def write(self, out_dir: Path) -> list[Path]:
+        """Write ``table.md``, ``results.csv``, ``results.json`` and PNG plots."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "table.md").write_text(
+            f"Scenario `{self.scenario}`, {self.episodes} common-random-number episodes "
+            f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n" + self.table()
+        )
+        with open(out / "results.csv", "w", newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
+            writer.writeheader()
+            writer.writerows(self.rows)
+        (out / "results.json").write_text(
+            json.dumps(
+                {
+                    "scenario": self.scenario,
+                    "episodes": self.episodes,
+                    "seed": self.seed,
+                    "reference": self.reference,
+                    "epsilon": self.epsilon,
+                    "policies": self.rows,
+                    "curves": {
+                        name: {
+                            "times": ro.times.tolist(),
+                            "mean_rel_disagreement": ro.rel_disagreement.mean(0).tolist(),
+                            "mean_gain": ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1)
+                            .mean(axis=(0, 2))
+                            .tolist(),
+                        }
+                        for name, ro in self.rollouts.items()
+                    },
+                },
+                indent=2,
+                default=float,
+            )
+        )
+        return [out / "table.md", out / "results.csv", out / "results.json", *_plots(self, out)]
+
+
+def _time_to_eps(ro: PolicyRollouts, eps: float) -> np.ndarray:
+    hit = ro.rel_disagreement <= eps
+    first = np.where(hit.any(axis=1), hit.argmax(axis=1), -1)
+    return np.where(first >= 0, ro.times[np.maximum(first, 0)], np.inf)
+
+
+def evaluate(
+    policies: Sequence[Policy],
+    scenario: Scenario,
+    *,
+    episodes: int = 1000,
+    seed: int = 0,
+    num_envs: int = 250,
+    reference: str | None = None,
+    epsilon: float = 1e-2,
+    multi_agent: bool = False,
+    exact_return: Callable[[Policy], float | None] | None = None,
+) -> EvaluationReport:
+    """Evaluate ``policies`` on the same episodes; see the module docstring.
+
+    Parameters
+    ----------
+    policies : sequence of Policy
+        Policies with distinct names.
+    scenario : Scenario
+        The task.
+    episodes, seed, num_envs :
+        Episodes ``seed .. seed + episodes - 1``, ``num_envs`` at a time.
+    reference : str, optional
+        Name of the policy the paired differences are taken against
+        (default: the first).
+    epsilon : float
+        Disagreement level for the time-to-epsilon metric.
+    multi_agent : bool
+        Run on the per-agent environment.
+    exact_return : callable, optional
+        ``policy -> exact expected return`` (``None`` where not applicable).
+    """
+    names = [p.name for p in policies]
+    if len(set(names)) != len(names):
+        raise ValueError(f"policy names must be distinct, found {names}")
+    if not policies:
+        raise ValueError("no policies to evaluate")
+    reference = reference or names[0]
+    if reference not in names:
+        raise ValueError(f"reference policy {reference!r} is not among {names}")
+    report = EvaluationReport(scenario.name, episodes, seed, reference, epsilon)
+    for p in policies:
+        ro = rollout(
+            p, scenario, episodes=episodes, seed=seed, num_envs=num_envs, multi_agent=multi_agent
+        )
+        if exact_return is not None and p.open_loop:
+            ro.exact_return = exact_return(p)
+        report.rollouts[p.name] = ro
+    ref = report.rollouts[reference].returns
+    for name, ro in report.rollouts.items():
+        mean, ci = _mean_ci(ro.returns)
+        dmean, dci = _mean_ci(ro.returns - ref)
+        tte = _time_to_eps(ro, epsilon)
+        cerr, cci = _mean_ci(ro.drift_sq[:, -1])
+        report.rows.append(
+            {
+                "policy": name,
+                "oracle": ro.oracle,
+                "open_loop": ro.open_loop,
+                "mean_return": mean,
+                "return_ci": ci,
+                "paired_diff": dmean,
+                "paired_ci": 0.0 if name == reference else dci,
+                "exact_return": ro.exact_return,
+                "diverged_fraction": float(ro.diverged.mean()),
+                "median_time_to_eps": float(np.median(tte)),
+                "reached_eps_fraction": float(np.isfinite(tte).mean()),
+                "consensus_error": cerr,
+                "consensus_error_ci": cci,
+                "final_rel_disagreement": float(ro.rel_disagreement[:, -1].mean()),
+                "mean_gain": float(ro.gains.mean()),
+            }
+        )
+    return report
+
+
+def _plots(report: EvaluationReport, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    for name, ro in report.rollouts.items():
+        ax.semilogy(ro.times, ro.rel_disagreement.mean(axis=0), label=name)
+    ax.set_xlabel("t")
+    ax.set_ylabel("E ||delta(t)||^2 / ||delta(0)||^2")
+    ax.set_title(f"{report.scenario}: disagreement ({report.episodes} CRN episodes)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "disagreement.png")
+    plt.close(fig)
+    paths.append(out / "disagreement.png")
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    for name, ro in report.rollouts.items():
+        g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1).mean(axis=2)
+        ax.step(ro.times[1:], g.mean(axis=0), where="pre", label=name)
+    ax.set_xlabel("t")
+    ax.set_ylabel("mean gain chosen")
+    ax.set_title(f"{report.scenario}: gains", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out / "gains.png")
+    plt.close(fig)
+    paths.append(out / "gains.png")
+    return paths
