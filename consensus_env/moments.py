@@ -1,0 +1,869 @@
+"""Exact second moments of the closed loop for linear noise ``f_ji(x) = Sigma_ji x``.
+
+Model (section II, protocol (3) with per-agent gains ``K_i``; ``K_i = K`` is
+the paper's case)::
+
+    dx = A x dt + sum_c G_c x dw_c,    A = -blkdiag(K_i) (L (x) I_n),
+    G_c = sum_{e in c} a_e [e_{i(e)} (e_{j(e)} - e_{i(e)})^T] (x) (K_{i(e)} Sigma_e),
+
+one ``G_c`` per Brownian motion ``c``: per directed channel under
+Assumption 2.2 (``coupling="independent"``), per undirected link under
+Assumption 4.1 (``coupling="symmetric"``, the two channels of a link share
+``w``).  ``A`` and every ``G_c`` annihilate consensus vectors ``1 (x) v``, so
+``X = x - 1 (x) avg x(0)`` obeys the same SDE and its second moment
+``Q = E[X X^T]`` the linear ODE (Ito)::
+
+    dQ/dt = A Q + Q A^T + sum_c G_c Q G_c^T.                           (M)
+
+In the orthonormal coordinates ``z = U^T X``, ``U = [phi (x) I_n, 1/sqrt(N) (x) I_n]``
+(``phi = [phi_2..phi_N]`` of section III), the first ``d = (N-1) n``
+components are ``delta_bar`` (``||delta_bar|| = ||delta||``) and the last
+``n`` are ``sqrt(N) (avg x(t) - avg x(0))``.  The operators are block lower
+triangular: ``delta_bar`` evolves autonomously (Lemma A.3 of the paper,
+``d delta_bar = -(Lambda (x) K) delta_bar dt + sum (phi^T B_ij phi (x) K Sigma_ji)
+delta_bar dw_ji`` for a common ``K``; also for per-agent gains, which however
+move the network average even in the mean).  So ``P = E[delta_bar delta_bar^T]``
+obeys (M) with the ``d x d`` blocks, whose generator
+``L_P = A_dd (+) A_dd + sum_c G_dd,c (x) G_dd,c`` (Kronecker sum) gives the
+exact m.s. stability verdict and decay rate (its spectral abscissa).
+
+The Euler-Maruyama twin at step ``h`` (what :class:`~consensus_env.dynamics.ConsensusSDE`
+does, ``X <- X + h A X + sum_c G_c X dW_c``, ``dW_c ~ N(0, h)``) has the exact
+second-moment recursion::
+
+    Q <- (I + h A) Q (I + h A)^T + h sum_c G_c Q G_c^T,                (EM)
+
+which is the unbiased oracle for Monte Carlo of the integrator.
+
+Size limits
+-----------
+* Dense (generator matrices, schedules, optimisers, consensus-value error):
+  ``(N n)^2 <= DENSE_LIMIT`` (2500, i.e. ``N n <= 50``).
+* Matrix-free (``expm_multiply`` / ``eigs`` on a ``LinearOperator`` acting on
+  the ``(N n) x (N n)`` matrix ``Q``): E||delta(t)||^2, the decay rate and the
+  EM recursion up to ``(N n)^2 <= MATRIX_FREE_LIMIT`` (4e6, ``N n <= 2000``).
+Past a limit a :class:`ValueError` names it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.optimize as opt
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
+
+from consensus_env.network import Network
+from consensus_env.noise import BoundNoise, NoiseModel
+
+__all__ = [
+    "DENSE_LIMIT",
+    "MATRIX_FREE_LIMIT",
+    "EMMoments",
+    "GainOptimum",
+    "MSStability",
+    "MomentEngine",
+    "agent_gain_matrices",
+    "consensus_value_error",
+    "em_second_moment",
+    "expected_cost",
+    "expected_disagreement",
+    "ms_decay_rate",
+    "optimal_agent_gains",
+    "optimal_constant_gain",
+    "optimal_schedule",
+]
+
+#: Largest ``(N n)^2`` handled with dense generator matrices.
+DENSE_LIMIT = 2500
+#: Largest ``(N n)^2`` handled matrix-free.
+MATRIX_FREE_LIMIT = 4_000_000
+
+
+def agent_gain_matrices(
+    num_agents: int, state_dim: int, gain: Any = None, gain_matrix: Any = None
+) -> np.ndarray:
+    """Per-agent gain matrices ``K_i``, shape (N, n, n).
+
+    Parameters
+    ----------
+    gain : float or array_like of shape (N,), optional
+        ``K_i = k I_n`` (common) or ``K_i = k_i I_n`` (per agent).
+    gain_matrix : array_like of shape (n, n) or (N, n, n), optional
+        ``K`` common or per agent.  Give exactly one of the two.
+    """
+    n_ag, n = int(num_agents), int(state_dim)
+    if (gain is None) == (gain_matrix is None):
+        raise TypeError("give exactly one of gain (k or k_i) and gain_matrix (K or K_i)")
+    eye = np.eye(n)
+    if gain is not None:
+        g = np.asarray(gain, dtype=np.float64)
+        if not np.all(np.isfinite(g)):
+            raise ValueError("gain must be finite")
+        if g.ndim == 0:
+            return np.broadcast_to(g * eye, (n_ag, n, n)).copy()
+        if g.shape == (n_ag,):
+            return g[:, None, None] * eye
+        raise ValueError(f"gain must be a scalar or per-agent shape ({n_ag},), found {g.shape}")
+    k = np.asarray(gain_matrix, dtype=np.float64)
+    if not np.all(np.isfinite(k)):
+        raise ValueError("gain_matrix must be finite")
+    if k.shape == (n, n):
+        return np.broadcast_to(k, (n_ag, n, n)).copy()
+    if k.shape == (n_ag, n, n):
+        return k.copy()
+    raise ValueError(
+        f"gain_matrix must have shape (n, n) = ({n}, {n}) or ({n_ag}, {n}, {n}), found {k.shape}"
+    )
+
+
+@dataclass(frozen=True)
+class MSStability:
+    """Exact mean-square verdict from the spectral abscissa of the ``P`` generator.
+
+    Attributes
+    ----------
+    stable : bool
+        ``E||delta(t)||^2 -> 0`` for every ``delta(0)`` (abscissa < 0).
+    abscissa : float
+        ``alpha = max Re spec(L_P)``; ``E||delta(t)||^2 ~ e^{alpha t}``.
+    rate : float
+        ``-alpha``, the exact m.s. exponential decay rate of ``E||delta||^2``.
+    """
+
+    stable: bool
+    abscissa: float
+    rate: float
+
+
+@dataclass(frozen=True)
+class EMMoments:
+    """Exact moments of the Euler-Maruyama chain (recursion (EM)).
+
+    Attributes
+    ----------
+    times : ndarray, shape (steps + 1,)
+        ``k h``.
+    msd : ndarray, shape (steps + 1,)
+        ``E||delta_k||^2``.
+    drift_ms : ndarray, shape (steps + 1,)
+        ``E||avg x_k - avg x_0||^2``.
+    """
+
+    times: np.ndarray
+    msd: np.ndarray
+    drift_ms: np.ndarray
+
+
+@dataclass(frozen=True)
+class GainOptimum:
+    """Result of a gain optimiser.
+
+    Attributes
+    ----------
+    gain : float or ndarray
+        The optimal constant gain ``k``, schedule ``(S,)`` or per-agent gains ``(N,)``.
+    value : float
+        Objective at the optimum (a decay rate is reported as the rate, to be
+        maximised; costs are to be minimised).
+    objective : str
+        What was optimised.
+    success : bool
+        Optimiser success flag.
+    """
+
+    gain: Any
+    value: float
+    objective: str
+    success: bool
+
+
+def _kron_gen(a: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """Row-major vec generator ``A (x) I + I (x) A + sum_c G_c (x) G_c``."""
+    d = a.shape[0]
+    eye = np.eye(d)
+    out = np.kron(a, eye) + np.kron(eye, a)
+    if g.shape[0]:
+        x = g.reshape(g.shape[0], d * d)  # [c, (p, r)]
+        gg = (x.T @ x).reshape(d, d, d, d)  # [p, r, q, s] = sum_c G[p,r] G[q,s]
+        out += gg.transpose(0, 2, 1, 3).reshape(d * d, d * d)
+    return out
+
+
+class MomentEngine:
+    """Exact second moments of the closed loop (module docstring, (M) and (EM)).
+
+    Parameters
+    ----------
+    network : Network
+        Communication graph (connected for rates and consensus-value errors).
+    noise : NoiseModel or BoundNoise
+        A *linear* intensity model (scalar or matrix ``Sigma_ji``), either coupling.
+    state_dim : int
+        ``n``.
+
+    Raises
+    ------
+    TypeError
+        For a nonlinear intensity function (the moment equation (M) is closed
+        only for linear ``f_ji``).
+    ValueError
+        Past :data:`MATRIX_FREE_LIMIT`.
+    """
+
+    def __init__(
+        self, network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1
+    ) -> None:
+        if not isinstance(network, Network):
+            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        bound = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
+        if not isinstance(bound, BoundNoise):
+            raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise)}")
+        if not bound.is_linear:
+            raise TypeError(
+                "exact second moments need linear noise f_ji(x) = Sigma_ji x (Section IV, "
+                "Theorem 4.1); found a nonlinear intensity function"
+            )
+        if bound.state_dim != state_dim or bound.num_channels != network.num_channels:
+            raise ValueError("noise was bound for another network or state_dim")
+        self.network = network
+        self.noise = bound
+        self.n = int(state_dim)
+        self.N = network.num_agents
+        self.D = self.N * self.n
+        self.d = (self.N - 1) * self.n
+        if self.D**2 > MATRIX_FREE_LIMIT:
+            raise ValueError(
+                f"(N n)^2 = {self.D**2} exceeds MATRIX_FREE_LIMIT = {MATRIX_FREE_LIMIT} "
+                "of the second-moment engine"
+            )
+        self.sigmas = bound.linear_matrices()  # (E, n, n)
+        self.dense = self.D**2 <= DENSE_LIMIT
+        self._lap = network.laplacian(sparse=True)
+        self._cache: dict[Any, Any] = {}
+        # Pairs of channels sharing a Brownian motion (e, e'), including e = e'.
+        bidx = bound.brownian_index
+        pe, pf = [], []
+        for c in range(bound.num_brownian):
+            members = np.flatnonzero(bidx == c)
+            for e in members:
+                for f in members:
+                    pe.append(e)
+                    pf.append(f)
+        self._pe = np.asarray(pe, dtype=np.int64)
+        self._pf = np.asarray(pf, dtype=np.int64)
+
+    # ------------------------------------------------------------ operators
+    @property
+    def basis(self) -> np.ndarray:
+        """``U = [phi (x) I_n, 1/sqrt(N) (x) I_n]``, shape (Nn, Nn) (dense regime)."""
+        if "U" not in self._cache:
+            self._require_dense("the disagreement basis")
+            phi = self.network.spectrum().phi
+            ones = np.full((self.N, 1), 1.0 / np.sqrt(self.N))
+            self._cache["U"] = np.kron(np.hstack([phi, ones]), np.eye(self.n))
+        return self._cache["U"]
+
+    def _require_dense(self, what: str) -> None:
+        if not self.dense:
+            raise ValueError(
+                f"{what} uses dense generators, limited to (N n)^2 <= DENSE_LIMIT = "
+                f"{DENSE_LIMIT}; found (N n)^2 = {self.D**2}"
+            )
+
+    def gains(self, gain: Any = None, gain_matrix: Any = None) -> np.ndarray:
+        """Per-agent gain matrices ``K_i`` (N, n, n); see :func:`agent_gain_matrices`."""
+        return agent_gain_matrices(self.N, self.n, gain, gain_matrix)
+
+    def drift_matrix(self, kmat: np.ndarray) -> sp.csr_matrix:
+        """Full-state drift ``A = -blkdiag(K_i) (L (x) I_n)`` (sparse, (Nn, Nn))."""
+        kb = sp.block_diag(list(kmat), format="csr")
+        return -(kb @ sp.kron(self._lap, sp.eye(self.n), format="csr")).tocsr()
+
+    def channel_gains(self, kmat: np.ndarray) -> np.ndarray:
+        """``M_e = a_e K_{i(e)} Sigma_e`` of each channel, shape (E, n, n)."""
+        net = self.network
+        return net.weights[:, None, None] * np.matmul(kmat[net.receivers], self.sigmas)
+
+    def noise_action(self, q: np.ndarray, kmat: np.ndarray) -> np.ndarray:
+        """``sum_c G_c Q G_c^T`` for a full-state ``Q`` (Nn, Nn), matrix-free.
+
+        ``G_c Q G_c^T`` has block ``(i(e), i(e'))`` equal to
+        ``M_e E[r_e r_e'^T] M_e'^T`` for channels ``e, e'`` on Brownian ``c``,
+        with ``E[r_e r_f^T] = Q_{j j'} - Q_{j i'} - Q_{i j'} + Q_{i i'}``.
+        """
+        net, n, big_n = self.network, self.n, self.N
+        m = self.channel_gains(kmat)
+        q4 = q.reshape(big_n, n, big_n, n)
+        r, s = net.receivers, net.senders
+        pe, pf = self._pe, self._pf
+        rel = q4[s[pe], :, s[pf], :] - q4[s[pe], :, r[pf], :]
+        rel -= q4[r[pe], :, s[pf], :]
+        rel += q4[r[pe], :, r[pf], :]
+        blocks = np.matmul(np.matmul(m[pe], rel), m[pf].transpose(0, 2, 1))
+        out = np.zeros((big_n, big_n, n, n))
+        np.add.at(out, (r[pe], r[pf]), blocks)
+        return out.transpose(0, 2, 1, 3).reshape(self.D, self.D)
+
+    def diffusion_tensor(self, kmat: np.ndarray) -> np.ndarray:
+        """Dense full-state ``G_c``, shape (C, Nn, Nn) (dense regime only)."""
+        self._require_dense("the dense diffusion tensor")
+        net, n = self.network, self.n
+        m = self.channel_gains(kmat)
+        g = np.zeros((self.noise.num_brownian, self.N, n, self.N, n))
+        c = self.noise.brownian_index
+        for e in range(net.num_channels):
+            i, j = net.receivers[e], net.senders[e]
+            g[c[e], i, :, j, :] += m[e]
+            g[c[e], i, :, i, :] -= m[e]
+        return g.reshape(-1, self.D, self.D)
+
+    def z_operators(self, kmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(U^T A U, U^T G_c U)`` in the coordinates ``z = (delta_bar, sqrt(N) avg)``."""
+        u = self.basis
+        a = u.T @ self.drift_matrix(kmat).toarray() @ u
+        g = np.einsum("ip,cij,jq->cpq", u, self.diffusion_tensor(kmat), u, optimize=True)
+        return a, g
+
+    def _key(self, kmat: np.ndarray, what: str) -> tuple:
+        return (what, kmat.tobytes())
+
+    def generator(self, kmat: np.ndarray, block: str = "dd") -> np.ndarray:
+        """Dense generator of (M) in row-major vec form.
+
+        Parameters
+        ----------
+        kmat : ndarray (N, n, n)
+            Gains.
+        block : {"dd", "z"}
+            ``"dd"``: of ``P = E[delta_bar delta_bar^T]`` (``d^2 x d^2``);
+            ``"z"``: of the full ``E[z z^T]`` (``(Nn)^2 x (Nn)^2``).
+        """
+        key = self._key(kmat, "gen" + block)
+        if key not in self._cache:
+            a, g = self.z_operators(kmat)
+            if block == "dd":
+                d = self.d
+                a, g = a[:d, :d], g[:, :d, :d]
+            if len(self._cache) > 64:
+                self._cache = {k: v for k, v in self._cache.items() if k == "U"}
+            self._cache[key] = _kron_gen(a, g)
+        return self._cache[key]
+
+    # ------------------------------------------------------ initial moments
+    def initial_moment(self, x0: Any = None) -> np.ndarray:
+        """Full-state ``Q(0) = E[X X^T]`` with ``X = x(0) - 1 (x) avg x(0)``.
+
+        ``x0`` is an (N, n) state, a batch (B, N, n) (the empirical moment, so a
+        Monte Carlo run with given initial states is compared conditionally), or
+        ``None`` for i.i.d. standard normal states (``Q(0) = (I - J) (x) I_n``),
+        the default of :func:`~consensus_env.dynamics.simulate`.
+        """
+        big_n, n = self.N, self.n
+        if x0 is None:
+            proj = np.eye(big_n) - np.full((big_n, big_n), 1.0 / big_n)
+            return np.kron(proj, np.eye(n))
+        x = np.asarray(x0, dtype=np.float64)
+        if x.shape == (big_n, n):
+            x = x[None]
+        if x.ndim != 3 or x.shape[1:] != (big_n, n):
+            raise ValueError(
+                f"x0 must have shape (N, n) = ({big_n}, {n}) or (B, N, n), found {x.shape}"
+            )
+        xc = (x - x.mean(axis=1, keepdims=True)).reshape(x.shape[0], self.D)
+        return xc.T @ xc / x.shape[0]
+
+    # ---------------------------------------------------------- EM recursion
+    def em_moments(self, kmat: np.ndarray, x0: Any, h: float, steps: int) -> EMMoments:
+        """Exact moments of the Euler-Maruyama chain, recursion (EM), any size."""
+        if not (h > 0 and np.isfinite(h)):
+            raise ValueError(f"h must be finite and > 0, found {h}")
+        q = self.initial_moment(x0)
+        a = self.drift_matrix(kmat)
+        phi = (sp.eye(self.D, format="csr") + h * a).tocsr()
+        big_n = self.N
+        msd = np.empty(steps + 1)
+        drift = np.empty(steps + 1)
+        for k in range(steps + 1):
+            q4 = q.reshape(big_n, self.n, big_n, self.n)
+            blk = np.einsum("iaja->ij", q4)  # sum_a Q[(i,a),(j,a)]
+            drift[k] = blk.sum() / big_n**2
+            msd[k] = np.trace(blk) - blk.sum() / big_n
+            if k == steps:
+                break
+            aq = phi @ q
+            q = (phi @ aq.T).T + h * self.noise_action(q, kmat)
+            q = 0.5 * (q + q.T)
+        return EMMoments(times=h * np.arange(steps + 1), msd=msd, drift_ms=drift)
+
+    # ------------------------------------------------------- continuous time
+    def _z0(self, x0: Any) -> np.ndarray:
+        u = self.basis
+        return u.T @ self.initial_moment(x0) @ u
+
+    def msd(self, kmat: np.ndarray, times: Any, x0: Any = None) -> np.ndarray:
+        """Exact ``E||delta(t)||^2`` at ``times`` (solution of (M))."""
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if np.any(t < 0):
+            raise ValueError("times must be >= 0")
+        if self.dense:
+            d = self.d
+            p0 = self._z0(x0)[:d, :d].reshape(-1)
+            gen = self.generator(kmat, "dd")
+            w = np.eye(d).reshape(-1)
+            order = np.argsort(t)
+            out = np.empty_like(t)
+            prev, vec = 0.0, p0
+            for idx in order:
+                vec = spla.expm_multiply(gen * (t[idx] - prev), vec) if t[idx] > prev else vec
+                prev = t[idx]
+                out[idx] = w @ vec
+            return out
+        return self._msd_matrix_free(kmat, t, x0)
+
+    def _linear_operator(self, kmat: np.ndarray, project: bool) -> spla.LinearOperator:
+        """Matrix-free generator of (M) on full-state ``Q`` (vec, row-major)."""
+        a = self.drift_matrix(kmat)
+        at = a.T.tocsr()
+        dim = self.D
+        n = self.n
+
+        def proj(q: np.ndarray) -> np.ndarray:
+            # (Pi (x) I) Q (Pi (x) I): remove agent means on both sides.
+            q4 = q.reshape(self.N, n, self.N, n)
+            q4 = q4 - q4.mean(axis=0, keepdims=True)
+            q4 = q4 - q4.mean(axis=2, keepdims=True)
+            return q4.reshape(dim, dim)
+
+        def mv(v: np.ndarray) -> np.ndarray:
+            q = np.asarray(v, dtype=np.float64).reshape(dim, dim)
+            qp = proj(q) if project else q
+            out = a @ qp + (a @ qp.T).T + self.noise_action(qp, kmat)
+            if project:
+                out = proj(out) - 10.0 * self._shift * (q - qp)
+            return out.reshape(-1)
+
+        def rmv(v: np.ndarray) -> np.ndarray:
+            # Adjoint: Q -> A^T Q + Q A + sum G^T Q G (only used by norm estimates;
+            # computed by brute force through the dense transpose of the action).
+            q = np.asarray(v, dtype=np.float64).reshape(dim, dim)
+            out = at @ q + (at @ q.T).T
+            out += self._noise_adjoint(q, kmat)
+            return out.reshape(-1)
+
+        self._shift = float(np.abs(a).sum(axis=1).max()) + 1.0
+        return spla.LinearOperator((dim * dim, dim * dim), matvec=mv, rmatvec=rmv, dtype=float)
+
+    def _noise_adjoint(self, q: np.ndarray, kmat: np.ndarray) -> np.ndarray:
+        """``sum_c G_c^T Q G_c`` matrix-free (adjoint of :meth:`noise_action`)."""
+        net, n, big_n = self.network, self.n, self.N
+        m = self.channel_gains(kmat)
+        q4 = q.reshape(big_n, n, big_n, n)
+        r, s = net.receivers, net.senders
+        pe, pf = self._pe, self._pf
+        core = np.matmul(np.matmul(m[pe].transpose(0, 2, 1), q4[r[pe], :, r[pf], :]), m[pf])
+        out = np.zeros((big_n, big_n, n, n))
+        np.add.at(out, (s[pe], s[pf]), core)
+        np.add.at(out, (s[pe], r[pf]), -core)
+        np.add.at(out, (r[pe], s[pf]), -core)
+        np.add.at(out, (r[pe], r[pf]), core)
+        return out.transpose(0, 2, 1, 3).reshape(self.D, self.D)
+
+    def _msd_matrix_free(self, kmat: np.ndarray, t: np.ndarray, x0: Any) -> np.ndarray:
+        op = self._linear_operator(kmat, project=False)
+        q0 = self.initial_moment(x0).reshape(-1)
+        order = np.argsort(t)
+        out = np.empty_like(t)
+        prev, vec = 0.0, q0
+        tr = float(2 * self.D * self.drift_matrix(kmat).diagonal().sum())
+        big_n, n = self.N, self.n
+        for idx in order:
+            if t[idx] > prev:
+                vec = spla.expm_multiply((t[idx] - prev) * op, vec, traceA=(t[idx] - prev) * tr)
+            prev = t[idx]
+            q4 = vec.reshape(big_n, n, big_n, n)
+            blk = np.einsum("iaja->ij", q4)
+            out[idx] = np.trace(blk) - blk.sum() / big_n
+        return out
+
+    def stability(self, kmat: np.ndarray) -> MSStability:
+        """Exact m.s. verdict: spectral abscissa of the ``P`` generator."""
+        if self.dense:
+            ev = np.linalg.eigvals(self.generator(kmat, "dd"))
+            alpha = float(ev.real.max())
+        else:
+            op = self._linear_operator(kmat, project=True)
+            ev = spla.eigs(op, k=2, which="LR", return_eigenvectors=False, tol=1e-10)
+            alpha = float(ev.real.max())
+        tol = 1e-10 * max(1.0, abs(alpha))
+        return MSStability(stable=alpha < -tol, abscissa=alpha, rate=-alpha)
+
+    def consensus_value_error(self, kmat: np.ndarray, x0: Any = None) -> float:
+        """Exact ``E||x* - avg x(0)||^2 = lim E||avg x(t) - avg x(0)||^2``.
+
+        With ``y = sqrt(N)(avg - avg0)``, ``S = int_0^inf P dt = -L_P^{-1} P(0)``,
+        ``S_dy = -A_dd^{-1}(S A_yd^T + sum_c G_dd S G_yd^T)`` and
+        ``E y y^T(inf) = A_yd S_dy + S_dy^T A_yd^T + sum_c G_yd S G_yd^T``
+        (``A_yd = 0`` for a common gain: the average is then a martingale).
+
+        Raises
+        ------
+        ValueError
+            If the loop is not m.s. stable (the error is then infinite).
+        """
+        st = self.stability(kmat)
+        if not st.stable:
+            raise ValueError(
+                f"the closed loop is not mean-square stable (abscissa {st.abscissa:.4g}); "
+                "the consensus-value error is infinite"
+            )
+        d = self.d
+        a, g = self.z_operators(kmat)
+        z0 = self._z0(x0)
+        p0 = z0[:d, :d]
+        s = np.linalg.solve(self.generator(kmat, "dd"), -p0.reshape(-1)).reshape(d, d)
+        a_dd, a_yd = a[:d, :d], a[d:, :d]
+        g_dd, g_yd = g[:, :d, :d], g[:, d:, :d]
+        rhs = s @ a_yd.T + np.einsum("cpq,qr,csr->ps", g_dd, s, g_yd)
+        s_dy = -np.linalg.solve(a_dd, rhs)
+        yy = a_yd @ s_dy + s_dy.T @ a_yd.T + np.einsum("cpq,qr,csr->ps", g_yd, s, g_yd)
+        return float(np.trace(yy)) / self.N
+
+    # -------------------------------------------------------- schedule cost
+    def schedule_cost(
+        self,
+        kmats: Sequence[np.ndarray],
+        durations: Sequence[float],
+        x0: Any = None,
+        *,
+        terminal_weight: float = 0.0,
+        consensus_weight: float = 0.0,
+        gain_penalty: float = 0.0,
+    ) -> float:
+        """Exact expected cost of a piecewise-constant gain schedule.
+
+        ``J = int_0^T E||delta||^2 dt + terminal_weight E||delta(T)||^2
+        + consensus_weight E||avg x(T) - avg x(0)||^2
+        + gain_penalty sum_s tau_s mean_i ||K_i,s||_F^2``, propagating ``E[z z^T]``
+        exactly through each segment with an augmented ``expm_multiply``.
+        """
+        self._require_dense("schedule costs")
+        if len(kmats) != len(durations):
+            raise ValueError("one duration per schedule segment is needed")
+        d, dim = self.d, self.D
+        vec = self._z0(x0).reshape(-1)
+        w = np.zeros((dim, dim))
+        w[:d, :d] = np.eye(d)
+        w = w.reshape(-1)
+        running = 0.0
+        for kmat, tau in zip(kmats, durations, strict=True):
+            if tau < 0:
+                raise ValueError("durations must be >= 0")
+            if tau == 0:
+                continue
+            gen = self.generator(kmat, "z")
+            aug = np.zeros((dim * dim + 1, dim * dim + 1))
+            aug[:-1, :-1] = gen
+            aug[-1, :-1] = w
+            out = spla.expm_multiply(aug * tau, np.append(vec, 0.0))
+            running += out[-1]
+            vec = out[:-1]
+            running += gain_penalty * tau * float(np.mean(np.sum(kmat**2, axis=(1, 2))))
+        zz = vec.reshape(dim, dim)
+        term = float(np.trace(zz[:d, :d]))
+        drift = float(np.trace(zz[d:, d:])) / self.N
+        return float(running + terminal_weight * term + consensus_weight * drift)
+
+
+# ----------------------------------------------------------------- helpers
+def _engine(network: Network, noise: Any, state_dim: int) -> MomentEngine:
+    return MomentEngine(network, noise, state_dim)
+
+
+def em_second_moment(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    gain: Any = None,
+    *,
+    gain_matrix: Any = None,
+    state_dim: int = 1,
+    x0: Any = None,
+    h: float,
+    steps: int,
+) -> EMMoments:
+    """Exact ``E||delta_k||^2`` and ``E||avg_k - avg_0||^2`` of the Euler-Maruyama chain.
+
+    Recursion (EM) of the module docstring: the expectation of exactly what
+    :func:`~consensus_env.dynamics.simulate` computes with ``dt = h``
+    (``x0=None``: i.i.d. standard normal initial states as in ``simulate``).
+    """
+    eng = _engine(network, noise, state_dim)
+    return eng.em_moments(eng.gains(gain, gain_matrix), x0, float(h), int(steps))
+
+
+def expected_disagreement(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    times: Any,
+    gain: Any = None,
+    *,
+    gain_matrix: Any = None,
+    state_dim: int = 1,
+    x0: Any = None,
+) -> np.ndarray:
+    """Exact ``E||delta(t)||^2`` of the SDE at ``times``, from (M)."""
+    eng = _engine(network, noise, state_dim)
+    return eng.msd(eng.gains(gain, gain_matrix), times, x0)
+
+
+def ms_decay_rate(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    gain: Any = None,
+    *,
+    gain_matrix: Any = None,
+    state_dim: int = 1,
+) -> MSStability:
+    """Exact m.s. stability and decay rate (spectral abscissa of the ``P`` generator)."""
+    eng = _engine(network, noise, state_dim)
+    return eng.stability(eng.gains(gain, gain_matrix))
+
+
+def consensus_value_error(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    gain: Any = None,
+    *,
+    gain_matrix: Any = None,
+    state_dim: int = 1,
+    x0: Any = None,
+) -> float:
+    """Exact ``E||x* - avg x(0)||^2`` (see :meth:`MomentEngine.consensus_value_error`)."""
+    eng = _engine(network, noise, state_dim)
+    return eng.consensus_value_error(eng.gains(gain, gain_matrix), x0)
+
+
+def expected_cost(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    gains: Sequence[Any],
+    durations: Sequence[float],
+    *,
+    per_agent: bool = False,
+    state_dim: int = 1,
+    x0: Any = None,
+    terminal_weight: float = 0.0,
+    consensus_weight: float = 0.0,
+    gain_penalty: float = 0.0,
+) -> float:
+    """Exact expected cost of a piecewise-constant schedule of scalar or per-agent gains.
+
+    ``gains[s]`` is ``k_s`` (scalar) or, with ``per_agent=True``, ``(N,)`` gains
+    ``k_{i,s}`` held for ``durations[s]``; see :meth:`MomentEngine.schedule_cost`.
+    """
+    eng = _engine(network, noise, state_dim)
+    kmats = [eng.gains(np.asarray(g, dtype=float)) for g in gains]
+    if not per_agent and any(np.ndim(g) for g in gains):
+        raise ValueError("gains must be scalars unless per_agent=True")
+    return eng.schedule_cost(
+        kmats,
+        durations,
+        x0,
+        terminal_weight=terminal_weight,
+        consensus_weight=consensus_weight,
+        gain_penalty=gain_penalty,
+    )
+
+
+def _bounded_scalar_search(f: Any, lo: float, hi: float, grid: int = 41) -> tuple[float, float]:
+    """Minimise ``f`` on [lo, hi]: grid, then bounded Brent around the best point."""
+    xs = np.linspace(lo, hi, grid)
+    vals = np.array([f(x) for x in xs])
+    vals = np.where(np.isfinite(vals), vals, np.inf)
+    i = int(np.argmin(vals))
+    a, b = xs[max(i - 1, 0)], xs[min(i + 1, grid - 1)]
+    if b <= a:
+        return float(xs[i]), float(vals[i])
+    res = opt.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-9})
+    if res.fun <= vals[i]:
+        return float(res.x), float(res.fun)
+    return float(xs[i]), float(vals[i])
+
+
+def _default_bounds(eng: MomentEngine) -> tuple[float, float]:
+    """Gain search interval: ``(0, 2 N / ((N-1) sigma_min^2)]`` (twice Cor 4.1's bound)."""
+    norms = np.linalg.norm(eng.sigmas, ord=2, axis=(1, 2))
+    s_lo = float(norms[norms > 0].min()) if np.any(norms > 0) else 1.0
+    return 1e-6, 2.0 * eng.N / ((eng.N - 1) * s_lo**2)
+
+
+def optimal_constant_gain(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    *,
+    objective: str = "rate",
+    state_dim: int = 1,
+    bounds: tuple[float, float] | None = None,
+    horizon: float = 10.0,
+    x0: Any = None,
+    terminal_weight: float = 0.0,
+    consensus_weight: float = 0.0,
+    gain_penalty: float = 0.0,
+) -> GainOptimum:
+    """Best constant scalar gain ``K = k I_n`` from the exact moments.
+
+    Parameters
+    ----------
+    objective : {"rate", "cost", "consensus_error"}
+        ``"rate"``: maximise the exact m.s. decay rate (minus the spectral
+        abscissa); ``"cost"``: minimise the exact finite-horizon cost of
+        :meth:`MomentEngine.schedule_cost` over ``horizon`` (with
+        ``consensus_weight`` for the consensus-value error term);
+        ``"consensus_error"``: minimise ``int_0^inf E||delta||^2 dt +
+        consensus_weight E||x* - avg x(0)||^2`` (infinite horizon).
+    bounds : (lo, hi), optional
+        Search interval (default :func:`_default_bounds`).
+    """
+    eng = _engine(network, noise, state_dim)
+    lo, hi = bounds if bounds is not None else _default_bounds(eng)
+    if objective == "rate":
+
+        def f(k: float) -> float:
+            return eng.stability(eng.gains(k)).abscissa
+
+        k, val = _bounded_scalar_search(f, lo, hi)
+        return GainOptimum(gain=k, value=-val, objective="rate", success=True)
+    if objective == "cost":
+
+        def f(k: float) -> float:
+            return eng.schedule_cost(
+                [eng.gains(k)],
+                [horizon],
+                x0,
+                terminal_weight=terminal_weight,
+                consensus_weight=consensus_weight,
+                gain_penalty=gain_penalty,
+            )
+
+        k, val = _bounded_scalar_search(f, lo, hi)
+        return GainOptimum(gain=k, value=val, objective="cost", success=True)
+    if objective == "consensus_error":
+
+        def f(k: float) -> float:
+            kmat = eng.gains(k)
+            if not eng.stability(kmat).stable:
+                return np.inf
+            d = eng.d
+            p0 = eng._z0(x0)[:d, :d].reshape(-1)
+            s = np.linalg.solve(eng.generator(kmat, "dd"), -p0)
+            integral = float(np.eye(d).reshape(-1) @ s)
+            return integral + consensus_weight * eng.consensus_value_error(kmat, x0)
+
+        k, val = _bounded_scalar_search(f, lo, hi)
+        return GainOptimum(gain=k, value=val, objective="consensus_error", success=True)
+    raise ValueError(f"objective must be 'rate', 'cost' or 'consensus_error', found {objective!r}")
+
+
+def optimal_schedule(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    *,
+    horizon: float,
+    segments: int,
+    state_dim: int = 1,
+    bounds: tuple[float, float] | None = None,
+    x0: Any = None,
+    terminal_weight: float = 0.0,
+    consensus_weight: float = 0.0,
+    gain_penalty: float = 0.0,
+) -> GainOptimum:
+    """Best open-loop piecewise-constant scalar schedule ``k_1..k_S`` (equal segments).
+
+    Minimises the exact cost of :meth:`MomentEngine.schedule_cost` with
+    L-BFGS-B from the best constant gain; ``value`` is the optimal cost.
+    """
+    eng = _engine(network, noise, state_dim)
+    lo, hi = bounds if bounds is not None else _default_bounds(eng)
+    tau = [horizon / segments] * segments
+    kw = dict(
+        terminal_weight=terminal_weight,
+        consensus_weight=consensus_weight,
+        gain_penalty=gain_penalty,
+    )
+    const = optimal_constant_gain(
+        network, eng.noise, objective="cost", state_dim=state_dim, bounds=(lo, hi),
+        horizon=horizon, x0=x0, **kw,
+    )  # fmt: skip
+
+    def f(ks: np.ndarray) -> float:
+        return eng.schedule_cost([eng.gains(k) for k in ks], tau, x0, **kw)
+
+    res = opt.minimize(
+        f, np.full(segments, const.gain), method="L-BFGS-B", bounds=[(lo, hi)] * segments
+    )
+    best = res.x if res.fun <= const.value else np.full(segments, const.gain)
+    return GainOptimum(
+        gain=np.asarray(best), value=float(min(res.fun, const.value)), objective="schedule cost",
+        success=bool(res.success),
+    )  # fmt: skip
+
+
+def optimal_agent_gains(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    *,
+    objective: str = "rate",
+    state_dim: int = 1,
+    bounds: tuple[float, float] | None = None,
+    horizon: float = 10.0,
+    x0: Any = None,
+    terminal_weight: float = 0.0,
+    consensus_weight: float = 0.0,
+    gain_penalty: float = 0.0,
+) -> GainOptimum:
+    """Best constant per-agent gains ``K_i = k_i I_n`` (L-BFGS-B from the best common gain).
+
+    Per-agent gains do not preserve the network average (the drift of the
+    average is ``(1/N) sum_i k_i (L x)_i`` in the mean); the cost includes it
+    through ``consensus_weight`` exactly (full-state moments).
+
+    Parameters
+    ----------
+    objective : {"rate", "cost"}
+        Maximise the exact m.s. decay rate, or minimise the finite-horizon cost.
+    """
+    eng = _engine(network, noise, state_dim)
+    lo, hi = bounds if bounds is not None else _default_bounds(eng)
+    kw = dict(
+        terminal_weight=terminal_weight,
+        consensus_weight=consensus_weight,
+        gain_penalty=gain_penalty,
+    )
+    const = optimal_constant_gain(
+        network, eng.noise, objective=objective, state_dim=state_dim, bounds=(lo, hi),
+        horizon=horizon, x0=x0, **kw,
+    )  # fmt: skip
+    if objective == "rate":
+
+        def f(ks: np.ndarray) -> float:
+            return eng.stability(eng.gains(ks)).abscissa
+
+        start = -const.value
+    elif objective == "cost":
+
+        def f(ks: np.ndarray) -> float:
+            return eng.schedule_cost([eng.gains(ks)], [horizon], x0, **kw)
+
+        start = const.value
+    else:
+        raise ValueError(f"objective must be 'rate' or 'cost', found {objective!r}")
+    res = opt.minimize(f, np.full(eng.N, const.gain), method="L-BFGS-B", bounds=[(lo, hi)] * eng.N)
+    if res.fun <= start:
+        best, val = np.asarray(res.x), float(res.fun)
+    else:
+        best, val = np.full(eng.N, const.gain), float(start)
+    value = -val if objective == "rate" else val
+    return GainOptimum(gain=best, value=value, objective=objective, success=bool(res.success))
