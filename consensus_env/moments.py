@@ -72,6 +72,7 @@ __all__ = [
     "expected_cost",
     "expected_disagreement",
     "ms_decay_rate",
+    "ms_gain_threshold",
     "optimal_agent_gains",
     "optimal_constant_gain",
     "optimal_schedule",
@@ -867,3 +868,44 @@ def optimal_agent_gains(
         best, val = np.full(eng.N, const.gain), float(start)
     value = -val if objective == "rate" else val
     return GainOptimum(gain=best, value=value, objective=objective, success=bool(res.success))
+
+
+def ms_gain_threshold(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    *,
+    state_dim: int = 1,
+    direction: Any = None,
+    rtol: float = 1e-10,
+) -> float:
+    """Exact upper end ``k_c`` of the m.s.-stable gains ``k in (0, k_c)`` (bisection).
+
+    Scans the scalar gain ``K = k D`` (``D = I`` by default, or the per-agent
+    pattern ``direction`` of shape (N,)) upward from a small stable gain until
+    the spectral abscissa of the ``P`` generator changes sign, then bisects.
+    Corollary 4.1 claims ``k_c = N / ((N-1) sigma^2)`` for homogeneous
+    independent noise.
+
+    Raises
+    ------
+    ValueError
+        If no small positive gain is m.s. stable.
+    """
+    eng = _engine(network, noise, state_dim)
+    pattern = np.ones(()) if direction is None else np.asarray(direction, dtype=float)
+
+    def stable(k: float) -> bool:
+        return eng.stability(eng.gains(k * pattern)).stable
+
+    lo = 1e-6
+    if not stable(lo):
+        raise ValueError("the closed loop is not m.s. stable even for a tiny positive gain")
+    hi = 2.0 * _default_bounds(eng)[1]
+    while stable(hi):
+        lo, hi = hi, 2 * hi
+        if hi > 1e12:
+            return np.inf
+    while hi - lo > rtol * hi:
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return 0.5 * (lo + hi)
