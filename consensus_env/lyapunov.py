@@ -163,11 +163,27 @@ def sample_lyapunov_exponent(
     half = None
     if check_step:
         half = sample_lyapunov_exponent(
-            network, sde.noise, gain, gain_matrix=gain_matrix, state_dim=state_dim,
-            paths=paths, horizon=horizon, dt=h / 2, interval=interval, burn_in=burn,
-            seed=seed + 1, z=z, check_step=False,
-        )  # fmt: skip
+            network,
+            sde.noise,
+            gain,
+            gain_matrix=gain_matrix,
+            state_dim=state_dim,
+            paths=paths,
+            horizon=horizon,
+            dt=h / 2,
+            interval=interval,
+            burn_in=burn,
+            seed=seed + 1,
+            z=z,
+            check_step=False,
+        )
     return LyapunovEstimate(
-        exponent=est, se=se, ci=(est - z * se, est + z * se), per_path=per_path,
-        dt=h, horizon=n_int * interval, burn_in=n_burn * interval, half_step=half,
-    )  # fmt: skip
+        exponent=est,
+        se=se,
+        ci=(est - z * se, est + z * se),
+        per_path=per_path,
+        dt=h,
+        horizon=n_int * interval,
+        burn_in=n_burn * interval,
+        half_step=half,
+    )

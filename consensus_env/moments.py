@@ -795,9 +795,15 @@ def optimal_schedule(
         gain_penalty=gain_penalty,
     )
     const = optimal_constant_gain(
-        network, eng.noise, objective="cost", state_dim=state_dim, bounds=(lo, hi),
-        horizon=horizon, x0=x0, **kw,
-    )  # fmt: skip
+        network,
+        eng.noise,
+        objective="cost",
+        state_dim=state_dim,
+        bounds=(lo, hi),
+        horizon=horizon,
+        x0=x0,
+        **kw,
+    )
 
     def f(ks: np.ndarray) -> float:
         return eng.schedule_cost([eng.gains(k) for k in ks], tau, x0, **kw)
@@ -807,9 +813,11 @@ def optimal_schedule(
     )
     best = res.x if res.fun <= const.value else np.full(segments, const.gain)
     return GainOptimum(
-        gain=np.asarray(best), value=float(min(res.fun, const.value)), objective="schedule cost",
+        gain=np.asarray(best),
+        value=float(min(res.fun, const.value)),
+        objective="schedule cost",
         success=bool(res.success),
-    )  # fmt: skip
+    )
 
 
 def optimal_agent_gains(
@@ -844,9 +852,15 @@ def optimal_agent_gains(
         gain_penalty=gain_penalty,
     )
     const = optimal_constant_gain(
-        network, eng.noise, objective=objective, state_dim=state_dim, bounds=(lo, hi),
-        horizon=horizon, x0=x0, **kw,
-    )  # fmt: skip
+        network,
+        eng.noise,
+        objective=objective,
+        state_dim=state_dim,
+        bounds=(lo, hi),
+        horizon=horizon,
+        x0=x0,
+        **kw,
+    )
     if objective == "rate":
 
         def f(ks: np.ndarray) -> float:

@@ -101,9 +101,11 @@ def _connected(network: Network, theorem: str) -> None:
 
 def _coupling(bound: BoundNoise, required: str, theorem: str) -> None:
     if bound.coupling != required:
-        assumption = "Assumption 2.2 (independent w_ji)" if required == "independent" else (
-            "Assumption 4.1 (symmetric w_ji = w_ij)"
-        )  # fmt: skip
+        assumption = (
+            "Assumption 2.2 (independent w_ji)"
+            if required == "independent"
+            else ("Assumption 4.1 (symmetric w_ji = w_ij)")
+        )
         raise ValueError(
             f"{theorem} assumes {assumption}; the noise has coupling={bound.coupling!r}"
         )
@@ -234,11 +236,14 @@ def theorem_3_1(
     lam_n = network.spectrum().lambdaN
     ok = lam_min > 0
     ss = (
-        float(np.linalg.norm(kmat, 2)) ** 2 * bound.sigma_bar**2 * lam_n * delta0_sq
+        float(np.linalg.norm(kmat, 2)) ** 2
+        * bound.sigma_bar**2
+        * lam_n
+        * delta0_sq
         / (2 * big_n**2 * lam_min)
         if ok
         else np.inf
-    )  # fmt: skip
+    )
     cond = Condition("Theorem 3.1: Psi^f_L(K) > 0", ok, lam_min, {"lambda_min": lam_min})
     return Theorem31(cond, lam_min, -2 * lam_min, -lam_min, ss)
 
@@ -263,9 +268,11 @@ def small_gain_condition(
     upper = np.inf if bound.sigma_bar == 0 else big_n / ((big_n - 1) * bound.sigma_bar**2)
     margin = min(k, upper - k)
     return Condition(
-        "Theorem 3.2: 0 < k < N/((N-1) sigma_bar^2)", margin > 0, float(margin),
+        "Theorem 3.2: 0 < k < N/((N-1) sigma_bar^2)",
+        margin > 0,
+        float(margin),
         {"k": k, "upper": float(upper), "sigma_bar": bound.sigma_bar},
-    )  # fmt: skip
+    )
 
 
 # --------------------------------------------------------------- section IV
@@ -714,9 +721,11 @@ def corollary_4_2(
     spec = network.spectrum()
     cond = Condition("Corollary 4.2: k + k^2 sigma^2/2 > 0", c > 0, float(c), {"k": k})
     rates = Theorem44(
-        -c * spec.lambda2, -c * spec.lambdaN, abs(k) * sigma * spec.lambdaN,
+        -c * spec.lambda2,
+        -c * spec.lambdaN,
+        abs(k) * sigma * spec.lambdaN,
         Condition("Corollary 4.2", c > 0, float(c)),
-    )  # fmt: skip
+    )
     return cond, rates
 
 
@@ -766,9 +775,12 @@ def two_agent(sigma12: float, sigma21: float, gain: float, diff0_sq: float = 1.0
 
 
 def two_agent_exact(
-    sigma12: float, sigma21: float, gain: float, coupling: str = "independent",
+    sigma12: float,
+    sigma21: float,
+    gain: float,
+    coupling: str = "independent",
     diff0_sq: float = 1.0,
-) -> TwoAgent:  # fmt: skip
+) -> TwoAgent:
     """Exact two-agent results, derived here (not in the paper).
 
     ``r = x1 - x2`` obeys ``dr = -2k r dt - k r (sigma21 dw_21 + sigma12 dw_12)``.
