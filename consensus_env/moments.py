@@ -569,7 +569,10 @@ class MomentEngine:
             aug = np.zeros((dim * dim + 1, dim * dim + 1))
             aug[:-1, :-1] = gen
             aug[-1, :-1] = w
-            out = spla.expm_multiply(aug * tau, np.append(vec, 0.0))
+            with np.errstate(over="ignore", invalid="ignore"):
+                out = spla.expm_multiply(aug * tau, np.append(vec, 0.0))
+            if not np.all(np.isfinite(out)):
+                return np.inf
             running += out[-1]
             vec = out[:-1]
             running += gain_penalty * tau * float(np.mean(np.sum(kmat**2, axis=(1, 2))))
