@@ -34,6 +34,7 @@ __all__ = [
     "RELATIONS",
     "Check",
     "VerificationReport",
+    "benchmark_moment_engine",
     "judge",
     "run_verification",
 ]
@@ -171,6 +172,7 @@ class VerificationReport:
     elapsed: float = 0.0
     quick: bool = True
     seed: int = 0
+    benchmarks: list[dict[str, Any]] = field(default_factory=list)
 
     def counts(self) -> dict[str, int]:
         """Number of checks per verdict."""
@@ -197,6 +199,7 @@ class VerificationReport:
             "seed": self.seed,
             "elapsed_s": self.elapsed,
             "counts": self.counts(),
+            "benchmarks": self.benchmarks,
             "checks": [
                 {k: clean(v) for k, v in {**asdict(c), "verdict_text": c.verdict_text}.items()}
                 for c in self.checks
@@ -243,7 +246,13 @@ def _networks(quick: bool, seed: int) -> dict[str, Network]:
     }
     if not quick:
         nets["complete(6)"] = make_network("complete", num_agents=6)
-        nets["erdos_renyi(14,0.3)"] = make_network("erdos_renyi", num_agents=14, p=0.3, seed=seed)
+        for s in range(seed, seed + 100):  # first connected draw
+            try:
+                er = make_network("erdos_renyi", num_agents=14, p=0.3, seed=s)
+                break
+            except ValueError:
+                continue
+        nets["erdos_renyi(14,0.3)"] = er
         nets["random_regular(16,3)"] = make_network(
             "random_regular", num_agents=16, degree=3, seed=seed
         )
@@ -937,7 +946,15 @@ def run_verification(out_dir: Path, quick: bool, seed: int = 0) -> VerificationR
         )
         sims[case.name] = (case, 0.5 * kc, _check_engine(case, 0.5 * kc, add, quick, seed))
     files = _write_outputs(out_dir, checks, cases, sims, quick, seed)
-    report = VerificationReport(checks, out_dir, files, time.perf_counter() - t0, quick, seed)
+    benches = [benchmark_moment_engine(nets["ring(10)"], HomogeneousNoise(sigma), 0.5, seed=seed)]
+    if not quick:
+        big = make_network("ring", num_agents=100)
+        benches.append(benchmark_moment_engine(big, HomogeneousNoise(sigma), 0.5, seed=seed))
+    for b, name in zip(benches, ("ring(10)", "ring(100)"), strict=False):
+        b["network"] = name
+    report = VerificationReport(
+        checks, out_dir, files, time.perf_counter() - t0, quick, seed, benches
+    )
     _write_reports(report)
     return report
 
@@ -1085,6 +1102,20 @@ def _write_reports(report: VerificationReport) -> None:
             f"| {c.claim} | {c.case} | {_fmt(c.predicted)} | {_fmt(c.measured)}{se} | "
             f"{c.verdict_text} | {c.method} | {c.note} |"
         )
+    lines += [
+        "",
+        "## Benchmark: exact engine vs Monte Carlo for E||delta(T)||^2 (T = 5, k = 0.5)",
+        "",
+        "| network | engine s | engine rel. gap to 2nd exact route | MC paths for 1% | MC s "
+        "| MC rel. s.e. | EM bias at dt=0.01 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for b in report.benchmarks:
+        lines.append(
+            f"| {b['network']} | {b['engine_seconds']:.3g} | {b['engine_rel_gap']:.2g} | "
+            f"{b['mc_paths']} | {b['mc_seconds']:.3g} | {b['mc_rel_se']:.2g} | "
+            f"{b['em_bias_rel']:.2g} |"
+        )
     lines += ["", "## Plots", ""]
     lines += [f"![{p.stem}]({p.name})" for p in report.files]
     md = out / "report.md"
@@ -1092,3 +1123,82 @@ def _write_reports(report: VerificationReport) -> None:
     js = out / "report.json"
     js.write_text(json.dumps(report.to_dict(), indent=1))
     report.files.extend([md, js])
+
+
+# -------------------------------------------------------------- benchmark
+def benchmark_moment_engine(
+    network: Network,
+    noise: Any,
+    gain: float,
+    *,
+    horizon: float = 5.0,
+    dt: float = 1e-2,
+    target_rel: float = 1e-2,
+    max_paths: int = 200_000,
+    seed: int = 0,
+) -> dict[str, float]:
+    """Time the exact engine for ``E||delta(T)||^2`` against Monte Carlo to ``target_rel``.
+
+    The engine's value is cross-checked against a second exact route (dense
+    ``scipy.linalg.expm`` of the generator when dense, the matrix-free
+    operator otherwise); ``engine_rel_gap`` is their relative difference
+    (the accuracy claim, ~1e-8 or better).  Monte Carlo uses a pilot of
+    2000 paths to size the run for a relative standard error
+    ``target_rel`` (capped at ``max_paths``; the EM bias at ``dt`` is
+    reported separately via the exact EM recursion).
+    """
+    import scipy.linalg as sla
+
+    n = 1
+    x0 = np.random.default_rng(seed).standard_normal((network.num_agents, n))
+    eng = mom.MomentEngine(network, noise, n)
+    km = eng.gains(gain)
+    t = time.perf_counter()
+    value = float(eng.msd(km, [horizon], x0)[0])
+    t_engine = time.perf_counter() - t
+    if eng.dense:
+        d = eng.d
+        p0 = eng._z0(x0)[:d, :d].reshape(-1)
+        ref = float(np.eye(d).reshape(-1) @ sla.expm(eng.generator(km, "dd") * horizon) @ p0)
+    else:
+        eng.dense = False
+        ref = float(eng._msd_matrix_free(km, np.array([horizon]), x0)[0])
+    pilot = simulate(
+        network,
+        noise,
+        gain,
+        x0=x0,
+        paths=2000,
+        horizon=horizon,
+        dt=dt,
+        record_every=round(horizon / dt),
+        seed=seed,
+    )
+    rel_sd = float(pilot.disagreement[:, -1].std(ddof=1) / pilot.disagreement[:, -1].mean())
+    paths = int(min(max_paths, max(2000, math.ceil((rel_sd / target_rel) ** 2))))
+    t = time.perf_counter()
+    sim = simulate(
+        network,
+        noise,
+        gain,
+        x0=x0,
+        paths=paths,
+        horizon=horizon,
+        dt=dt,
+        record_every=round(horizon / dt),
+        seed=seed + 1,
+        chunk_paths=8192,
+    )
+    t_mc = time.perf_counter() - t
+    em = mom.em_second_moment(network, noise, gain, x0=x0, h=dt, steps=round(horizon / dt))
+    return {
+        "N": network.num_agents,
+        "engine_value": value,
+        "engine_seconds": t_engine,
+        "engine_rel_gap": abs(value - ref) / abs(ref),
+        "mc_value": float(sim.msd[-1]),
+        "mc_rel_se": float(sim.msd_se[-1] / sim.msd[-1]),
+        "mc_paths": paths,
+        "mc_seconds": t_mc,
+        "em_bias_rel": float(abs(em.msd[-1] - value) / value),
+    }
