@@ -425,6 +425,31 @@ class MomentEngine:
             return out
         return self._msd_matrix_free(kmat, t, x0)
 
+    def second_moment(self, kmat: np.ndarray, times: Any, x0: Any = None) -> np.ndarray:
+        """Exact full-state ``E[(x(t) - 1 (x) avg x(0)) (x(t) - 1 (x) avg x(0))^T]``.
+
+        Shape (T, N n, N n), agent-major (index ``i n + a``).  This is what
+        per-agent-gain users need: it holds the disagreement, the drift of the
+        average (not preserved by per-agent gains) and their correlation.
+        Dense regime only.
+        """
+        self._require_dense("the full second moment")
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if np.any(t < 0):
+            raise ValueError("times must be >= 0")
+        u = self.basis
+        gen = self.generator(kmat, "z")
+        vec0 = self._z0(x0).reshape(-1)
+        out = np.empty((t.size, self.D, self.D))
+        for i, ti in enumerate(t):
+            zz = (
+                spla.expm_multiply(gen * ti, vec0).reshape(self.D, self.D)
+                if ti > 0
+                else (vec0.reshape(self.D, self.D))
+            )
+            out[i] = u @ zz @ u.T
+        return out
+
     def _linear_operator(self, kmat: np.ndarray, project: bool) -> spla.LinearOperator:
         """Matrix-free generator of (M) on full-state ``Q`` (vec, row-major)."""
         a = self.drift_matrix(kmat)

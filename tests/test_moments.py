@@ -281,3 +281,20 @@ def test_bad_inputs() -> None:
     assert st.stable and not eng.stability(eng.gains(1.05 * kc)).stable
     with pytest.raises(ValueError, match="MATRIX_FREE_LIMIT"):
         mom.MomentEngine(make_network("ring", num_agents=2100), HomogeneousNoise(0.5))
+
+
+def test_full_second_moment_per_agent_gains() -> None:
+    net = make_network("path", num_agents=4)
+    noise = ChannelNoise(np.linspace(0.3, 1.0, net.num_channels))
+    eng = mom.MomentEngine(net, noise, 1)
+    km = eng.gains(np.array([0.3, 0.9, 0.5, 0.7]))
+    x0 = np.array([[1.0], [0.0], [-2.0], [0.5]])
+    q = eng.second_moment(km, [0.0, 0.7, 400.0], x0)
+    xc = x0[:, 0] - x0.mean()
+    np.testing.assert_allclose(q[0], np.outer(xc, xc), atol=1e-14)
+    proj = np.eye(4) - 0.25
+    assert np.trace(proj @ q[1]) == pytest.approx(eng.msd(km, [0.7], x0)[0], rel=1e-9)
+    # Long run: everything is the drift of the average, E||x* - avg0||^2 = sum(Q) / N^2.
+    assert q[2].sum() / 16 == pytest.approx(eng.consensus_value_error(km, x0), rel=1e-6)
+    em = eng.em_moments(km, x0, 1e-3, 700)
+    assert q[1].sum() / 16 == pytest.approx(em.drift_ms[-1], rel=5e-3)
