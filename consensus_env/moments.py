@@ -410,7 +410,10 @@ class MomentEngine:
         t = np.atleast_1d(np.asarray(times, dtype=np.float64))
         if np.any(t < 0):
             raise ValueError("times must be >= 0")
-        if self.dense:
+        # The dense route pays for building the generator (C d^4 flops) once and is
+        # then cheap; for a one-off evaluation of a larger system the matrix-free
+        # route is faster.
+        if self.dense and (self.D <= 20 or self._key(kmat, "gendd") in self._cache):
             d = self.d
             p0 = self._z0(x0)[:d, :d].reshape(-1)
             gen = self.generator(kmat, "dd")

@@ -574,10 +574,29 @@ def _check_as(
         method = f"sample Lyapunov exponent, {len(est.per_path)} paths, T={est.horizon:g}, "
         method += f"dt={est.dt:.2g} & dt/2 (Richardson)"
         exact_2 = None
-        if net.num_agents == 2 and bound.kind == "scalar" and bound.state_dim == n:
-            s12 = bound.sigma[net.channel_index(1, 0)]
-            s21 = bound.sigma[net.channel_index(0, 1)]
-            exact_2 = th.two_agent_exact(s12, s21, gain, bound.coupling).lyapunov_exponent
+        mats = bound.linear_matrices()
+        diagonal = np.allclose(mats, np.einsum("eaa->ea", mats)[:, :, None] * np.eye(n))
+        if net.num_agents == 2 and diagonal:
+            # Components decouple into scalar GBMs; the exponent of ||delta|| is their max.
+            m12, m21 = mats[net.channel_index(1, 0)], mats[net.channel_index(0, 1)]
+            exact_2 = max(
+                th.two_agent_exact(
+                    abs(m12[a, a]), abs(m21[a, a]), gain, bound.coupling
+                ).lyapunov_exponent
+                if bound.coupling == "independent" or m12[a, a] * m21[a, a] >= 0
+                else th.two_agent_exact(
+                    abs(m12[a, a]), -abs(m21[a, a]), gain, "symmetric"
+                ).lyapunov_exponent
+                for a in range(n)
+            )
+            note = ""
+            if bound.kind == "matrix":
+                # Degenerate top exponent (components share the Brownian motions with
+                # opposite signs): log||delta|| ~ ell t + k s |B_t|, a finite-T bias
+                # k s sqrt(2 / (pi T)) that averaging over paths does not remove.
+                s_eff = float(np.sqrt(np.sum(np.einsum("eaa->ea", mats)[:, 0] ** 2)))
+                bias = abs(gain) * s_eff * np.sqrt(2 / (np.pi * est.horizon))
+                note = f"expected finite-T estimator bias ~ +{bias:.3g} (degenerate exponent)"
             add(
                 "derived: two-agent exponent -2k - k^2 s^2/2 (GBM)",
                 "derived (this project)",
@@ -587,6 +606,7 @@ def _check_as(
                 ell,
                 se,
                 method,
+                note=note,
             )
         meas, mse, mmethod = (
             (exact_2, 0.0, "exact (two-agent GBM)") if exact_2 is not None else (ell, se, method)
@@ -637,7 +657,7 @@ def _check_as(
                     mse,
                     mmethod,
                 )
-            if net.num_agents == 2 and exact_2 is not None:
+            if exact_2 is not None and bound.kind == "scalar":
                 s2 = float(bound.sigma @ bound.sigma)
                 add(
                     "two agents: a.s. iff 2k + k^2 s^2/2 > 0",
@@ -949,8 +969,10 @@ def run_verification(out_dir: Path, quick: bool, seed: int = 0) -> VerificationR
     benches = [benchmark_moment_engine(nets["ring(10)"], HomogeneousNoise(sigma), 0.5, seed=seed)]
     if not quick:
         big = make_network("ring", num_agents=100)
+        mid = make_network("ring", num_agents=40)
+        benches.append(benchmark_moment_engine(mid, HomogeneousNoise(sigma), 0.5, seed=seed))
         benches.append(benchmark_moment_engine(big, HomogeneousNoise(sigma), 0.5, seed=seed))
-    for b, name in zip(benches, ("ring(10)", "ring(100)"), strict=False):
+    for b, name in zip(benches, ("ring(10)", "ring(40)", "ring(100)"), strict=False):
         b["network"] = name
     report = VerificationReport(
         checks, out_dir, files, time.perf_counter() - t0, quick, seed, benches
@@ -1160,9 +1182,16 @@ def benchmark_moment_engine(
         d = eng.d
         p0 = eng._z0(x0)[:d, :d].reshape(-1)
         ref = float(np.eye(d).reshape(-1) @ sla.expm(eng.generator(km, "dd") * horizon) @ p0)
+        eng.dense = False  # the independent matrix-free route (structured noise action)
+        ref2 = float(eng._msd_matrix_free(km, np.array([horizon]), x0)[0])
+        eng.dense = True
+        if abs(ref2 - value) > abs(ref - value):
+            ref = ref2
     else:
-        eng.dense = False
-        ref = float(eng._msd_matrix_free(km, np.array([horizon]), x0)[0])
+        # Three-level Richardson extrapolation of the exact EM recursion (error O(h^3)).
+        lv = [eng.em_moments(km, x0, horizon / m, m).msd[-1] for m in (1000, 2000, 4000)]
+        r1 = [2 * lv[1] - lv[0], 2 * lv[2] - lv[1]]
+        ref = float((4 * r1[1] - r1[0]) / 3)
     pilot = simulate(
         network,
         noise,
