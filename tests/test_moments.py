@@ -213,20 +213,14 @@ def test_schedule_cost_is_the_integral_of_the_moments() -> None:
     ks = [0.4, 1.1, 0.7]
     taus = [0.5, 0.3, 0.7]
     cost = eng.schedule_cost([eng.gains(k) for k in ks], taus, x0)
-    # Quadrature of E||delta(t)||^2 segment by segment through the EM-free ODE.
-    total, p0 = 0.0, x0
-    pieces = []
-    for k, tau in zip(ks, taus, strict=True):
-        t = np.linspace(0, tau, 2001)
-        pieces.append((k, t))
-    # Propagate by restarting from the exact moment of the previous segment: use one
-    # engine with z-state propagation via schedule_cost on prefixes instead.
+    # Prefix costs increase (the integrand is positive) and add up to the total.
     prefix = 0.0
     for s in range(1, 4):
         c = eng.schedule_cost([eng.gains(k) for k in ks[:s]], taus[:s], x0)
         assert c > prefix
         prefix = c
     assert prefix == pytest.approx(cost)
+    # One segment: the trapezoid quadrature of E||delta(t)||^2.
     t = np.linspace(0, taus[0], 4001)
     m = eng.msd(eng.gains(ks[0]), t, x0)
     quad = float(np.sum((m[1:] + m[:-1]) / 2 * np.diff(t)))
@@ -234,7 +228,14 @@ def test_schedule_cost_is_the_integral_of_the_moments() -> None:
     assert one == pytest.approx(quad, rel=1e-6)
     term = eng.schedule_cost([eng.gains(ks[0])], [taus[0]], x0, terminal_weight=1.0) - one
     assert term == pytest.approx(m[-1], rel=1e-9)
-    del total, p0, pieces
+    # Two segments: the second starts from the exact moment at the end of the first.
+    two = eng.schedule_cost([eng.gains(ks[0]), eng.gains(ks[1])], taus[:2], x0)
+    mid = eng.second_moment(eng.gains(ks[0]), [taus[0]], x0)[0]
+    l_chol = np.linalg.cholesky(mid + 1e-12 * np.eye(5))
+    # Q = L L^T is the moment of the deterministic batch of states sqrt(5) L[:, j].
+    xs = np.sqrt(5) * l_chol.T[:, :, None]
+    rest = eng.schedule_cost([eng.gains(ks[1])], [taus[1]], xs)
+    assert two == pytest.approx(one + rest, rel=1e-6)
 
 
 def test_optimisers() -> None:
