@@ -1111,6 +1111,23 @@ def _write_reports(report: VerificationReport) -> None:
         ]
         worst = f"{bad[0].case}: {bad[0].verdict_text}" if bad else ""
         lines.append(f"| {claim} | {n_h} | {n_l} | {n_f} | {worst} |")
+    lines += ["", "## Every failed check", ""]
+    fails = [c for c in report.checks if c.verdict == "fails"]
+    lines += [
+        f"- {c.claim} -- {c.case}: predicted {_fmt(c.predicted)}, measured {_fmt(c.measured)}"
+        + (f" ± {_fmt(c.se)}" if c.se else "")
+        for c in fails
+    ] or ["none"]
+    lines += ["", "## Loose bounds (ratio range per claim)", ""]
+    for claim, cs in by_claim.items():
+        loose = [c for c in cs if c.verdict == "holds but loose"]
+        if loose:
+            rs = [c.ratio for c in loose]
+            cases = "; ".join(sorted({c.case.split(",")[0] for c in loose}))
+            lines.append(
+                f"- {claim}: {len(loose)} of {len(cs)} checks, ratio {min(rs):.3g} to "
+                f"{max(rs):.3g} (graphs: {cases})"
+            )
     lines += [
         "",
         "## All checks",
