@@ -41,12 +41,14 @@ __all__ = [
     "corollary_4_1",
     "corollary_4_2",
     "k_star",
+    "k_star_sigma_bar",
     "lambda_k",
     "mu",
     "phi_k",
     "psi_f",
     "psi_k",
     "reduced_channel_matrices",
+    "small_gain_bound",
     "small_gain_condition",
     "steady_state_coefficient",
     "theorem_3_1",
@@ -264,8 +266,7 @@ def small_gain_condition(
     _coupling(bound, "independent", "Theorem 3.2")
     _connected(network, "Theorem 3.2")
     k = _scalar_gain(gain, state_dim, "Theorem 3.2")
-    big_n = network.num_agents
-    upper = np.inf if bound.sigma_bar == 0 else big_n / ((big_n - 1) * bound.sigma_bar**2)
+    upper = small_gain_bound(network, bound, state_dim)
     margin = min(k, upper - k)
     return Condition(
         "Theorem 3.2: 0 < k < N/((N-1) sigma_bar^2)",
@@ -273,6 +274,28 @@ def small_gain_condition(
         float(margin),
         {"k": k, "upper": float(upper), "sigma_bar": bound.sigma_bar},
     )
+
+
+def small_gain_bound(
+    network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1
+) -> float:
+    """Upper end ``N / ((N-1) sigma_bar^2)`` of the gain range of Theorem 3.2 (``inf`` if 0)."""
+    bound = _bind(network, noise, state_dim)
+    big_n = network.num_agents
+    return np.inf if bound.sigma_bar == 0 else big_n / ((big_n - 1) * bound.sigma_bar**2)
+
+
+def k_star_sigma_bar(
+    network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1
+) -> float:
+    """The paper's ``k* = N / (2 (N-1) sigma^2)`` evaluated at ``sigma_bar``.
+
+    For heterogeneous channels the remark after Corollary 4.1 gives no gain;
+    this is its natural extension (the midpoint of Theorem 3.2's range
+    ``0 < k < N / ((N-1) sigma_bar^2)``), and equals :func:`k_star` for
+    homogeneous channels.  Any intensity model with a growth bound is accepted.
+    """
+    return 0.5 * small_gain_bound(network, noise, state_dim)
 
 
 # --------------------------------------------------------------- section IV

@@ -72,7 +72,7 @@ def _load_scenario(spec: str, **overrides):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from consensus_env.theory import k_star, ms_threshold
+    from consensus_env.theory import k_star_sigma_bar, small_gain_bound
     from rich.console import Console
     from rich.table import Table
 
@@ -85,7 +85,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     noise = sc.build_noise(net)
     bound = noise.bind(net, sc.state_dim)
     n_agents = net.num_agents
-    kstar = k_star(n_agents, bound.sigma_bar)
+    kstar = k_star_sigma_bar(net, bound, sc.state_dim)
     gain = kstar if args.gain is None else args.gain
     t0 = time.perf_counter()
     res = simulate(
@@ -113,7 +113,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
         "sigma_bar": bound.sigma_bar,
         "gain": gain,
         "k_star": kstar,
-        "ms_threshold": ms_threshold(n_agents, bound.sigma_bar),
+        "small_gain_bound": small_gain_bound(net, bound, sc.state_dim),
         "paths": args.paths,
         "horizon": args.horizon,
         "dt": args.dt,
