@@ -63,6 +63,8 @@ class Policy(ABC):
     open_loop: bool = False
     #: Whether the policy reads :attr:`StepContext.privileged` (an oracle).
     oracle: bool = False
+    #: Exact expected return, when an optimiser computed it.
+    exact_value: float | None = None
 
     def reset(self, num_envs: int) -> None:  # noqa: B027 - optional hook
         """Called before a batch of episodes starts."""

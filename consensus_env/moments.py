@@ -380,9 +380,20 @@ class MomentEngine:
     # ---------------------------------------------------------- EM recursion
     def em_moments(self, kmat: np.ndarray, x0: Any, h: float, steps: int) -> EMMoments:
         """Exact moments of the Euler-Maruyama chain, recursion (EM), any size."""
+        moments, _ = self.em_propagate(kmat, self.initial_moment(x0), h, steps)
+        return moments
+
+    def em_propagate(
+        self, kmat: np.ndarray, q: np.ndarray, h: float, steps: int
+    ) -> tuple[EMMoments, np.ndarray]:
+        """Run recursion (EM) ``steps`` times from the full-state moment ``q``.
+
+        ``Q <- Phi Q Phi^T + h sum_c G_c Q G_c^T`` with ``Phi = I + h A``; the
+        returned final ``Q`` lets piecewise-constant gain schedules chain
+        segments exactly (see :meth:`initial_moment` for what ``Q`` is).
+        """
         if not (h > 0 and np.isfinite(h)):
             raise ValueError(f"h must be finite and > 0, found {h}")
-        q = self.initial_moment(x0)
         a = self.drift_matrix(kmat)
         phi = (sp.eye(self.D, format="csr") + h * a).tocsr()
         big_n = self.N
@@ -398,7 +409,7 @@ class MomentEngine:
             aq = phi @ q
             q = (phi @ aq.T).T + h * self.noise_action(q, kmat)
             q = 0.5 * (q + q.T)
-        return EMMoments(times=h * np.arange(steps + 1), msd=msd, drift_ms=drift)
+        return EMMoments(times=h * np.arange(steps + 1), msd=msd, drift_ms=drift), q
 
     # ------------------------------------------------------- continuous time
     def _z0(self, x0: Any) -> np.ndarray:

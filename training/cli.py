@@ -2,10 +2,20 @@
 
 Subcommands
 -----------
+compare
+    The main job: the paper's k* and exact-optimal baselines against PPO on a
+    scenario (default ``ring10``), on common-random-number episodes.
 simulate
     Monte Carlo of the closed loop on a scenario (default: ring of 10
     agents, sigma = 0.5, k = k*); prints a summary and writes a PNG plot of
     the disagreement against time plus ``summary.json``.
+verify
+    Every claim of the paper checked against exact moments / Monte Carlo.
+train
+    PPO / SAC / TD3 on ``GainTuning-v0`` or shared-parameter PPO on
+    ``NoisyConsensus-v0``, with checkpoints and ``--resume``.
+evaluate
+    Any set of policies (baselines and saved models) on the same episodes.
 """
 
 from __future__ import annotations
@@ -72,11 +82,11 @@ def _load_scenario(spec: str, **overrides):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    from consensus_env.theory import k_star_sigma_bar, small_gain_bound
     from rich.console import Console
     from rich.table import Table
 
     from consensus_env.dynamics import simulate
+    from consensus_env.theory import k_star_sigma_bar, small_gain_bound
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
@@ -162,6 +172,177 @@ def _plot_simulation(res, summary: dict, path: Path) -> None:
     plt.close(fig)
 
 
+def _add_verify(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("verify", help="check every claim of the paper; report.md + report.json")
+    p.add_argument("--quick", action="store_true", help="CI mode (under two minutes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("results/verify"))
+    p.set_defaults(func=_cmd_verify)
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from consensus_env.verify import run_verification
+
+    report = run_verification(args.out, quick=args.quick, seed=args.seed)
+    print((args.out / "report.md").read_text()[:4000])
+    print(f"wrote {args.out}/report.md and report.json")
+    return 0 if report is not None else 1
+
+
+def _add_train(sub: argparse._SubParsersAction) -> None:
+    from training.envs import GAIN_TUNING_ID
+    from training.hyperparams import ALGORITHMS
+
+    p = sub.add_parser(
+        "train",
+        help="train a gain tuner with stable-baselines3",
+        description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
+        "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
+    )
+    p.add_argument("--algo", default="ppo", choices=ALGORITHMS)
+    p.add_argument("--env", default=GAIN_TUNING_ID, help="env id")
+    p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
+    p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format YAML file")
+    p.add_argument("--timesteps", type=_positive_int, default=None)
+    p.add_argument("--budget", type=_positive_float, default=None, help="wall-time seconds")
+    p.add_argument("--n-envs", type=_positive_int, default=None)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--checkpoint-every", type=_positive_int, default=50_000)
+    p.add_argument("--eval-every", type=int, default=20_000)
+    p.add_argument("--out", type=Path, default=Path("runs/train"))
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_train)
+
+
+def _cmd_train(args: argparse.Namespace) -> int:
+    from training.train import TrainConfig, train
+
+    cfg = TrainConfig(
+        algo=args.algo,
+        env_id=args.env,
+        scenario=args.scenario,
+        out_dir=args.out,
+        total_timesteps=args.timesteps,
+        budget_seconds=args.budget,
+        seed=args.seed,
+        hyperparams=args.hyperparams,
+        n_envs=args.n_envs,
+        checkpoint_every=args.checkpoint_every,
+        eval_every=args.eval_every,
+        progress_bar=not args.no_progress,
+    )
+    res = train(cfg, resume=args.resume)
+    print(
+        f"trained {res.timesteps} steps in {res.wall_seconds:.1f} s; model {res.model_path}"
+        + (f", best {res.best_model_path}" if res.best_model_path else "")
+    )
+    return 0
+
+
+POLICY_HELP = (
+    "policies: k_star, small_gain, exact_constant, exact_schedule, exact_agents, oracle, "
+    "fixed:<k>, model:<path to .zip> (its vecnormalize.pkl is read from the same folder)"
+)
+
+
+def _policy_from_spec(spec: str, sc):
+    from agents import baselines as b
+    from training.compare import _is_multi_agent, load_rl_policy
+
+    multi = _is_multi_agent(sc)
+    named = {
+        "k_star": lambda: b.k_star_policy(sc, multi_agent=multi),
+        "small_gain": lambda: b.small_gain_policy(sc, multi_agent=multi),
+        "exact_constant": lambda: b.exact_optimal_constant(sc, multi_agent=multi),
+        "exact_schedule": lambda: b.exact_optimal_schedule(sc, multi_agent=multi),
+        "exact_agents": lambda: b.exact_optimal_agent_gains(sc),
+        "oracle": lambda: b.oracle_k_star_policy(sc, multi_agent=multi),
+    }
+    if spec in named:
+        return named[spec]()
+    if spec.startswith("fixed:"):
+        try:
+            k = float(spec.split(":", 1)[1])
+        except ValueError:
+            raise ValueError(f"bad policy {spec!r}: expected fixed:<number>") from None
+        return b.fixed_gain_policy(sc, k, multi_agent=multi)
+    if spec.startswith("model:"):
+        path = Path(spec.split(":", 1)[1])
+        return load_rl_policy(path, path.parent / "vecnormalize.pkl", sc, name=path.stem)
+    raise ValueError(f"unknown policy {spec!r}; {POLICY_HELP}")
+
+
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="evaluate policies on common random numbers")
+    p.add_argument("--scenario", default="ring10")
+    p.add_argument("--policies", nargs="+", default=["k_star", "exact_constant"], help=POLICY_HELP)
+    p.add_argument("--episodes", type=_positive_int, default=1000)
+    p.add_argument("--seed", type=int, default=1_000_000)
+    p.add_argument("--epsilon", type=_positive_float, default=1e-2)
+    p.add_argument("--out", type=Path, default=Path("results/evaluate"))
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from agents.baselines import exact_expected_return
+    from training.compare import _is_multi_agent
+    from training.evaluate import evaluate
+
+    sc = _load_scenario(args.scenario)
+    policies = [_policy_from_spec(s, sc) for s in args.policies]
+    report = evaluate(
+        policies,
+        sc,
+        episodes=args.episodes,
+        seed=args.seed,
+        epsilon=args.epsilon,
+        multi_agent=_is_multi_agent(sc),
+        exact_return=lambda p: exact_expected_return(sc, p.schedule(sc.max_steps)),
+    )
+    report.write(args.out)
+    print(report.table())
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "compare",
+        help="the main job: k* and exact optima against PPO-tuned gains",
+        description="Compute the baselines, train PPO within a wall-time budget, evaluate "
+        "everything on common-random-number episodes, print the table and write a results "
+        "folder. Scenarios: a=ring10 (default), b=hetero_ring10, c=unknown_sigma, "
+        "d=speed_vs_error, or a YAML/JSON file.",
+    )
+    p.add_argument("--scenario", default="ring10")
+    p.add_argument("--budget", type=_positive_float, default=300.0, help="PPO seconds")
+    p.add_argument("--timesteps", type=_positive_int, default=None, help="cap on PPO steps")
+    p.add_argument("--episodes", type=_positive_int, default=1000)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("results/compare"))
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from training.compare import compare, format_summary
+
+    res = compare(
+        args.scenario,
+        budget=args.budget,
+        episodes=args.episodes,
+        seed=args.seed,
+        out_dir=args.out,
+        timesteps=args.timesteps,
+        progress_bar=not args.no_progress,
+    )
+    print(res.report.table())
+    print(format_summary(res.summary))
+    print(f"wrote {res.out_dir}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -169,7 +350,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Multi-agent consensus with relative-state-dependent measurement noise.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
+    _add_compare(sub)
     _add_simulate(sub)
+    _add_verify(sub)
+    _add_train(sub)
+    _add_evaluate(sub)
     return parser
 
 

@@ -1,0 +1,265 @@
+"""Analytic and exact-optimal gain baselines, and exact expected returns.
+
+Baselines (all :class:`~agents.base.GainPolicy` objects):
+
+* :func:`k_star_policy` -- the paper's ``k* = N / (2 (N-1) sigma^2)``
+  (remark after Corollary 4.1), at ``sigma_bar`` when channels differ
+  (:func:`consensus_env.theory.k_star_sigma_bar`).
+* :func:`small_gain_policy` -- a gain inside Theorem 3.2's range
+  ``0 < k < N / ((N-1) sigma_bar^2)``: our documented choice is
+  ``k = 1 / (2 sigma_bar^2)``, the midpoint of the N-independent sufficient
+  range ``0 < k sigma_bar^2 < 1`` of the remark after Theorem 3.2 (it needs
+  no knowledge of ``N`` or the graph).
+* :func:`fixed_gain_policy` -- a user gain.
+* :func:`exact_optimal_constant` / :func:`exact_optimal_schedule` /
+  :func:`exact_optimal_agent_gains` -- the constant gain, the open-loop
+  piecewise-constant schedule and the per-agent constant gains that maximise
+  the *exact* expected return of the scenario (moment engine).
+* :func:`oracle_k_star_policy` -- ``k*`` at the episode's true ``sigma``
+  (an oracle for scenarios whose ``sigma`` is redrawn and unknown).
+
+Exact expected return
+---------------------
+For the ``ms`` reward the return of an open-loop gain sequence ``k_1..k_K`` is
+
+    E[R] = - sum_k E[ ||delta(t_k)||^2 + w ||avg x(t_k) - avg x(0)||^2 ] / ||delta(0)||^2
+           - effort_weight sum_k effort(k_k),
+
+and since the state is linear in ``x(0)`` given the noise, each term is a
+linear functional of ``Q_0 = E[delta(0) delta(0)^T / ||delta(0)||^2]``.
+:func:`exact_expected_return` runs the Euler-Maruyama moment recursion (EM)
+of :class:`~consensus_env.moments.MomentEngine` at the scenario's integration
+step, from that ``Q_0`` (exact ``Pi / ((N-1) n)`` for i.i.d. normal initial
+states by isotropy; an average over 4096 fixed samples otherwise): it is the
+expectation of exactly what the environment computes.  It ignores the
+divergence cut-off (negligible for stable gains) and is ``None`` for the
+``log`` reward or a ``reward_clip``, which are not linear in the moments.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+
+import numpy as np
+from scipy import optimize
+
+from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
+from consensus_env.moments import MomentEngine
+from consensus_env.network import Network
+from consensus_env.scenarios import Scenario
+from consensus_env.theory import k_star_sigma_bar
+
+__all__ = [
+    "exact_expected_return",
+    "exact_optimal_agent_gains",
+    "exact_optimal_constant",
+    "exact_optimal_schedule",
+    "fixed_gain_policy",
+    "k_star_policy",
+    "oracle_k_star_policy",
+    "small_gain_policy",
+]
+
+
+def _model(scenario: Scenario) -> tuple[Network, object]:
+    if scenario.resample_graph:
+        raise ValueError(
+            f"scenario {scenario.name!r} redraws its graph each episode; analytic baselines "
+            "need one fixed graph"
+        )
+    net = scenario.build_network()
+    return net, scenario.build_noise(net).bind(net, scenario.state_dim)
+
+
+def k_star_policy(scenario: Scenario, *, multi_agent: bool = False) -> ConstantGain:
+    """``k*`` of the paper at the scenario's nominal ``sigma_bar``."""
+    net, noise = _model(scenario)
+    k = k_star_sigma_bar(net, noise, scenario.state_dim)
+    return ConstantGain(scenario, k, multi_agent=multi_agent, name="k* (paper)")
+
+
+def small_gain_policy(scenario: Scenario, *, multi_agent: bool = False) -> ConstantGain:
+    """``k = 1 / (2 sigma_bar^2)``, inside Theorem 3.2's range (see the module docstring)."""
+    _, noise = _model(scenario)
+    if noise.sigma_bar == 0:
+        raise ValueError("the small-gain choice 1/(2 sigma_bar^2) needs sigma_bar > 0")
+    k = 1.0 / (2.0 * noise.sigma_bar**2)
+    return ConstantGain(scenario, k, multi_agent=multi_agent, name="small-gain k=1/(2σ̄²)")
+
+
+def fixed_gain_policy(
+    scenario: Scenario, gain: float, *, multi_agent: bool = False
+) -> ConstantGain:
+    """A user-chosen constant gain."""
+    if not np.isfinite(gain):
+        raise ValueError(f"gain must be finite, found {gain}")
+    return ConstantGain(scenario, float(gain), multi_agent=multi_agent, name=f"fixed k={gain:g}")
+
+
+def oracle_k_star_policy(scenario: Scenario, *, multi_agent: bool = False) -> OracleGain:
+    """``k* = N / (2 (N-1) sigma^2)`` at each episode's *true* ``sigma`` (oracle)."""
+    n_agents = scenario.num_agents
+
+    def rule(priv):
+        sigma = np.maximum(np.asarray(priv["sigma"], dtype=np.float64), 1e-12)
+        return n_agents / (2.0 * (n_agents - 1) * sigma**2)
+
+    return OracleGain(scenario, rule, multi_agent=multi_agent, name="oracle k*(true σ)")
+
+
+# ------------------------------------------------------------- exact costs
+_ENGINES: dict[str, tuple[MomentEngine, np.ndarray]] = {}
+
+
+def _engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
+    """The moment engine of the scenario and ``Q_0`` (cached per scenario)."""
+    key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
+    if key not in _ENGINES:
+        _ENGINES[key] = _build_engine(scenario)
+    return _ENGINES[key]
+
+
+def _build_engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
+    net, noise = _model(scenario)
+    eng = MomentEngine(net, noise, scenario.state_dim)
+    n_agents, n = net.num_agents, scenario.state_dim
+    if scenario.init == "normal":
+        # Orthonormal basis of 1-perp (x) R^n: its empirical moment is Pi / d,
+        # which is E[delta delta^T / ||delta||^2] for isotropic normal states.
+        proj = np.eye(n_agents) - 1.0 / n_agents
+        vecs = np.linalg.eigh(proj)[1][:, 1:]  # (N, N-1)
+        batch = np.einsum("ik,ab->kbia", vecs, np.eye(n)).reshape(-1, n_agents, n)
+    else:
+        rng = np.random.default_rng(12345)
+        samples = np.stack([scenario.sample_initial_state(rng) for _ in range(4096)])
+        d = samples - samples.mean(axis=1, keepdims=True)
+        norms = np.sqrt((d**2).sum(axis=(1, 2)))
+        batch = samples / np.maximum(norms, 1e-300)[:, None, None]
+    return eng, eng.initial_moment(batch)
+
+
+def _effort(gain: np.ndarray, scenario: Scenario) -> float:
+    return float(np.mean(np.asarray(gain, dtype=np.float64) ** 2))
+
+
+def exact_expected_return(
+    scenario: Scenario, schedule: Sequence[float] | np.ndarray
+) -> float | None:
+    """Exact expected episode return of an open-loop gain sequence.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The task (its ``ms`` reward, drift and effort weights, timing).
+    schedule : array_like, shape (K,) or (K, N)
+        Gain at each of the ``K = scenario.max_steps`` control steps (scalar
+        ``K = k I_n`` or per agent).
+
+    Returns
+    -------
+    float or None
+        ``None`` where the return is not a linear functional of the second
+        moments (``log`` reward or ``reward_clip`` set).
+    """
+    if scenario.reward != "ms" or scenario.reward_clip is not None:
+        return None
+    ks = np.asarray(schedule, dtype=np.float64)
+    if ks.shape[0] != scenario.max_steps:
+        raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")
+    eng, q = _engine(scenario)
+    total = 0.0
+    for k in ks:
+        moments, q = eng.em_propagate(eng.gains(k), q, scenario.dt, scenario.substeps)
+        cost = moments.msd[-1] + scenario.drift_weight * moments.drift_ms[-1]
+        total -= cost + scenario.effort_weight * _effort(k, scenario)
+        if not np.isfinite(total):
+            return -np.inf
+    return float(total)
+
+
+def _clip_range(scenario: Scenario) -> tuple[float, float]:
+    return scenario.gain_range
+
+
+def exact_optimal_constant(
+    scenario: Scenario, *, multi_agent: bool = False, grid: int = 33
+) -> ConstantGain:
+    """The constant gain in the scenario's range maximising the exact expected return.
+
+    A grid over the gain range, then a bounded scalar refinement around the best
+    grid point.
+    """
+    lo, hi = _clip_range(scenario)
+    steps = scenario.max_steps
+
+    def neg(k: float) -> float:
+        r = exact_expected_return(scenario, np.full(steps, k))
+        if r is None:
+            raise ValueError(
+                f"scenario {scenario.name!r}: exact returns need the 'ms' reward without clipping"
+            )
+        return -r if np.isfinite(r) else 1e300
+
+    ks = np.linspace(lo, hi, grid)
+    vals = [neg(k) for k in ks]
+    i = int(np.argmin(vals))
+    a, b = ks[max(i - 1, 0)], ks[min(i + 1, grid - 1)]
+    res = optimize.minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": 1e-4})
+    k = float(res.x) if res.fun <= vals[i] else float(ks[i])
+    pol = ConstantGain(scenario, k, multi_agent=multi_agent, name="exact-optimal constant")
+    pol.exact_value = -min(res.fun, vals[i])
+    return pol
+
+
+def exact_optimal_schedule(
+    scenario: Scenario, *, segments: int = 10, multi_agent: bool = False
+) -> GainSchedule:
+    """The open-loop piecewise-constant schedule (``segments`` equal pieces)
+    maximising the exact expected return (L-BFGS-B from the best constant)."""
+    steps = scenario.max_steps
+    segments = max(1, min(segments, steps))
+    lo, hi = _clip_range(scenario)
+    idx = np.minimum((np.arange(steps) * segments) // steps, segments - 1)
+    start = exact_optimal_constant(scenario).gain
+
+    def neg(ks: np.ndarray) -> float:
+        r = exact_expected_return(scenario, np.asarray(ks)[idx])
+        return -r if r is not None and np.isfinite(r) else 1e300
+
+    res = optimize.minimize(
+        neg,
+        np.full(segments, start),
+        method="L-BFGS-B",
+        bounds=[(lo, hi)] * segments,
+        options={"maxiter": 60},
+    )
+    pol = GainSchedule(
+        scenario, np.asarray(res.x)[idx], multi_agent=multi_agent, name="exact-optimal schedule"
+    )
+    pol.exact_value = -float(res.fun)
+    return pol
+
+
+def exact_optimal_agent_gains(scenario: Scenario) -> AgentGains:
+    """Constant per-agent gains ``k_i`` maximising the exact expected return
+    (L-BFGS-B from the best common gain; multi-agent env)."""
+    steps = scenario.max_steps
+    lo, hi = _clip_range(scenario)
+    start = exact_optimal_constant(scenario).gain
+    n_agents = scenario.num_agents
+
+    def neg(ks: np.ndarray) -> float:
+        r = exact_expected_return(scenario, np.broadcast_to(ks, (steps, n_agents)))
+        return -r if r is not None and np.isfinite(r) else 1e300
+
+    res = optimize.minimize(
+        neg,
+        np.full(n_agents, start),
+        method="L-BFGS-B",
+        bounds=[(lo, hi)] * n_agents,
+        options={"maxiter": 60},
+    )
+    pol = AgentGains(scenario, np.asarray(res.x), name="exact-optimal per-agent")
+    pol.exact_value = -float(res.fun)
+    return pol
