@@ -239,7 +239,6 @@ def ring_case(paths: int, steps: int, h: float, interval: int, repeats: int,
     res["ours_msd_T"] = float(dis.mean())
     res["ours_msd_T_se"] = float(dis.std(ddof=1) / np.sqrt(dis.size))
     res["ours_path_steps_per_s"] = paths * steps / t_ours["best_s"]
-    del buf, z1
 
     # (b) torchsde
     res["torchsde"] = torchsde_anchor(net, k, x0, steps, h, repeats)
@@ -450,7 +449,8 @@ def render(results: dict[str, Any]) -> str:
     lines = []
     lines.append("# Simulator benchmark\n")
     lines.append(f"Command: `{results['command']}`  ")
-    lines.append(f"Mode: {'quick' if results['quick'] else 'full'}; timings are best and median of "
+    mode = "quick" if results["quick"] else "full"
+    lines.append(f"Mode: {mode}; timings are best and median of "
                  f"{r['repeats']} repeats (after a warm-up); wall clock, single process.\n")
     lines.append("## Machine\n")
     b = m["blas"]
