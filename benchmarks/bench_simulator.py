@@ -62,8 +62,11 @@ from consensus_env.network import make_network
 from consensus_env.noise import HomogeneousNoise
 
 SIGMA = 0.5
-TARGETS = {"ours_over_floor": ("<=", 1.3), "torchsde_over_ours": (">=", 4.0),
-           "sdeint_over_ours": (">=", 20.0)}
+TARGETS = {
+    "ours_over_floor": ("<=", 1.3),
+    "torchsde_over_ours": (">=", 4.0),
+    "sdeint_over_ours": (">=", 20.0),
+}
 
 
 # ------------------------------------------------------------------ helpers
@@ -76,8 +79,12 @@ def timed(fn, repeats: int) -> dict[str, Any]:
         t0 = time.perf_counter()
         out = fn()
         times.append(time.perf_counter() - t0)
-    return {"best_s": min(times), "median_s": statistics.median(times), "runs_s": times,
-            "result": out}
+    return {
+        "best_s": min(times),
+        "median_s": statistics.median(times),
+        "runs_s": times,
+        "result": out,
+    }
 
 
 def strip(d: dict[str, Any]) -> dict[str, Any]:
@@ -145,8 +152,7 @@ def blas_info() -> dict[str, Any]:
         ]
     except ImportError:
         info["threadpools"] = "threadpoolctl not installed"
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
-                "OPENBLAS_CORETYPE"):
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_CORETYPE"):
         info[var] = os.environ.get(var)
     return info
 
@@ -159,7 +165,8 @@ def machine_info() -> dict[str, Any]:
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
-        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+        "affinity_cpus": len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
         else None,
         "numpy": np.__version__,
         "scipy": scipy.__version__,
@@ -177,8 +184,9 @@ def machine_info() -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------- ring case
-def ring_case(paths: int, steps: int, h: float, interval: int, repeats: int,
-              sdeint_paths: int, seed: int = 0) -> dict[str, Any]:
+def ring_case(
+    paths: int, steps: int, h: float, interval: int, repeats: int, sdeint_paths: int, seed: int = 0
+) -> dict[str, Any]:
     n_agents = 10
     net = make_network("ring", num_agents=n_agents)
     noise = HomogeneousNoise(SIGMA)
@@ -190,9 +198,18 @@ def ring_case(paths: int, steps: int, h: float, interval: int, repeats: int,
     n_int = steps // interval
     x0 = np.random.default_rng(12345).standard_normal((paths, n_agents, 1))
     res: dict[str, Any] = {
-        "network": "ring", "N": n_agents, "channels": e, "brownian": c, "paths": paths,
-        "steps": steps, "h": h, "interval_substeps": interval, "gain": k, "sigma": SIGMA,
-        "normals": paths * steps * c, "repeats": repeats,
+        "network": "ring",
+        "N": n_agents,
+        "channels": e,
+        "brownian": c,
+        "paths": paths,
+        "steps": steps,
+        "h": h,
+        "interval_substeps": interval,
+        "gain": k,
+        "sigma": SIGMA,
+        "normals": paths * steps * c,
+        "repeats": repeats,
     }
 
     # (a) floor: the same normals, one interval buffer, no allocation.
@@ -246,12 +263,18 @@ def ring_case(paths: int, steps: int, h: float, interval: int, repeats: int,
     res["sdeint"] = sdeint_anchor(net, k, x0, steps, h, sdeint_paths, paths, repeats)
 
     ours_best = t_ours["best_s"]
-    ratios: dict[str, Any] = {"ours_over_floor": ours_best / t_floor["best_s"],
-                              "ours_over_floor_draw_normals": ours_best / t_floor_alloc["best_s"]}
-    ratios["torchsde_over_ours"] = (res["torchsde"]["best_s"] / ours_best
-                                    if "best_s" in res["torchsde"] else None)
-    ratios["sdeint_over_ours"] = (res["sdeint"]["extrapolated_best_s"] / ours_best
-                                  if "extrapolated_best_s" in res["sdeint"] else None)
+    ratios: dict[str, Any] = {
+        "ours_over_floor": ours_best / t_floor["best_s"],
+        "ours_over_floor_draw_normals": ours_best / t_floor_alloc["best_s"],
+    }
+    ratios["torchsde_over_ours"] = (
+        res["torchsde"]["best_s"] / ours_best if "best_s" in res["torchsde"] else None
+    )
+    ratios["sdeint_over_ours"] = (
+        res["sdeint"]["extrapolated_best_s"] / ours_best
+        if "extrapolated_best_s" in res["sdeint"]
+        else None
+    )
     res["ratios"] = ratios
     return res
 
@@ -268,8 +291,9 @@ def dense_operators(net, k: float) -> tuple[np.ndarray, np.ndarray]:
     return d, m
 
 
-def torchsde_anchor(net, k: float, x0: np.ndarray, steps: int, h: float,
-                    repeats: int) -> dict[str, Any]:
+def torchsde_anchor(
+    net, k: float, x0: np.ndarray, steps: int, h: float, repeats: int
+) -> dict[str, Any]:
     try:
         import torch
         import torchsde
@@ -306,18 +330,23 @@ def torchsde_anchor(net, k: float, x0: np.ndarray, steps: int, h: float,
     yT = t["result"].numpy()
     dis_t = ((yT - yT.mean(axis=1, keepdims=True)) ** 2).sum(axis=1)
     out = strip(t)
-    out.update({
-        "status": "ok", "version": torchsde.__version__, "torch": torch.__version__,
-        "torch_threads": torch.get_num_threads(),
-        "msd_T": float(dis_t.mean()),
-        "msd_T_se": float(dis_t.std(ddof=1) / np.sqrt(dis_t.size)),
-        "note": "default BrownianInterval, dense (batch, N, E) diffusion, no_grad",
-    })
+    out.update(
+        {
+            "status": "ok",
+            "version": torchsde.__version__,
+            "torch": torch.__version__,
+            "torch_threads": torch.get_num_threads(),
+            "msd_T": float(dis_t.mean()),
+            "msd_T_se": float(dis_t.std(ddof=1) / np.sqrt(dis_t.size)),
+            "note": "default BrownianInterval, dense (batch, N, E) diffusion, no_grad",
+        }
+    )
     return out
 
 
-def sdeint_anchor(net, k: float, x0: np.ndarray, steps: int, h: float, n_paths: int,
-                  paths: int, repeats: int) -> dict[str, Any]:
+def sdeint_anchor(
+    net, k: float, x0: np.ndarray, steps: int, h: float, n_paths: int, paths: int, repeats: int
+) -> dict[str, Any]:
     try:
         import sdeint
     except ImportError as exc:
@@ -334,27 +363,36 @@ def sdeint_anchor(net, k: float, x0: np.ndarray, steps: int, h: float, n_paths: 
 
     def run() -> np.ndarray:
         gen = np.random.default_rng(0)
-        return np.array([sdeint.itoEuler(f, g, x0[p, :, 0].copy(), tspan, generator=gen)[-1]
-                         for p in range(n_paths)])
+        return np.array(
+            [
+                sdeint.itoEuler(f, g, x0[p, :, 0].copy(), tspan, generator=gen)[-1]
+                for p in range(n_paths)
+            ]
+        )
 
     sdeint.itoEuler(f, g, x0[0, :, 0].copy(), tspan[:11])  # warm-up
     t = timed(run, repeats)
     out = strip(t)
     scale = paths / n_paths
-    out.update({
-        "status": "ok", "version": getattr(sdeint, "__version__", "unknown"),
-        "paths_timed": n_paths, "per_path_best_s": t["best_s"] / n_paths,
-        "extrapolated_paths": paths,
-        "extrapolated_best_s": t["best_s"] * scale,
-        "extrapolated_median_s": t["median_s"] * scale,
-        "note": f"{n_paths} paths timed one at a time, extrapolated linearly to {paths}",
-    })
+    out.update(
+        {
+            "status": "ok",
+            "version": getattr(sdeint, "__version__", "unknown"),
+            "paths_timed": n_paths,
+            "per_path_best_s": t["best_s"] / n_paths,
+            "extrapolated_paths": paths,
+            "extrapolated_best_s": t["best_s"] * scale,
+            "extrapolated_median_s": t["median_s"] * scale,
+            "note": f"{n_paths} paths timed one at a time, extrapolated linearly to {paths}",
+        }
+    )
     return out
 
 
 # ------------------------------------------------------------- large case
-def large_case(paths: int, intervals: int, interval: int, h: float, repeats: int,
-               seed: int = 0) -> dict[str, Any]:
+def large_case(
+    paths: int, intervals: int, interval: int, h: float, repeats: int, seed: int = 0
+) -> dict[str, Any]:
     n_agents = 10_000
     t0 = time.perf_counter()
     net = make_network("random_regular", num_agents=n_agents, degree=4, seed=0)
@@ -377,9 +415,17 @@ def large_case(paths: int, intervals: int, interval: int, h: float, repeats: int
     t = timed(run, repeats)
     best = t["best_s"]
     res: dict[str, Any] = {
-        "network": "random_regular(d=4, seed=0)", "N": n_agents, "channels": e,
-        "brownian": c, "paths": paths, "steps": steps, "interval_substeps": interval,
-        "h": h, "gain": k, "build_network_s": t_build, "timing": strip(t),
+        "network": "random_regular(d=4, seed=0)",
+        "N": n_agents,
+        "channels": e,
+        "brownian": c,
+        "paths": paths,
+        "steps": steps,
+        "interval_substeps": interval,
+        "h": h,
+        "gain": k,
+        "build_network_s": t_build,
+        "timing": strip(t),
         "path_steps_per_s": paths * steps / best,
         "channel_updates_per_s": paths * steps * e / best,
         "agent_updates_per_s": paths * steps * n_agents / best,
@@ -431,10 +477,19 @@ def memory_probe(paths: int, sub: int, h: float, seed: int) -> dict[str, Any]:
 def memory_child(paths: int, sub: int, h: float, seed: int) -> dict[str, Any]:
     import subprocess
 
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--memory-probe",
-           json.dumps([paths, sub, h, seed])]
-    out = subprocess.run(cmd, check=True, capture_output=True, text=True,
-                         env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)})
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--memory-probe",
+        json.dumps([paths, sub, h, seed]),
+    ]
+    out = subprocess.run(
+        cmd,
+        check=True,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)},
+    )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -450,25 +505,37 @@ def render(results: dict[str, Any]) -> str:
     lines.append("# Simulator benchmark\n")
     lines.append(f"Command: `{results['command']}`  ")
     mode = "quick" if results["quick"] else "full"
-    lines.append(f"Mode: {mode}; timings are best and median of "
-                 f"{r['repeats']} repeats (after a warm-up); wall clock, single process.\n")
+    lines.append(
+        f"Mode: {mode}; timings are best and median of "
+        f"{r['repeats']} repeats (after a warm-up); wall clock, single process.\n"
+    )
     lines.append("## Machine\n")
     b = m["blas"]
-    lines.append(f"- CPU: {m.get('cpu_model', m['processor'])}, cpu_count={m['cpu_count']}, "
-                 f"affinity={m['affinity_cpus']}")
-    lines.append(f"- Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, "
-                 f"BLAS {b.get('name')} {b.get('version')}")
-    lines.append(f"- BLAS threads: {b.get('threadpools')}; OPENBLAS_NUM_THREADS="
-                 f"{b.get('OPENBLAS_NUM_THREADS')}, OMP_NUM_THREADS={b.get('OMP_NUM_THREADS')}, "
-                 f"OPENBLAS_CORETYPE={b.get('OPENBLAS_CORETYPE')}")
+    lines.append(
+        f"- CPU: {m.get('cpu_model', m['processor'])}, cpu_count={m['cpu_count']}, "
+        f"affinity={m['affinity_cpus']}"
+    )
+    lines.append(
+        f"- Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, "
+        f"BLAS {b.get('name')} {b.get('version')}"
+    )
+    lines.append(
+        f"- BLAS threads: {b.get('threadpools')}; OPENBLAS_NUM_THREADS="
+        f"{b.get('OPENBLAS_NUM_THREADS')}, OMP_NUM_THREADS={b.get('OMP_NUM_THREADS')}, "
+        f"OPENBLAS_CORETYPE={b.get('OPENBLAS_CORETYPE')}"
+    )
     ts = r["torchsde"]
     if ts.get("status") == "ok":
-        lines.append(f"- torch {ts['torch']} ({ts['torch_threads']} threads), "
-                     f"torchsde {ts['version']}; sdeint {r['sdeint'].get('version', 'n/a')}")
+        lines.append(
+            f"- torch {ts['torch']} ({ts['torch_threads']} threads), "
+            f"torchsde {ts['version']}; sdeint {r['sdeint'].get('version', 'n/a')}"
+        )
     lines.append("")
-    lines.append(f"## Ring N={r['N']} ({r['channels']} channels), {r['paths']} paths x "
-                 f"{r['steps']} steps, h={r['h']:g}, k=k*={r['gain']:.4f}, sigma={r['sigma']}, "
-                 f"intervals of {r['interval_substeps']} substeps\n")
+    lines.append(
+        f"## Ring N={r['N']} ({r['channels']} channels), {r['paths']} paths x "
+        f"{r['steps']} steps, h={r['h']:g}, k=k*={r['gain']:.4f}, sigma={r['sigma']}, "
+        f"intervals of {r['interval_substeps']} substeps\n"
+    )
     lines.append("| run | best s | median s | ratio | target |")
     lines.append("|---|---:|---:|---:|---|")
 
@@ -480,25 +547,47 @@ def render(results: dict[str, Any]) -> str:
         lines.append(f"| {name} | {d[key_b]:.3f} | {d[key_m]:.3f} | {rs} | {target} |")
 
     row("ours: ConsensusSDE.step (draw + integrate)", r["ours"], 1.0, "")
-    row("(a) floor: Generator.standard_normal, same normals, preallocated", r["floor"],
-        rat["ours_over_floor"], "ours/floor <= 1.3")
-    row("(a') floor with allocation: ConsensusSDE.draw_normals", r["floor_draw_normals"],
-        rat["ours_over_floor_draw_normals"], "(ours / this)")
+    row(
+        "(a) floor: Generator.standard_normal, same normals, preallocated",
+        r["floor"],
+        rat["ours_over_floor"],
+        "ours/floor <= 1.3",
+    )
+    row(
+        "(a') floor with allocation: ConsensusSDE.draw_normals",
+        r["floor_draw_normals"],
+        rat["ours_over_floor_draw_normals"],
+        "(ours / this)",
+    )
     row("integrate only (normals pre-drawn)", r["integrate_only"], None, "")
-    row("(b) torchsde sdeint euler, general noise", ts, rat["torchsde_over_ours"],
-        "torchsde/ours >= 4")
+    row(
+        "(b) torchsde sdeint euler, general noise",
+        ts,
+        rat["torchsde_over_ours"],
+        "torchsde/ours >= 4",
+    )
     sd = r["sdeint"]
-    name = (f"(c) sdeint itoEuler per path, {sd.get('paths_timed')} paths x "
-            f"{r['paths'] // max(1, sd.get('paths_timed', 1))} (extrapolated)")
-    row(name, sd, rat["sdeint_over_ours"], "sdeint/ours >= 20", "extrapolated_best_s",
-        "extrapolated_median_s")
+    name = (
+        f"(c) sdeint itoEuler per path, {sd.get('paths_timed')} paths x "
+        f"{r['paths'] // max(1, sd.get('paths_timed', 1))} (extrapolated)"
+    )
+    row(
+        name,
+        sd,
+        rat["sdeint_over_ours"],
+        "sdeint/ours >= 20",
+        "extrapolated_best_s",
+        "extrapolated_median_s",
+    )
     lines.append("")
     lines.append("Ratios are computed from the best times. ")
-    lines.append(f"Ours: {r['ours_path_steps_per_s']:.3g} path-steps/s. "
-                 f"Sanity E||delta(T)||^2 (+- 1 s.e.): ours {r['ours_msd_T']:.4f} +- "
-                 f"{r['ours_msd_T_se']:.4f}"
-                 + (f", torchsde {ts['msd_T']:.4f} +- {ts['msd_T_se']:.4f}" if 'msd_T' in ts
-                    else "") + ".\n")
+    lines.append(
+        f"Ours: {r['ours_path_steps_per_s']:.3g} path-steps/s. "
+        f"Sanity E||delta(T)||^2 (+- 1 s.e.): ours {r['ours_msd_T']:.4f} +- "
+        f"{r['ours_msd_T_se']:.4f}"
+        + (f", torchsde {ts['msd_T']:.4f} +- {ts['msd_T_se']:.4f}" if "msd_T" in ts else "")
+        + ".\n"
+    )
     verdict = []
     for key, (op, tgt) in TARGETS.items():
         v = rat.get(key)
@@ -506,35 +595,44 @@ def render(results: dict[str, Any]) -> str:
             verdict.append(f"- {key}: skipped")
         else:
             ok = v <= tgt if op == "<=" else v >= tgt
-            verdict.append(f"- {key} = {v:.2f} (target {op} {tgt}): "
-                           f"{'MET' if ok else 'NOT MET'}")
+            verdict.append(f"- {key} = {v:.2f} (target {op} {tgt}): {'MET' if ok else 'NOT MET'}")
     lines.extend(verdict)
     lines.append("")
-    lines.append(f"## N={big['N']} random 4-regular ({big['channels']} channels), "
-                 f"{big['paths']} paths, {big['steps']} steps in intervals of "
-                 f"{big['interval_substeps']}\n")
+    lines.append(
+        f"## N={big['N']} random 4-regular ({big['channels']} channels), "
+        f"{big['paths']} paths, {big['steps']} steps in intervals of "
+        f"{big['interval_substeps']}\n"
+    )
     tb = big["timing"]
     lines.append(f"- time: best {tb['best_s']:.3f} s, median {tb['median_s']:.3f} s")
-    lines.append(f"- throughput: {big['path_steps_per_s']:.4g} path-steps/s, "
-                 f"{big['channel_updates_per_s']:.4g} channel-updates/s, "
-                 f"{big['agent_updates_per_s']:.4g} agent-updates/s")
+    lines.append(
+        f"- throughput: {big['path_steps_per_s']:.4g} path-steps/s, "
+        f"{big['channel_updates_per_s']:.4g} channel-updates/s, "
+        f"{big['agent_updates_per_s']:.4g} agent-updates/s"
+    )
     lines.append("")
-    lines.append("| substeps/interval | tracemalloc peak MB | maxrss growth MB | normals MB "
-                 "| tracemalloc bytes per batch(N+E) | same, excluding normals "
-                 "| maxrss bytes per batch(N+E) |")
+    lines.append(
+        "| substeps/interval | tracemalloc peak MB | maxrss growth MB | normals MB "
+        "| tracemalloc bytes per batch(N+E) | same, excluding normals "
+        "| maxrss bytes per batch(N+E) |"
+    )
     lines.append("|---:|---:|---:|---:|---:|---:|---:|")
     for mm in big["memory"]:
-        lines.append(f"| {mm['substeps_per_interval']} | {mm['tracemalloc_peak_bytes'] / 1e6:.1f} "
-                     f"| {mm['maxrss_growth_bytes'] / 1e6:.1f} | "
-                     f"{mm['normals_buffer_bytes'] / 1e6:.1f} | "
-                     f"{mm['peak_bytes_per_element']:.1f} | "
-                     f"{mm['peak_minus_normals_bytes_per_element']:.1f} | "
-                     f"{mm['maxrss_growth_bytes_per_element']:.1f} |")
+        lines.append(
+            f"| {mm['substeps_per_interval']} | {mm['tracemalloc_peak_bytes'] / 1e6:.1f} "
+            f"| {mm['maxrss_growth_bytes'] / 1e6:.1f} | "
+            f"{mm['normals_buffer_bytes'] / 1e6:.1f} | "
+            f"{mm['peak_bytes_per_element']:.1f} | "
+            f"{mm['peak_minus_normals_bytes_per_element']:.1f} | "
+            f"{mm['maxrss_growth_bytes_per_element']:.1f} |"
+        )
     lines.append("")
-    lines.append("batch(N+E) = " + f"{big['paths']}*({big['N']}+{big['channels']}) = "
-                 f"{big['memory'][0]['batch_times_N_plus_E']}; float64 is 8 bytes per element. "
-                 "maxrss growth is the rise of the peak RSS (VmHWM, reset just before the "
-                 "interval) over the RSS before it; each row is measured in a fresh process.")
+    lines.append(
+        "batch(N+E) = " + f"{big['paths']}*({big['N']}+{big['channels']}) = "
+        f"{big['memory'][0]['batch_times_N_plus_E']}; float64 is 8 bytes per element. "
+        "maxrss growth is the rise of the peak RSS (VmHWM, reset just before the "
+        "interval) over the RSS before it; each row is measured in a fresh process."
+    )
     return "\n".join(lines) + "\n"
 
 
@@ -554,14 +652,14 @@ def main(argv: list[str] | None = None) -> int:
         ring_kw = dict(paths=1024, steps=200, interval=100, repeats=2, sdeint_paths=2)
         big_kw = dict(paths=64, intervals=2, interval=5, repeats=1)
     else:
-        ring_kw = dict(paths=4096, steps=1000, interval=args.interval, repeats=3,
-                       sdeint_paths=16)
+        ring_kw = dict(paths=4096, steps=1000, interval=args.interval, repeats=3, sdeint_paths=16)
         big_kw = dict(paths=64, intervals=10, interval=10, repeats=3)
 
     t_start = time.perf_counter()
     results: dict[str, Any] = {
         "command": "python " + " ".join([Path(sys.argv[0]).as_posix(), *sys.argv[1:]]),
-        "quick": args.quick, "machine": machine_info(),
+        "quick": args.quick,
+        "machine": machine_info(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
     # The large case first, so that its maxrss growth is not hidden under the
