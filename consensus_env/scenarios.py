@@ -498,24 +498,24 @@ PRESETS: dict[str, Scenario] = {
 }
 
 
-def get_scenario(name: str = "ring10", **overrides: Any) -> Scenario:
-    """A preset by name, optionally with fields overridden.
+def get_scenario(preset: str = "ring10", /, **overrides: Any) -> Scenario:
+    """A preset by name, optionally with fields overridden (``name`` included).
 
     Raises
     ------
     ValueError
         Unknown preset or bad override.
     """
-    if isinstance(name, Scenario):
-        return name.replace(**overrides) if overrides else name
-    if name not in PRESETS:
-        raise ValueError(f"unknown scenario preset {name!r}; expected one of {sorted(PRESETS)}")
+    if isinstance(preset, Scenario):
+        return preset.replace(**overrides) if overrides else preset
+    if preset not in PRESETS:
+        raise ValueError(f"unknown scenario preset {preset!r}; expected one of {sorted(PRESETS)}")
     if not overrides:
-        return PRESETS[name]
+        return PRESETS[preset]
     known = {f.name for f in dataclasses.fields(Scenario)}
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise ValueError(f"unknown scenario key(s) {unknown}; valid keys are {sorted(known)}")
     if isinstance(overrides.get("sigma_range"), list):
         overrides["sigma_range"] = tuple(overrides["sigma_range"])
-    return PRESETS[name].replace(**overrides)
+    return PRESETS[preset].replace(**overrides)

@@ -161,11 +161,12 @@ def compare(
         env_id=NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID,
         scenario=sc.to_dict(),
         out_dir=out / "train",
-        total_timesteps=timesteps,
+        # The wall-time budget ends training unless a step cap is given.
+        total_timesteps=timesteps or 10**9,
         budget_seconds=budget,
         seed=seed,
-        eval_every=max(10_000, 0),
-        eval_episodes=64,
+        eval_every=50_000,
+        eval_episodes=256,
         checkpoint_every=10**12,
         progress_bar=progress_bar,
     )

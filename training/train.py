@@ -76,6 +76,8 @@ class TrainConfig:
         Episodes per evaluation.
     progress_bar : bool
         Show the progress bar.
+    torch_threads : int
+        ``torch.set_num_threads`` for the run (small MLPs are fastest on one).
     """
 
     algo: str = "ppo"
@@ -91,6 +93,7 @@ class TrainConfig:
     eval_every: int = 20_000
     eval_episodes: int = 64
     progress_bar: bool = True
+    torch_threads: int = 1
     extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
@@ -271,6 +274,24 @@ class _Budget:
         return Budget(*args, **kwargs)
 
 
+def _crn_eval_callback(eval_env: Any, seed: int, **kwargs: Any) -> Any:
+    """An EvalCallback that evaluates on the *same* episodes every time.
+
+    The evaluation env is re-seeded before each evaluation, so successive
+    evaluations differ only through the policy (common random numbers) and the
+    best model is chosen on a fixed set of episodes, not on lucky noise.
+    """
+    from stable_baselines3.common.callbacks import EvalCallback
+
+    class CRNEvalCallback(EvalCallback):
+        def _on_step(self) -> bool:
+            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
+                self.eval_env.seed(seed)
+            return super()._on_step()
+
+    return CRNEvalCallback(eval_env, **kwargs)
+
+
 def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     """Train a gain tuner; see the module docstring.
 
@@ -281,10 +302,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     FileNotFoundError
         ``resume=True`` without any checkpoint in ``out_dir``.
     """
-    from stable_baselines3.common.callbacks import CallbackList, EvalCallback
+    from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.utils import set_random_seed
 
+    import torch
+
     cfg.validate()
+    torch.set_num_threads(max(1, int(cfg.torch_threads)))
     out = Path(cfg.out_dir)
     hp = load_hyperparams(cfg.algo, cfg.env_id, cfg.hyperparams)
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
@@ -332,8 +356,9 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     if cfg.eval_every > 0:
         eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)
         callbacks.append(
-            EvalCallback(
+            _crn_eval_callback(
                 eval_env,
+                cfg.seed + 10_000,
                 n_eval_episodes=cfg.eval_episodes,
                 eval_freq=max(1, cfg.eval_every // n_envs),
                 best_model_save_path=str(out),

@@ -9,7 +9,7 @@ consensus_env/GainTuning-v0:
   n_steps: 50
   batch_size: 800
   n_epochs: 10
-  gamma: 0.98
+  gamma: 0.99
   gae_lambda: 0.95
   learning_rate: !!float 1e-3
   ent_coef: 0.0
@@ -24,7 +24,7 @@ consensus_env/NoisyConsensus-v0:
   n_steps: 50
   batch_size: 1000
   n_epochs: 10
-  gamma: 0.98
+  gamma: 0.99
   gae_lambda: 0.95
   learning_rate: !!float 1e-3
   ent_coef: 0.0
