@@ -5,7 +5,10 @@ consensus_env/GainTuning-v0:
   n_envs: 64
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
-  normalize: "dict(norm_obs=True, norm_reward=True)"
+  # No reward normalisation: VecNormalize clips normalised rewards at 10, which
+  # cuts off exactly the rare heavy-tailed paths that dominate the mean-square
+  # cost and biases PPO towards too-large gains.  The per-step reward is O(1).
+  normalize: "dict(norm_obs=True, norm_reward=False)"
   n_steps: 50
   batch_size: 800
   n_epochs: 10
@@ -20,7 +23,8 @@ consensus_env/NoisyConsensus-v0:
   n_envs: 16
   n_timesteps: !!float 3e5
   policy: 'MlpPolicy'
-  normalize: "dict(norm_obs=True, norm_reward=True)"
+  # As above: no reward normalisation (its clipping hides the heavy tail).
+  normalize: "dict(norm_obs=True, norm_reward=False)"
   n_steps: 50
   batch_size: 1000
   n_epochs: 10
