@@ -12,8 +12,24 @@ from training.hyperparams import load_hyperparams, parse_policy_kwargs
 from training.train import TrainConfig, load_checkpoint_model, train
 
 
+HP = """
+consensus_env/GainTuning-v0:
+  policy: 'MlpPolicy'
+  normalize: "dict(norm_obs=True, norm_reward=True)"
+  n_steps: 50
+  batch_size: 100
+  n_epochs: 2
+  policy_kwargs: "dict(net_arch=[16, 16])"
+"""
+
+
 def _cfg(out: Path, **kw) -> TrainConfig:
+    # Reward normalisation on, so that resume must restore VecNormalize's returns too.
+    hp = out.parent / "hp.yml"
+    hp.parent.mkdir(parents=True, exist_ok=True)
+    hp.write_text(HP)
     base = dict(
+        hyperparams=hp,
         out_dir=out,
         total_timesteps=800,
         n_envs=4,
@@ -81,6 +97,6 @@ def test_policy_kwargs_parsed_not_evaluated() -> None:
     with pytest.raises(ValueError, match="activation_fn"):
         parse_policy_kwargs({"activation_fn": "nn.Evil"})
     hp = load_hyperparams("ppo", "consensus_env/GainTuning-v0")
-    assert hp["normalize"] == {"norm_obs": True, "norm_reward": True}
+    assert hp["normalize"] == {"norm_obs": True, "norm_reward": False}
     assert isinstance(hp["n_timesteps"], int)
     assert np.isfinite(hp["learning_rate"])
