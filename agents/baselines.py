@@ -182,6 +182,27 @@ def _clip_range(scenario: Scenario) -> tuple[float, float]:
     return scenario.gain_range
 
 
+def _maximise_return(
+    scenario: Scenario, expand: object, start: float, size: int
+) -> tuple[np.ndarray, float]:
+    """L-BFGS-B over ``size`` gains in the scenario's range; ``expand(x)`` maps the
+    optimisation variables to the per-step schedule.  Returns (x, exact return)."""
+    lo, hi = _clip_range(scenario)
+
+    def neg(x: np.ndarray) -> float:
+        r = exact_expected_return(scenario, expand(np.asarray(x)))
+        return -r if r is not None and np.isfinite(r) else 1e300
+
+    res = optimize.minimize(
+        neg,
+        np.full(size, start),
+        method="L-BFGS-B",
+        bounds=[(lo, hi)] * size,
+        options={"maxiter": 60},
+    )
+    return np.asarray(res.x), -float(res.fun)
+
+
 def exact_optimal_constant(
     scenario: Scenario, *, multi_agent: bool = False, grid: int = 33
 ) -> ConstantGain:
@@ -219,47 +240,22 @@ def exact_optimal_schedule(
     maximising the exact expected return (L-BFGS-B from the best constant)."""
     steps = scenario.max_steps
     segments = max(1, min(segments, steps))
-    lo, hi = _clip_range(scenario)
     idx = np.minimum((np.arange(steps) * segments) // steps, segments - 1)
     start = exact_optimal_constant(scenario).gain
-
-    def neg(ks: np.ndarray) -> float:
-        r = exact_expected_return(scenario, np.asarray(ks)[idx])
-        return -r if r is not None and np.isfinite(r) else 1e300
-
-    res = optimize.minimize(
-        neg,
-        np.full(segments, start),
-        method="L-BFGS-B",
-        bounds=[(lo, hi)] * segments,
-        options={"maxiter": 60},
-    )
-    pol = GainSchedule(
-        scenario, np.asarray(res.x)[idx], multi_agent=multi_agent, name="exact-optimal schedule"
-    )
-    pol.exact_value = -float(res.fun)
+    x, value = _maximise_return(scenario, lambda ks: ks[idx], start, segments)
+    pol = GainSchedule(scenario, x[idx], multi_agent=multi_agent, name="exact-optimal schedule")
+    pol.exact_value = value
     return pol
 
 
 def exact_optimal_agent_gains(scenario: Scenario) -> AgentGains:
     """Constant per-agent gains ``k_i`` maximising the exact expected return
     (L-BFGS-B from the best common gain; multi-agent env)."""
-    steps = scenario.max_steps
-    lo, hi = _clip_range(scenario)
+    steps, n_agents = scenario.max_steps, scenario.num_agents
     start = exact_optimal_constant(scenario).gain
-    n_agents = scenario.num_agents
-
-    def neg(ks: np.ndarray) -> float:
-        r = exact_expected_return(scenario, np.broadcast_to(ks, (steps, n_agents)))
-        return -r if r is not None and np.isfinite(r) else 1e300
-
-    res = optimize.minimize(
-        neg,
-        np.full(n_agents, start),
-        method="L-BFGS-B",
-        bounds=[(lo, hi)] * n_agents,
-        options={"maxiter": 60},
+    x, value = _maximise_return(
+        scenario, lambda ks: np.broadcast_to(ks, (steps, n_agents)), start, n_agents
     )
-    pol = AgentGains(scenario, np.asarray(res.x), name="exact-optimal per-agent")
-    pol.exact_value = -float(res.fun)
+    pol = AgentGains(scenario, x, name="exact-optimal per-agent")
+    pol.exact_value = value
     return pol

@@ -347,7 +347,7 @@ class ConsensusSDE:
         measurements = None
         if acc is not None:
             acc /= dt
-            measurements = lay.channels_out(acc)
+            measurements = lay.from_internal(acc)
         return IntervalResult(
             state=lay.from_internal(state), measurements=measurements, diverged=diverged
         )
@@ -398,6 +398,11 @@ class _Layout:
     :meth:`expand` broadcasts it against the ``n`` axis.
     """
 
+    #: Axis permutation from the interface ``(B, N, n)`` to the internal layout.
+    to_axes: tuple[int, int, int]
+    #: Axis of the paths in the internal layout.
+    path_axis: int
+
     def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
         self.n_agents = network.num_agents
         self.n_channels = network.num_channels
@@ -405,9 +410,44 @@ class _Layout:
         self.dtype = dtype
         self._sigma = noise.sigma.astype(dtype) if noise.kind == "scalar" else None
         self._mats = noise.matrices.astype(dtype) if noise.kind == "matrix" else None
+        self.from_axes = tuple(int(a) for a in np.argsort(self.to_axes))
+
+    def to_internal(self, x: np.ndarray) -> np.ndarray:
+        """A C-contiguous *copy* of ``x`` (B, N, n) in the internal layout."""
+        return np.array(np.asarray(x).transpose(self.to_axes), dtype=self.dtype, order="C")
+
+    def from_internal(self, internal: np.ndarray) -> np.ndarray:
+        """States (or channel arrays) back to ``(B, N or E, n)``."""
+        return np.ascontiguousarray(internal.transpose(self.from_axes))
+
+    def _paths(self, paths: np.ndarray) -> np.ndarray:
+        shape = [1, 1, 1]
+        shape[self.path_axis] = -1
+        return paths.reshape(shape)
+
+    def peak(self, state: np.ndarray) -> np.ndarray:
+        """``max |x|`` per path."""
+        axes = tuple(a for a in range(3) if a != self.path_axis)
+        return np.abs(state).max(axis=axes)
+
+    def restore(self, state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
+        """Put the flagged paths back to their state at the interval start."""
+        np.copyto(state, start, where=self._paths(paths))
+
+    def zero_paths(self, acc: np.ndarray, paths: np.ndarray) -> None:
+        """Zero the flagged paths of a channel accumulator."""
+        np.copyto(acc, 0.0, where=self._paths(paths))
+
+    @staticmethod
+    def expand(coef: np.ndarray) -> np.ndarray:
+        """Broadcast a per-channel coefficient against the ``n`` axis."""
+        return coef[:, None, :]
 
 
 class _DenseLayout(_Layout):
+    to_axes = (0, 2, 1)  # states (B, n, N), channels (B, n, E)
+    path_axis = 0
+
     def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
         super().__init__(network, noise, dtype)
         e = np.arange(network.num_channels)
@@ -418,12 +458,6 @@ class _DenseLayout(_Layout):
         scat = np.zeros((network.num_channels, network.num_agents), dtype=dtype)
         scat[e, network.receivers] = network.weights
         self._scat = scat  # v = incr @ scat
-
-    def to_internal(self, x: np.ndarray) -> np.ndarray:
-        return np.array(np.asarray(x).transpose(0, 2, 1), dtype=self.dtype, order="C")  # a copy
-
-    def from_internal(self, state: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(state.transpose(0, 2, 1))
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (batch, n, self.n_channels)
@@ -439,10 +473,6 @@ class _DenseLayout(_Layout):
 
     def path_vector(self, values: np.ndarray) -> np.ndarray:
         return values[:, None]
-
-    @staticmethod
-    def expand(coef: np.ndarray) -> np.ndarray:
-        return coef[:, None, :]
 
     def gather(self, state: np.ndarray, out: np.ndarray) -> None:
         b, n, _ = state.shape
@@ -474,24 +504,11 @@ class _DenseLayout(_Layout):
             return np.matmul(k, v)
         return np.einsum("bNij,bjN->biN", k, v)
 
-    @staticmethod
-    def peak(state: np.ndarray) -> np.ndarray:
-        return np.abs(state).max(axis=(1, 2))
-
-    @staticmethod
-    def restore(state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
-        state[paths] = start[paths]
-
-    @staticmethod
-    def zero_paths(acc: np.ndarray, paths: np.ndarray) -> None:
-        acc[paths] = 0.0
-
-    @staticmethod
-    def channels_out(acc: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(acc.transpose(0, 2, 1))
-
 
 class _SparseLayout(_Layout):
+    to_axes = (1, 2, 0)  # states (N, n, B), channels (E, n, B)
+    path_axis = 2
+
     def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
         super().__init__(network, noise, dtype)
         self._snd = network.senders
@@ -502,12 +519,6 @@ class _SparseLayout(_Layout):
         )
         if self._sigma is not None:
             self._sigma = self._sigma[:, None]
-
-    def to_internal(self, x: np.ndarray) -> np.ndarray:
-        return np.array(np.asarray(x).transpose(1, 2, 0), dtype=self.dtype, order="C")  # a copy
-
-    def from_internal(self, state: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(state.transpose(2, 0, 1))
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (self.n_channels, n, batch)
@@ -524,10 +535,6 @@ class _SparseLayout(_Layout):
     @staticmethod
     def path_vector(values: np.ndarray) -> np.ndarray:
         return values
-
-    @staticmethod
-    def expand(coef: np.ndarray) -> np.ndarray:
-        return coef[:, None, :]
 
     def gather(self, state: np.ndarray, out: np.ndarray) -> None:
         np.subtract(state[self._snd], state[self._rcv], out=out)
@@ -556,22 +563,6 @@ class _SparseLayout(_Layout):
         if kind == "path_matrix":
             return np.einsum("bij,njb->nib", k, v)
         return np.einsum("bnij,njb->nib", k, v)
-
-    @staticmethod
-    def peak(state: np.ndarray) -> np.ndarray:
-        return np.abs(state).max(axis=(0, 1))
-
-    @staticmethod
-    def restore(state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
-        state[:, :, paths] = start[:, :, paths]
-
-    @staticmethod
-    def zero_paths(acc: np.ndarray, paths: np.ndarray) -> None:
-        acc[:, :, paths] = 0.0
-
-    @staticmethod
-    def channels_out(acc: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(acc.transpose(2, 0, 1))
 
 
 # ---------------------------------------------------------------- Monte Carlo
