@@ -17,8 +17,11 @@ Presets (:data:`PRESETS`):
 ``hetero_ring10``
     Ring of 10 where the two links of agent 0 are much noisier
     (``sigma = 1.2``) than the rest (``sigma = 0.3``): per-agent gains pay.
+    Gains on ``[0.05, 8]`` with the log mapping (the quiet links tolerate
+    gains far above k* at ``sigma_bar``).
 ``hetero_star8``
-    Star of 8 agents with heterogeneous leaf links (``sigma`` from 0.2 to 1.0).
+    Star of 8 agents with heterogeneous leaf links (``sigma`` from 0.2 to 1.0),
+    gains as in ``hetero_ring10``.
 ``unknown_sigma``
     Ring of 10 with ``sigma`` redrawn each episode from ``U[0.2, 1.0]``
     (nominal 0.5; k* ranges from 1.1 to 13.9): the gain must adapt to noise
@@ -475,6 +478,9 @@ PRESETS: dict[str, Scenario] = {
         sigma=0.3,
         sigma_links=[[0, 1, 1.2], [0, 9, 1.2]],
         action_mode="gain",
+        gain_low=0.05,
+        gain_high=8.0,
+        gain_mapping="log",
     ),
     "hetero_star8": Scenario(
         name="hetero_star8",
@@ -484,6 +490,9 @@ PRESETS: dict[str, Scenario] = {
         sigma=0.2,
         sigma_links=[[0, j, 0.2 + 0.8 * (j - 1) / 6] for j in range(1, 8)],
         action_mode="gain",
+        gain_low=0.05,
+        gain_high=8.0,
+        gain_mapping="log",
     ),
     "unknown_sigma": Scenario(
         name="unknown_sigma",
