@@ -168,14 +168,30 @@ def exact_expected_return(
     if ks.shape[0] != scenario.max_steps:
         raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")
     eng, q = _engine(scenario)
+    effort = scenario.effort_weight * float(sum(_effort(k, scenario) for k in ks))
+    if eng.dense:
+        # One matrix per distinct gain for a whole control interval.
+        w_msd, w_drift = eng.readouts()
+        weight = w_msd + scenario.drift_weight * w_drift
+        vec = q.ravel()
+        ops: dict[bytes, np.ndarray] = {}
+        total = 0.0
+        for k in ks:
+            key = np.atleast_1d(k).tobytes()
+            if key not in ops:
+                ops[key] = eng.em_interval_operator(k, scenario.dt, scenario.substeps)
+            vec = ops[key] @ vec
+            total -= float(weight @ vec)
+            if not np.isfinite(total):
+                return -np.inf
+        return total - effort
     total = 0.0
     for k in ks:
         moments, q = eng.em_propagate(eng.gains(k), q, scenario.dt, scenario.substeps)
-        cost = moments.msd[-1] + scenario.drift_weight * moments.drift_ms[-1]
-        total -= cost + scenario.effort_weight * _effort(k, scenario)
+        total -= moments.msd[-1] + scenario.drift_weight * moments.drift_ms[-1]
         if not np.isfinite(total):
             return -np.inf
-    return float(total)
+    return float(total) - effort
 
 
 def _clip_range(scenario: Scenario) -> tuple[float, float]:

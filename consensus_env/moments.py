@@ -411,6 +411,67 @@ class MomentEngine:
             q = 0.5 * (q + q.T)
         return EMMoments(times=h * np.arange(steps + 1), msd=msd, drift_ms=drift), q
 
+    def em_interval_operator(self, agent_gains: Any, h: float, substeps: int) -> np.ndarray:
+        """``substeps`` steps of recursion (EM) as one matrix on ``vec(Q)`` (row-major).
+
+        For scalar per-agent gains ``K_i = k_i I_n`` the one-step map is
+        ``vec(Q) -> [Phi (x) Phi + h sum_c G_c (x) G_c] vec(Q)`` with
+        ``Phi = I + h D A_1`` and ``G_c = D G_{1,c}``, where ``D = diag(k) (x) I_n``
+        and ``A_1``, ``G_{1,c}`` are the unit-gain operators.  Every term is a
+        row scaling of a gain-free matrix, so the operator is assembled in
+        ``O((Nn)^4)`` without touching the channels, then raised to the
+        ``substeps``-th power.  Dense: needs ``(N n)^2 <= DENSE_LIMIT``.
+
+        Parameters
+        ----------
+        agent_gains : float or array_like, shape (N,)
+            ``k`` (common) or ``k_i``.
+        h : float
+            Euler-Maruyama step.
+        substeps : int
+            Steps in the interval.
+
+        Returns
+        -------
+        ndarray, shape ((N n)^2, (N n)^2)
+        """
+        self._require_dense("the interval operator of recursion (EM)")
+        d_full = self.D
+        key = ("unit-ops", float(h))
+        if key not in self._cache:
+            eye_n = np.eye(self.n)
+            unit = np.broadcast_to(eye_n, (self.N, self.n, self.n))
+            a1 = self.drift_matrix(unit).toarray()
+            noise = np.empty((d_full * d_full, d_full * d_full))
+            basis = np.zeros((d_full, d_full))
+            for idx in range(d_full * d_full):
+                basis.flat[idx] = 1.0
+                noise[:, idx] = self.noise_action(basis, unit).ravel()
+                basis.flat[idx] = 0.0
+            eye = np.eye(d_full)
+            self._cache[key] = (
+                h * np.kron(a1, eye),  # rows scaled by k_(row of Q)
+                h * np.kron(eye, a1),  # rows scaled by k_(column of Q)
+                h * h * np.kron(a1, a1) + h * noise,  # rows scaled by both
+            )
+        left, right, both = self._cache[key]
+        k = np.broadcast_to(np.asarray(agent_gains, dtype=np.float64), (self.N,))
+        d = np.repeat(k, self.n)
+        r1 = np.repeat(d, d_full)  # k of the row index of Q
+        r2 = np.tile(d, d_full)  # k of the column index of Q
+        step = r1[:, None] * left + r2[:, None] * right + (r1 * r2)[:, None] * both
+        step[np.diag_indices_from(step)] += 1.0
+        return np.linalg.matrix_power(step, int(substeps))
+
+    def readouts(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row-major ``vec`` weights ``w`` with ``E||delta||^2 = w_msd . vec(Q)`` and
+        ``E||avg x - avg x(0)||^2 = w_drift . vec(Q)`` (see :meth:`em_propagate`)."""
+        big_n = self.N
+        proj = np.eye(big_n) - np.full((big_n, big_n), 1.0 / big_n)
+        mean = np.full((big_n, big_n), 1.0 / big_n**2)
+        eye_n = np.eye(self.n)
+        return np.kron(proj, eye_n).ravel(), np.kron(mean, eye_n).ravel()
+
     # ------------------------------------------------------- continuous time
     def _z0(self, x0: Any) -> np.ndarray:
         u = self.basis

@@ -299,3 +299,24 @@ def test_full_second_moment_per_agent_gains() -> None:
     assert q[2].sum() / 16 == pytest.approx(eng.consensus_value_error(km, x0), rel=1e-6)
     em = eng.em_moments(km, x0, 1e-3, 700)
     assert q[1].sum() / 16 == pytest.approx(em.drift_ms[-1], rel=5e-3)
+
+
+@pytest.mark.parametrize("coupling", ["independent", "symmetric"])
+def test_interval_operator_equals_em_recursion(coupling: str) -> None:
+    """The assembled interval matrix reproduces ``substeps`` steps of recursion (EM)."""
+    from consensus_env.moments import MomentEngine
+    from consensus_env.network import make_network
+    from consensus_env.noise import MatrixNoise
+
+    net = make_network("star", num_agents=4)
+    rng = np.random.default_rng(3)
+    noise = MatrixNoise(rng.uniform(-0.5, 0.5, (net.num_channels, 2, 2)), coupling)
+    eng = MomentEngine(net, noise, 2)
+    q = eng.initial_moment(rng.standard_normal((6, 4, 2)))
+    k = rng.uniform(0.2, 1.5, 4)
+    moments, q_end = eng.em_propagate(eng.gains(k), q, 0.02, 7)
+    op = eng.em_interval_operator(k, 0.02, 7)
+    np.testing.assert_allclose((op @ q.ravel()).reshape(q.shape), q_end, rtol=1e-12, atol=1e-14)
+    w_msd, w_drift = eng.readouts()
+    assert w_msd @ q_end.ravel() == pytest.approx(moments.msd[-1], rel=1e-12)
+    assert w_drift @ q_end.ravel() == pytest.approx(moments.drift_ms[-1], rel=1e-12, abs=1e-15)
