@@ -198,6 +198,8 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         "ep_info_buffer": list(model.ep_info_buffer or []),
         "ep_success_buffer": list(model.ep_success_buffer or []),
         "rng": _rng_state(),
+        # Off-policy warm-up samples actions from the action space's own generator.
+        "action_space_rng": model.action_space.np_random.bit_generator.state,
         # VecNormalize.save leaves out the running discounted returns.
         "vecnormalize_returns": env.returns.copy() if isinstance(env, VecNormalize) else None,
         "env_layers": [_layer_state(layer) for layer in _env_layers(env)],
@@ -430,5 +432,6 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
     model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=100)
     model.ep_success_buffer = deque(state["ep_success_buffer"], maxlen=100)
     _set_rng_state(state["rng"])
+    model.action_space.np_random.bit_generator.state = state["action_space_rng"]
     model.tensorboard_log = str(Path(cfg.out_dir) / "tb")
     return model

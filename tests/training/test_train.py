@@ -67,6 +67,32 @@ def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
     assert max(diffs) > 0
 
 
+SAC_HP = """
+consensus_env/GainTuning-v0:
+  policy: 'MlpPolicy'
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  learning_starts: 60
+  batch_size: 32
+  buffer_size: 2000
+  policy_kwargs: "dict(net_arch=[16, 16])"
+"""
+
+
+def test_sac_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+    hp = tmp_path / "sac.yml"
+    hp.write_text(SAC_HP)
+    kw = dict(algo="sac", hyperparams=hp, total_timesteps=200, n_envs=2, checkpoint_every=40)
+    full = train(_cfg(tmp_path / "full", **kw))
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 130}, **kw))
+    resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
+    assert resumed.timesteps == full.timesteps
+    a = load_checkpoint_model("sac", full.model_path).policy.parameters()
+    b = load_checkpoint_model("sac", resumed.model_path).policy.parameters()
+    for x, y in zip(a, b, strict=True):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
 def test_bad_inputs(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="unknown algorithm"):
         train(_cfg(tmp_path, algo="dqn"))
