@@ -304,10 +304,9 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     FileNotFoundError
         ``resume=True`` without any checkpoint in ``out_dir``.
     """
+    import torch
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.utils import set_random_seed
-
-    import torch
 
     cfg.validate()
     torch.set_num_threads(max(1, int(cfg.torch_threads)))

@@ -11,7 +11,6 @@ import torch
 from training.hyperparams import load_hyperparams, parse_policy_kwargs
 from training.train import TrainConfig, load_checkpoint_model, train
 
-
 HP = """
 consensus_env/GainTuning-v0:
   policy: 'MlpPolicy'
