@@ -16,6 +16,9 @@ train
     ``NoisyConsensus-v0``, with checkpoints and ``--resume``.
 evaluate
     Any set of policies (baselines and saved models) on the same episodes.
+sweep
+    A grid of train+evaluate, Monte Carlo and verification runs from a YAML
+    file, as Ray tasks (needs the ``ray`` extra).
 """
 
 from __future__ import annotations
@@ -343,6 +346,52 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sweep",
+        help="a grid of train/evaluate, Monte Carlo and verify runs on Ray",
+        description="Run every run of a sweep file (YAML: name, defaults, grid, runs; see "
+        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray tasks. Each run writes "
+        "OUT/<run_id>/ (metrics.json, model, plots); the driver writes OUT/results.csv, "
+        "OUT/results.md and OUT/plots/<metric>.png. Failed runs are recorded and retried by "
+        '--resume. Needs Ray: pip install -e ".[ray]".',
+    )
+    p.add_argument("sweep_file", type=Path, metavar="SWEEP.yml", help="sweep file")
+    p.add_argument("--address", default=None, help="Ray cluster address (default: local)")
+    p.add_argument("--resume", action="store_true", help="skip runs already complete")
+    p.add_argument("--out", type=Path, default=None, help="default: results/sweeps/<name>")
+    p.add_argument("--num-cpus", type=_positive_int, default=None, help="CPUs of local Ray")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from training.sweep import run_sweep
+
+    try:
+        res = run_sweep(
+            args.sweep_file,
+            args.out,
+            resume=args.resume,
+            address=args.address,
+            num_cpus=args.num_cpus,
+            progress=not args.no_progress,
+        )
+    except ImportError as exc:
+        print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
+        return 2
+    except FileExistsError as exc:
+        print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
+        return 2
+    print((res.out_dir / "results.md").read_text()[:4000])
+    print(
+        f"{len(res.executed)} runs executed ({len(res.failed)} failed), "
+        f"{len(res.skipped)} skipped as complete, {res.wall_seconds:.1f} s; "
+        f"wrote {res.out_dir}/results.csv, results.md and plots/"
+    )
+    return 1 if res.failed else 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -355,6 +404,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_verify(sub)
     _add_train(sub)
     _add_evaluate(sub)
+    _add_sweep(sub)
     return parser
 
 
