@@ -30,6 +30,7 @@ import csv
 import json
 import math
 import os
+import shutil
 import time
 import traceback
 from collections.abc import Callable, Iterable
@@ -76,6 +77,8 @@ class SweepResult:
         Run ids run now, skipped as complete (``--resume``), and failed.
     wall_seconds : float
         Wall time of the driver.
+    plot_seconds : float
+        Of which drawing the plots at the end.
     """
 
     out_dir: Path
@@ -84,6 +87,7 @@ class SweepResult:
     skipped: list[str] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
     wall_seconds: float = 0.0
+    plot_seconds: float = 0.0
 
 
 def require_ray() -> Any:
@@ -131,6 +135,7 @@ def _record(run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
         "attempt": attempt,
         "error": outcome.error,
         "wall_seconds": outcome.wall_seconds,
+        "cpu_seconds": outcome.cpu_seconds,
         "host": outcome.host,
         "params": run.params,
         "label": run.label,
@@ -145,18 +150,17 @@ def _record(run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
 def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
     """Write the run's files, its traceback if any, then ``metrics.json``."""
     run_dir = out / run.run_id
-    run_dir.mkdir(parents=True, exist_ok=True)
+    if run_dir.exists():  # a retried run: drop what an earlier attempt left
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
     for rel, data in outcome.files.items():
         target = (run_dir / rel).resolve()
         if run_dir.resolve() not in target.parents:
             raise ValueError(f"run {run.run_id} returned a file outside its folder: {rel!r}")
         target.parent.mkdir(parents=True, exist_ok=True)
         target.write_bytes(data)
-    tb = run_dir / "traceback.txt"
     if outcome.traceback:
-        tb.write_text(outcome.traceback)
-    elif tb.exists():
-        tb.unlink()
+        (run_dir / "traceback.txt").write_text(outcome.traceback)
     record = _record(run, outcome, attempt)
     _atomic_write(run_dir / METRICS, json.dumps(record, indent=2, default=str))
     return record
@@ -408,13 +412,15 @@ def run_sweep(
             table()
         if executor == "serial":
             _serial(pending, on_done)
-        else:
+        elif pending:
             _ray_execute(pending, on_done, address=address, num_cpus=num_cpus)
     finally:
         bar.close()
         records = [result.records[i] for i in order if i in result.records]
         if records:
             table()
+            t_plot = time.perf_counter()
             plot_metrics(records, out)
+            result.plot_seconds = time.perf_counter() - t_plot
         result.wall_seconds = time.perf_counter() - t0
     return result

@@ -50,6 +50,8 @@ class RunOutcome:
         Files written by the job, by path relative to the run folder.
     wall_seconds : float
         Wall time of the job in the worker.
+    cpu_seconds : float
+        CPU time of the worker process during the job (``time.process_time``).
     host : str
         Node that ran it.
     """
@@ -61,6 +63,7 @@ class RunOutcome:
     traceback: str | None = None
     files: dict[str, bytes] = field(default_factory=dict)
     wall_seconds: float = 0.0
+    cpu_seconds: float = 0.0
     host: str = ""
     skipped_files: list[str] = field(default_factory=list)
 
@@ -322,7 +325,7 @@ def execute_run(run_id: str, kind: str, params: dict[str, Any]) -> RunOutcome:
     """
     import platform
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     host = f"{platform.node()}:{os.getpid()}"
     with tempfile.TemporaryDirectory(prefix=f"sweep-{run_id[:20]}-") as tmp:
         root = Path(tmp)
@@ -344,6 +347,7 @@ def execute_run(run_id: str, kind: str, params: dict[str, Any]) -> RunOutcome:
         traceback=tb,
         files=files,
         wall_seconds=time.perf_counter() - t0,
+        cpu_seconds=time.process_time() - c0,
         host=host,
         skipped_files=skipped,
     )
