@@ -194,3 +194,36 @@ def test_four_run_sweep_on_ray_records_failure_and_resumes(tmp_path, local_ray, 
     assert {i: (out / i / "metrics.json").stat().st_mtime_ns for i in ids[:3]} == stamps
     assert json.loads((out / ids[3] / "metrics.json").read_text())["attempt"] == 2
     assert list(_rows(out)) == ids  # the table still lists every run
+
+
+def test_verify_kind_and_a_job_error_in_process(tmp_path: Path, monkeypatch) -> None:
+    from types import SimpleNamespace
+
+    import consensus_env.verify as verify
+
+    calls = []
+
+    def fake(out_dir: Path, quick: bool, seed: int = 0):
+        calls.append((quick, seed))
+        out_dir.mkdir(parents=True)
+        (out_dir / "report.md").write_text("# report\n")
+        checks = [SimpleNamespace(verdict=v) for v in ("holds", "holds", "fails")]
+        return verify.VerificationReport(checks=checks, out_dir=out_dir, elapsed=0.5)
+
+    monkeypatch.setattr(verify, "run_verification", fake)
+    spec = parse_sweep(
+        {"runs": [{"kind": "verify", "seed": 4}, {"kind": "train_eval", "algo": "sac"}]}
+    )
+    res = run_sweep(spec, tmp_path, executor="serial", progress=False)
+    ok, bad = (load_metrics(tmp_path / r.run_id) for r in spec.runs)
+    assert calls == [(True, 4)]
+    assert ok["metrics"] == {
+        "checks": 3,
+        "holds": 2,
+        "holds_but_loose": 0,
+        "fails": 1,
+        "verify_seconds": 0.5,
+    }
+    assert (tmp_path / spec.runs[0].run_id / "verify" / "report.md").is_file()
+    assert res.failed == [spec.runs[1].run_id]
+    assert "evaluates PPO models only" in bad["error"]
