@@ -26,7 +26,6 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -88,58 +87,18 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from consensus_env.dynamics import simulate
-    from consensus_env.theory import k_star_sigma_bar, small_gain_bound
+    from training.montecarlo import monte_carlo_summary, plot_disagreement
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
     sc = _load_scenario(args.scenario, **overrides)
-    net = sc.build_network(np.random.default_rng(args.seed))
-    noise = sc.build_noise(net)
-    bound = noise.bind(net, sc.state_dim)
-    n_agents = net.num_agents
-    kstar = k_star_sigma_bar(net, bound, sc.state_dim)
-    gain = kstar if args.gain is None else args.gain
-    t0 = time.perf_counter()
-    res = simulate(
-        net,
-        noise,
-        gain,
-        state_dim=sc.state_dim,
-        paths=args.paths,
-        horizon=args.horizon,
-        dt=args.dt,
-        seed=args.seed,
+    summary, res = monte_carlo_summary(
+        sc, args.gain, paths=args.paths, horizon=args.horizon, dt=args.dt, seed=args.seed
     )
-    wall = time.perf_counter() - t0
-    msd = res.msd
-    rel = msd / msd[0]
-    ok = np.isfinite(rel) & (rel > 0)
-    slope = float(np.polyfit(res.times[ok], np.log(rel[ok]), 1)[0]) if ok.sum() > 2 else np.nan
-    spec = net.spectrum()
-    summary = {
-        "scenario": sc.name,
-        "graph": net.name,
-        "num_agents": n_agents,
-        "lambda2": spec.lambda2,
-        "lambdaN": spec.lambdaN,
-        "sigma_bar": bound.sigma_bar,
-        "gain": gain,
-        "k_star": kstar,
-        "small_gain_bound": small_gain_bound(net, bound, sc.state_dim),
-        "paths": args.paths,
-        "horizon": args.horizon,
-        "dt": args.dt,
-        "msd_final_relative": float(rel[-1]),
-        "msd_log_slope": slope,
-        "drift_ms_final": float(res.drift_ms[-1]),
-        "diverged_fraction": float(res.diverged.mean()),
-        "wall_seconds": wall,
-    }
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    _plot_simulation(res, summary, args.out / "disagreement.png")
-    table = Table(title=f"simulate: {sc.name} ({net.name})")
+    plot_disagreement(res, summary, args.out / "disagreement.png")
+    table = Table(title=f"simulate: {sc.name} ({summary['graph']})")
     table.add_column("quantity")
     table.add_column("value", justify="right")
     for key, val in summary.items():
@@ -147,32 +106,6 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     console.print(table)
     console.print(f"wrote {args.out / 'summary.json'} and {args.out / 'disagreement.png'}")
     return 0
-
-
-def _plot_simulation(res, summary: dict, path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
-    t = res.times
-    for i in range(min(20, res.paths)):
-        ax.semilogy(t, res.disagreement[i], color="0.75", lw=0.6)
-    lo = np.maximum(res.msd - 1.96 * res.msd_se, 1e-300)
-    ax.fill_between(t, lo, res.msd + 1.96 * res.msd_se, color="C0", alpha=0.3)
-    ax.semilogy(t, res.msd, color="C0", lw=2, label="E||delta(t)||^2 (Monte Carlo, 95% CI)")
-    ax.set_xlabel("t")
-    ax.set_ylabel("||delta(t)||^2")
-    ax.set_title(
-        f"{summary['graph']}, sigma_bar={summary['sigma_bar']:g}, k={summary['gain']:.3g} "
-        f"(k*={summary['k_star']:.3g})",
-        fontsize=9,
-    )
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
 
 
 def _add_verify(sub: argparse._SubParsersAction) -> None:

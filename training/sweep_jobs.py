@@ -75,12 +75,6 @@ def _scenario(spec: Any, sigma: float | None) -> Any:
     return sc if sigma is None else sc.replace(sigma=float(sigma))
 
 
-def _model(sc: Any) -> tuple[Any, Any, Any]:
-    net = sc.build_network(np.random.default_rng(0))
-    noise = sc.build_noise(net)
-    return net, noise, noise.bind(net, sc.state_dim)
-
-
 def job_montecarlo(params: dict[str, Any], out: Path) -> dict[str, Any]:
     """Monte Carlo of the closed loop (:func:`consensus_env.dynamics.simulate`).
 
@@ -99,64 +93,20 @@ def job_montecarlo(params: dict[str, Any], out: Path) -> dict[str, Any]:
         ``msd_log_slope`` (least-squares slope of its log: the m.s. rate),
         ``drift_ms_final``, ``diverged_fraction``, ``sim_seconds``.
     """
-    from consensus_env.dynamics import simulate
-    from consensus_env.theory import k_star_sigma_bar, small_gain_bound
+    from training.montecarlo import monte_carlo_summary, plot_disagreement
 
     sc = _scenario(params["scenario"], params["sigma"])
-    net, noise, bound = _model(sc)
-    k_star = k_star_sigma_bar(net, bound, sc.state_dim)
-    gain = params["gain"]
-    if gain == "k_star":
-        gain = k_star
-    elif gain == "small_gain":
-        gain = 1.0 / (2.0 * bound.sigma_bar**2)
-    gain = float(gain)
-    t0 = time.perf_counter()
-    res = simulate(
-        net,
-        noise,
-        gain,
-        state_dim=sc.state_dim,
+    summary, res = monte_carlo_summary(
+        sc,
+        params["gain"],
         paths=int(params["paths"]),
         horizon=float(params["horizon"]),
         dt=float(params["dt"]),
         seed=int(params["seed"]),
     )
-    sim = time.perf_counter() - t0
-    rel = res.msd / res.msd[0]
-    ok = np.isfinite(rel) & (rel > 0)
-    slope = float(np.polyfit(res.times[ok], np.log(rel[ok]), 1)[0]) if ok.sum() > 2 else np.nan
-    _plot_disagreement(res.times, rel, out / "disagreement.png", f"{sc.name}, k={gain:.3g}")
-    return {
-        "scenario": sc.name,
-        "sigma_bar": float(bound.sigma_bar),
-        "lambda2": float(net.spectrum().lambda2),
-        "k_star": float(k_star),
-        "small_gain_bound": float(small_gain_bound(net, bound, sc.state_dim)),
-        "gain": gain,
-        "gain_over_k_star": gain / k_star if k_star else float("nan"),
-        "msd_final_relative": float(rel[-1]),
-        "msd_log_slope": slope,
-        "drift_ms_final": float(res.drift_ms[-1]),
-        "diverged_fraction": float(res.diverged.mean()),
-        "sim_seconds": sim,
-    }
-
-
-def _plot_disagreement(t: np.ndarray, rel: np.ndarray, path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
-    ax.semilogy(t, np.maximum(rel, 1e-300))
-    ax.set_xlabel("t")
-    ax.set_ylabel("E||delta(t)||^2 / E||delta(0)||^2")
-    ax.set_title(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    plot_disagreement(res, summary, out / "disagreement.png")
+    summary["sim_seconds"] = summary.pop("wall_seconds")
+    return summary
 
 
 def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:

@@ -1,0 +1,116 @@
+"""The Monte Carlo summary behind ``consensus-env simulate`` and sweep runs."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from consensus_env.dynamics import SimulationResult, simulate
+from consensus_env.scenarios import Scenario
+from consensus_env.theory import k_star_sigma_bar, small_gain_bound
+
+__all__ = ["monte_carlo_summary", "plot_disagreement"]
+
+
+def monte_carlo_summary(
+    sc: Scenario,
+    gain: float | str | None = None,
+    *,
+    paths: int = 2000,
+    horizon: float = 10.0,
+    dt: float = 1e-2,
+    seed: int = 0,
+) -> tuple[dict[str, Any], SimulationResult]:
+    """Simulate a scenario at a constant gain and summarise the run.
+
+    Parameters
+    ----------
+    sc : Scenario
+        The model (its graph, noise and state dimension; the graph is drawn
+        with ``seed`` when the scenario redraws it).
+    gain : float, "k_star", "small_gain" or None
+        Constant gain; ``None`` and ``"k_star"`` mean the paper's ``k*`` at
+        ``sigma_bar``; ``"small_gain"`` the baseline ``1/(2 sigma_bar^2)``.
+    paths, horizon, dt, seed :
+        As for :func:`~consensus_env.dynamics.simulate`.
+
+    Returns
+    -------
+    summary : dict
+        Spectrum, ``sigma_bar``, ``k*``, Theorem 3.2's bound, the gain,
+        ``E||delta(T)||^2 / E||delta(0)||^2``, the least-squares slope of its
+        log (the m.s. rate), ``E||avg x(T) - avg x(0)||^2``, the diverged
+        fraction and the wall time.
+    result : SimulationResult
+    """
+    from agents.baselines import small_gain_policy
+
+    net = sc.build_network(np.random.default_rng(seed))
+    noise = sc.build_noise(net)
+    bound = noise.bind(net, sc.state_dim)
+    kstar = k_star_sigma_bar(net, bound, sc.state_dim)
+    if gain is None or gain == "k_star":
+        gain = kstar
+    elif gain == "small_gain":
+        gain = small_gain_policy(sc).gain
+    gain = float(gain)
+    t0 = time.perf_counter()
+    res = simulate(
+        net, noise, gain, state_dim=sc.state_dim, paths=paths, horizon=horizon, dt=dt, seed=seed
+    )
+    wall = time.perf_counter() - t0
+    rel = res.msd / res.msd[0]
+    ok = np.isfinite(rel) & (rel > 0)
+    slope = float(np.polyfit(res.times[ok], np.log(rel[ok]), 1)[0]) if ok.sum() > 2 else np.nan
+    spec = net.spectrum()
+    summary = {
+        "scenario": sc.name,
+        "graph": net.name,
+        "num_agents": net.num_agents,
+        "lambda2": spec.lambda2,
+        "lambdaN": spec.lambdaN,
+        "sigma_bar": float(bound.sigma_bar),
+        "gain": gain,
+        "k_star": float(kstar),
+        "gain_over_k_star": gain / kstar if kstar else float("nan"),
+        "small_gain_bound": float(small_gain_bound(net, bound, sc.state_dim)),
+        "paths": paths,
+        "horizon": horizon,
+        "dt": dt,
+        "msd_final_relative": float(rel[-1]),
+        "msd_log_slope": slope,
+        "drift_ms_final": float(res.drift_ms[-1]),
+        "diverged_fraction": float(res.diverged.mean()),
+        "wall_seconds": wall,
+    }
+    return summary, res
+
+
+def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path) -> None:
+    """``||delta(t)||^2`` of 20 paths and the Monte Carlo mean with its 95% band."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    t = res.times
+    for i in range(min(20, res.paths)):
+        ax.semilogy(t, res.disagreement[i], color="0.75", lw=0.6)
+    lo = np.maximum(res.msd - 1.96 * res.msd_se, 1e-300)
+    ax.fill_between(t, lo, res.msd + 1.96 * res.msd_se, color="C0", alpha=0.3)
+    ax.semilogy(t, res.msd, color="C0", lw=2, label="E||delta(t)||^2 (Monte Carlo, 95% CI)")
+    ax.set_xlabel("t")
+    ax.set_ylabel("||delta(t)||^2")
+    ax.set_title(
+        f"{summary['graph']}, sigma_bar={summary['sigma_bar']:g}, k={summary['gain']:.3g} "
+        f"(k*={summary['k_star']:.3g})",
+        fontsize=9,
+    )
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
