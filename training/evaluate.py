@@ -245,6 +245,8 @@ class EvaluationReport:
     epsilon: float
     rows: list[dict[str, Any]] = field(default_factory=list)
     rollouts: dict[str, PolicyRollouts] = field(default_factory=dict)
+    #: Theorem 4.1's sandwich for the reference gain: (lambda_min, lambda_max) of Psi_K.
+    paper_bounds: tuple[float, float] | None = None
 
     def table(self) -> str:
         """A markdown table of the main metrics."""
@@ -359,6 +361,7 @@ def evaluate(
         if exact_return is not None and p.open_loop:
             ro.exact_return = exact_return(p)
         report.rollouts[p.name] = ro
+    report.paper_bounds = _theorem_4_1_rates(policies[names.index(reference)], scenario)
     ref = report.rollouts[reference].returns
     for name, ro in report.rollouts.items():
         mean, ci = _mean_ci(ro.returns)
@@ -387,6 +390,22 @@ def evaluate(
     return report
 
 
+def _theorem_4_1_rates(policy: Policy, sc: Scenario) -> tuple[float, float] | None:
+    """``(lambda_min, lambda_max)`` of ``Psi_K`` for a constant central gain, where
+    Theorem 4.1 applies (linear noise, independent channels, fixed graph)."""
+    from agents.base import ConstantGain
+    from consensus_env.theory import theorem_4_1
+
+    if not isinstance(policy, ConstantGain) or sc.resample_graph or sc.sigma_range:
+        return None
+    try:
+        net = sc.build_network()
+        th = theorem_4_1(net, sc.build_noise(net), policy.gain, sc.state_dim)
+    except (TypeError, ValueError):
+        return None
+    return th.lambda_min, th.lambda_max
+
+
 def _plots(report: EvaluationReport, out: Path) -> list[Path]:
     import matplotlib
 
@@ -397,6 +416,17 @@ def _plots(report: EvaluationReport, out: Path) -> list[Path]:
     fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
     for name, ro in report.rollouts.items():
         ax.semilogy(ro.times, ro.rel_disagreement.mean(axis=0), label=name)
+    if report.paper_bounds is not None:
+        t = next(iter(report.rollouts.values())).times
+        lo_rate, hi_rate = report.paper_bounds
+        ax.fill_between(
+            t,
+            np.exp(-hi_rate * t),
+            np.exp(-lo_rate * t),
+            color="0.85",
+            zorder=0,
+            label=f"Thm 4.1 bounds for {report.reference}",
+        )
     ax.set_xlabel("t")
     ax.set_ylabel("E ||delta(t)||^2 / ||delta(0)||^2")
     ax.set_title(f"{report.scenario}: disagreement ({report.episodes} CRN episodes)", fontsize=9)
