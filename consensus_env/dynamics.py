@@ -141,6 +141,7 @@ class ConsensusSDE:
         )
         if not self.blowup > 0:
             raise ValueError(f"blowup must be > 0, found {blowup}")
+        self._buffer: np.ndarray | None = None  # normals chunk of step(), reused
         self._layout: _Layout = (
             _DenseLayout(network, noise, self.dtype)
             if network.num_agents <= DENSE_AGENTS
@@ -158,6 +159,8 @@ class ConsensusSDE:
         rngs: np.random.Generator | Sequence[np.random.Generator],
         batch: int,
         substeps: int,
+        *,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Standard normals for one interval, shape (substeps, batch, C).
 
@@ -168,6 +171,9 @@ class ConsensusSDE:
             ``batch / G`` consecutive rows each (``G`` must divide ``batch``).
         batch, substeps : int
             Paths and Euler-Maruyama substeps of the interval.
+        out : ndarray, optional
+            A C-contiguous buffer of that shape and the integrator's dtype to
+            fill (saves allocating, and page-faulting, a fresh array per interval).
         """
         c = self.num_brownian
         if isinstance(rngs, np.random.Generator):
@@ -176,7 +182,14 @@ class ConsensusSDE:
         if groups == 0 or batch % groups:
             raise ValueError(f"{groups} generators cannot split a batch of {batch} rows evenly")
         rows = batch // groups
-        out = np.empty((substeps, batch, c), dtype=self.dtype)
+        shape = (substeps, batch, c)
+        if out is None:
+            out = np.empty(shape, dtype=self.dtype)
+        elif out.shape != shape or out.dtype != self.dtype or not out.flags.c_contiguous:
+            raise ValueError(
+                f"out must be a C-contiguous {self.dtype} array of shape {shape}, found "
+                f"{out.dtype} {out.shape}"
+            )
         if groups == 1:
             rngs[0].standard_normal(out=out, dtype=self.dtype)
             return out
@@ -272,11 +285,16 @@ class ConsensusSDE:
                 f"found {x.shape}"
             )
         batch = x.shape[0]
-        if normals.ndim != 3 or normals.shape[1:] != (batch, self.num_brownian):
-            raise ValueError(
-                f"normals must have shape (substeps, batch, C) = (S, {batch}, "
-                f"{self.num_brownian}), found {normals.shape}"
-            )
+        if isinstance(normals, _NormalStream):
+            substeps, chunks = normals.substeps, iter(normals)
+        else:
+            normals = np.asarray(normals)
+            if normals.ndim != 3 or normals.shape[1:] != (batch, self.num_brownian):
+                raise ValueError(
+                    f"normals must have shape (substeps, batch, C) = (S, {batch}, "
+                    f"{self.num_brownian}), found {normals.shape}"
+                )
+            substeps, chunks = normals.shape[0], iter((normals,))
         if not dt > 0:
             raise ValueError(f"dt must be > 0, found {dt}")
         kind, k = self._gain(gain, gain_matrix, batch)
@@ -294,7 +312,6 @@ class ConsensusSDE:
                 raise ValueError(
                     f"drive must be finite with the state's shape {x.shape}, found {drive.shape}"
                 )
-        substeps = normals.shape[0]
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
         dtype = self.dtype
@@ -307,37 +324,62 @@ class ConsensusSDE:
         coef = np.empty(lay.coef_shape(batch), dtype=dtype)
         v = np.empty_like(state)
         k_int = lay.gain(kind, k)
+        if noise_scale is not None and np.all(noise_scale == 1):
+            noise_scale = None
         scale = None if noise_scale is None else lay.path_vector(noise_scale)
         push = None if drive is None else lay.to_internal(drive) * h
         noise_kind = self.noise.kind
+        # A common scalar gain is folded into the operators (one pass less).
+        folded = kind == "scalar" and np.ndim(k) == 0
+        kf = float(k) if folded else 1.0
+        # Without measurements, scalar noise uses the split form of the same step,
+        #   sum_e a_e r_e (h + sigma_e dW_e) = -h (L x)_i + sum_e a_e sigma_e r_e dW_e,
+        # with h, sigma_e sqrt(h) and a common k folded into two fixed operators.
+        split = noise_kind == "scalar" and acc is None and scale is None
+        if split:
+            noise_op = lay.scatter_operator(kf * sqrt_h, self.noise.sigma)
+            flow_op = lay.flow_operator(kf * h)
+            flow = np.empty_like(state)
+        else:
+            scat = lay.scatter_operator(kf)
+        # sigma_e sqrt(h): a scalar for homogeneous noise, else laid out like coef
+        # (broadcasting a short per-channel vector inside the loop is slow).
+        sig = lay.channel_scale(sqrt_h, batch) if noise_kind == "scalar" else None
         # Overflow is possible only on paths that blow up; they are flagged below.
         with np.errstate(over="ignore", invalid="ignore"):
-            for s in range(substeps):
-                z = lay.channel_normals(normals[s])  # dW_c(e) / sqrt(h), coef layout
-                lay.gather(state, rel)  # r_e = x_j - x_i
-                if noise_kind == "scalar":
-                    # m_e = r_e (h + sigma_e dW_e)
-                    np.multiply(z, lay.sigma_sqrt(sqrt_h), out=coef)
-                    if scale is not None:
-                        coef *= scale
-                    coef += h
-                    rel *= lay.expand(coef)
-                    incr = rel
-                else:
-                    f = lay.intensity(rel, self.noise)
-                    np.multiply(z, sqrt_h, out=coef)
-                    if scale is not None:
-                        coef *= scale
-                    f *= lay.expand(coef)
-                    incr = rel
-                    incr *= h
-                    incr += f
-                if acc is not None:
-                    acc += incr
-                lay.scatter(incr, v)  # sum_e a_e m_e into receivers
-                state += lay.apply_gain(kind, k_int, v)
-                if push is not None:
-                    state += push
+            for chunk in chunks:
+                for slab in chunk:
+                    z = lay.channel_normals(slab)  # dW_c(e) / sqrt(h), coef layout
+                    lay.gather(state, rel)  # r_e = x_j - x_i
+                    if split:
+                        rel *= lay.expand(z)
+                        lay.scatter(rel, v, noise_op)  # sum_e a_e sigma_e sqrt(h) r_e z_e (k)
+                        lay.scatter(state, flow, flow_op)  # -h L x (k)
+                        v += flow
+                    else:
+                        if noise_kind == "scalar":
+                            # m_e = r_e (h + sigma_e dW_e)
+                            np.multiply(z, sig, out=coef)
+                            if scale is not None:
+                                coef *= scale
+                            coef += h
+                            rel *= lay.expand(coef)
+                            incr = rel
+                        else:
+                            f = lay.intensity(rel, self.noise)
+                            np.multiply(z, sqrt_h, out=coef)
+                            if scale is not None:
+                                coef *= scale
+                            f *= lay.expand(coef)
+                            incr = rel
+                            incr *= h
+                            incr += f
+                        if acc is not None:
+                            acc += incr
+                        lay.scatter(incr, v, scat)  # sum_e a_e m_e into receivers (k)
+                    state += v if folded else lay.apply_gain(kind, k_int, v)
+                    if push is not None:
+                        state += push
             peak = lay.peak(state)
         diverged = ~(peak <= self.blowup)  # NaN compares False -> diverged
         if diverged.any():
@@ -365,12 +407,17 @@ class ConsensusSDE:
         drive: np.ndarray | None = None,
         measure: bool = False,
     ) -> IntervalResult:
-        """Draw the interval's normals from ``rngs`` and :meth:`integrate`."""
+        """Draw the interval's normals from ``rngs`` and :meth:`integrate`.
+
+        Normals are drawn a few substeps at a time into a small reused buffer
+        and consumed while they are still in cache; the streams are the same as
+        one :meth:`draw_normals` call for the whole interval.
+        """
         if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer):
             raise TypeError(f"substeps must be an integer, found {substeps!r}")
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, found {substeps}")
-        normals = self.draw_normals(rngs, np.shape(x)[0], int(substeps))
+        normals = _NormalStream(self, rngs, np.shape(x)[0], int(substeps))
         return self.integrate(
             x,
             dt,
@@ -381,6 +428,40 @@ class ConsensusSDE:
             drive=drive,
             measure=measure,
         )
+
+
+#: Normals drawn per chunk by :meth:`ConsensusSDE.step` (about 1 MB of float64).
+CHUNK_NORMALS = 1 << 17
+
+
+class _NormalStream:
+    """The normals of one interval, drawn in cache-sized chunks of substeps.
+
+    Each generator draws its rows substep-major, so the concatenated chunks
+    equal one :meth:`ConsensusSDE.draw_normals` call for the whole interval.
+    """
+
+    def __init__(
+        self,
+        sde: ConsensusSDE,
+        rngs: np.random.Generator | Sequence[np.random.Generator],
+        batch: int,
+        substeps: int,
+    ) -> None:
+        self.sde, self.rngs, self.batch, self.substeps = sde, rngs, batch, substeps
+        per = max(1, batch * sde.num_brownian)
+        self.chunk = max(1, min(substeps, CHUNK_NORMALS // per))
+
+    def __iter__(self):
+        sde, shape = self.sde, (self.chunk, self.batch, self.sde.num_brownian)
+        buf = sde._buffer
+        if buf is None or buf.shape != shape:
+            buf = sde._buffer = np.empty(shape, dtype=sde.dtype)
+        done = 0
+        while done < self.substeps:
+            m = min(self.chunk, self.substeps - done)
+            yield sde.draw_normals(self.rngs, self.batch, m, out=buf[:m])
+            done += m
 
 
 #: Up to this many agents the integrator runs batch-major with dense
@@ -409,6 +490,7 @@ class _Layout:
         self.bidx = None if noise.coupling == "independent" else noise.brownian_index
         self.dtype = dtype
         self._sigma = noise.sigma.astype(dtype) if noise.kind == "scalar" else None
+        self._homogeneous = noise.kind == "scalar" and noise.is_homogeneous
         self._mats = noise.matrices.astype(dtype) if noise.kind == "matrix" else None
         self.from_axes = tuple(int(a) for a in np.argsort(self.to_axes))
 
@@ -441,7 +523,7 @@ class _Layout:
     @staticmethod
     def expand(coef: np.ndarray) -> np.ndarray:
         """Broadcast a per-channel coefficient against the ``n`` axis."""
-        return coef[:, None, :]
+        return coef.reshape(coef.shape[0], 1, coef.shape[1])  # a view with plain strides
 
 
 class _DenseLayout(_Layout):
@@ -458,6 +540,7 @@ class _DenseLayout(_Layout):
         scat = np.zeros((network.num_channels, network.num_agents), dtype=dtype)
         scat[e, network.receivers] = network.weights
         self._scat = scat  # v = incr @ scat
+        self._lap = network.laplacian(sparse=False).astype(dtype)
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (batch, n, self.n_channels)
@@ -468,8 +551,10 @@ class _DenseLayout(_Layout):
     def channel_normals(self, slab: np.ndarray) -> np.ndarray:
         return slab if self.bidx is None else slab[:, self.bidx]
 
-    def sigma_sqrt(self, sqrt_h: float) -> np.ndarray:
-        return self._sigma * sqrt_h
+    def channel_scale(self, sqrt_h: float, batch: int) -> float | np.ndarray:
+        if self._homogeneous:
+            return float(self._sigma[0]) * sqrt_h
+        return np.tile(self._sigma * sqrt_h, (batch, 1))  # (B, E)
 
     def path_vector(self, values: np.ndarray) -> np.ndarray:
         return values[:, None]
@@ -478,9 +563,20 @@ class _DenseLayout(_Layout):
         b, n, _ = state.shape
         np.matmul(state.reshape(b * n, -1), self._diff, out=out.reshape(b * n, -1))
 
-    def scatter(self, incr: np.ndarray, out: np.ndarray) -> None:
+    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> np.ndarray:
+        """``scale * a_e (* channel_e)``: channels -> receivers, ``v = incr @ op``."""
+        if channel is None:
+            return self._scat * scale if scale != 1.0 else self._scat
+        return self._scat * (scale * channel.astype(self.dtype))[:, None]
+
+    def flow_operator(self, scale: float) -> np.ndarray:
+        """``-scale L`` (symmetric), applied as ``v = x @ op``."""
+        return -scale * self._lap
+
+    @staticmethod
+    def scatter(incr: np.ndarray, out: np.ndarray, op: np.ndarray) -> None:
         b, n, _ = incr.shape
-        np.matmul(incr.reshape(b * n, -1), self._scat, out=out.reshape(b * n, -1))
+        np.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
 
     def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
         if self._mats is not None:
@@ -517,8 +613,7 @@ class _SparseLayout(_Layout):
             (network.weights.astype(dtype), (network.receivers, np.arange(network.num_channels))),
             shape=(network.num_agents, network.num_channels),
         )
-        if self._sigma is not None:
-            self._sigma = self._sigma[:, None]
+        self._lap = network.laplacian(sparse=True).astype(dtype)
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (self.n_channels, n, batch)
@@ -529,8 +624,10 @@ class _SparseLayout(_Layout):
     def channel_normals(self, slab: np.ndarray) -> np.ndarray:
         return slab.T if self.bidx is None else slab.T[self.bidx]
 
-    def sigma_sqrt(self, sqrt_h: float) -> np.ndarray:
-        return self._sigma * sqrt_h
+    def channel_scale(self, sqrt_h: float, batch: int) -> float | np.ndarray:
+        if self._homogeneous:
+            return float(self._sigma[0]) * sqrt_h
+        return np.repeat((self._sigma * sqrt_h)[:, None], batch, axis=1)  # (E, B)
 
     @staticmethod
     def path_vector(values: np.ndarray) -> np.ndarray:
@@ -539,9 +636,20 @@ class _SparseLayout(_Layout):
     def gather(self, state: np.ndarray, out: np.ndarray) -> None:
         np.subtract(state[self._snd], state[self._rcv], out=out)
 
-    def scatter(self, incr: np.ndarray, out: np.ndarray) -> None:
+    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> sp.csr_matrix:
+        """``scale * a_e (* channel_e)``: channels -> receivers, ``v = op @ incr``."""
+        if channel is None:
+            return self._scat * scale if scale != 1.0 else self._scat
+        return (self._scat @ sp.diags(scale * channel.astype(self.dtype))).tocsr()
+
+    def flow_operator(self, scale: float) -> sp.csr_matrix:
+        """``-scale L``, applied as ``v = op @ x``."""
+        return (-scale * self._lap).tocsr()
+
+    @staticmethod
+    def scatter(incr: np.ndarray, out: np.ndarray, op: sp.csr_matrix) -> None:
         e, n, b = incr.shape
-        out[...] = (self._scat @ incr.reshape(e, n * b)).reshape(out.shape)
+        out[...] = (op @ incr.reshape(e, n * b)).reshape(out.shape)
 
     def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
         if self._mats is not None:
@@ -761,6 +869,7 @@ def simulate(
         died = np.full(rows, np.inf)
         record(0, state, lo, hi)
         max_sub = max(1, max_normals // max(1, sde.num_brownian * rows))
+        buffers: dict[int, np.ndarray] = {}
         for r in range(1, n_rec):
             t_now = float(record_steps[r - 1] * dt)
             todo = record_steps[r] - record_steps[r - 1]
@@ -768,7 +877,9 @@ def simulate(
             gm = chunk_gain(gain_matrix, True, t_now, lo, hi, rows)
             while todo > 0:
                 sub = min(todo, max_sub)
-                normals = sde.draw_normals(chunk_rngs, rows, sub)
+                if sub not in buffers:
+                    buffers[sub] = np.empty((sub, rows, sde.num_brownian), dtype=sde.dtype)
+                normals = sde.draw_normals(chunk_rngs, rows, sub, out=buffers[sub])
                 res = sde.integrate(state, sub * dt, normals, gain=g, gain_matrix=gm)
                 died[res.diverged & alive] = times[r]
                 alive &= ~res.diverged

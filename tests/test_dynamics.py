@@ -184,8 +184,12 @@ def test_integrator_matches_naive_reference(
     np.testing.assert_allclose(res.state, ref_x, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(res.measurements, ref_m, rtol=1e-12, atol=1e-12)
     assert not res.diverged.any()
+    # Without measurements (and per-path scales) scalar noise takes the split form
+    # -h L x + sum_e a_e sigma_e r_e dW_e of the same step.
     x_copy = x.copy()
-    sde.integrate(x, 0.3, normals, measure=True, **kwargs)
+    plain = sde.integrate(x, 0.3, normals, **kwargs)
+    ref_plain, _ = naive_interval(net, mats, coupling, x, full, normals, 0.3)
+    np.testing.assert_allclose(plain.state, ref_plain, rtol=1e-11, atol=1e-12)
     np.testing.assert_array_equal(x, x_copy)  # the input state is not modified
 
 
