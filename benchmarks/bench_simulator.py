@@ -57,7 +57,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import ConsensusSDE, disagreement
+from consensus_env.dynamics import CHUNK_NORMALS, ConsensusSDE, disagreement
 from consensus_env.network import make_network
 from consensus_env.noise import HomogeneousNoise
 
@@ -460,7 +460,10 @@ def memory_probe(paths: int, sub: int, h: float, seed: int) -> dict[str, Any]:
     rss1 = maxrss_bytes()
     del out
     elems = paths * (n_agents + e)
-    normals_bytes = sub * paths * c * 8
+    # step() draws the interval's normals in chunks of CHUNK_NORMALS substep rows;
+    # that chunk buffer (allocated inside the traced call) is all it holds of them.
+    chunk = max(1, min(sub, CHUNK_NORMALS // (paths * c)))
+    normals_bytes = chunk * paths * c * 8
     return {
         "substeps_per_interval": sub,
         "tracemalloc_peak_bytes": peak - base,
