@@ -247,8 +247,9 @@ class GainTuningEnv(gym.Env):
     ``dx = -(L (x) K) x dt + sum a_ij [e_i (x) K f_ji(x_j - x_i)] dw_ji``.
     Too small a gain converges slowly; too large a gain amplifies the noise
     and the network diverges (for homogeneous noise, mean-square consensus
-    holds iff ``0 < k < N / ((N - 1) sigma^2)``, with the fastest m.s. decay at
-    ``k* = N / (2 (N - 1) sigma^2)``).  A central tuner chooses the gain once
+    holds iff ``0 < k < N / ((N - 1) sigma^2)``; the paper's
+    ``k* = N / (2 (N - 1) sigma^2)`` maximises its bound on the m.s. rate, not
+    the exact rate unless ``l_2 = l_N`` -- see ``consensus-env verify``).  A central tuner chooses the gain once
     per control interval ``D`` from what the agents measure; the SDE is
     integrated by :class:`~consensus_env.dynamics.ConsensusSDE`
     (Euler-Maruyama, ``substeps`` steps per interval).
