@@ -249,8 +249,9 @@ class GainTuningEnv(gym.Env):
     and the network diverges (for homogeneous noise, mean-square consensus
     holds iff ``0 < k < N / ((N - 1) sigma^2)``; the paper's
     ``k* = N / (2 (N - 1) sigma^2)`` maximises its bound on the m.s. rate, not
-    the exact rate unless ``l_2 = l_N`` -- see ``consensus-env verify``).  A central tuner chooses the gain once
-    per control interval ``D`` from what the agents measure; the SDE is
+    the exact rate unless ``l_2 = l_N`` -- see ``consensus-env verify``).
+    A central tuner chooses the gain once per control interval ``D`` from what
+    the agents measure; the SDE is
     integrated by :class:`~consensus_env.dynamics.ConsensusSDE`
     (Euler-Maruyama, ``substeps`` steps per interval).
 
