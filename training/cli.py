@@ -184,9 +184,9 @@ POLICY_HELP = (
 
 def _policy_from_spec(spec: str, sc):
     from agents import baselines as b
-    from training.compare import _is_multi_agent, load_rl_policy
+    from training.compare import is_multi_agent, load_rl_policy
 
-    multi = _is_multi_agent(sc)
+    multi = is_multi_agent(sc)
     named = {
         "k_star": lambda: b.k_star_policy(sc, multi_agent=multi),
         "small_gain": lambda: b.small_gain_policy(sc, multi_agent=multi),
@@ -222,7 +222,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import exact_expected_return
-    from training.compare import _is_multi_agent
+    from training.compare import is_multi_agent
     from training.evaluate import evaluate
 
     sc = _load_scenario(args.scenario)
@@ -233,7 +233,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         episodes=args.episodes,
         seed=args.seed,
         epsilon=args.epsilon,
-        multi_agent=_is_multi_agent(sc),
+        multi_agent=is_multi_agent(sc),
         exact_return=lambda p: exact_expected_return(sc, p.schedule(sc.max_steps)),
     )
     report.write(args.out)

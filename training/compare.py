@@ -47,10 +47,10 @@ from agents.baselines import (
 )
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
-from training.evaluate import EvaluationReport, _mean_ci, evaluate
+from training.evaluate import EvaluationReport, evaluate, mean_ci
 from training.train import TrainConfig, load_checkpoint_model, train
 
-__all__ = ["ALIASES", "CompareResult", "compare", "load_rl_policy"]
+__all__ = ["ALIASES", "CompareResult", "baselines", "compare", "is_multi_agent", "load_rl_policy"]
 
 ALIASES = {"a": "ring10", "b": "hetero_ring10", "c": "unknown_sigma", "d": "speed_vs_error"}
 
@@ -73,13 +73,14 @@ def _scenario(spec: Any) -> Scenario:
     return resolve_scenario(spec)
 
 
-def _is_multi_agent(sc: Scenario) -> bool:
+def is_multi_agent(sc: Scenario) -> bool:
+    """Whether the scenario's agents choose their own gains (the ParallelEnv)."""
     return sc.action_mode in ("gain", "control")
 
 
 def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
     """The baselines that apply to ``sc`` (see the module docstring)."""
-    multi = _is_multi_agent(sc)
+    multi = is_multi_agent(sc)
     out: list[Policy] = [k_star_policy(sc, multi_agent=multi)]
     exact = sc.reward == "ms" and sc.reward_clip is None and not sc.resample_graph
     if sc.sigma_range is not None:
@@ -104,7 +105,7 @@ def load_rl_policy(
     """
     import pickle
 
-    multi = _is_multi_agent(sc)
+    multi = is_multi_agent(sc)
     model = load_checkpoint_model("ppo", Path(model_path))
     obs_rms, clip, eps = None, 10.0, 1e-8
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
@@ -152,7 +153,7 @@ def compare(
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {episodes}")
     out = Path(out_dir) / sc.name
     out.mkdir(parents=True, exist_ok=True)
-    multi = _is_multi_agent(sc)
+    multi = is_multi_agent(sc)
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
     t_base = time.perf_counter() - t0
@@ -213,7 +214,7 @@ def compare(
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
     ra, rb = report.rollouts[a].returns, report.rollouts[b].returns
-    diff, ci = _mean_ci(ra - rb)
+    diff, ci = mean_ci(ra - rb)
     ref = float(np.mean(rb))
     return {
         "policy": a,

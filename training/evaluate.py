@@ -33,7 +33,7 @@ import numpy as np
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario
 
-__all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "rollout"]
+__all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout"]
 
 Z95 = 1.959963984540054
 
@@ -77,7 +77,8 @@ class PolicyRollouts:
     exact_return: float | None = None
 
 
-def _mean_ci(x: np.ndarray) -> tuple[float, float]:
+def mean_ci(x: np.ndarray) -> tuple[float, float]:
+    """Mean and half-width of its normal 95% confidence interval."""
     x = np.asarray(x, dtype=np.float64)
     if x.size < 2:
         return float(x.mean()), float("nan")
@@ -364,10 +365,10 @@ def evaluate(
     report.paper_bounds = _theorem_4_1_rates(policies[names.index(reference)], scenario)
     ref = report.rollouts[reference].returns
     for name, ro in report.rollouts.items():
-        mean, ci = _mean_ci(ro.returns)
-        dmean, dci = _mean_ci(ro.returns - ref)
+        mean, ci = mean_ci(ro.returns)
+        dmean, dci = mean_ci(ro.returns - ref)
         tte = _time_to_eps(ro, epsilon)
-        cerr, cci = _mean_ci(ro.drift_sq[:, -1])
+        cerr, cci = mean_ci(ro.drift_sq[:, -1])
         report.rows.append(
             {
                 "policy": name,

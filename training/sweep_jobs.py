@@ -137,13 +137,13 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         ``train_seconds``, ``eval_seconds``.
     """
     from agents.baselines import exact_expected_return, k_star_policy
-    from training.compare import _is_multi_agent, baselines, load_rl_policy
+    from training.compare import baselines, is_multi_agent, load_rl_policy
     from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
     from training.evaluate import evaluate
     from training.train import TrainConfig, train
 
     sc = _scenario(params["scenario"], params["sigma"])
-    multi = _is_multi_agent(sc)
+    multi = is_multi_agent(sc)
     env_id = params["env_id"] or (NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID)
     ev = params["evaluation"]
     cfg = TrainConfig(
