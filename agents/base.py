@@ -104,9 +104,13 @@ class GainPolicy(Policy):
             k = np.broadcast_to(k.reshape(b, -1), (b, n_agents))
             return self.scenario.action_from_gain(k)[..., None].astype(np.float32)
         if self.scenario.action_mode == "matrix":
+            # K = k I_n: diagonal actions map to k, off-diagonal actions 0 give K_ij = 0
+            # (see consensus_env.envs.gain_tuning.gain_matrix_from_action).
             n = self.scenario.state_dim
-            mats = k.reshape(b, 1, 1) * np.eye(n)
-            return self.scenario.action_from_gain(mats.reshape(b, n * n)).astype(np.float32)
+            acts = np.zeros((b, n, n))
+            diag = np.arange(n)
+            acts[:, diag, diag] = self.scenario.action_from_gain(k.reshape(b, 1))
+            return acts.reshape(b, n * n).astype(np.float32)
         return self.scenario.action_from_gain(k.reshape(b, 1)).astype(np.float32)
 
     def schedule(self, steps: int) -> np.ndarray:

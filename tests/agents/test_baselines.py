@@ -47,6 +47,13 @@ def test_policies_map_gains_to_actions() -> None:
     np.testing.assert_allclose(oracle, 10 / (2 * 9 * np.array([0.2, 0.5, 1.0]) ** 2))
     sched = GainSchedule(sc, [1.0, 2.0, 3.0])
     np.testing.assert_allclose(sched.gains(StepContext(step=np.array([0, 2, 7]))), [1, 3, 3])
+    # Matrix action mode: K = k I_n exactly.
+    from consensus_env.envs.gain_tuning import gain_matrix_from_action
+
+    mat = get_scenario("ring10", action_mode="matrix", state_dim=2)
+    acts = fixed_gain_policy(mat, 2.0).act(np.zeros((3, 5)), ctx)
+    expected = np.broadcast_to(2.0 * np.eye(2), (3, 2, 2))
+    np.testing.assert_allclose(gain_matrix_from_action(mat, acts), expected, atol=1e-5)
     het = get_scenario("hetero_ring10")
     ag = AgentGains(het, np.linspace(0.1, 1.0, 10))
     acts = ag.act(np.zeros((2, 10, 4)), StepContext(step=np.zeros(2, dtype=int)))
