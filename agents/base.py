@@ -211,6 +211,10 @@ class SB3Policy(Policy):
         to normalise observations exactly as in training.
     multi_agent : bool
         Observations ``(B, N, d)`` are flattened to rows ``b*N + i``.
+    frame_stack : int
+        Stack the last ``frame_stack`` normalised observations along the last
+        axis, oldest first and zero-filled at reset, as SB3's ``VecFrameStack``
+        does in training.
     """
 
     def __init__(
@@ -221,6 +225,7 @@ class SB3Policy(Policy):
         clip_obs: float = 10.0,
         epsilon: float = 1e-8,
         multi_agent: bool = False,
+        frame_stack: int = 1,
         name: str = "RL",
     ) -> None:
         self.model = model
@@ -228,7 +233,12 @@ class SB3Policy(Policy):
         self.clip_obs = clip_obs
         self.epsilon = epsilon
         self.multi_agent = multi_agent
+        self.frame_stack = int(frame_stack)
         self.name = name
+        self._stack: np.ndarray | None = None
+
+    def reset(self, num_envs: int) -> None:
+        self._stack = None
 
     def act(self, obs: np.ndarray, ctx: StepContext) -> np.ndarray:
         o = np.asarray(obs, dtype=np.float64)
@@ -241,6 +251,13 @@ class SB3Policy(Policy):
                 -self.clip_obs,
                 self.clip_obs,
             )
+        if self.frame_stack > 1:
+            if self._stack is None or self._stack.shape[0] != o.shape[0]:
+                self._stack = np.zeros((o.shape[0], o.shape[1] * self.frame_stack))
+            d = o.shape[1]
+            self._stack[:, :-d] = self._stack[:, d:].copy()
+            self._stack[:, -d:] = o
+            o = self._stack
         action, _ = self.model.predict(o.astype(np.float32), deterministic=True)
         action = np.asarray(action, dtype=np.float32)
         if self.multi_agent:

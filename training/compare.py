@@ -113,8 +113,16 @@ def load_rl_policy(
             vn = pickle.load(fh)
         obs_rms = vn.obs_rms if vn.norm_obs else None
         clip, eps = vn.clip_obs, vn.epsilon
+    meta = Path(model_path).parent / "policy.json"
+    frame_stack = json.loads(meta.read_text()).get("frame_stack", 1) if meta.exists() else 1
     return SB3Policy(
-        model, obs_rms=obs_rms, clip_obs=clip, epsilon=eps, multi_agent=multi, name=name
+        model,
+        obs_rms=obs_rms,
+        clip_obs=clip,
+        epsilon=eps,
+        multi_agent=multi,
+        frame_stack=frame_stack,
+        name=name,
     )
 
 
@@ -128,6 +136,7 @@ def compare(
     timesteps: int | None = None,
     progress_bar: bool = True,
     segments: int = 10,
+    hyperparams: Path | None = None,
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -144,7 +153,9 @@ def compare(
     out_dir : path
         Results folder (a subfolder per scenario is created).
     timesteps : int, optional
-        Cap on PPO environment steps (default: the hyperparameter file's).
+        Cap on PPO environment steps (default: the wall-time budget decides).
+    hyperparams : path, optional
+        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -170,6 +181,7 @@ def compare(
         eval_episodes=256,
         checkpoint_every=10**12,
         progress_bar=progress_bar,
+        hyperparams=hyperparams,
     )
     t1 = time.perf_counter()
     res = train(cfg)

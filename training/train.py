@@ -167,6 +167,18 @@ def _env_layers(env: Any) -> list[Any]:
         env = env.venv
 
 
+def _find_vecnormalize(env: Any) -> Any:
+    """The VecNormalize wrapper in ``env``'s wrapper chain, or ``None``."""
+    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
+
+    while True:
+        if isinstance(env, VecNormalize):
+            return env
+        if not isinstance(env, VecEnvWrapper):
+            return None
+        env = env.venv
+
+
 def _layer_state(layer: Any) -> dict[str, Any]:
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
@@ -179,14 +191,14 @@ def _layer_state(layer: Any) -> dict[str, Any]:
 
 def _save_checkpoint(model: Any, out_dir: Path) -> Path:
     """Everything needed to continue exactly: model, env state, RNG states."""
-    from stable_baselines3.common.vec_env import VecNormalize
 
     path = out_dir / "checkpoints" / f"step_{model.num_timesteps}"
     path.mkdir(parents=True, exist_ok=True)
     model.save(path / "model.zip")
     env = model.get_env()
-    if isinstance(env, VecNormalize):
-        env.save(str(path / "vecnormalize.pkl"))
+    vn = _find_vecnormalize(env)
+    if vn is not None:
+        vn.save(str(path / "vecnormalize.pkl"))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
         model.save_replay_buffer(path / "replay_buffer.pkl")
     state = {
@@ -201,7 +213,7 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         # Off-policy warm-up samples actions from the action space's own generator.
         "action_space_rng": model.action_space.np_random.bit_generator.state,
         # VecNormalize.save leaves out the running discounted returns.
-        "vecnormalize_returns": env.returns.copy() if isinstance(env, VecNormalize) else None,
+        "vecnormalize_returns": vn.returns.copy() if vn is not None else None,
         "env_layers": [_layer_state(layer) for layer in _env_layers(env)],
     }
     with open(path / "state.pkl", "wb") as fh:
@@ -227,7 +239,7 @@ def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
 
 
 def _build_env(cfg: TrainConfig, hp: dict[str, Any], n_envs: int, seed: int, training: bool):
-    from stable_baselines3.common.vec_env import VecNormalize
+    from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
     venv = make_sb3_env(cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed)
     if hp.get("normalize", False):
@@ -236,6 +248,9 @@ def _build_env(cfg: TrainConfig, hp: dict[str, Any], n_envs: int, seed: int, tra
         venv = VecNormalize(venv, training=training, gamma=gamma, **norm)
         if not training:
             venv.norm_reward = False
+    if int(hp.get("frame_stack", 1) or 1) > 1:
+        # RL Zoo's order: stack the normalised observations.
+        venv = VecFrameStack(venv, n_stack=int(hp["frame_stack"]))
     return venv
 
 
@@ -382,11 +397,14 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
     vn = None
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    if isinstance(model.get_env(), VecNormalize):
+    norm = _find_vecnormalize(model.get_env())
+    if norm is not None:
         vn = out / "vecnormalize.pkl"
-        model.get_env().save(str(vn))
+        norm.save(str(vn))
+    # What a player of the saved model needs besides the model and statistics.
+    (out / "policy.json").write_text(
+        json.dumps({"frame_stack": int(hp.get("frame_stack", 1) or 1)}, indent=2)
+    )
     return TrainResult(
         out_dir=out,
         model_path=out / "model.zip",
@@ -413,10 +431,11 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
         raise ValueError(f"checkpoint {ck} was written for a different environment stack")
     for layer, saved in zip(layers, state["env_layers"], strict=True):
         layer.__dict__.update(saved)
-    if isinstance(env, VecNormalize):
-        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), env.venv)
-        env.obs_rms, env.ret_rms = stats.obs_rms, stats.ret_rms
-        env.returns = state["vecnormalize_returns"]
+    vn = _find_vecnormalize(env)
+    if vn is not None:
+        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), vn.venv)
+        vn.obs_rms, vn.ret_rms = stats.obs_rms, stats.ret_rms
+        vn.returns = state["vecnormalize_returns"]
     model = load_checkpoint_model(cfg.algo, ck / "model.zip", env=env)
     if (ck / "replay_buffer.pkl").exists():
         model.load_replay_buffer(ck / "replay_buffer.pkl")

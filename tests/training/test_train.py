@@ -125,3 +125,45 @@ def test_policy_kwargs_parsed_not_evaluated() -> None:
     assert hp["normalize"] == {"norm_obs": True, "norm_reward": False}
     assert isinstance(hp["n_timesteps"], int)
     assert np.isfinite(hp["learning_rate"])
+
+
+def test_frame_stack_training_resume_and_playback(tmp_path: Path) -> None:
+    """RL Zoo's frame_stack: training stacks normalised observations; resume stays
+    exact; the evaluation policy reproduces the training env's stacked inputs."""
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    from consensus_env.scenarios import get_scenario
+    from training.compare import load_rl_policy
+    from training.envs import make_sb3_env
+    from training.evaluate import rollout
+
+    hp = tmp_path / "fs.yml"
+    hp.write_text(HP + "  frame_stack: 3\n")
+    kw = dict(hyperparams=hp)
+    full = train(_cfg(tmp_path / "full", **kw))
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 500}, **kw))
+    resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
+    for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+    sc = get_scenario("ring10")
+    pol = load_rl_policy(full.model_path, full.vecnormalize_path, sc)
+    assert pol.frame_stack == 3
+    model = pol.model
+    # The same three episodes through SB3's own wrappers.
+    import pickle
+
+    with open(full.vecnormalize_path, "rb") as fh:
+        vn = pickle.load(fh)
+    vn.set_venv(make_sb3_env("consensus_env/GainTuning-v0", sc, n_envs=3, seed=40))
+    vn.training, vn.norm_reward = False, False
+    env = VecFrameStack(vn, n_stack=3)
+    obs = env.reset()
+    expected = []
+    for _ in range(4):
+        act, _ = model.predict(obs, deterministic=True)
+        expected.append(sc.gain_from_action(np.clip(act[:, 0], -1, 1)))
+        obs, *_ = env.step(act)
+    ro = rollout(pol, sc, episodes=3, seed=40, num_envs=3)
+    np.testing.assert_allclose(ro.gains[:, :4], np.stack(expected, axis=1), rtol=1e-5)
