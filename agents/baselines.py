@@ -58,6 +58,7 @@ __all__ = [
     "fixed_gain_policy",
     "k_star_policy",
     "oracle_k_star_policy",
+    "policy_expected_return",
     "small_gain_policy",
 ]
 
@@ -192,6 +193,13 @@ def exact_expected_return(
         if not np.isfinite(total):
             return -np.inf
     return float(total) - effort
+
+
+def policy_expected_return(scenario: Scenario, policy: object) -> float | None:
+    """:func:`exact_expected_return` of an open-loop policy; ``None`` for closed-loop ones."""
+    if not getattr(policy, "open_loop", False) or not hasattr(policy, "schedule"):
+        return None
+    return exact_expected_return(scenario, policy.schedule(scenario.max_steps))
 
 
 def _clip_range(scenario: Scenario) -> tuple[float, float]:

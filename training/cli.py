@@ -221,7 +221,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
-    from agents.baselines import exact_expected_return
+    from agents.baselines import policy_expected_return
     from training.compare import is_multi_agent
     from training.evaluate import evaluate
 
@@ -234,7 +234,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         seed=args.seed,
         epsilon=args.epsilon,
         multi_agent=is_multi_agent(sc),
-        exact_return=lambda p: exact_expected_return(sc, p.schedule(sc.max_steps)),
+        exact_return=lambda p: policy_expected_return(sc, p),
     )
     report.write(args.out)
     print(report.table())

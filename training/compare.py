@@ -37,12 +37,12 @@ import numpy as np
 
 from agents.base import Policy, SB3Policy
 from agents.baselines import (
-    exact_expected_return,
     exact_optimal_agent_gains,
     exact_optimal_constant,
     exact_optimal_schedule,
     k_star_policy,
     oracle_k_star_policy,
+    policy_expected_return,
     small_gain_policy,
 )
 from consensus_env.scenarios import Scenario
@@ -190,11 +190,6 @@ def compare(
     rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="PPO")
     policies = [*base, rl]
 
-    def exact(p: Policy) -> float | None:
-        if hasattr(p, "schedule"):
-            return exact_expected_return(sc, p.schedule(sc.max_steps))
-        return None
-
     t2 = time.perf_counter()
     report = evaluate(
         policies,
@@ -203,7 +198,7 @@ def compare(
         seed=EVAL_SEED,
         reference=base[0].name,
         multi_agent=multi,
-        exact_return=exact,
+        exact_return=lambda p: policy_expected_return(sc, p),
     )
     t_eval = time.perf_counter() - t2
     files = report.write(out)

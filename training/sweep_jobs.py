@@ -136,7 +136,7 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         ``rl_diverged_fraction``, ``rl_mean_gain``, ``train_timesteps``,
         ``train_seconds``, ``eval_seconds``.
     """
-    from agents.baselines import exact_expected_return, k_star_policy
+    from agents.baselines import k_star_policy, policy_expected_return
     from training.compare import baselines, is_multi_agent, load_rl_policy
     from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
     from training.evaluate import evaluate
@@ -170,11 +170,6 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
     rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="RL")
     base = baselines(sc) if ev["baselines"] == "all" else [k_star_policy(sc, multi_agent=multi)]
 
-    def exact(p: Any) -> float | None:
-        if hasattr(p, "schedule"):
-            return exact_expected_return(sc, p.schedule(sc.max_steps))
-        return None
-
     t0 = time.perf_counter()
     report = evaluate(
         [*base, rl],
@@ -184,7 +179,7 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         epsilon=float(ev["epsilon"]),
         reference=base[0].name,
         multi_agent=multi,
-        exact_return=exact,
+        exact_return=lambda p: policy_expected_return(sc, p),
     )
     t_eval = time.perf_counter() - t0
     report.write(out / "eval")
