@@ -46,6 +46,7 @@ from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
 __all__ = [
+    "MAX_SIMULATION_STEPS",
     "ConsensusSDE",
     "IntervalResult",
     "SimulationResult",
@@ -55,6 +56,9 @@ __all__ = [
 ]
 
 GainLike = float | np.ndarray
+
+#: Default bound on Euler-Maruyama steps per path in :func:`simulate`.
+MAX_SIMULATION_STEPS = 10**7
 
 
 @dataclass(frozen=True)
@@ -750,6 +754,7 @@ def simulate(
     block_paths: int = 256,
     chunk_paths: int | None = None,
     max_normals: int = 1 << 22,
+    max_steps: int = MAX_SIMULATION_STEPS,
 ) -> SimulationResult:
     """Monte Carlo of the closed loop with memory bounded by what is recorded.
 
@@ -769,8 +774,8 @@ def simulate(
     paths : int
         Number of paths.
     horizon, dt : float
-        Final time and Euler-Maruyama step (``horizon / dt`` is rounded to
-        an integer number of steps).
+        Final time and Euler-Maruyama step, ``0 < dt <= horizon``
+        (``horizon / dt`` is rounded to an integer number of steps).
     record_every : int, optional
         Record every this many steps (default: about 100 records).
     seed : int or None
@@ -786,6 +791,9 @@ def simulate(
         default: all).  Bounds memory with ``max_normals``.
     max_normals : int
         Largest noise buffer (``substeps x C x chunk``) drawn at once.
+    max_steps : int
+        Refuse runs of more than this many steps per path (default
+        :data:`MAX_SIMULATION_STEPS`; the CLI's ``--max-steps``).
 
     Returns
     -------
@@ -796,6 +804,16 @@ def simulate(
             raise ValueError(f"{name} must be a positive integer, found {val!r}")
     if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
         raise ValueError(f"horizon and dt must be finite and > 0, found {horizon}, {dt}")
+    if dt > horizon:
+        raise ValueError(
+            f"dt must be <= horizon (one step would overshoot it), found dt={dt}, "
+            f"horizon={horizon}"
+        )
+    if horizon / dt > max_steps:
+        raise ValueError(
+            f"horizon / dt = {horizon / dt:.3g} steps per path exceeds max_steps={max_steps}; "
+            "pass a larger max_steps (CLI: --max-steps) to run it anyway"
+        )
     sde = ConsensusSDE(network, noise, state_dim, dtype=dtype)
     n_agents, n = network.num_agents, state_dim
     steps = max(1, round(horizon / dt))

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -54,6 +55,15 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _add_overwrite(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the earlier run in --out (its files are deleted); without it a "
+        "non-empty --out is refused",
+    )
+
+
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
@@ -71,6 +81,13 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--dt", type=_positive_float, default=1e-2, help="Euler-Maruyama step")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/simulate"))
+    p.add_argument(
+        "--max-steps",
+        type=_positive_int,
+        default=None,
+        help="allow more Euler-Maruyama steps per path than the default bound (10^7)",
+    )
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_simulate)
 
 
@@ -88,16 +105,24 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from rich.table import Table
 
     from training.montecarlo import monte_carlo_summary, plot_disagreement
+    from training.rundir import claim_run_folder, json_safe
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
     sc = _load_scenario(args.scenario, **overrides)
-    summary, res = monte_carlo_summary(
-        sc, args.gain, paths=args.paths, horizon=args.horizon, dt=args.dt, seed=args.seed
-    )
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
-    plot_disagreement(res, summary, args.out / "disagreement.png")
+    ident = {k: getattr(args, k) for k in ("scenario", "sigma", "gain", "paths", "horizon", "dt")}
+    with claim_run_folder(args.out, kind="simulate", identity=ident, overwrite=args.overwrite):
+        summary, res = monte_carlo_summary(
+            sc,
+            args.gain,
+            paths=args.paths,
+            horizon=args.horizon,
+            dt=args.dt,
+            seed=args.seed,
+            **({} if args.max_steps is None else {"max_steps": args.max_steps}),
+        )
+        (args.out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
+        plot_disagreement(res, summary, args.out / "disagreement.png")
     table = Table(title=f"simulate: {sc.name} ({summary['graph']})")
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -146,7 +171,13 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=_positive_int, default=50_000)
     p.add_argument("--eval-every", type=int, default=20_000)
     p.add_argument("--out", type=Path, default=Path("runs/train"))
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the run in --out from its last checkpoint (algorithm, env, scenario, "
+        "number of envs and hyperparameters must match)",
+    )
+    _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
 
@@ -168,7 +199,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         eval_every=args.eval_every,
         progress_bar=not args.no_progress,
     )
-    res = train(cfg, resume=args.resume)
+    res = train(cfg, resume=args.resume, overwrite=args.overwrite)
     print(
         f"trained {res.timesteps} steps in {res.wall_seconds:.1f} s; model {res.model_path}"
         + (f", best {res.best_model_path}" if res.best_model_path else "")
@@ -217,6 +248,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=1_000_000)
     p.add_argument("--epsilon", type=_positive_float, default=1e-2)
     p.add_argument("--out", type=Path, default=Path("results/evaluate"))
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_evaluate)
 
 
@@ -224,19 +256,22 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import policy_expected_return
     from training.compare import is_multi_agent
     from training.evaluate import evaluate
+    from training.rundir import claim_run_folder
 
     sc = _load_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc) for s in args.policies]
-    report = evaluate(
-        policies,
-        sc,
-        episodes=args.episodes,
-        seed=args.seed,
-        epsilon=args.epsilon,
-        multi_agent=is_multi_agent(sc),
-        exact_return=lambda p: policy_expected_return(sc, p),
-    )
-    report.write(args.out)
+    ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
+    with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):
+        report = evaluate(
+            policies,
+            sc,
+            episodes=args.episodes,
+            seed=args.seed,
+            epsilon=args.epsilon,
+            multi_agent=is_multi_agent(sc),
+            exact_return=lambda p: policy_expected_return(sc, p),
+        )
+        report.write(args.out)
     print(report.table())
     print(f"wrote {args.out}")
     return 0
@@ -258,6 +293,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format PPO file")
+    _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
 
@@ -274,6 +310,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         timesteps=args.timesteps,
         progress_bar=not args.no_progress,
         hyperparams=args.hyperparams,
+        overwrite=args.overwrite,
     )
     print(res.report.table())
     print(format_summary(res.summary))
@@ -349,9 +386,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"consensus-env {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, pickle.UnpicklingError) as exc:
+        # OSError: PermissionError, NotADirectoryError, ... carry the path in the message.
+        print(f"consensus-env {args.command}: error: {_describe(exc)}", file=sys.stderr)
         return 2
+
+
+def _describe(exc: BaseException) -> str:
+    """An error message that names the file for an ``OSError``."""
+    if isinstance(exc, OSError) and exc.filename is not None and exc.strerror:
+        return f"{exc.strerror}: {exc.filename}"
+    if isinstance(exc, pickle.UnpicklingError):
+        return f"a pickle file is corrupt or not from this tool: {exc}"
+    return str(exc)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -48,6 +48,7 @@ from agents.baselines import (
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.rundir import claim_run_folder, path_component, strict_json_dumps
 from training.train import TrainConfig, load_checkpoint_model, train
 
 __all__ = ["ALIASES", "CompareResult", "baselines", "compare", "is_multi_agent", "load_rl_policy"]
@@ -108,13 +109,25 @@ def load_rl_policy(
     multi = is_multi_agent(sc)
     model = load_checkpoint_model("ppo", Path(model_path))
     obs_rms, clip, eps = None, 10.0, 1e-8
+    meta_path = Path(model_path).parent / "policy.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
-        with open(vecnormalize_path, "rb") as fh:
-            vn = pickle.load(fh)
-        obs_rms = vn.obs_rms if vn.norm_obs else None
-        clip, eps = vn.clip_obs, vn.epsilon
-    meta = Path(model_path).parent / "policy.json"
-    frame_stack = json.loads(meta.read_text()).get("frame_stack", 1) if meta.exists() else 1
+        try:
+            with open(vecnormalize_path, "rb") as fh:
+                vn = pickle.load(fh)
+            obs_rms = vn.obs_rms if vn.norm_obs else None
+            clip, eps = vn.clip_obs, vn.epsilon
+        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
+            raise ValueError(
+                f"normalisation statistics {vecnormalize_path} are corrupt or not a "
+                f"VecNormalize file: {exc}"
+            ) from None
+    elif meta.get("normalize"):
+        raise ValueError(
+            f"model {model_path} was trained with normalised observations but its "
+            f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
+        )
+    frame_stack = meta.get("frame_stack", 1)
     return SB3Policy(
         model,
         obs_rms=obs_rms,
@@ -137,6 +150,7 @@ def compare(
     progress_bar: bool = True,
     segments: int = 10,
     hyperparams: Path | None = None,
+    overwrite: bool = False,
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -156,14 +170,36 @@ def compare(
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
         RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+    overwrite : bool
+        Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
+        first, trained model included); without it a non-empty folder is
+        refused (:func:`~training.rundir.claim_run_folder`). The scenario's
+        name becomes one path component (:func:`~training.rundir.path_component`).
     """
     sc = _scenario(scenario)
     if budget <= 0:
         raise ValueError(f"budget must be > 0 seconds, found {budget}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {episodes}")
-    out = Path(out_dir) / sc.name
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir) / path_component(sc.name, what="scenario name")
+    ident = {"scenario": sc.to_dict(), "budget": budget, "episodes": episodes, "seed": seed}
+    with claim_run_folder(out, kind="compare", identity=ident, overwrite=overwrite):
+        return _compare_in(
+            sc, out, budget, episodes, seed, timesteps, progress_bar, segments, hyperparams
+        )
+
+
+def _compare_in(
+    sc: Scenario,
+    out: Path,
+    budget: float,
+    episodes: int,
+    seed: int,
+    timesteps: int | None,
+    progress_bar: bool,
+    segments: int,
+    hyperparams: Path | None,
+) -> CompareResult:
     multi = is_multi_agent(sc)
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
@@ -215,7 +251,7 @@ def compare(
             "files": [str(f) for f in files],
         }
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 

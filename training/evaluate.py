@@ -22,7 +22,6 @@ reward, the exact expected return from the moment engine.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +31,7 @@ import numpy as np
 
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario
+from training.rundir import strict_json_dumps
 
 __all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout"]
 
@@ -282,7 +282,7 @@ class EvaluationReport:
             writer.writeheader()
             writer.writerows(self.rows)
         (out / "results.json").write_text(
-            json.dumps(
+            strict_json_dumps(
                 {
                     "scenario": self.scenario,
                     "episodes": self.episodes,

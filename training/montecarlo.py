@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import SimulationResult, simulate
+from consensus_env.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
 from consensus_env.scenarios import Scenario
 from consensus_env.theory import k_star_sigma_bar, small_gain_bound
 
@@ -23,6 +23,7 @@ def monte_carlo_summary(
     horizon: float = 10.0,
     dt: float = 1e-2,
     seed: int = 0,
+    max_steps: int = MAX_SIMULATION_STEPS,
 ) -> tuple[dict[str, Any], SimulationResult]:
     """Simulate a scenario at a constant gain and summarise the run.
 
@@ -34,7 +35,7 @@ def monte_carlo_summary(
     gain : float, "k_star", "small_gain" or None
         Constant gain; ``None`` and ``"k_star"`` mean the paper's ``k*`` at
         ``sigma_bar``; ``"small_gain"`` the baseline ``1/(2 sigma_bar^2)``.
-    paths, horizon, dt, seed :
+    paths, horizon, dt, seed, max_steps :
         As for :func:`~consensus_env.dynamics.simulate`.
 
     Returns
@@ -59,7 +60,15 @@ def monte_carlo_summary(
     gain = float(gain)
     t0 = time.perf_counter()
     res = simulate(
-        net, noise, gain, state_dim=sc.state_dim, paths=paths, horizon=horizon, dt=dt, seed=seed
+        net,
+        noise,
+        gain,
+        state_dim=sc.state_dim,
+        paths=paths,
+        horizon=horizon,
+        dt=dt,
+        seed=seed,
+        max_steps=max_steps,
     )
     wall = time.perf_counter() - t0
     rel = res.msd / res.msd[0]

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from training.rundir import path_component
 from training.sweep_jobs import RunOutcome, execute_run
 from training.sweep_spec import Run, SweepSpec, load_sweep
 
@@ -339,7 +340,8 @@ def run_sweep(
     spec : SweepSpec or path
         Parsed sweep or a YAML sweep file.
     out_dir : path, optional
-        Results folder (default ``results/sweeps/<name>``).
+        Results folder (default ``results/sweeps/<name>``, the name made one
+        path component by :func:`~training.rundir.path_component`).
     resume : bool
         Skip runs whose ``metrics.json`` is complete with ``status: ok``;
         failed runs are retried.
@@ -368,7 +370,10 @@ def run_sweep(
         require_ray()
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
-    out = Path(out_dir) if out_dir is not None else Path("results/sweeps") / spec.name
+    if out_dir is not None:
+        out = Path(out_dir)
+    else:  # the name comes from a file: one path component, never a path
+        out = Path("results/sweeps") / path_component(spec.name, what="sweep name")
     previous = {run.run_id: load_metrics(out / run.run_id) for run in spec.runs}
     if not resume and any(rec is not None for rec in previous.values()):
         raise FileExistsError(

@@ -36,8 +36,10 @@ from typing import Any
 
 import numpy as np
 
-from training.envs import ENV_IDS, make_sb3_env
+from training.envs import ENV_IDS, make_sb3_env, resolve_scenario
+from training.eval_history import make_eval_callback
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
+from training.rundir import claim_run_folder
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
 
@@ -108,6 +110,10 @@ class TrainConfig:
             raise ValueError(f"total_timesteps must be >= 1, found {self.total_timesteps}")
         if self.budget_seconds is not None and not self.budget_seconds > 0:
             raise ValueError(f"budget_seconds must be > 0, found {self.budget_seconds}")
+        for name, low in (("eval_every", 0), ("checkpoint_every", 1), ("eval_episodes", 1)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise ValueError(f"{name} must be an integer >= {low}, found {value!r}")
 
 
 @dataclass(frozen=True)
@@ -291,60 +297,86 @@ class _Budget:
         return Budget(*args, **kwargs)
 
 
-def _crn_eval_callback(eval_env: Any, seed: int, **kwargs: Any) -> Any:
-    """An EvalCallback that evaluates on the *same* episodes every time.
-
-    The evaluation env is re-seeded before each evaluation, so successive
-    evaluations differ only through the policy (common random numbers) and the
-    best model is chosen on a fixed set of episodes, not on lucky noise.
-    """
-    from stable_baselines3.common.callbacks import EvalCallback
-
-    class CRNEvalCallback(EvalCallback):
-        def _on_step(self) -> bool:
-            if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
-                self.eval_env.seed(seed)
-            return super()._on_step()
-
-    return CRNEvalCallback(eval_env, **kwargs)
+def _total_timesteps(cfg: TrainConfig, hp: dict[str, Any]) -> int:
+    if cfg.total_timesteps is not None:
+        return int(cfg.total_timesteps)
+    raw = hp.get("n_timesteps", 100_000)
+    try:
+        total = float(raw)
+    except (TypeError, ValueError):
+        raise ValueError(f"hyperparameters: n_timesteps must be a number, found {raw!r}") from None
+    if not np.isfinite(total) or total < 1 or total > 2**62:
+        raise ValueError(f"hyperparameters: n_timesteps must be in [1, 2**62], found {raw!r}")
+    return int(total)
 
 
-def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
+def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
     """Train a gain tuner; see the module docstring.
+
+    The run folder ``cfg.out_dir`` is claimed with
+    :func:`~training.rundir.claim_run_folder` after every argument has been
+    validated and before anything is written: a non-empty folder is refused
+    unless ``resume`` (same algorithm, env id, scenario, number of envs and
+    hyperparameters as the run in it; nothing is written before its
+    checkpoint has loaded) or ``overwrite`` (the earlier run is deleted); a
+    second concurrent writer is refused.  On resume the evaluation log and
+    the best model are kept (see :mod:`training.eval_history`).
 
     Raises
     ------
     ValueError
-        Unknown algorithm or env id, bad hyperparameters, corrupt checkpoint.
+        Unknown algorithm or env id, bad hyperparameters, corrupt checkpoint,
+        a folder that holds another run or is locked
+        (:class:`~training.rundir.RunFolderError`).
     FileNotFoundError
         ``resume=True`` without any checkpoint in ``out_dir``.
     """
     import torch
-    from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.utils import set_random_seed
 
     cfg.validate()
     torch.set_num_threads(max(1, int(cfg.torch_threads)))
     out = Path(cfg.out_dir)
     hp = load_hyperparams(cfg.algo, cfg.env_id, cfg.hyperparams)
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
-    total = cfg.total_timesteps or int(hp.get("n_timesteps", 100_000))
+    total = _total_timesteps(cfg, hp)
     algo_kwargs = {k: v for k, v in hp.items() if k not in ZOO_KEYS}
     if cfg.algo == "ppo" and "n_steps" in algo_kwargs:
         # A minibatch never exceeds one rollout (n_steps * n_envs).
         rollout = int(algo_kwargs["n_steps"]) * n_envs
         algo_kwargs["batch_size"] = min(int(algo_kwargs.get("batch_size", 64)), rollout)
     policy = hp.get("policy", "MlpPolicy")
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "config.json").write_text(
-        json.dumps(
-            {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
-            default=str,
-            indent=2,
-        )
-    )
+    sc = resolve_scenario(cfg.scenario)
     env = _build_env(cfg, hp, n_envs, cfg.seed, training=True)
+    identity = {
+        "algo": cfg.algo,
+        "env_id": cfg.env_id,
+        "scenario": sc.to_dict(),
+        "n_envs": n_envs,
+        "hyperparams": repr(hp),
+    }
+    folder = claim_run_folder(
+        out, kind="train", identity=identity, resume=resume, overwrite=overwrite
+    )
+    with folder:
+        return _train_in(cfg, hp, env, out, n_envs, total, algo_kwargs, policy, resume)
+
+
+def _train_in(
+    cfg: TrainConfig,
+    hp: dict[str, Any],
+    env: Any,
+    out: Path,
+    n_envs: int,
+    total: int,
+    algo_kwargs: dict[str, Any],
+    policy: str,
+    resume: bool,
+) -> TrainResult:
+    from stable_baselines3.common.callbacks import CallbackList
+    from stable_baselines3.common.utils import set_random_seed
+
     cls = _algo_class(cfg.algo)
+    resume_step = None
     if resume:
         ckpts = _checkpoints(out)
         if not ckpts:
@@ -353,7 +385,15 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             )
         ck = ckpts[-1]
         model = _resume(cfg, ck, env)
+        resume_step = int(model.num_timesteps)
     else:
+        (out / "config.json").write_text(
+            json.dumps(
+                {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
+                default=str,
+                indent=2,
+            )
+        )
         set_random_seed(cfg.seed)
         model = cls(
             policy,
@@ -372,13 +412,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     if cfg.eval_every > 0:
         eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)
         callbacks.append(
-            _crn_eval_callback(
+            make_eval_callback(
                 eval_env,
                 cfg.seed + 10_000,
+                out_dir=out,
+                resume_step=resume_step,
                 n_eval_episodes=cfg.eval_episodes,
                 eval_freq=max(1, cfg.eval_every // n_envs),
-                best_model_save_path=str(out),
-                log_path=str(out / "eval"),
                 deterministic=True,
                 verbose=0,
             )
@@ -403,7 +443,13 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         norm.save(str(vn))
     # What a player of the saved model needs besides the model and statistics.
     (out / "policy.json").write_text(
-        json.dumps({"frame_stack": int(hp.get("frame_stack", 1) or 1)}, indent=2)
+        json.dumps(
+            {
+                "frame_stack": int(hp.get("frame_stack", 1) or 1),
+                "normalize": bool(norm is not None and norm.norm_obs),
+            },
+            indent=2,
+        )
     )
     return TrainResult(
         out_dir=out,

@@ -1,0 +1,125 @@
+"""Training runs and their folders: no mixed run, no lost history, no stale model."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from training.eval_history import BEST_META
+from training.rundir import RunFolderError
+from training.train import TrainConfig, train
+
+HP = """
+consensus_env/GainTuning-v0:
+  policy: 'MlpPolicy'
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  n_steps: 25
+  batch_size: 50
+  n_epochs: 1
+  policy_kwargs: "dict(net_arch=[8])"
+"""
+FAST = {"horizon": 1.0, "substeps": 2}
+
+
+def _cfg(out: Path, **kw) -> TrainConfig:
+    hp = out.parent / "hp.yml"
+    hp.parent.mkdir(parents=True, exist_ok=True)
+    hp.write_text(HP)
+    base = dict(
+        hyperparams=hp,
+        scenario={"preset": "ring10", **FAST},
+        out_dir=out,
+        total_timesteps=400,
+        n_envs=4,
+        checkpoint_every=100,
+        eval_every=100,
+        eval_episodes=4,
+        progress_bar=False,
+        seed=3,
+    )
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _snapshot(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
+
+
+def test_train_refuses_a_used_folder_and_overwrite_removes_the_old_run(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    train(_cfg(out, total_timesteps=200))
+    before = _snapshot(out)
+    with pytest.raises(RunFolderError, match="not empty"):
+        train(_cfg(out, seed=4))
+    assert _snapshot(out) == before
+    train(_cfg(out, seed=4, total_timesteps=100, checkpoint_every=10**9), overwrite=True)
+    # The first run's later checkpoints are gone, not mixed into the second run.
+    assert not (out / "checkpoints").exists()
+    assert json.loads((out / "config.json").read_text())["seed"] == 4
+
+
+def test_failed_resume_changes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(out, extra={"interrupt_at": 250}))
+    before = _snapshot(out)
+    other = {"preset": "ring10", **FAST, "sigma": 0.3}
+    with pytest.raises(RunFolderError, match="scenario: folder has"):
+        train(_cfg(out, scenario=other), resume=True)
+    with pytest.raises(RunFolderError, match="n_envs: folder has 4, this run has 2"):
+        train(_cfg(out, n_envs=2), resume=True)
+    with pytest.raises(RunFolderError, match="algo"):
+        train(_cfg(out, algo="sac"), resume=True)
+    assert _snapshot(out) == before
+
+
+def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(tmp_path: Path) -> None:
+    full = train(_cfg(tmp_path / "full"))
+    out = tmp_path / "cut"
+    with pytest.raises(KeyboardInterrupt):
+        train(_cfg(out, extra={"interrupt_at": 250}))
+    with np.load(out / "eval" / "evaluations.npz") as d:
+        cut_steps = d["timesteps"].tolist()
+    assert cut_steps  # evaluated before the interruption
+    # Pretend the interrupted run had found an unbeatable model.
+    (out / "best_model.zip").write_bytes((out / "best_model.zip").read_bytes())
+    best_bytes = (out / "best_model.zip").read_bytes()
+    (out / BEST_META).write_text(json.dumps({"mean_reward": 1e9, "timesteps": 200}))
+    train(_cfg(out), resume=True)
+    assert (out / "best_model.zip").read_bytes() == best_bytes
+    with (
+        np.load(out / "eval" / "evaluations.npz") as a,
+        np.load(tmp_path / "full" / "eval" / "evaluations.npz") as b,
+    ):
+        # The log holds the evaluations of before and after the interruption,
+        # at the same steps and with the same results as the uninterrupted run.
+        np.testing.assert_array_equal(a["timesteps"], b["timesteps"])
+        np.testing.assert_array_equal(a["results"], b["results"])
+    assert full.best_model_path is not None
+
+
+def test_compare_writes_under_out_whatever_the_scenario_name(tmp_path: Path) -> None:
+    from consensus_env.scenarios import get_scenario
+    from training.compare import compare
+
+    sc = get_scenario("ring10", name="../../escape", **FAST)
+    out = tmp_path / "deep" / "out"
+    res = compare(sc, budget=60, timesteps=100, episodes=2, out_dir=out, progress_bar=False)
+    assert res.out_dir == out / "escape"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["deep"]
+    assert sorted(p.name for p in (tmp_path / "deep").iterdir()) == ["out"]
+    summary = (res.out_dir / "summary.json").read_text()
+    assert "Infinity" not in summary and "NaN" not in summary
+    # A rerun is refused (no stale best_model.zip is evaluated); --overwrite starts afresh.
+    with pytest.raises(RunFolderError, match="not empty"):
+        compare(sc, budget=60, timesteps=100, episodes=2, out_dir=out, progress_bar=False)
+    stale = res.out_dir / "train" / "best_model.zip"  # as an earlier, longer run left it
+    stale.write_bytes((res.out_dir / "train" / "model.zip").read_bytes())
+    again = compare(
+        sc, budget=60, timesteps=100, episodes=2, out_dir=out, progress_bar=False, overwrite=True
+    )
+    assert again.summary["model"] == str(res.out_dir / "train" / "model.zip")
+    assert not stale.exists()

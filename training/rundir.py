@@ -1,0 +1,373 @@
+"""Run folders: one folder belongs to one run.
+
+Every command that writes results (``train``, ``evaluate``, ``compare``,
+``simulate``) claims its output folder through :func:`claim_run_folder`
+*after* its arguments have been validated and *before* it writes anything.
+The rules:
+
+* A folder that does not exist, or is empty, is created and claimed: a
+  marker ``run.json`` records the command (``kind``), a fresh ``run_id`` and
+  the run's *identity* (the settings that make two runs the same run, e.g.
+  scenario, algorithm and number of envs for ``train``).
+* A non-empty folder is refused, unless
+
+  - ``resume=True`` (``--resume``): the folder must hold a ``run.json`` of
+    the same kind whose identity equals this run's; the ``run_id`` is kept
+    and nothing is deleted. A mismatch is a :class:`RunFolderError` that
+    lists the differing fields, and nothing in the folder changes.
+  - ``overwrite=True`` (``--overwrite``): the folder must hold a
+    ``run.json`` (it is a consensus-env run folder); its contents are
+    deleted and the folder is claimed afresh. A folder without ``run.json``
+    is never emptied: this tool does not delete files it did not write.
+
+* A lock (``.lock``, ``fcntl.flock``) is held while the run writes; a second
+  writer gets a :class:`RunFolderError` naming the process that holds it.
+  The operating system drops the lock when the process dies, so a crashed or
+  killed run never leaves a stale lock.
+* Names that come from files (a scenario's or a sweep's ``name``) become one
+  path component through :func:`path_component`; :func:`inside` checks that a
+  path stays under its root.
+
+What the standard library lacks: :mod:`tempfile` and :mod:`pathlib` give no
+"claim a folder for one run" primitive; ``fcntl.flock`` is the lock
+(advisory, released by the kernel when the holder exits).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import uuid
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "LOCK_NAME",
+    "MARKER",
+    "RunFolder",
+    "RunFolderError",
+    "claim_run_folder",
+    "inside",
+    "json_safe",
+    "path_component",
+    "strict_json_dumps",
+]
+
+#: The marker file of a run folder.
+MARKER = "run.json"
+#: The lock file (never counted as content).
+LOCK_NAME = ".lock"
+
+try:  # POSIX
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: O_EXCL fallback below
+    fcntl = None  # type: ignore[assignment]
+
+
+class RunFolderError(ValueError):
+    """A run folder cannot be used as asked (message names the argument)."""
+
+
+def path_component(name: Any, *, what: str = "name") -> str:
+    """``name`` as one safe path component.
+
+    Characters outside ``[A-Za-z0-9._-]`` become ``_``; leading dots are
+    dropped, with leading ``_`` (so ``..`` and hidden names cannot arise); the result is at most
+    100 characters.
+
+    Raises
+    ------
+    TypeError
+        ``name`` is not a string.
+    ValueError
+        Nothing usable is left (e.g. ``"/"``, ``".."``).
+    """
+    if not isinstance(name, str):
+        raise TypeError(f"{what} must be a string, found {type(name).__name__}")
+    text = re.sub(r"[^A-Za-z0-9._-]+", "_", name).lstrip("._")[:100].rstrip("_")
+    if not text or set(text) <= {".", "_"}:
+        raise ValueError(
+            f"{what} {name!r} gives no usable folder name; expected letters, digits, '.', '_' "
+            "or '-'"
+        )
+    return text
+
+
+def inside(root: Path, path: Path, *, what: str = "output") -> Path:
+    """``path`` resolved, after checking it lies under ``root``.
+
+    Raises
+    ------
+    ValueError
+        ``path`` escapes ``root`` (``..`` components, absolute paths, links).
+    """
+    r, p = Path(root).resolve(), Path(path).resolve()
+    if p != r and r not in p.parents:
+        raise ValueError(f"{what} {path} would be written outside {root}")
+    return p
+
+
+def _jsonable(value: Any) -> Any:
+    return json.loads(json.dumps(value, default=str, sort_keys=True))
+
+
+class RunFolder:
+    """A claimed run folder; release it with :meth:`release` (or ``with``).
+
+    Leaving a ``with`` block by an exception before anything but the marker
+    was written (a late validation error) undoes the claim: the marker goes,
+    and so does the folder if the claim created it, so a corrected rerun is
+    not refused.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        run_id: str,
+        resumed: bool,
+        lock_fd: int | None,
+        created: Path | None = None,
+    ) -> None:
+        self.path = path
+        self.run_id = run_id
+        self.resumed = resumed
+        self._fd = lock_fd
+        self._created = created
+
+    def _undo_claim(self) -> None:
+        if self.resumed:
+            return
+        names = {e.name for e in self.path.iterdir()}
+        if not names <= {MARKER, LOCK_NAME}:
+            return
+        (self.path / MARKER).unlink(missing_ok=True)
+        if self._created is not None:
+            (self.path / LOCK_NAME).unlink(missing_ok=True)
+            top = self._created.resolve()
+            here = self.path.resolve()
+            while True:
+                try:
+                    here.rmdir()
+                except OSError:
+                    break
+                if here == top:
+                    break
+                here = here.parent
+
+    def release(self) -> None:
+        """Drop the lock (the lock file stays; it is not content)."""
+        if self._fd is not None:
+            if fcntl is not None:
+                fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+            if fcntl is None:  # pragma: no cover - O_EXCL fallback
+                (self.path / LOCK_NAME).unlink(missing_ok=True)
+
+    def __enter__(self) -> RunFolder:
+        return self
+
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        try:
+            if exc_type is not None:
+                self._undo_claim()
+        finally:
+            self.release()
+
+
+def _lock(path: Path, arg: str) -> int:
+    lock = path / LOCK_NAME
+    if fcntl is None:  # pragma: no cover - Windows
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_RDWR)
+        except FileExistsError:
+            raise RunFolderError(
+                f"{arg}: {path} is locked by another run ({lock} exists)"
+            ) from None
+    else:
+        fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RunFolderError(
+                f"{arg}: {path} is in use by another run (pid {holder}); wait for it to "
+                "finish or choose another folder"
+            ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, str(os.getpid()).encode(), 0)
+    return fd
+
+
+def _read_marker(path: Path, arg: str) -> dict[str, Any] | None:
+    marker = path / MARKER
+    if not marker.is_file():
+        return None
+    try:
+        data = json.loads(marker.read_text())
+    except (OSError, ValueError) as exc:
+        raise RunFolderError(f"{arg}: {marker} is unreadable: {exc}") from None
+    if not isinstance(data, dict) or "run_id" not in data:
+        raise RunFolderError(f"{arg}: {marker} is not a run marker of consensus-env")
+    return data
+
+
+def _differences(saved: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
+    keys = sorted(set(saved) | set(now))
+    return [
+        f"{k}: folder has {saved.get(k)!r}, this run has {now.get(k)!r}"
+        for k in keys
+        if saved.get(k) != now.get(k)
+    ]
+
+
+def claim_run_folder(
+    path: str | Path,
+    *,
+    kind: str,
+    identity: Mapping[str, Any],
+    resume: bool = False,
+    overwrite: bool = False,
+    arg: str = "--out",
+) -> RunFolder:
+    """Claim ``path`` for one run; see the module docstring.
+
+    Parameters
+    ----------
+    path : path
+        The run folder.
+    kind : str
+        The command (``"train"``, ``"compare"``, ...); a folder of another
+        kind is never resumed.
+    identity : mapping
+        JSON-able settings that must match on ``resume``.
+    resume, overwrite : bool
+        Continue the run in ``path`` / replace it (mutually exclusive).
+    arg : str
+        The argument named in error messages.
+
+    Returns
+    -------
+    RunFolder
+        Holding the lock; ``resumed`` says whether an earlier run continues.
+
+    Raises
+    ------
+    RunFolderError
+        (a ``ValueError``) the folder is not a folder, holds another run or
+        is locked.
+    FileNotFoundError
+        ``resume`` finds no run to continue.
+    """
+    if resume and overwrite:
+        raise RunFolderError("--resume and --overwrite exclude each other")
+    path = Path(path)
+    ident = _jsonable(dict(identity))
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{arg}: {path} exists and is not a folder")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise RunFolderError(f"{arg}: {parent} (a parent of {path}) is not a folder")
+    if resume and (not path.is_dir() or _read_marker(path, arg) is None):
+        raise FileNotFoundError(
+            f"--resume: {path} holds no run to continue (no {MARKER}, no complete checkpoint); "
+            "start it without --resume"
+        )
+    created = None
+    for candidate in (path, *path.parents):
+        if candidate.exists():
+            break
+        created = candidate
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        fd = _lock(path, arg)
+    except PermissionError as exc:
+        raise RunFolderError(f"{arg}: cannot write to {path}: {exc.strerror}") from None
+    try:
+        content = [e for e in path.iterdir() if e.name != LOCK_NAME]
+        marker = _read_marker(path, arg) if content else None
+        if marker is not None and marker.get("kind") != kind:
+            raise RunFolderError(
+                f"{arg}: {path} holds a {marker.get('kind')!r} run, not a {kind!r} run; "
+                "choose another folder"
+            )
+        if resume:
+            assert marker is not None  # checked above, under no lock; re-read now
+            diff = _differences(marker.get("identity", {}), ident)
+            if diff:
+                raise RunFolderError(
+                    f"--resume: {path} holds another run ({'; '.join(diff)}); resume with the "
+                    "same settings or choose another --out"
+                )
+            return RunFolder(path, str(marker["run_id"]), True, fd)
+        if content:
+            if not overwrite:
+                raise RunFolderError(
+                    f"{arg}: {path} is not empty"
+                    + (" (it holds an earlier run)" if marker else "")
+                    + "; pass --resume to continue a run, --overwrite to replace it, or choose "
+                    "another folder"
+                )
+            if marker is None:
+                raise RunFolderError(
+                    f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
+                    "it is left alone, choose another folder"
+                )
+            for entry in content:
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry)
+                else:
+                    entry.unlink()
+        run_id = uuid.uuid4().hex[:12]
+        tmp = path / f".{MARKER}.tmp"
+        tmp.write_text(json.dumps({"kind": kind, "run_id": run_id, "identity": ident}, indent=2))
+        os.replace(tmp, path / MARKER)
+        return RunFolder(path, run_id, False, fd, created)
+    except BaseException:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+        raise
+
+
+def json_safe(value: Any) -> Any:
+    """``value`` with non-finite floats made strict JSON.
+
+    ``NaN`` becomes ``null``; ``+inf`` / ``-inf`` become the strings
+    ``"inf"`` / ``"-inf"`` (Python's ``json`` would write the bare tokens
+    ``NaN`` and ``Infinity``, which strict readers reject).  NumPy scalars
+    and arrays become Python numbers and lists.
+    """
+    import math
+
+    import numpy as np
+
+    if isinstance(value, Mapping):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return json_safe(value.tolist())
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None if math.isnan(value) else ("inf" if value > 0 else "-inf")
+    return value
+
+
+def strict_json_dumps(obj: Any, **kwargs: Any) -> str:
+    """``json.dumps(json_safe(obj))``: never a bare ``NaN`` or ``Infinity``."""
+    kwargs.pop("default", None)
+    return json.dumps(json_safe(obj), allow_nan=False, default=_default, **kwargs)
+
+
+def _default(value: Any) -> Any:
+    import numpy as np
+
+    if isinstance(value, np.generic | np.ndarray):
+        return json_safe(value)
+    return str(value)
