@@ -11,6 +11,15 @@ autoreset mode, which is SB3's convention) so that ::
     model.learn(100_000)
 
 trains on all episodes advanced by one integrator call per step.
+
+Rewards cross into torch here, as float32: :func:`float32_rewards` clips them
+to ``[-REWARD_BOUND, REWARD_BOUND]`` (``NaN`` to ``-REWARD_BOUND``) so that
+neither the cast nor PPO's squared value errors and discounted sums overflow
+float32; every clipped reward sets ``info["reward_clipped"]`` of its sub-env
+and counts in ``info["reward_clip_count"]`` (clipped rewards of this adapter
+so far).  The bound is far beyond any reward of a non-diverging episode with
+the default ``divergence_threshold`` (whose per-step ``ms`` reward is at
+least ``-divergence_threshold**2 = -1e12``).
 """
 
 from __future__ import annotations
@@ -30,7 +39,27 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 from consensus_env.envs.vector import GainTuningVectorEnv
 
-__all__ = ["ConsensusVecEnv"]
+__all__ = ["REWARD_BOUND", "ConsensusVecEnv", "float32_rewards"]
+
+#: Bound on the magnitude of rewards handed to SB3 (float32): squares and
+#: discounted sums over 10^4 steps stay below float32's maximum, 3.4e38.
+REWARD_BOUND = 1e15
+
+
+def float32_rewards(rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rewards as finite float32 within ``[-REWARD_BOUND, REWARD_BOUND]``.
+
+    Returns
+    -------
+    rewards32 : ndarray of float32
+    clipped : ndarray of bool
+        Which rewards were outside the bound (or ``NaN``).
+    """
+    r = np.asarray(rewards, dtype=np.float64)
+    clipped = ~(np.abs(r) <= REWARD_BOUND)
+    r = np.clip(np.nan_to_num(r, nan=-REWARD_BOUND), -REWARD_BOUND, REWARD_BOUND)
+    return r.astype(np.float32), clipped
+
 
 #: Attributes that ``get_attr`` reports per sub-env rather than shared.
 _PER_ENV_ATTRS = ("np_random", "sigma", "network")
@@ -100,6 +129,7 @@ class ConsensusVecEnv(VecEnv):
             )
         self.venv = vector_env
         self._actions: np.ndarray | None = None
+        self.reward_clip_count = 0
         super().__init__(
             vector_env.num_envs,
             vector_env.single_observation_space,
@@ -140,9 +170,13 @@ class ConsensusVecEnv(VecEnv):
                 self.reset_infos[i] = infos[i]
                 infos[i] = final[i]
                 infos[i]["terminal_observation"] = final_obs[i]
+        rewards32, clipped = float32_rewards(rewards)
+        self.reward_clip_count += int(clipped.sum())
         for i in range(self.num_envs):
             infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
-        return obs, rewards.astype(np.float32), dones, infos
+            infos[i]["reward_clipped"] = bool(clipped[i])
+            infos[i]["reward_clip_count"] = self.reward_clip_count
+        return obs, rewards32, dones, infos
 
     def _split(self, info: dict[str, Any]) -> list[dict[str, Any]]:
         """Gymnasium vector info -> SB3 list of per-env dicts (single-env format)."""

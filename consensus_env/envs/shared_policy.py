@@ -43,6 +43,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from consensus_env.envs.parallel import MEASUREMENT_CLIP, AgentBatch, resolve_scenario
+from consensus_env.envs.sb3 import float32_rewards
 from consensus_env.scenarios import Scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]
@@ -170,7 +171,13 @@ class SharedPolicyVecEnv(VecEnv):
             ab.reset(done_idx, [self._rngs[e] for e in done_idx.tolist()])
             obs[done_idx] = ab.observe(done_idx)
         dones = np.repeat(done_env, n_agents)
-        rewards = rew.reshape(-1).astype(np.float32)
+        # Finite float32 within REWARD_BOUND (see consensus_env.envs.sb3).
+        rewards, clipped = float32_rewards(rew.reshape(-1))
+        self.reward_clip_count = getattr(self, "reward_clip_count", 0) + int(clipped.sum())
+        for i in np.flatnonzero(clipped).tolist():
+            infos[i]["reward_clipped"] = True
+        for info in infos:
+            info["reward_clip_count"] = self.reward_clip_count
         return obs.reshape(self.num_envs, -1), rewards, dones, infos
 
     def close(self) -> None:
