@@ -345,6 +345,21 @@ class MatrixNoise(NoiseModel):
         return f"MatrixNoise(coupling={self.coupling!r})"
 
 
+def _read_only_input(
+    function: Callable[[np.ndarray], np.ndarray],
+) -> Callable[[np.ndarray], np.ndarray]:
+    """``function`` called on a read-only view of its argument."""
+
+    def call(rel: np.ndarray) -> np.ndarray:
+        view = rel.view()
+        view.flags.writeable = False
+        return function(view)
+
+    call.__name__ = getattr(function, "__name__", "f")
+    call.__wrapped__ = function  # type: ignore[attr-defined]
+    return call
+
+
 class FunctionNoise(NoiseModel):
     """General intensity ``f_ji`` given as a vectorised callable (Assumption 2.1).
 
@@ -364,7 +379,9 @@ class FunctionNoise(NoiseModel):
     -----
     :meth:`bind` calls the function once on random probes and rejects a
     result of the wrong shape, a non-finite result, or one that violates the
-    declared bound.
+    declared bound.  The function always receives a *read-only* view of the
+    relative states: one that writes into its input (``out=rel``) raises
+    NumPy's ``ValueError`` instead of corrupting the drift.
     """
 
     def __init__(
@@ -384,7 +401,8 @@ class FunctionNoise(NoiseModel):
     def bind(self, network: Network, state_dim: int = 1) -> BoundNoise:
         n = _check_state_dim(state_dim)
         probe = np.random.default_rng(0).standard_normal((3, network.num_channels, n))
-        out = np.asarray(self.function(probe))
+        function = _read_only_input(self.function)
+        out = np.asarray(function(probe))
         if out.shape != probe.shape:
             raise ValueError(
                 f"the intensity function must return the shape of its input "
@@ -400,7 +418,7 @@ class FunctionNoise(NoiseModel):
                 f"sigma_bar = {self.sigma_bar:g}"
             )
         return self._bound(
-            network, n, kind="function", function=self.function, sigma_bar=self.sigma_bar
+            network, n, kind="function", function=function, sigma_bar=self.sigma_bar
         )
 
     def __repr__(self) -> str:

@@ -24,6 +24,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
@@ -142,8 +143,20 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     if not isinstance(block, dict):
         raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
     out = dict(block)
+    if out.get("env_kwargs"):
+        raise ValueError(
+            f"{p}: env_kwargs of {env_id!r} are not applied by this harness; put scenario "
+            f"fields in a scenario file (--scenario) instead, found {out['env_kwargs']!r}"
+        )
     if "n_timesteps" in out:
-        out["n_timesteps"] = int(float(out["n_timesteps"]))
+        raw = out["n_timesteps"]
+        try:
+            total = float(raw)
+        except (TypeError, ValueError):
+            raise ValueError(f"{p}: n_timesteps must be a number, found {raw!r}") from None
+        if not (np.isfinite(total) and 1 <= total <= 2**62):
+            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {raw!r}")
+        out["n_timesteps"] = int(total)
     if "n_envs" in out and (not isinstance(out["n_envs"], int) or out["n_envs"] < 1):
         raise ValueError(f"n_envs must be a positive integer, found {out['n_envs']!r}")
     out["policy_kwargs"] = parse_policy_kwargs(out.get("policy_kwargs"))

@@ -387,22 +387,28 @@ def _train_in(
         model = _resume(cfg, ck, env)
         resume_step = int(model.num_timesteps)
     else:
+        set_random_seed(cfg.seed)
+        try:
+            model = cls(
+                policy,
+                env,
+                seed=cfg.seed,
+                verbose=0,
+                device="cpu",
+                tensorboard_log=str(out / "tb"),
+                **algo_kwargs,
+            )
+        except (AssertionError, TypeError) as exc:  # SB3 checks its arguments with assert
+            raise ValueError(
+                f"hyperparameters rejected by {cls.__name__} ({cfg.hyperparams or 'bundled'}): "
+                f"{exc or type(exc).__name__}"
+            ) from None
         (out / "config.json").write_text(
             json.dumps(
                 {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
                 default=str,
                 indent=2,
             )
-        )
-        set_random_seed(cfg.seed)
-        model = cls(
-            policy,
-            env,
-            seed=cfg.seed,
-            verbose=0,
-            device="cpu",
-            tensorboard_log=str(out / "tb"),
-            **algo_kwargs,
         )
     # extra["interrupt_at"]: raise KeyboardInterrupt at that step (tests of --resume).
     callbacks = [

@@ -139,18 +139,39 @@ def gain_matrix_from_action(scenario: Scenario, action: np.ndarray) -> np.ndarra
 
 
 def check_actions(actions: Any, batch: int, dim: int, what: str) -> np.ndarray:
-    """Validate actions: shape ``(batch, dim)`` (or reshapable), finite; return clipped float64.
+    """Validate actions and return them clipped to ``[-1, 1]``, float64, shape ``(batch, dim)``.
+
+    Accepted shapes: ``(batch, dim)``; ``(batch,)`` when ``dim == 1``; for one
+    env also ``(dim,)`` and, when ``dim == 1``, a scalar.  Any other shape is
+    refused even if it has the right size (a transposed array would otherwise
+    be reshaped into scrambled gains).
 
     Raises
     ------
+    TypeError
+        Non-numeric (``None``, strings) or complex actions.
     ValueError
-        Wrong size or a NaN/inf entry.
+        Wrong shape or a NaN/inf entry.
     """
-    a = np.asarray(actions, dtype=np.float64)
-    if a.size != batch * dim:
+    raw = np.asarray(actions)
+    if np.iscomplexobj(raw):
+        raise TypeError(f"{what} must be real, found complex dtype {raw.dtype}")
+    if raw.dtype.kind not in "biuf":
+        raise TypeError(
+            f"{what} must be a real number array, found {type(actions).__name__} "
+            f"(dtype {raw.dtype})"
+        )
+    ok = {(batch, dim)}
+    if dim == 1:
+        ok.add((batch,))
+    if batch == 1:
+        ok.add((dim,))
+        if dim == 1:
+            ok.add(())
+    if raw.shape not in ok:
         expected = f"({dim},)" if batch == 1 and what == "action" else f"({batch}, {dim})"
-        raise ValueError(f"{what} must have shape {expected}, found shape {a.shape}")
-    a = a.reshape(batch, dim)
+        raise ValueError(f"{what} must have shape {expected}, found shape {raw.shape}")
+    a = raw.astype(np.float64).reshape(batch, dim)
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0].tolist()
         raise ValueError(
@@ -378,6 +399,10 @@ class GainTuningEnv(gym.Env):
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib Agg; agent
       states over time, the graph, the gains).
     * ``reset(options=...)`` takes no options (``None`` or ``{}``).
+    * ``step`` before the first ``reset``, or after the episode ended
+      (terminated or truncated), raises :class:`gymnasium.error.ResetNeeded`
+      (also on the unwrapped env; ``gym.make``'s ``OrderEnforcing`` only
+      covers the first case).
 
     ## Version History
 
@@ -403,6 +428,7 @@ class GainTuningEnv(gym.Env):
         )
         self._last_action = np.zeros((1, self._dim))
         self._history: tuple[list[float], list[np.ndarray], list[np.ndarray]] | None = None
+        self._ended: str | None = "call reset() before step()"
 
     @property
     def engine(self) -> EpisodeBatch:
@@ -418,12 +444,15 @@ class GainTuningEnv(gym.Env):
         eng = self._engine
         eng.reset(np.zeros(1, dtype=np.int64), [self.np_random])
         self._last_action = np.zeros((1, self._dim))
+        self._ended = None
         if self.render_mode is not None:
             self._history = ([0.0], [eng.state[0].copy()], [])
         obs = observe(eng, self._last_action)[0]
         return obs, info_row(batch_info(eng, zero_gains(self.scenario, 1)), 0)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._ended is not None:
+            raise gym.error.ResetNeeded(self._ended)
         a = check_actions(action, 1, self._dim, "action")
         kwargs, gains = engine_gains(self.scenario, a)
         eng = self._engine
@@ -437,6 +466,9 @@ class GainTuningEnv(gym.Env):
             gain_hist.append(np.asarray(gains[0], dtype=np.float64).reshape(-1))
         obs = observe(eng, a)[0]
         info = info_row(batch_info(eng, gains), 0)
+        if out.terminated[0] or out.truncated[0]:
+            how = "terminated (diverged)" if out.terminated[0] else "truncated (time limit)"
+            self._ended = f"the episode has {how}; call reset() before step()"
         return (
             obs,
             float(out.reward[0]),

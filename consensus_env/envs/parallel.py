@@ -29,6 +29,7 @@ the same factory as ``noisy_consensus_v0.parallel_env``.
 from __future__ import annotations
 
 import importlib
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
@@ -568,7 +569,18 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
-        """Start an episode; ``seed`` reseeds ``np_random`` (else it continues)."""
+        """Start an episode; ``seed`` reseeds ``np_random`` (else it continues).
+
+        There are no reset options: unknown keys are ignored with a
+        ``UserWarning`` that names them (PettingZoo's ``parallel_api_test``
+        passes arbitrary options and expects them to be accepted).
+        """
+        if options:
+            warnings.warn(
+                f"NoisyConsensus-v0 reset takes no options; ignored {sorted(options)}",
+                UserWarning,
+                stacklevel=2,
+            )
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self._batch.reset(np.array([0]), [self.np_random])
@@ -586,7 +598,14 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         dict[str, bool],
         dict[str, dict[str, Any]],
     ]:
-        """Advance one control interval with every live agent's action."""
+        """Advance one control interval with every live agent's action.
+
+        Before the first :meth:`reset` this raises ``RuntimeError``; after the
+        episode ended (no live agents) it returns five empty dicts, PettingZoo's
+        convention.
+        """
+        if self.np_random is None:
+            raise RuntimeError("call reset() before step()")
         if not self.agents:
             return {}, {}, {}, {}, {}
         if not isinstance(actions, Mapping):
@@ -626,7 +645,8 @@ class NoisyConsensusParallelEnv(ParallelEnv):
 
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._batch.observe()[0]
-        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in self.agents}
+        live = set(self.agents)  # a set: linear in N, not quadratic
+        return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in live}
 
     def _infos(self, out: StepOutcome | None) -> dict[str, dict[str, Any]]:
         eng, ab = self.engine, self._batch
@@ -638,8 +658,9 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             "team_reward": 0.0 if out is None else float(out.reward[0]),
         }
         infos = {}
+        live = set(self.agents)
         for i, a in enumerate(self.possible_agents):
-            if a not in self.agents:
+            if a not in live:
                 continue
             info = dict(common, gain=float(ab.gains[0, i]))
             if self.action_mode == "control":

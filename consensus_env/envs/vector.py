@@ -216,6 +216,9 @@ class GainTuningVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         sc, eng, b = self.scenario, self._engine, self.num_envs
+        never = [i for i, r in enumerate(self.np_randoms) if r is None]
+        if never:
+            raise gym.error.ResetNeeded(f"call reset() before step(); sub-envs {never} never were")
         a = check_actions(actions, b, self._dim, "actions")
         pending = np.flatnonzero(self._autoreset)
         if self.autoreset_mode is AutoresetMode.DISABLED and pending.size:

@@ -59,6 +59,8 @@ def split_obs(env: NoisyConsensusParallelEnv, obs: np.ndarray) -> dict[str, np.n
 def test_parallel_api(config: dict) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # parallel_api_test reports dict-key problems as warnings
+        # ... and resets with made-up options, which the env names in a warning of its own.
+        warnings.filterwarnings("ignore", message="NoisyConsensus-v0 reset takes no options")
         parallel_api_test(parallel_env(**config), num_cycles=60)
 
 

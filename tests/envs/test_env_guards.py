@@ -1,0 +1,96 @@
+"""Env boundaries: no step without reset, no step past the end, no scrambled actions."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from consensus_env.envs.gain_tuning import GainTuningEnv
+from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+from consensus_env.envs.vector import GainTuningVectorEnv
+
+SHORT = {"horizon": 0.5, "substeps": 2}
+
+
+def test_step_before_reset_raises_everywhere() -> None:
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        GainTuningEnv("ring10", **SHORT).step(np.zeros(1, np.float32))
+    with pytest.raises(gym.error.ResetNeeded, match="reset"):
+        GainTuningVectorEnv(3, "ring10", **SHORT).step(np.zeros((3, 1), np.float32))
+    env = NoisyConsensusParallelEnv("hetero_ring10", **SHORT)
+    with pytest.raises(RuntimeError, match="reset"):
+        env.step({a: np.zeros(1, np.float32) for a in env.possible_agents})
+
+
+def test_no_step_after_truncation_or_termination() -> None:
+    env = GainTuningEnv("ring10", **SHORT)
+    env.reset(seed=0)
+    trunc = False
+    for _ in range(env.scenario.max_steps):
+        *_, term, trunc, _ = env.step(np.zeros(1, np.float32))
+    assert trunc and not term
+    with pytest.raises(gym.error.ResetNeeded, match="truncated"):
+        env.step(np.zeros(1, np.float32))
+    env = GainTuningEnv("ring10", gain_high=1e6, **SHORT)
+    env.reset(seed=0)
+    *_, term, _, info = env.step(np.ones(1, np.float32))
+    assert term and info["diverged"]
+    with pytest.raises(gym.error.ResetNeeded, match="terminated"):
+        env.step(np.ones(1, np.float32))
+    env.reset(seed=1)  # a reset makes it usable again
+    env.step(np.zeros(1, np.float32))
+
+
+def test_actions_of_the_right_size_but_wrong_shape_are_refused() -> None:
+    venv = GainTuningVectorEnv(3, "ring10", action_mode="matrix", state_dim=2, **SHORT)
+    venv.reset(seed=0)
+    dim = venv.single_action_space.shape[0]
+    assert dim == 4
+    with pytest.raises(ValueError, match=r"shape \(3, 4\), found shape \(4, 3\)"):
+        venv.step(np.zeros((dim, 3), np.float32))  # transposed: used to scramble gains
+    venv.step(np.zeros((3, dim), np.float32))
+    env = GainTuningEnv("ring10", **SHORT)
+    env.reset(seed=0)
+    env.step(0.5)  # a scalar for a one-dimensional action is fine
+    env.step(np.array([[0.5]]))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((1, 1, 1)))
+
+
+@pytest.mark.parametrize(
+    ("action", "error", "message"),
+    [
+        (np.array([0.5 + 1j]), TypeError, "complex"),
+        (None, TypeError, "real number"),
+        ("0.5", TypeError, "real number"),
+        (np.array([np.nan]), ValueError, "finite"),
+    ],
+)
+def test_non_real_actions_are_refused(action, error, message: str) -> None:
+    env = GainTuningEnv("ring10", **SHORT)
+    env.reset(seed=0)
+    with pytest.raises(error, match=message):
+        env.step(action)
+
+
+def test_parallel_env_names_ignored_reset_options() -> None:
+    env = NoisyConsensusParallelEnv("hetero_ring10", **SHORT)
+    with pytest.warns(UserWarning, match=r"ignored \['garbage'\]"):
+        env.reset(seed=0, options={"garbage": 1})
+
+
+def test_function_noise_cannot_corrupt_the_state() -> None:
+    from consensus_env.dynamics import simulate
+    from consensus_env.network import make_network
+    from consensus_env.noise import FunctionNoise
+
+    def in_place(rel: np.ndarray) -> np.ndarray:
+        np.multiply(rel, 0.1, out=rel)
+        return rel
+
+    net = make_network("ring", num_agents=5)
+    with pytest.raises(ValueError, match="read-only"):
+        simulate(net, FunctionNoise(in_place, 0.5), 0.5, paths=4, horizon=0.1)
+    ok = simulate(net, FunctionNoise(lambda r: 0.1 * r, 0.5), 0.5, paths=4, horizon=0.1)
+    assert np.all(np.isfinite(ok.msd))
