@@ -4,10 +4,11 @@ A :class:`Scenario` fixes the graph, the noise model, the state dimension,
 the episode timing, the initial-state distribution, the gain range and its
 mapping from actions, the reward settings and optional per-episode
 randomisation.  The Gymnasium env, its vector twin, the PettingZoo env and
-the evaluation harness all read the same object.  Load one from a preset
-(:func:`get_scenario`), a dict (:meth:`Scenario.from_dict`) or a YAML/JSON
-file (:meth:`Scenario.from_file`); every unknown key and bad value is
-rejected with a message that says what was expected and what was found.
+the evaluation harness all read the same object, and all of them turn their
+``scenario`` argument into one with :func:`resolve_scenario` (a preset name,
+a YAML/JSON file, any mapping or a Scenario; a fresh object every call).
+Every unknown key and bad value is rejected with a message that says what
+was expected and what was found.
 
 Presets (:data:`PRESETS`):
 
@@ -28,16 +29,20 @@ Presets (:data:`PRESETS`):
     it does not know.  Log gain mapping on ``[0.1, 16]``, ``log`` reward.
 ``speed_vs_error``
     Ring of 10, ``sigma = 0.5``, reward weighting disagreement against the
-    drift of the network average (the consensus-value error): a decreasing
-    schedule should pay.
+    drift of the network average (the consensus-value error).  The exact
+    optimal open-loop schedule *increases* the gain over time: the noise is
+    proportional to the relative state, so the average drifts most while the
+    disagreement is large, and a small early gain protects it.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
-from collections.abc import Mapping
+import os
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -54,7 +59,15 @@ from consensus_env.noise import (
     log_quantizer,
 )
 
-__all__ = ["PRESETS", "Scenario", "get_scenario"]
+__all__ = [
+    "PRESETS",
+    "SCENARIO_FIELDS",
+    "SCENARIO_FILE_SUFFIXES",
+    "Scenario",
+    "check_fields",
+    "get_scenario",
+    "resolve_scenario",
+]
 
 NOISE_KINDS = ("homogeneous", "channel", "matrix", "log_quantizer")
 INIT_KINDS = ("normal", "uniform", "fixed")
@@ -302,14 +315,9 @@ class Scenario:
             raise ValueError(f"a scenario must be a mapping, found {type(data).__name__}")
         data = dict(data)
         base = data.pop("preset", None)
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown scenario key(s) {unknown}; valid keys are {sorted(known)}")
+        check_fields(data)
         if base is not None:
-            return get_scenario(str(base), **data)
-        if isinstance(data.get("sigma_range"), list):
-            data["sigma_range"] = tuple(data["sigma_range"])
+            return resolve_scenario(str(base), **data)
         return cls(**data)
 
     @classmethod
@@ -469,8 +477,7 @@ class Scenario:
         return state.copy()
 
 
-#: Named scenarios; see the module docstring.
-PRESETS: dict[str, Scenario] = {
+_PRESETS: dict[str, Scenario] = {
     "ring10": Scenario(name="ring10"),
     "hetero_ring10": Scenario(
         name="hetero_ring10",
@@ -507,24 +514,125 @@ PRESETS: dict[str, Scenario] = {
 }
 
 
-def get_scenario(preset: str = "ring10", /, **overrides: Any) -> Scenario:
-    """A preset by name, optionally with fields overridden (``name`` included).
+#: Scenario file suffixes :func:`resolve_scenario` reads.
+SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".json")
+#: Names of the :class:`Scenario` fields (the keys a mapping or override may use).
+SCENARIO_FIELDS = frozenset(f.name for f in dataclasses.fields(Scenario))
+
+
+class _PresetTable(Mapping):
+    """Read-only name -> :class:`Scenario` table whose lookups are fresh copies.
+
+    ``PRESETS["ring10"]`` is a deep copy, so changing one of its mutable
+    fields in place (``graph_params``, ``sigma_links``, ...) never changes the
+    preset for later callers; the table itself has no item assignment.
+    """
+
+    def __init__(self, presets: dict[str, Scenario]) -> None:
+        self._presets = dict(presets)
+
+    def __getitem__(self, name: str) -> Scenario:
+        return copy.deepcopy(self._presets[name])
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._presets)
+
+    def __len__(self) -> int:
+        return len(self._presets)
+
+    def __repr__(self) -> str:
+        return f"PRESETS({sorted(self._presets)})"
+
+
+#: Named scenarios (see the module docstring); read-only, each lookup a fresh copy.
+PRESETS: Mapping[str, Scenario] = _PresetTable(_PRESETS)
+del _PRESETS
+
+
+def check_fields(keys: Iterable[str], *, what: str = "scenario key(s)", extra: str = "") -> None:
+    """Reject names that are not :class:`Scenario` fields.
+
+    Parameters
+    ----------
+    keys : iterable of str
+        The names to check.
+    what : str
+        How the caller calls them in the message (``"scenario key(s)"``,
+        ``"environment argument(s)"``).
+    extra : str
+        Appended to the list of valid names (e.g. ``" (or render_mode)"``).
 
     Raises
     ------
     ValueError
-        Unknown preset or bad override.
+        Naming the unknown keys and listing the valid ones.
     """
-    if isinstance(preset, Scenario):
-        return preset.replace(**overrides) if overrides else preset
-    if preset not in PRESETS:
-        raise ValueError(f"unknown scenario preset {preset!r}; expected one of {sorted(PRESETS)}")
-    if not overrides:
-        return PRESETS[preset]
-    known = {f.name for f in dataclasses.fields(Scenario)}
-    unknown = sorted(set(overrides) - known)
+    unknown = sorted(set(keys) - SCENARIO_FIELDS)
     if unknown:
-        raise ValueError(f"unknown scenario key(s) {unknown}; valid keys are {sorted(known)}")
-    if isinstance(overrides.get("sigma_range"), list):
-        overrides["sigma_range"] = tuple(overrides["sigma_range"])
-    return PRESETS[preset].replace(**overrides)
+        raise ValueError(
+            f"unknown {what} {unknown}; valid keys are {sorted(SCENARIO_FIELDS)}{extra}"
+        )
+
+
+def resolve_scenario(
+    scenario: str | os.PathLike | Mapping[str, Any] | Scenario = "ring10", /, **overrides: Any
+) -> Scenario:
+    """The one way to turn a scenario argument into a :class:`Scenario`.
+
+    Every environment, the training harness and the command line resolve
+    their ``scenario`` argument here.
+
+    Parameters
+    ----------
+    scenario : str, os.PathLike, Mapping or Scenario
+        A preset name (:data:`PRESETS`); a path to a ``.yaml``/``.yml``/``.json``
+        scenario file (:meth:`Scenario.from_file`; a string is a path when it
+        ends in one of those suffixes or names an existing file); any mapping
+        accepted by :meth:`Scenario.from_dict` (a ``dict``, a
+        ``MappingProxyType``, ...; ``preset`` names a base preset); or a
+        :class:`Scenario`.
+    **overrides
+        :class:`Scenario` fields that replace the resolved values.
+
+    Returns
+    -------
+    Scenario
+        A fresh object on every call (a deep copy where the input is a preset
+        or a Scenario), so changing its mutable fields in place never reaches
+        a preset or the caller's Scenario.
+
+    Raises
+    ------
+    ValueError
+        Unknown preset, unknown field, bad value or malformed file.
+    FileNotFoundError
+        A scenario file path that does not exist.
+    TypeError
+        ``scenario`` of another type.
+    """
+    check_fields(overrides)
+    if isinstance(scenario, Scenario):
+        base = scenario
+    elif isinstance(scenario, Mapping):
+        return copy.deepcopy(Scenario.from_dict({**scenario, **overrides}))
+    elif isinstance(scenario, str | os.PathLike):
+        text = os.fspath(scenario)
+        if isinstance(scenario, str) and text in PRESETS:
+            base = PRESETS[text]
+        elif Path(text).suffix.lower() in SCENARIO_FILE_SUFFIXES or Path(text).exists():
+            base = Scenario.from_file(text)
+        else:
+            raise ValueError(
+                f"unknown scenario preset {text!r}; expected one of {sorted(PRESETS)} or a "
+                "path to a .yaml/.yml/.json scenario file"
+            )
+    else:
+        raise TypeError(
+            "scenario must be a preset name, a file path, a mapping or a Scenario, found "
+            f"{type(scenario).__name__}"
+        )
+    return copy.deepcopy(base.replace(**overrides) if overrides else base)
+
+
+#: The same function as :func:`resolve_scenario` (the older name).
+get_scenario = resolve_scenario

@@ -73,3 +73,83 @@ def test_missing_file_and_bad_types(tmp_path: Path) -> None:
     wrong_suffix.write_text("sigma = 1")
     with pytest.raises(ValueError, match="must end in"):
         make_scenario(wrong_suffix)
+
+
+# ------------------------------------------------------- the one resolver
+def test_resolver_accepts_every_input_kind(tmp_path: Path) -> None:
+    from types import MappingProxyType
+
+    from consensus_env.scenarios import resolve_scenario
+
+    ref = resolve_scenario("hetero_ring10", horizon=2.0)
+    assert ref.horizon == 2.0 and ref.noise == "channel"
+    data = {"preset": "hetero_ring10", "horizon": 2.0}
+    yml = tmp_path / "s.yml"
+    yml.write_text("preset: hetero_ring10\nhorizon: 2.0\n")
+    js = tmp_path / "s.json"
+    js.write_text(json.dumps(ref.to_dict()))
+    forms = [
+        data,
+        MappingProxyType(data),
+        MappingProxyType({"preset": "hetero_ring10"}),  # + the override below
+        ref,
+        yml,
+        str(yml),
+        js,
+        str(js),
+    ]
+    for form in forms:
+        got = resolve_scenario(form, horizon=2.0)
+        assert got == ref, form
+        assert got is not ref
+    # A mapping that is not a dict, with a nested read-only mapping.
+    nested = MappingProxyType({"graph_params": MappingProxyType({"num_agents": 6})})
+    assert resolve_scenario(nested).num_agents == 6
+    with pytest.raises(TypeError, match="scenario"):
+        resolve_scenario(3)
+    with pytest.raises(ValueError, match="unknown scenario preset"):
+        resolve_scenario("ring11")
+    with pytest.raises(ValueError, match="unknown scenario key"):
+        resolve_scenario("ring10", sigmaa=1.0)
+
+
+def test_every_resolver_is_the_one_resolver() -> None:
+    from types import MappingProxyType
+
+    from consensus_env.envs.parallel import parallel_env
+    from consensus_env.envs.shared_policy import SharedPolicyVecEnv
+    from consensus_env.scenarios import get_scenario, resolve_scenario
+    from training import envs as training_envs
+
+    assert get_scenario is resolve_scenario
+    assert training_envs.resolve_scenario is resolve_scenario
+    proxy = MappingProxyType({"preset": "hetero_star8", "horizon": 1.0})
+    want = resolve_scenario(proxy)
+    assert make_scenario(proxy) == want
+    assert gym.make(ENV_ID, scenario=proxy).unwrapped.scenario == want
+    assert parallel_env(scenario=proxy).scenario == want
+    assert SharedPolicyVecEnv(proxy, num_envs=1).scenario == want
+
+
+def test_presets_are_immutable() -> None:
+    from consensus_env.scenarios import resolve_scenario
+
+    first = resolve_scenario("hetero_ring10")
+    first.graph_params["num_agents"] = 3
+    first.sigma_links[0][2] = 9.0
+    with_override = resolve_scenario("hetero_ring10", horizon=1.0)
+    with_override.sigma_links.append([2, 3, 5.0])
+    looked_up = PRESETS["hetero_ring10"]
+    looked_up.graph_params["num_agents"] = 4
+    again = resolve_scenario("hetero_ring10")
+    assert again.num_agents == 10
+    assert again.sigma_links == [[0, 1, 1.2], [0, 9, 1.2]]
+    assert PRESETS["hetero_ring10"] == again
+    assert resolve_scenario("hetero_ring10") is not resolve_scenario("hetero_ring10")
+    with pytest.raises(TypeError):
+        PRESETS["mine"] = again  # type: ignore[index]
+    # A caller's own Scenario is not shared either.
+    mine = Scenario(graph_params={"num_agents": 5})
+    copy = resolve_scenario(mine)
+    copy.graph_params["num_agents"] = 7
+    assert mine.num_agents == 5

@@ -74,24 +74,16 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
-def _load_scenario(spec: str, **overrides):
-    from consensus_env.scenarios import Scenario, get_scenario
-
-    if Path(spec).suffix.lower() in (".yaml", ".yml", ".json"):
-        sc = Scenario.from_file(spec)
-        return sc.replace(**overrides) if overrides else sc
-    return get_scenario(spec, **overrides)
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from consensus_env.scenarios import resolve_scenario
     from training.montecarlo import monte_carlo_summary, plot_disagreement
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
-    sc = _load_scenario(args.scenario, **overrides)
+    sc = resolve_scenario(args.scenario, **overrides)
     summary, res = monte_carlo_summary(
         sc, args.gain, paths=args.paths, horizon=args.horizon, dt=args.dt, seed=args.seed
     )
@@ -222,10 +214,11 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import policy_expected_return
+    from consensus_env.scenarios import resolve_scenario
     from training.compare import is_multi_agent
     from training.evaluate import evaluate
 
-    sc = _load_scenario(args.scenario)
+    sc = resolve_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc) for s in args.policies]
     report = evaluate(
         policies,

@@ -2,31 +2,15 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any
+
+from consensus_env.scenarios import resolve_scenario
 
 __all__ = ["ENV_IDS", "GAIN_TUNING_ID", "NOISY_CONSENSUS_ID", "make_sb3_env", "resolve_scenario"]
 
 GAIN_TUNING_ID = "consensus_env/GainTuning-v0"
 NOISY_CONSENSUS_ID = "consensus_env/NoisyConsensus-v0"
 ENV_IDS = (GAIN_TUNING_ID, NOISY_CONSENSUS_ID)
-
-
-def resolve_scenario(spec: Any):
-    """A Scenario from a preset name, a YAML/JSON path, a dict or a Scenario."""
-    from consensus_env.scenarios import Scenario, get_scenario
-
-    if isinstance(spec, Scenario):
-        return spec
-    if isinstance(spec, dict):
-        return Scenario.from_dict(spec)
-    if isinstance(spec, str | Path) and Path(spec).suffix.lower() in (".yaml", ".yml", ".json"):
-        return Scenario.from_file(spec)
-    if isinstance(spec, str):
-        return get_scenario(spec)
-    raise TypeError(
-        f"scenario must be a preset name, a file, a dict or a Scenario; found {spec!r}"
-    )
 
 
 def make_sb3_env(env_id: str, scenario: Any, *, n_envs: int, seed: int):

@@ -9,10 +9,6 @@ cannot drift apart.
 
 from __future__ import annotations
 
-import dataclasses
-import os
-from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -20,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from consensus_env.envs.core import LOG_CLIP, EpisodeBatch
-from consensus_env.scenarios import PRESETS, Scenario, get_scenario
+from consensus_env.scenarios import Scenario, check_fields, resolve_scenario
 
 __all__ = [
     "ENV_ACTION_MODES",
@@ -34,64 +30,27 @@ __all__ = [
 ENV_ACTION_MODES = ("scalar", "matrix", "gain")
 #: Bound on the normalised measurements of ``observation="measurements"``.
 MEASUREMENT_CLIP = 1.0e3
-_SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".json")
 
 
 # --------------------------------------------------------------------- scenario
 def make_scenario(scenario: Any = "ring10", **overrides: Any) -> Scenario:
-    """Resolve the ``scenario`` argument of the environments.
+    """The environments' ``scenario`` argument as a :class:`Scenario`.
 
-    Parameters
-    ----------
-    scenario : str, os.PathLike, Scenario or mapping
-        A preset name (:data:`consensus_env.scenarios.PRESETS`), a path to a
-        ``.yaml``/``.yml``/``.json`` scenario file, a :class:`Scenario`, or a
-        mapping accepted by :meth:`Scenario.from_dict`.
-    **overrides
-        :class:`Scenario` fields that replace the resolved values.
-
-    Returns
-    -------
-    Scenario
+    :func:`consensus_env.scenarios.resolve_scenario` (preset name, YAML/JSON
+    path, mapping or Scenario; a fresh object), with unknown keyword
+    arguments reported as environment arguments.
 
     Raises
     ------
     ValueError
-        Unknown preset, unknown field, bad value or malformed file.
+        Unknown preset, unknown argument, bad value or malformed file.
     FileNotFoundError
         A scenario file path that does not exist.
     TypeError
         ``scenario`` of another type.
     """
-    known = {f.name for f in dataclasses.fields(Scenario)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(
-            f"unknown environment argument(s) {unknown}; expected Scenario fields "
-            f"{sorted(known)} (or render_mode)"
-        )
-    if isinstance(scenario, Scenario):
-        base = scenario
-    elif isinstance(scenario, Mapping):
-        return Scenario.from_dict({**scenario, **overrides})
-    elif isinstance(scenario, str | os.PathLike):
-        text = os.fspath(scenario)
-        if isinstance(scenario, str) and text in PRESETS:
-            return get_scenario(text, **overrides)
-        path = Path(text)
-        if path.suffix.lower() in _SCENARIO_FILE_SUFFIXES or path.exists():
-            base = Scenario.from_file(path)
-        else:
-            raise ValueError(
-                f"scenario must be a preset name {sorted(PRESETS)} or a path to a "
-                f".yaml/.yml/.json file, found {text!r}"
-            )
-    else:
-        raise TypeError(
-            "scenario must be a preset name, a file path, a Scenario or a mapping, found "
-            f"{type(scenario).__name__}"
-        )
-    return base.replace(**overrides) if overrides else base
+    check_fields(overrides, what="environment argument(s)", extra=" (or render_mode)")
+    return resolve_scenario(scenario, **overrides)
 
 
 # ---------------------------------------------------------------- action codec

@@ -41,7 +41,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
 from consensus_env.envs.core import LOG_CLIP, EpisodeBatch, StepOutcome
-from consensus_env.scenarios import Scenario, get_scenario
+from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = [
     "ENV_ID",
@@ -54,7 +54,6 @@ __all__ = [
     "nominal_scale",
     "parallel_env",
     "raw_env",
-    "resolve_scenario",
 ]
 
 #: Id of the environment in :data:`PARALLEL_ENVS`.
@@ -67,35 +66,6 @@ REWARD_SCOPES = ("team", "local")
 #: Default bound on normalised measurements in the observation.
 MEASUREMENT_CLIP = 100.0
 _TINY = 1e-300
-
-
-def resolve_scenario(
-    scenario: str | Path | Scenario | Mapping[str, Any], **overrides: Any
-) -> Scenario:
-    """A :class:`Scenario` from a preset name, a file path, a mapping or a Scenario.
-
-    Raises
-    ------
-    ValueError
-        Unknown preset, bad file or bad field.
-    TypeError
-        ``scenario`` of another type.
-    """
-    if isinstance(scenario, Scenario):
-        return scenario.replace(**overrides) if overrides else scenario
-    if isinstance(scenario, Mapping):
-        return Scenario.from_dict({**scenario, **overrides})
-    if isinstance(scenario, Path) or (
-        isinstance(scenario, str) and scenario.lower().endswith((".yaml", ".yml", ".json"))
-    ):
-        sc = Scenario.from_file(scenario)
-        return sc.replace(**overrides) if overrides else sc
-    if isinstance(scenario, str):
-        return get_scenario(scenario, **overrides)
-    raise TypeError(
-        "scenario must be a preset name, a .yaml/.json path, a mapping or a Scenario, "
-        f"found {type(scenario).__name__}"
-    )
 
 
 def nominal_scale(sc: Scenario) -> float:

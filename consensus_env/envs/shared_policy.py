@@ -42,8 +42,8 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from consensus_env.envs.parallel import MEASUREMENT_CLIP, AgentBatch, resolve_scenario
-from consensus_env.scenarios import Scenario
+from consensus_env.envs.parallel import MEASUREMENT_CLIP, AgentBatch
+from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]
 
