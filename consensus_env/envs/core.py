@@ -7,8 +7,9 @@
 bookkeeping.  Every step advances all episodes in **one** integrator call
 (:class:`~consensus_env.dynamics.ConsensusSDE`); the Gymnasium env is this
 engine with one episode, its vector twin the same engine with many, and the
-PettingZoo env reads per-agent slices of it.  Rewards and compact features are
-computed here, in one place.
+PettingZoo env reads per-agent slices of it.  The team reward
+(:mod:`consensus_env.envs.rewards`) and the compact features are computed
+here.
 
 Per episode, the RNG is used in a fixed order: at reset ``sigma`` (if
 randomised), the graph (if redrawn), the initial state, then the normals of
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from consensus_env.dynamics import ConsensusSDE, IntervalResult
+from consensus_env.envs.rewards import step_reward
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 
@@ -288,27 +290,22 @@ class EpisodeBatch:
     ) -> np.ndarray:
         """Team reward of a step, shape (B,).
 
-        ``ms``: ``-||delta||^2 / ||delta(0)||^2``; ``log``:
+        :func:`~consensus_env.envs.rewards.step_reward` of the true
+        disagreement: ``ms``: ``-||delta||^2 / ||delta(0)||^2``; ``log``:
         ``-(1/2) log(||delta||^2 / ||delta_prev||^2)``, the decay of
         ``log ||delta||`` over the interval.  Minus
         ``drift_weight * ||avg - avg(0)||^2 / ||delta(0)||^2`` and
         ``effort_weight * effort``; clipped to ``[-reward_clip, reward_clip]``
         when set.  Always finite.
         """
-        sc = self.scenario
-        if sc.reward == "ms":
-            r = -delta_sq / self.delta0_sq
-        else:
-            ratio = np.maximum(delta_sq, _TINY) / np.maximum(prev_delta_sq, _TINY)
-            r = -0.5 * np.log(ratio)
-        if sc.drift_weight:
-            r = r - sc.drift_weight * drift_sq / self.delta0_sq
-        if sc.effort_weight:
-            r = r - sc.effort_weight * np.asarray(effort, dtype=np.float64)
-        if sc.reward_clip is not None:
-            r = np.clip(r, -sc.reward_clip, sc.reward_clip)
-        big = np.finfo(np.float64).max / 4
-        return np.nan_to_num(r, nan=-big, posinf=big, neginf=-big)
+        return step_reward(
+            self.scenario,
+            delta_sq,
+            reference=self.delta0_sq,
+            previous=prev_delta_sq,
+            effort=effort,
+            drift_sq=drift_sq,
+        )
 
     @staticmethod
     def _measured_q(meas: np.ndarray) -> np.ndarray:

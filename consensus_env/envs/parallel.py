@@ -41,6 +41,7 @@ from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
 from consensus_env.envs.core import LOG_CLIP, EpisodeBatch, StepOutcome
+from consensus_env.envs.rewards import step_reward
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = [
@@ -291,18 +292,14 @@ class AgentBatch:
         return out, rew
 
     def _local_reward(self, q: np.ndarray, own_effort: np.ndarray, out: StepOutcome) -> np.ndarray:
-        sc = self.scenario
-        qq = np.maximum(q, _TINY)
-        if sc.reward == "ms":
-            r = -qq / self.q0
-        else:
-            r = -0.5 * np.log(qq / self._q_prev)
-        if sc.effort_weight:
-            r = r - sc.effort_weight * own_effort
-        if sc.reward_clip is not None:
-            r = np.clip(r, -sc.reward_clip, sc.reward_clip)
-        big = np.finfo(np.float64).max / 4
-        r = np.nan_to_num(r, nan=-big, posinf=big, neginf=-big)
+        """Each agent's reward from its own measured disagreement ``q_i``, (B, N)."""
+        r = step_reward(
+            self.scenario,
+            np.maximum(q, _TINY),
+            reference=self.q0,
+            previous=self._q_prev,
+            effort=own_effort,
+        )
         # A diverged interval has no measurements: every agent gets the team reward.
         return np.where(out.terminated[:, None], out.reward[:, None], r)
 
