@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from consensus_env.gains import parse_gain
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -203,37 +204,22 @@ class ConsensusSDE:
     def _gain(
         self, gain: GainLike | None, gain_matrix: np.ndarray | None, batch: int
     ) -> tuple[str, np.ndarray]:
-        """Normalise a gain to internal agent-major broadcasting form."""
-        n_agents, n = self.network.num_agents, self.state_dim
-        if (gain is None) == (gain_matrix is None):
-            raise TypeError("give exactly one of gain (scalar k or k_i) and gain_matrix (K)")
-        if gain is not None:
-            g = np.asarray(gain, dtype=np.float64)
-            if not np.all(np.isfinite(g)):
-                raise ValueError("gain must be finite, found NaN or inf")
-            if g.ndim == 0:
-                return "scalar", g.astype(self.dtype)
-            if g.shape == (batch,):
-                return "scalar", g.astype(self.dtype)  # broadcasts over (N, n, B)
-            if g.shape == (batch, n_agents):
-                return "scalar", np.ascontiguousarray(g.T[:, None, :], dtype=self.dtype)
-            raise ValueError(
-                f"gain must be a scalar, shape (batch,) = ({batch},) or per-agent "
-                f"(batch, N) = ({batch}, {n_agents}); found {g.shape}"
-            )
-        k = np.asarray(gain_matrix, dtype=np.float64)
-        if not np.all(np.isfinite(k)):
-            raise ValueError("gain_matrix must be finite, found NaN or inf")
-        if k.shape == (n, n):
-            return "matrix", k.astype(self.dtype)
-        if k.shape == (batch, n, n):
-            return "path_matrix", k.astype(self.dtype)
-        if k.shape == (batch, n_agents, n, n):
-            return "agent_matrix", k.astype(self.dtype)
-        raise ValueError(
-            f"gain_matrix must have shape (n, n) = ({n}, {n}), (batch, n, n) or "
-            f"(batch, N, n, n); found {k.shape}"
+        """Normalise a gain (checked by :func:`~consensus_env.gains.parse_gain`) to
+        internal agent-major broadcasting form."""
+        form, g = parse_gain(
+            gain,
+            gain_matrix,
+            num_agents=self.network.num_agents,
+            state_dim=self.state_dim,
+            batch=batch,
         )
+        if form == "path_agent":
+            return "scalar", np.ascontiguousarray(g.T[:, None, :], dtype=self.dtype)
+        if form in ("scalar", "path"):
+            return "scalar", g.astype(self.dtype)  # (batch,) broadcasts over (N, n, B)
+        if form == "path_agent_matrix":
+            return "agent_matrix", g.astype(self.dtype)
+        return form, g.astype(self.dtype)  # "matrix" or "path_matrix"
 
     # ------------------------------------------------------------ integrate
     def integrate(

@@ -56,6 +56,7 @@ import scipy.optimize as opt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from consensus_env.gains import agent_gain_matrices
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -82,43 +83,6 @@ __all__ = [
 DENSE_LIMIT = 2500
 #: Largest ``(N n)^2`` handled matrix-free.
 MATRIX_FREE_LIMIT = 4_000_000
-
-
-def agent_gain_matrices(
-    num_agents: int, state_dim: int, gain: Any = None, gain_matrix: Any = None
-) -> np.ndarray:
-    """Per-agent gain matrices ``K_i``, shape (N, n, n).
-
-    Parameters
-    ----------
-    gain : float or array_like of shape (N,), optional
-        ``K_i = k I_n`` (common) or ``K_i = k_i I_n`` (per agent).
-    gain_matrix : array_like of shape (n, n) or (N, n, n), optional
-        ``K`` common or per agent.  Give exactly one of the two.
-    """
-    n_ag, n = int(num_agents), int(state_dim)
-    if (gain is None) == (gain_matrix is None):
-        raise TypeError("give exactly one of gain (k or k_i) and gain_matrix (K or K_i)")
-    eye = np.eye(n)
-    if gain is not None:
-        g = np.asarray(gain, dtype=np.float64)
-        if not np.all(np.isfinite(g)):
-            raise ValueError("gain must be finite")
-        if g.ndim == 0:
-            return np.broadcast_to(g * eye, (n_ag, n, n)).copy()
-        if g.shape == (n_ag,):
-            return g[:, None, None] * eye
-        raise ValueError(f"gain must be a scalar or per-agent shape ({n_ag},), found {g.shape}")
-    k = np.asarray(gain_matrix, dtype=np.float64)
-    if not np.all(np.isfinite(k)):
-        raise ValueError("gain_matrix must be finite")
-    if k.shape == (n, n):
-        return np.broadcast_to(k, (n_ag, n, n)).copy()
-    if k.shape == (n_ag, n, n):
-        return k.copy()
-    raise ValueError(
-        f"gain_matrix must have shape (n, n) = ({n}, {n}) or ({n_ag}, {n}, {n}), found {k.shape}"
-    )
 
 
 @dataclass(frozen=True)
@@ -276,7 +240,8 @@ class MomentEngine:
             )
 
     def gains(self, gain: Any = None, gain_matrix: Any = None) -> np.ndarray:
-        """Per-agent gain matrices ``K_i`` (N, n, n); see :func:`agent_gain_matrices`."""
+        """Per-agent gain matrices ``K_i`` (N, n, n); see
+        :func:`consensus_env.gains.agent_gain_matrices`."""
         return agent_gain_matrices(self.N, self.n, gain, gain_matrix)
 
     def drift_matrix(self, kmat: np.ndarray) -> sp.csr_matrix:

@@ -24,6 +24,7 @@ import networkx as nx
 import numpy as np
 import scipy.optimize as opt
 
+from consensus_env.gains import common_gain_matrix, common_scalar_gain
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -129,27 +130,6 @@ def _scalar_sigma(bound: BoundNoise, theorem: str) -> np.ndarray:
     return bound.sigma
 
 
-def _gain_matrix(gain: Any, n: int) -> np.ndarray:
-    k = np.asarray(gain, dtype=np.float64)
-    if k.ndim == 0:
-        return float(k) * np.eye(n)
-    if k.shape != (n, n):
-        raise ValueError(f"K must be a scalar k (K = k I_n) or ({n}, {n}), found {k.shape}")
-    if not np.all(np.isfinite(k)):
-        raise ValueError("K must be finite")
-    return k
-
-
-def _scalar_gain(gain: Any, n: int, theorem: str) -> float:
-    k = np.asarray(gain, dtype=np.float64)
-    if k.ndim == 0:
-        return float(k)
-    kk = _gain_matrix(k, n)
-    if np.allclose(kk, kk[0, 0] * np.eye(n), atol=0.0, rtol=0.0):
-        return float(kk[0, 0])
-    raise ValueError(f"{theorem} assumes K = k I_n; found a general gain matrix")
-
-
 def _spec(network: Network) -> tuple[np.ndarray, np.ndarray]:
     sp_ = network.spectrum()
     if sp_.phi is None:
@@ -172,7 +152,7 @@ def psi_f(
     """
     bound = _bind(network, noise, state_dim)
     lam, _ = _spec(network)
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     big_n = network.num_agents
     knorm = float(np.linalg.norm(kmat, 2))
     lam0 = np.diag(lam)
@@ -233,7 +213,7 @@ def theorem_3_1(
     _coupling(bound, "independent", "Theorem 3.1")
     _connected(network, "Theorem 3.1")
     lam_min = float(_sym_eig(psi_f(network, bound, gain, state_dim)).min())
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     big_n = network.num_agents
     lam_n = network.spectrum().lambdaN
     ok = lam_min > 0
@@ -265,7 +245,7 @@ def small_gain_condition(
     bound = _bind(network, noise, state_dim)
     _coupling(bound, "independent", "Theorem 3.2")
     _connected(network, "Theorem 3.2")
-    k = _scalar_gain(gain, state_dim, "Theorem 3.2")
+    k = common_scalar_gain(gain, state_dim, "Theorem 3.2")
     upper = small_gain_bound(network, bound, state_dim)
     margin = min(k, upper - k)
     return Condition(
@@ -335,7 +315,7 @@ def phi_k(
     """
     bound = _bind(network, noise, state_dim)
     sig = _linear(bound, "Theorem 4.1")
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     rb = reduced_channel_matrices(network)
     left = np.matmul(rb.transpose(0, 2, 1), rb)
     right = np.matmul(np.matmul(sig.transpose(0, 2, 1), kmat.T @ kmat), sig)
@@ -347,7 +327,7 @@ def psi_k(
 ) -> np.ndarray:
     """``Psi_K = Lambda0 (x) (K + K^T) - Phi_K`` (Theorem 4.1)."""
     lam, _ = _spec(network)
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     return np.kron(np.diag(lam), kmat + kmat.T) - phi_k(network, noise, gain, state_dim)
 
 
@@ -427,7 +407,7 @@ def theorem_4_2(
     sig = _scalar_sigma(bound, "Theorem 4.2")
     _coupling(bound, "independent", "Theorem 4.2")
     _connected(network, "Theorem 4.2")
-    k = _scalar_gain(gain, state_dim, "Theorem 4.2")
+    k = common_scalar_gain(gain, state_dim, "Theorem 4.2")
     big_n = network.num_agents
     out = []
     for label, s in (("sufficient", float(sig.max())), ("necessary", float(sig.min()))):
@@ -464,7 +444,7 @@ def corollary_4_1(
     _coupling(bound, "independent", "Corollary 4.1")
     sigma = _homogeneous_sigma(bound, "Corollary 4.1")
     _connected(network, "Corollary 4.1")
-    k = _scalar_gain(gain, state_dim, "Corollary 4.1")
+    k = common_scalar_gain(gain, state_dim, "Corollary 4.1")
     big_n = network.num_agents
     upper = big_n / (sigma**2 * (big_n - 1))
     m = min(k, upper - k)
@@ -498,7 +478,7 @@ def steady_state_coefficient(
     bound = _bind(network, noise, state_dim)
     _coupling(bound, "independent", "the steady-state remark (Corollary 4.1)")
     sigma = _homogeneous_sigma(bound, "the steady-state remark (Corollary 4.1)")
-    k = _scalar_gain(gain, state_dim, "the steady-state remark")
+    k = common_scalar_gain(gain, state_dim, "the steady-state remark")
     big_n = network.num_agents
     spec = network.spectrum()
     denom = big_n * (big_n - (big_n - 1) * sigma**2 * k) * spec.lambda2
@@ -527,7 +507,7 @@ def asymptotic_steady_state_bound(
     _coupling(bound, "independent", "the asymptotic remark (Corollary 4.1)")
     sigma = _homogeneous_sigma(bound, "the asymptotic remark")
     _connected(network, "the asymptotic remark")
-    k = _scalar_gain(gain, state_dim, "the asymptotic remark")
+    k = common_scalar_gain(gain, state_dim, "the asymptotic remark")
     big_n = network.num_agents
     d = network.max_degree
     diam = float(nx.diameter(network.to_networkx()))
@@ -600,7 +580,7 @@ def mu(
     _linear(bound, "Theorem 4.3")
     _coupling(bound, "independent", "Theorem 4.3")
     _connected(network, "Theorem 4.3")
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     psi = psi_k(network, bound, gain, state_dim)
     psi = 0.5 * (psi + psi.T)
     ms = _noise_blocks(network, bound, kmat)
@@ -638,7 +618,7 @@ def lambda_k(
     """``lambda_K`` of the remark after Theorem 4.3 (certified: claimed ``mu >= lambda_K``)."""
     bound = _bind(network, noise, state_dim)
     _coupling(bound, "independent", "the remark after Theorem 4.3")
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     ms = _noise_blocks(network, bound, kmat)
     msym = ms + ms.transpose(0, 2, 1)
     hat = np.array([np.abs(np.linalg.eigvals(m)).min() for m in msym])
@@ -655,7 +635,7 @@ def _symmetric_setting(
         raise ValueError(f"{theorem} assumes sigma_ji > 0")
     if not np.allclose(sig, sig[network.reverse_channels()]):
         raise ValueError(f"{theorem} assumes symmetric intensities sigma_ji = sigma_ij")
-    kmat = _gain_matrix(gain, state_dim)
+    kmat = common_gain_matrix(gain, state_dim)
     if not np.allclose(kmat, kmat.T):
         raise ValueError(f"{theorem} assumes a symmetric gain matrix K")
     _connected(network, theorem)
@@ -739,7 +719,7 @@ def corollary_4_2(
     _coupling(bound, "symmetric", "Corollary 4.2")
     sigma = _homogeneous_sigma(bound, "Corollary 4.2")
     _connected(network, "Corollary 4.2")
-    k = _scalar_gain(gain, state_dim, "Corollary 4.2")
+    k = common_scalar_gain(gain, state_dim, "Corollary 4.2")
     c = k + k**2 * sigma**2 / 2
     spec = network.spectrum()
     cond = Condition("Corollary 4.2: k + k^2 sigma^2/2 > 0", c > 0, float(c), {"k": k})

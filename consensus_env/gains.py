@@ -1,0 +1,179 @@
+"""The one gain validator and normaliser.
+
+Protocol (3) of the paper applies ``u_i = K_i sum_j a_ij (y_ji - x_i)``.  A
+caller gives the gains either as ``gain`` -- scalars, ``K_i = k I_n`` or
+``K_i = k_i I_n`` -- or as ``gain_matrix`` -- ``K`` or ``K_i`` -- never both.
+The simulator (:mod:`consensus_env.dynamics`, with a leading batch axis of
+paths), the moment engine (:mod:`consensus_env.moments`, one deterministic
+system) and the theory toolkit (:mod:`consensus_env.theory`, a common
+``K``) all check and classify them here, so that they accept the same forms
+and reject bad ones with the same messages.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "GAIN_FORMS",
+    "agent_gain_matrices",
+    "common_gain_matrix",
+    "common_scalar_gain",
+    "parse_gain",
+]
+
+#: What :func:`parse_gain` reports, with the shape of the value it returns.
+GAIN_FORMS = {
+    "scalar": "()  K_i = k I_n",
+    "path": "(batch,)  K_i = k_b I_n, one k per path",
+    "path_agent": "(batch, N)  K_i = k_bi I_n",
+    "agent": "(N,)  K_i = k_i I_n (no batch axis)",
+    "matrix": "(n, n)  K_i = K",
+    "path_matrix": "(batch, n, n)  K_i = K_b",
+    "path_agent_matrix": "(batch, N, n, n)  K_i = K_bi",
+    "agent_matrix": "(N, n, n)  K_i (no batch axis)",
+}
+
+
+def parse_gain(
+    gain: Any,
+    gain_matrix: Any,
+    *,
+    num_agents: int,
+    state_dim: int,
+    batch: int | None = None,
+) -> tuple[str, np.ndarray]:
+    """Check a gain and say which form it has.
+
+    Parameters
+    ----------
+    gain : float or array_like, optional
+        ``k`` (scalar); with ``batch``: ``(batch,)`` per path or
+        ``(batch, N)`` per path and agent; without: ``(N,)`` per agent.
+    gain_matrix : array_like, optional
+        ``K`` as ``(n, n)``; with ``batch``: ``(batch, n, n)`` or
+        ``(batch, N, n, n)``; without: ``(N, n, n)``.
+    num_agents, state_dim : int
+        ``N`` and ``n``.
+    batch : int, optional
+        Number of paths when the caller has a batch axis (the simulator).
+
+    Returns
+    -------
+    form : str
+        A key of :data:`GAIN_FORMS`.
+    value : ndarray of float64
+        The gain as given (finite, not copied when already float64).
+
+    Raises
+    ------
+    TypeError
+        Both or neither of ``gain`` and ``gain_matrix``.
+    ValueError
+        A NaN or infinite entry, or a shape not listed above.
+    """
+    n_ag, n = int(num_agents), int(state_dim)
+    if (gain is None) == (gain_matrix is None):
+        raise TypeError(
+            "give exactly one of gain (scalar k or k_i) and gain_matrix (K or K_i); found "
+            + ("both" if gain is not None else "neither")
+        )
+    if gain is not None:
+        g = np.asarray(gain, dtype=np.float64)
+        if not np.all(np.isfinite(g)):
+            raise ValueError("gain must be finite, found NaN or inf")
+        if g.ndim == 0:
+            return "scalar", g
+        if batch is None:
+            if g.shape == (n_ag,):
+                return "agent", g
+            raise ValueError(
+                f"gain must be a scalar or per-agent shape (N,) = ({n_ag},), found {g.shape}"
+            )
+        if g.shape == (batch,):
+            return "path", g
+        if g.shape == (batch, n_ag):
+            return "path_agent", g
+        raise ValueError(
+            f"gain must be a scalar, shape (batch,) = ({batch},) or per-agent "
+            f"(batch, N) = ({batch}, {n_ag}); found {g.shape}"
+        )
+    k = np.asarray(gain_matrix, dtype=np.float64)
+    if not np.all(np.isfinite(k)):
+        raise ValueError("gain_matrix must be finite, found NaN or inf")
+    if k.shape == (n, n):
+        return "matrix", k
+    if batch is None:
+        if k.shape == (n_ag, n, n):
+            return "agent_matrix", k
+        raise ValueError(
+            f"gain_matrix must have shape (n, n) = ({n}, {n}) or (N, n, n) = "
+            f"({n_ag}, {n}, {n}); found {k.shape}"
+        )
+    if k.shape == (batch, n, n):
+        return "path_matrix", k
+    if k.shape == (batch, n_ag, n, n):
+        return "path_agent_matrix", k
+    raise ValueError(
+        f"gain_matrix must have shape (n, n) = ({n}, {n}), (batch, n, n) or "
+        f"(batch, N, n, n); found {k.shape}"
+    )
+
+
+def agent_gain_matrices(
+    num_agents: int, state_dim: int, gain: Any = None, gain_matrix: Any = None
+) -> np.ndarray:
+    """Per-agent gain matrices ``K_i``, shape (N, n, n), of one system (no batch axis).
+
+    Parameters
+    ----------
+    gain : float or array_like of shape (N,), optional
+        ``K_i = k I_n`` (common) or ``K_i = k_i I_n`` (per agent).
+    gain_matrix : array_like of shape (n, n) or (N, n, n), optional
+        ``K`` common or per agent.  Give exactly one of the two.
+    """
+    n_ag, n = int(num_agents), int(state_dim)
+    form, v = parse_gain(gain, gain_matrix, num_agents=n_ag, state_dim=n)
+    eye = np.eye(n)
+    if form == "scalar":
+        return np.broadcast_to(v * eye, (n_ag, n, n)).copy()
+    if form == "agent":
+        return v[:, None, None] * eye
+    if form == "matrix":
+        return np.broadcast_to(v, (n_ag, n, n)).copy()
+    return v.copy()
+
+
+def common_gain_matrix(gain: Any, state_dim: int) -> np.ndarray:
+    """The common gain ``K`` (n, n) from a scalar ``k`` (``K = k I_n``) or a matrix ``K``.
+
+    The theorems of sections III-IV take one gain for all agents.
+
+    Raises
+    ------
+    ValueError
+        A non-finite entry or a shape other than ``()`` and ``(n, n)``.
+    """
+    n = int(state_dim)
+    if np.ndim(gain) == 0:
+        _, k = parse_gain(gain, None, num_agents=1, state_dim=n)
+        return float(k) * np.eye(n)
+    if np.shape(gain) != (n, n):
+        raise ValueError(f"K must be a scalar k (K = k I_n) or ({n}, {n}), found {np.shape(gain)}")
+    return parse_gain(None, gain, num_agents=1, state_dim=n)[1]
+
+
+def common_scalar_gain(gain: Any, state_dim: int, theorem: str) -> float:
+    """``k`` of a common gain ``K = k I_n`` (a scalar, or a multiple of the identity).
+
+    Raises
+    ------
+    ValueError
+        ``K`` is not ``k I_n`` (``theorem`` names the assumption), or bad input.
+    """
+    kk = common_gain_matrix(gain, state_dim)
+    if np.ndim(gain) == 0 or np.array_equal(kk, kk[0, 0] * np.eye(int(state_dim))):
+        return float(kk[0, 0])
+    raise ValueError(f"{theorem} assumes K = k I_n; found a general gain matrix")
