@@ -216,7 +216,7 @@ def _gain_shape(sc: Scenario) -> tuple[int, ...]:
 
 class _MultiAgentRunner(_Runner):
     def run(self, policy: Policy, seeds: list[int], steps: int) -> tuple[np.ndarray, ...]:
-        from consensus_env.envs.parallel import AgentBatch
+        from consensus_env.envs.agent_batch import AgentBatch
 
         ab = AgentBatch(self.scenario, self.batch)
         eng = ab.engine

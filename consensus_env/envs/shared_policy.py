@@ -3,7 +3,7 @@
 :class:`SharedPolicyVecEnv` is an SB3 :class:`~stable_baselines3.common.vec_env.VecEnv`
 whose rows are every agent of ``num_envs`` parallel episodes: row
 ``b * N + i`` is agent ``i`` of episode ``b``.  All episodes live in one
-:class:`~consensus_env.envs.parallel.AgentBatch` (one
+:class:`~consensus_env.envs.agent_batch.AgentBatch` (one
 :class:`~consensus_env.envs.core.EpisodeBatch`, one integrator call per step,
 no per-episode Python loop), so one PPO policy trains on all agents at once
 -- parameter sharing without SuperSuit.  :class:`SharedPolicyAdapter` plays a
@@ -42,7 +42,7 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from consensus_env.envs.parallel import MEASUREMENT_CLIP, AgentBatch
+from consensus_env.envs.agent_batch import MEASUREMENT_CLIP, AgentBatch
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]

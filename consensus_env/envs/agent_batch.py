@@ -1,0 +1,283 @@
+"""Per-agent view of a batch of episodes: what every agent observes, does and earns.
+
+:class:`AgentBatch` maps a batched :class:`~consensus_env.envs.core.EpisodeBatch`
+to per-agent observations, actions and rewards.  It is the whole of
+``NoisyConsensus-v0`` except the PettingZoo API:
+:class:`~consensus_env.envs.parallel.NoisyConsensusParallelEnv` is this view
+with one episode, :class:`~consensus_env.envs.shared_policy.SharedPolicyVecEnv`
+the same view with many (one row per agent, for parameter-sharing PPO), and
+the evaluation harness runs policies on it directly.  It needs neither
+PettingZoo nor stable-baselines3.  The ParallelEnv's class docstring is the
+specification of every observation entry, action and reward.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from consensus_env.envs.core import LOG_CLIP, EpisodeBatch, StepOutcome
+from consensus_env.envs.rewards import step_reward
+from consensus_env.scenarios import Scenario
+
+__all__ = ["ACTION_MODES", "MEASUREMENT_CLIP", "REWARD_SCOPES", "AgentBatch", "nominal_scale"]
+
+ACTION_MODES = ("gain", "control")
+REWARD_SCOPES = ("team", "local")
+#: Default bound on normalised measurements in the observation.
+MEASUREMENT_CLIP = 100.0
+_TINY = 1e-300
+
+
+def nominal_scale(sc: Scenario) -> float:
+    """RMS of a relative state ``x_j - x_i`` at the start, from the scenario alone.
+
+    ``normal``: ``sqrt(2) init_scale``; ``uniform``: ``sqrt(2/3) init_scale``;
+    ``fixed``: the RMS of ``x_j - x_i`` over the links of ``init_state`` (1 if
+    that is 0).  Every agent knows it (it is part of the task), and it is not
+    random -- unlike an agent's own sensing-interval measurement, which for
+    an agent with one neighbour is ``r (1 + sigma Z / sqrt(D))`` and can be
+    arbitrarily close to 0.
+    """
+    if sc.init == "normal":
+        return float(np.sqrt(2.0) * sc.init_scale)
+    if sc.init == "uniform":
+        return float(np.sqrt(2.0 / 3.0) * sc.init_scale)
+    net = sc.build_network(np.random.default_rng(0))
+    x = np.asarray(sc.init_state, dtype=np.float64)
+    rel = x[net.senders] - x[net.receivers]
+    rms = float(np.sqrt((rel**2).sum(axis=-1).mean())) if rel.size else 0.0
+    return rms if rms > 0 else 1.0
+
+
+def _max_degree(sc: Scenario, engine: EpisodeBatch) -> int:
+    """Padding width: the largest number of neighbours any episode can give an agent."""
+    if not sc.resample_graph:
+        return max(1, int(engine.network.neighbor_counts.max()))
+    if sc.graph == "random_regular":
+        return int(sc.graph_params["degree"])
+    return sc.num_agents - 1  # watts_strogatz: degrees vary between draws
+
+
+class AgentBatch:
+    """Per-agent view of ``num_envs`` episodes: observations, actions, rewards.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The task.
+    num_envs : int
+        Parallel episodes (one :class:`EpisodeBatch`, one integrator call per step).
+    action_mode : {"gain", "control"}
+        Agents choose their gain ``k_i`` or their control input ``u_i``.
+    reward_scope : {"team", "local"}
+        Shared team reward or each agent's own measured-disagreement reward.
+    measurement_clip : float
+        Bound ``c`` on the normalised measurements.
+
+    Notes
+    -----
+    Arrays are laid out ``(num_envs, N, ...)``; agent ``i`` of episode ``b`` is
+    row ``b * N + i`` when flattened.  See
+    :class:`~consensus_env.envs.parallel.NoisyConsensusParallelEnv`
+    for the meaning of every observation entry.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_envs: int = 1,
+        *,
+        action_mode: str = "gain",
+        reward_scope: str = "team",
+        measurement_clip: float = MEASUREMENT_CLIP,
+    ) -> None:
+        if action_mode not in ACTION_MODES:
+            raise ValueError(f"action_mode must be one of {ACTION_MODES}, found {action_mode!r}")
+        if reward_scope not in REWARD_SCOPES:
+            raise ValueError(
+                f"reward_scope must be one of {REWARD_SCOPES}, found {reward_scope!r}"
+            )
+        if (
+            isinstance(measurement_clip, bool)
+            or not isinstance(measurement_clip, int | float)
+            or not np.isfinite(measurement_clip)
+            or measurement_clip <= 0
+        ):
+            raise ValueError(
+                f"measurement_clip must be a finite number > 0, found {measurement_clip!r}"
+            )
+        self.scenario = sc = scenario
+        self.engine = eng = EpisodeBatch(sc, num_envs)
+        self.num_envs = b = num_envs
+        self.num_agents = n_agents = sc.num_agents
+        self.state_dim = n = sc.state_dim
+        self.action_mode = action_mode
+        self.reward_scope = reward_scope
+        self.measurement_clip = float(measurement_clip)
+        self.max_degree = d = _max_degree(sc, eng)
+        self.action_dim = 1 if action_mode == "gain" else n
+        e = eng.network.num_channels
+        # table[b, i, s]: channel of agent i's s-th neighbour in episode b (E = zero pad).
+        self._table = np.full((b, n_agents, d), e, dtype=np.int64)
+        self._fill_tables(np.arange(b))
+        self._shared_table = not sc.resample_graph
+        #: Measurement normaliser s (nominal relative-state RMS, see nominal_scale).
+        self.nominal_scale = s_nom = nominal_scale(sc)
+        self.scale = np.full((b, n_agents), s_nom)
+        self.q0 = np.full((b, n_agents), s_nom**2)
+        self.q = np.ones((b, n_agents))
+        self._q_prev = np.ones((b, n_agents))
+        self._reset_action = float(sc.action_from_gain(0.0)) if action_mode == "gain" else 0.0
+        self.last_action = np.full((b, n_agents, self.action_dim), self._reset_action)
+        self.gains = np.zeros((b, n_agents))
+        self.controls = np.zeros((b, n_agents, n))
+        self._gathered = np.zeros((b, n_agents, d, n))
+        self.obs_dim = d * n + d + 1 + self.action_dim + 1
+
+    # ---------------------------------------------------------- structure
+    def _fill_tables(self, envs: np.ndarray) -> None:
+        e = self.engine.network.num_channels
+        for b in envs.tolist():
+            net = self.engine.network_of(b)
+            off = net.channel_offsets
+            deg = np.diff(off)
+            if deg.max(initial=0) > self.max_degree:
+                raise ValueError(
+                    f"episode graph has degree {int(deg.max())} > padding {self.max_degree}"
+                )
+            tab = np.full((self.num_agents, self.max_degree), e, dtype=np.int64)
+            slot = np.arange(net.num_channels) - off[net.receivers]
+            tab[net.receivers, slot] = np.arange(net.num_channels)
+            self._table[b] = tab
+
+    @property
+    def mask(self) -> np.ndarray:
+        """``1`` where a padded slot holds a real neighbour, shape (B, N, d)."""
+        return (self._table < self.engine.network.num_channels).astype(np.float64)
+
+    @property
+    def degree(self) -> np.ndarray:
+        """Number of neighbours of each agent, shape (B, N)."""
+        return (self._table < self.engine.network.num_channels).sum(axis=-1)
+
+    def neighbours(self, env: int = 0) -> np.ndarray:
+        """Sender of each padded slot (``-1`` for padding), shape (N, d)."""
+        net = self.engine.network_of(env)
+        tab = self._table[env]
+        snd = np.append(net.senders, -1)
+        return snd[tab]
+
+    def observation_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Finite ``(low, high)`` of one agent's observation (float32)."""
+        d, n, c = self.max_degree, self.state_dim, self.measurement_clip
+        low = np.concatenate(
+            [np.full(d * n, -c), np.zeros(d), [-LOG_CLIP], -np.ones(self.action_dim), [0.0]]
+        )
+        high = np.concatenate(
+            [np.full(d * n, c), np.ones(d), [LOG_CLIP], np.ones(self.action_dim), [1.0]]
+        )
+        return low.astype(np.float32), high.astype(np.float32)
+
+    # -------------------------------------------------------- measurements
+    def _gather(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """Own measurements padded per agent, shape (len(envs), N, d, n)."""
+        meas = self.engine.measurements if envs is None else self.engine.measurements[envs]
+        pad = np.concatenate([meas, np.zeros_like(meas[:, :1])], axis=1)  # (B, E + 1, n)
+        if self._shared_table:
+            return pad[:, self._table[0]]
+        tab = self._table if envs is None else self._table[envs]
+        return pad[np.arange(pad.shape[0])[:, None, None], tab]
+
+    @staticmethod
+    def _own_q(gathered: np.ndarray, degree: np.ndarray) -> np.ndarray:
+        """Measured disagreement of each agent: mean over its channels of ``||m_e||^2``."""
+        return (gathered**2).sum(axis=(-2, -1)) / np.maximum(degree, 1)
+
+    # --------------------------------------------------------------- reset
+    def reset(self, envs: np.ndarray, rngs: list[np.random.Generator]) -> None:
+        """Start new episodes ``envs`` (one generator each) and their sensing interval."""
+        envs = np.asarray(envs, dtype=np.int64).reshape(-1)
+        self.engine.reset(envs, rngs)
+        if not self._shared_table:
+            self._fill_tables(envs)
+        g = self._gather(envs)
+        q = self._own_q(g, self.degree[envs])
+        self._gathered[envs] = g
+        self.q[envs] = q
+        self._q_prev[envs] = np.maximum(q, _TINY)
+        self.last_action[envs] = self._reset_action
+        self.gains[envs] = 0.0
+        self.controls[envs] = 0.0
+
+    # ---------------------------------------------------------------- step
+    def control_scale(self) -> np.ndarray:
+        """``c_i = k_max deg_i s``: the input of action ``+-1`` in control mode, (B, N)."""
+        return self.scenario.gain_range[1] * self.degree * self.scale
+
+    def step(self, actions: np.ndarray) -> tuple[StepOutcome, np.ndarray]:
+        """Apply actions of shape (B, N, action_dim) in ``[-1, 1]``; return the
+        engine's outcome and per-agent rewards (B, N)."""
+        a = np.asarray(actions, dtype=np.float64)
+        shape = (self.num_envs, self.num_agents, self.action_dim)
+        if a.shape != shape:
+            a = a.reshape(shape) if a.size == np.prod(shape) else a
+        if a.shape != shape:
+            raise ValueError(f"actions must have shape {shape}, found {np.shape(actions)}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("actions must be finite, found NaN or inf")
+        a = np.clip(a, -1.0, 1.0)
+        sc = self.scenario
+        if self.action_mode == "gain":
+            k = sc.gain_from_action(a[..., 0])
+            self.gains = k
+            own_effort = k**2
+            out = self.engine.step(gain=k)
+        else:
+            u = a * self.control_scale()[:, :, None]
+            self.controls = u
+            own_effort = (a**2).sum(axis=-1)
+            out = self.engine.step(
+                gain=np.zeros(self.num_envs), drive=u, effort=own_effort.mean(axis=1)
+            )
+        self.last_action = a
+        g = self._gather()
+        self._gathered = g
+        q = self._own_q(g, self.degree)
+        self.q = q
+        if self.reward_scope == "team":
+            rew = np.repeat(out.reward[:, None], self.num_agents, axis=1)
+        else:
+            rew = self._local_reward(q, own_effort, out)
+        self._q_prev = np.maximum(q, _TINY)
+        return out, rew
+
+    def _local_reward(self, q: np.ndarray, own_effort: np.ndarray, out: StepOutcome) -> np.ndarray:
+        """Each agent's reward from its own measured disagreement ``q_i``, (B, N)."""
+        r = step_reward(
+            self.scenario,
+            np.maximum(q, _TINY),
+            reference=self.q0,
+            previous=self._q_prev,
+            effort=own_effort,
+        )
+        # A diverged interval has no measurements: every agent gets the team reward.
+        return np.where(out.terminated[:, None], out.reward[:, None], r)
+
+    # --------------------------------------------------------- observation
+    def observe(self, envs: np.ndarray | None = None) -> np.ndarray:
+        """Observations, shape (len(envs), N, obs_dim), float32."""
+        sel = slice(None) if envs is None else np.asarray(envs, dtype=np.int64)
+        g = self._gathered[sel]
+        b = g.shape[0]
+        c = self.measurement_clip
+        meas = np.clip(g / self.scale[sel][:, :, None, None], -c, c).reshape(
+            b, self.num_agents, -1
+        )
+        mask = self.mask[sel]
+        log_q = np.clip(
+            np.log(np.maximum(self.q[sel], _TINY) / self.q0[sel]), -LOG_CLIP, LOG_CLIP
+        )[:, :, None]
+        frac = (self.engine.steps[sel] / self.engine.max_steps)[:, None, None]
+        frac = np.broadcast_to(frac, (b, self.num_agents, 1))
+        obs = np.concatenate([meas, mask, log_q, self.last_action[sel], frac], axis=-1)
+        return obs.astype(np.float32)
