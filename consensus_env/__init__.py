@@ -2,8 +2,19 @@
 
 Simulator, theory toolkit and reinforcement-learning environments for the
 model of Li, Wu and Zhang, "Multi-Agent Consensus With Relative-State-Dependent
-Measurement Noises".  See ``DESIGN.md`` in the shared folder and README.md.
+Measurement Noises".  The README's layout section says where each part lives.
+
+Importing the package is light: it loads the simulator (numpy, scipy,
+networkx) and registers the Gymnasium ids (``consensus_env/GainTuning-v0``)
+with Gymnasium, but loads neither PettingZoo, stable-baselines3 nor torch.
+``consensus_env.parallel_env`` and ``consensus_env.make_parallel`` import the
+PettingZoo env on first use.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
 
 from consensus_env.dynamics import (
     ConsensusSDE,
@@ -13,7 +24,6 @@ from consensus_env.dynamics import (
     network_average,
     simulate,
 )
-from consensus_env.envs.parallel import make_parallel, parallel_env
 from consensus_env.envs.registration import register_envs
 from consensus_env.network import Network, make_network
 from consensus_env.noise import (
@@ -29,6 +39,26 @@ from consensus_env.noise import (
 __version__ = "0.1.0"
 
 register_envs()
+
+#: Names served on first access by the module that defines them (PEP 562).
+_LAZY = {
+    "make_parallel": "consensus_env.envs.parallel",
+    "parallel_env": "consensus_env.envs.parallel",
+}
+
+
+def __getattr__(name: str) -> Any:
+    """Import the PettingZoo factories (and PettingZoo) only when asked for."""
+    if name in _LAZY:
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'consensus_env' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
 
 __all__ = [
     "ChannelNoise",
