@@ -38,10 +38,10 @@ which is the unbiased oracle for Monte Carlo of the integrator.
 Size limits
 -----------
 * Dense (generator matrices, schedules, optimisers, consensus-value error):
-  ``(N n)^2 <= DENSE_LIMIT`` (2500, i.e. ``N n <= 50``).
+  ``(N n)^2 <= DENSE_MOMENT_LIMIT`` (2500, i.e. ``N n <= 50``).
 * Matrix-free (``expm_multiply`` / ``eigs`` on a ``LinearOperator`` acting on
   the ``(N n) x (N n)`` matrix ``Q``): E||delta(t)||^2, the decay rate and the
-  EM recursion up to ``(N n)^2 <= MATRIX_FREE_LIMIT`` (4e6, ``N n <= 2000``).
+  EM recursion up to ``(N n)^2 <= MATRIX_FREE_MOMENT_LIMIT`` (4e6, ``N n <= 2000``).
 Past a limit a :class:`ValueError` names it.
 """
 
@@ -56,13 +56,12 @@ import scipy.optimize as opt
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from consensus_env.constants import DENSE_MOMENT_LIMIT, MATRIX_FREE_MOMENT_LIMIT
 from consensus_env.gains import agent_gain_matrices
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
 __all__ = [
-    "DENSE_LIMIT",
-    "MATRIX_FREE_LIMIT",
     "EMMoments",
     "GainOptimum",
     "MSStability",
@@ -78,11 +77,6 @@ __all__ = [
     "optimal_constant_gain",
     "optimal_schedule",
 ]
-
-#: Largest ``(N n)^2`` handled with dense generator matrices.
-DENSE_LIMIT = 2500
-#: Largest ``(N n)^2`` handled matrix-free.
-MATRIX_FREE_LIMIT = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -176,7 +170,7 @@ class MomentEngine:
         For a nonlinear intensity function (the moment equation (M) is closed
         only for linear ``f_ji``).
     ValueError
-        Past :data:`MATRIX_FREE_LIMIT`.
+        Past :data:`~consensus_env.constants.MATRIX_FREE_MOMENT_LIMIT`.
     """
 
     def __init__(
@@ -200,13 +194,13 @@ class MomentEngine:
         self.N = network.num_agents
         self.D = self.N * self.n
         self.d = (self.N - 1) * self.n
-        if self.D**2 > MATRIX_FREE_LIMIT:
+        if self.D**2 > MATRIX_FREE_MOMENT_LIMIT:
             raise ValueError(
-                f"(N n)^2 = {self.D**2} exceeds MATRIX_FREE_LIMIT = {MATRIX_FREE_LIMIT} "
-                "of the second-moment engine"
+                f"(N n)^2 = {self.D**2} exceeds MATRIX_FREE_MOMENT_LIMIT = "
+                f"{MATRIX_FREE_MOMENT_LIMIT} of the second-moment engine"
             )
         self.sigmas = bound.linear_matrices()  # (E, n, n)
-        self.dense = self.D**2 <= DENSE_LIMIT
+        self.dense = self.D**2 <= DENSE_MOMENT_LIMIT
         self._lap = network.laplacian(sparse=True)
         self._cache: dict[Any, Any] = {}
         # Pairs of channels sharing a Brownian motion (e, e'), including e = e'.
@@ -235,8 +229,8 @@ class MomentEngine:
     def _require_dense(self, what: str) -> None:
         if not self.dense:
             raise ValueError(
-                f"{what} uses dense generators, limited to (N n)^2 <= DENSE_LIMIT = "
-                f"{DENSE_LIMIT}; found (N n)^2 = {self.D**2}"
+                f"{what} uses dense generators, limited to (N n)^2 <= DENSE_MOMENT_LIMIT = "
+                f"{DENSE_MOMENT_LIMIT}; found (N n)^2 = {self.D**2}"
             )
 
     def gains(self, gain: Any = None, gain_matrix: Any = None) -> np.ndarray:
@@ -385,7 +379,7 @@ class MomentEngine:
         and ``A_1``, ``G_{1,c}`` are the unit-gain operators.  Every term is a
         row scaling of a gain-free matrix, so the operator is assembled in
         ``O((Nn)^4)`` without touching the channels, then raised to the
-        ``substeps``-th power.  Dense: needs ``(N n)^2 <= DENSE_LIMIT``.
+        ``substeps``-th power.  Dense: needs ``(N n)^2 <= DENSE_MOMENT_LIMIT``.
 
         Parameters
         ----------

@@ -32,17 +32,14 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from consensus_env.constants import DENSE_SPECTRUM_LIMIT
+
 __all__ = [
-    "DENSE_LIMIT",
     "TOPOLOGIES",
     "Network",
     "Spectrum",
     "make_network",
 ]
-
-#: Above this many agents the Laplacian is returned sparse and the spectrum is
-#: computed with a sparse eigensolver (only l_2 and l_N; no eigenvectors).
-DENSE_LIMIT = 2000
 
 
 @dataclass(frozen=True)
@@ -52,7 +49,8 @@ class Spectrum:
     Attributes
     ----------
     eigenvalues : ndarray, shape (N,) or None
-        All eigenvalues in ascending order (``None`` above :data:`DENSE_LIMIT`).
+        All eigenvalues in ascending order (``None`` above
+        ``DENSE_SPECTRUM_LIMIT`` agents).
     lambda2 : float
         Algebraic connectivity ``l_2(L)``.
     lambdaN : float
@@ -60,8 +58,8 @@ class Spectrum:
     phi : ndarray, shape (N, N-1) or None
         Orthonormal eigenvectors ``phi = [phi_2, ..., phi_N]`` of the nonzero
         eigenvalues (the disagreement basis of section III); ``None`` above
-        :data:`DENSE_LIMIT`.  For a disconnected graph the columns span the
-        complement of ``1`` but are not all eigenvectors of nonzero eigenvalues.
+        ``DENSE_SPECTRUM_LIMIT``.  For a disconnected graph the columns span
+        the complement of ``1`` but are not all eigenvectors of nonzero eigenvalues.
     """
 
     eigenvalues: np.ndarray | None
@@ -270,33 +268,35 @@ class Network:
         return self._cache.get("components", 1) == 1
 
     def adjacency(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
-        """Adjacency matrix ``A``; sparse by default above :data:`DENSE_LIMIT`."""
+        """Adjacency matrix ``A``; sparse by default above ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
         a = sp.csr_matrix((self.weights, (self.receivers, self.senders)), shape=(n, n))
         if sparse is None:
-            sparse = n > DENSE_LIMIT
+            sparse = n > DENSE_SPECTRUM_LIMIT
         return a if sparse else a.toarray()
 
     def laplacian(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
-        """Laplacian ``L = D - A`` (section II); sparse by default above :data:`DENSE_LIMIT`."""
+        """Laplacian ``L = D - A`` (section II); sparse by default above
+        ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
         a = self.adjacency(sparse=True)
         lap = (sp.diags(self.degrees) - a).tocsr()
         if sparse is None:
-            sparse = n > DENSE_LIMIT
+            sparse = n > DENSE_SPECTRUM_LIMIT
         return lap if sparse else lap.toarray()
 
     def spectrum(self) -> Spectrum:
         """Laplacian spectrum ``l_2``, ``l_N`` and the basis ``phi`` (cached).
 
-        Dense ``eigh`` up to :data:`DENSE_LIMIT` agents; above it, ``l_2`` and
-        ``l_N`` from ``scipy.sparse.linalg.eigsh`` (shift-invert is avoided
-        since ``L`` is singular) and no eigenvectors.
+        Dense ``eigh`` up to ``DENSE_SPECTRUM_LIMIT`` agents
+        (:mod:`consensus_env.constants`); above it, ``l_2`` and ``l_N`` from
+        ``scipy.sparse.linalg.eigsh`` (shift-invert is avoided since ``L`` is
+        singular) and no eigenvectors.
         """
         if "spectrum" in self._cache:
             return self._cache["spectrum"]
         n = self.num_agents
-        if n <= DENSE_LIMIT:
+        if n <= DENSE_SPECTRUM_LIMIT:
             vals, vecs = np.linalg.eigh(self.laplacian(sparse=False))
             vals = np.clip(vals, 0.0, None)
             vals[0] = 0.0

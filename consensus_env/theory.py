@@ -133,7 +133,7 @@ def _scalar_sigma(bound: BoundNoise, theorem: str) -> np.ndarray:
 def _spec(network: Network) -> tuple[np.ndarray, np.ndarray]:
     sp_ = network.spectrum()
     if sp_.phi is None:
-        raise ValueError("the theory toolkit needs the dense spectrum (N <= DENSE_LIMIT)")
+        raise ValueError("the theory toolkit needs the dense spectrum (N <= DENSE_SPECTRUM_LIMIT)")
     return sp_.eigenvalues[1:], sp_.phi
 
 

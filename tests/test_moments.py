@@ -275,12 +275,12 @@ def test_bad_inputs() -> None:
     big = make_network("ring", num_agents=60)
     eng = mom.MomentEngine(big, HomogeneousNoise(0.5))
     assert not eng.dense
-    with pytest.raises(ValueError, match="DENSE_LIMIT"):
+    with pytest.raises(ValueError, match="DENSE_MOMENT_LIMIT"):
         eng.schedule_cost([eng.gains(0.5)], [1.0])
     st = eng.stability(eng.gains(0.5))  # matrix-free path still works
     kc = 60 / (59 * 0.25)
     assert st.stable and not eng.stability(eng.gains(1.05 * kc)).stable
-    with pytest.raises(ValueError, match="MATRIX_FREE_LIMIT"):
+    with pytest.raises(ValueError, match="MATRIX_FREE_MOMENT_LIMIT"):
         mom.MomentEngine(make_network("ring", num_agents=2100), HomogeneousNoise(0.5))
 
 

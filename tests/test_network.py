@@ -56,7 +56,7 @@ def test_ring_spectrum_matches_closed_form() -> None:
 def test_sparse_spectrum_agrees_with_dense(monkeypatch: pytest.MonkeyPatch) -> None:
     net = make_network("watts_strogatz", num_agents=60, k=4, p=0.3, seed=3)
     dense = np.linalg.eigvalsh(net.laplacian(sparse=False))
-    monkeypatch.setattr(network_mod, "DENSE_LIMIT", 10)
+    monkeypatch.setattr(network_mod, "DENSE_SPECTRUM_LIMIT", 10)
     fresh = Network.from_adjacency(net.adjacency(sparse=False))
     assert not isinstance(fresh.laplacian(), np.ndarray)  # sparse above the limit
     spec = fresh.spectrum()

@@ -10,13 +10,13 @@ import pytest
 
 import consensus_env  # noqa: F401
 from consensus_env.envs.gain_tuning import make_scenario
-from consensus_env.envs.registration import ENV_ID
+from consensus_env.envs.registration import GAIN_TUNING_ID
 from consensus_env.scenarios import PRESETS, Scenario
 
 
 def test_presets_build_envs() -> None:
     for name in PRESETS:
-        env = gym.make(ENV_ID, scenario=name)
+        env = gym.make(GAIN_TUNING_ID, scenario=name)
         obs, _ = env.reset(seed=0)
         assert env.observation_space.contains(obs), name
 
@@ -33,7 +33,7 @@ def test_scenario_forms_agree(tmp_path: Path) -> None:
     yml = tmp_path / "s.yaml"
     yml.write_text("preset: unknown_sigma\nsigma_range: [0.3, 0.6]\n")
     assert make_scenario(yml).sigma_range == (0.3, 0.6)
-    env = gym.make(ENV_ID, scenario=str(yml))
+    env = gym.make(GAIN_TUNING_ID, scenario=str(yml))
     assert env.unwrapped.scenario.sigma_range == (0.3, 0.6)
 
 
@@ -53,7 +53,7 @@ def test_bad_yaml_is_rejected(tmp_path: Path, text: str, match: str) -> None:
     path = tmp_path / "bad.yaml"
     path.write_text(text)
     with pytest.raises(ValueError, match=match):
-        gym.make(ENV_ID, scenario=str(path))
+        gym.make(GAIN_TUNING_ID, scenario=str(path))
 
 
 def test_missing_file_and_bad_types(tmp_path: Path) -> None:
@@ -126,7 +126,7 @@ def test_every_resolver_is_the_one_resolver() -> None:
     proxy = MappingProxyType({"preset": "hetero_star8", "horizon": 1.0})
     want = resolve_scenario(proxy)
     assert make_scenario(proxy) == want
-    assert gym.make(ENV_ID, scenario=proxy).unwrapped.scenario == want
+    assert gym.make(GAIN_TUNING_ID, scenario=proxy).unwrapped.scenario == want
     assert parallel_env(scenario=proxy).scenario == want
     assert SharedPolicyVecEnv(proxy, num_envs=1).scenario == want
 

@@ -4,13 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
+from consensus_env.envs.registration import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID
 from consensus_env.scenarios import resolve_scenario
 
 __all__ = ["ENV_IDS", "GAIN_TUNING_ID", "NOISY_CONSENSUS_ID", "make_sb3_env", "resolve_scenario"]
-
-GAIN_TUNING_ID = "consensus_env/GainTuning-v0"
-NOISY_CONSENSUS_ID = "consensus_env/NoisyConsensus-v0"
-ENV_IDS = (GAIN_TUNING_ID, NOISY_CONSENSUS_ID)
 
 
 def make_sb3_env(env_id: str, scenario: Any, *, n_envs: int, seed: int):
@@ -28,7 +25,7 @@ def make_sb3_env(env_id: str, scenario: Any, *, n_envs: int, seed: int):
     if env_id == GAIN_TUNING_ID:
         from consensus_env.envs.sb3 import ConsensusVecEnv
 
-        venv = ConsensusVecEnv(n_envs, sc)
+        venv = ConsensusVecEnv(sc, n_envs)
     elif env_id == NOISY_CONSENSUS_ID:
         from consensus_env.envs.shared_policy import SharedPolicyVecEnv
 

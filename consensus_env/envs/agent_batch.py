@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import numpy as np
 
-from consensus_env.envs.core import LOG_CLIP, EpisodeBatch, StepOutcome
+from consensus_env.constants import (
+    FEATURE_LOG_CLIP,
+    NOISY_CONSENSUS_ACTION_MODES,
+    NOISY_CONSENSUS_MEASUREMENT_CLIP,
+    NOISY_CONSENSUS_REWARD_SCOPES,
+    TINY,
+)
+from consensus_env.envs.core import EpisodeBatch, StepOutcome
 from consensus_env.envs.rewards import step_reward
 from consensus_env.scenarios import Scenario
 
-__all__ = ["ACTION_MODES", "MEASUREMENT_CLIP", "REWARD_SCOPES", "AgentBatch", "nominal_scale"]
-
-ACTION_MODES = ("gain", "control")
-REWARD_SCOPES = ("team", "local")
-#: Default bound on normalised measurements in the observation.
-MEASUREMENT_CLIP = 100.0
-_TINY = 1e-300
+__all__ = ["AgentBatch", "nominal_scale"]
 
 
 def nominal_scale(sc: Scenario) -> float:
@@ -89,13 +90,16 @@ class AgentBatch:
         *,
         action_mode: str = "gain",
         reward_scope: str = "team",
-        measurement_clip: float = MEASUREMENT_CLIP,
+        measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
     ) -> None:
-        if action_mode not in ACTION_MODES:
-            raise ValueError(f"action_mode must be one of {ACTION_MODES}, found {action_mode!r}")
-        if reward_scope not in REWARD_SCOPES:
+        if action_mode not in NOISY_CONSENSUS_ACTION_MODES:
             raise ValueError(
-                f"reward_scope must be one of {REWARD_SCOPES}, found {reward_scope!r}"
+                f"action_mode must be one of {NOISY_CONSENSUS_ACTION_MODES}, found {action_mode!r}"
+            )
+        if reward_scope not in NOISY_CONSENSUS_REWARD_SCOPES:
+            raise ValueError(
+                f"reward_scope must be one of {NOISY_CONSENSUS_REWARD_SCOPES}, "
+                f"found {reward_scope!r}"
             )
         if (
             isinstance(measurement_clip, bool)
@@ -171,10 +175,16 @@ class AgentBatch:
         """Finite ``(low, high)`` of one agent's observation (float32)."""
         d, n, c = self.max_degree, self.state_dim, self.measurement_clip
         low = np.concatenate(
-            [np.full(d * n, -c), np.zeros(d), [-LOG_CLIP], -np.ones(self.action_dim), [0.0]]
+            [
+                np.full(d * n, -c),
+                np.zeros(d),
+                [-FEATURE_LOG_CLIP],
+                -np.ones(self.action_dim),
+                [0.0],
+            ]
         )
         high = np.concatenate(
-            [np.full(d * n, c), np.ones(d), [LOG_CLIP], np.ones(self.action_dim), [1.0]]
+            [np.full(d * n, c), np.ones(d), [FEATURE_LOG_CLIP], np.ones(self.action_dim), [1.0]]
         )
         return low.astype(np.float32), high.astype(np.float32)
 
@@ -204,7 +214,7 @@ class AgentBatch:
         q = self._own_q(g, self.degree[envs])
         self._gathered[envs] = g
         self.q[envs] = q
-        self._q_prev[envs] = np.maximum(q, _TINY)
+        self._q_prev[envs] = np.maximum(q, TINY)
         self.last_action[envs] = self._reset_action
         self.gains[envs] = 0.0
         self.controls[envs] = 0.0
@@ -248,14 +258,14 @@ class AgentBatch:
             rew = np.repeat(out.reward[:, None], self.num_agents, axis=1)
         else:
             rew = self._local_reward(q, own_effort, out)
-        self._q_prev = np.maximum(q, _TINY)
+        self._q_prev = np.maximum(q, TINY)
         return out, rew
 
     def _local_reward(self, q: np.ndarray, own_effort: np.ndarray, out: StepOutcome) -> np.ndarray:
         """Each agent's reward from its own measured disagreement ``q_i``, (B, N)."""
         r = step_reward(
             self.scenario,
-            np.maximum(q, _TINY),
+            np.maximum(q, TINY),
             reference=self.q0,
             previous=self._q_prev,
             effort=own_effort,
@@ -275,7 +285,9 @@ class AgentBatch:
         )
         mask = self.mask[sel]
         log_q = np.clip(
-            np.log(np.maximum(self.q[sel], _TINY) / self.q0[sel]), -LOG_CLIP, LOG_CLIP
+            np.log(np.maximum(self.q[sel], TINY) / self.q0[sel]),
+            -FEATURE_LOG_CLIP,
+            FEATURE_LOG_CLIP,
         )[:, :, None]
         frac = (self.engine.steps[sel] / self.engine.max_steps)[:, None, None]
         frac = np.broadcast_to(frac, (b, self.num_agents, 1))

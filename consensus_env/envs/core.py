@@ -30,16 +30,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from consensus_env._renamed import renamed_attributes
+from consensus_env.constants import FEATURE_LOG_CLIP, TINY
 from consensus_env.dynamics import ConsensusSDE, IntervalResult
 from consensus_env.envs.rewards import step_reward
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 
-__all__ = ["LOG_CLIP", "EpisodeBatch", "StepOutcome"]
+__all__ = ["EpisodeBatch", "StepOutcome"]
 
-#: Bound on log-scale features (finite observation spaces).
-LOG_CLIP = 50.0
-_TINY = 1e-300
+__getattr__ = renamed_attributes(__name__, {"LOG_CLIP": ("FEATURE_LOG_CLIP", FEATURE_LOG_CLIP)})
 
 
 @dataclass(frozen=True)
@@ -155,7 +155,7 @@ class EpisodeBatch:
         x = self.state[envs]
         self.avg0[envs] = x.mean(axis=1)
         d0 = ((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=(1, 2))
-        self.delta0_sq[envs] = np.maximum(d0, _TINY)
+        self.delta0_sq[envs] = np.maximum(d0, TINY)
         self.delta_sq[envs] = d0
         self.drift_sq[envs] = 0.0
         self.steps[envs] = 0
@@ -164,7 +164,7 @@ class EpisodeBatch:
         res = self._advance(envs, gain=np.zeros(envs.size), gain_matrix=None, drive=None)
         self.measurements[envs] = res.measurements
         q = self._measured_q(res.measurements)
-        self.q0[envs] = np.maximum(q, _TINY)
+        self.q0[envs] = np.maximum(q, TINY)
         self.q_last[envs] = self.q0[envs]
         self.log_ratio[envs] = 0.0
         self.log_change[envs] = 0.0
@@ -257,9 +257,9 @@ class EpisodeBatch:
         self.steps += 1
         meas = res.measurements
         self.measurements = meas
-        q = np.maximum(self._measured_q(meas), _TINY)
-        new_ratio = np.clip(np.log(q / self.q0), -LOG_CLIP, LOG_CLIP)
-        self.log_change = np.clip(new_ratio - self.log_ratio, -LOG_CLIP, LOG_CLIP)
+        q = np.maximum(self._measured_q(meas), TINY)
+        new_ratio = np.clip(np.log(q / self.q0), -FEATURE_LOG_CLIP, FEATURE_LOG_CLIP)
+        self.log_change = np.clip(new_ratio - self.log_ratio, -FEATURE_LOG_CLIP, FEATURE_LOG_CLIP)
         self.log_ratio = new_ratio
         self.q_last = q
         self.log_nsr = self._log_nsr(envs, meas)
@@ -319,13 +319,13 @@ class EpisodeBatch:
         intensities ``r_ji = -r_ij``, so ``m_ji + m_ij`` is pure noise while
         ``m_ji - m_ij`` carries the relative state; the ratio estimates the
         noise level from measurements alone.  Under symmetric coupling the two
-        noises cancel and it sits at ``-LOG_CLIP``.
+        noises cancel and it sits at ``-FEATURE_LOG_CLIP``.
         """
 
         def nsr(m: np.ndarray, rev: np.ndarray) -> np.ndarray:
             num = ((m + m[:, rev]) ** 2).sum(axis=(1, 2))
             den = ((m - m[:, rev]) ** 2).sum(axis=(1, 2))
-            return np.log(np.maximum(num, _TINY) / np.maximum(den, _TINY))
+            return np.log(np.maximum(num, TINY) / np.maximum(den, TINY))
 
         if self._per_env_sde is None:
             val = nsr(meas, self.network.reverse_channels())
@@ -336,7 +336,7 @@ class EpisodeBatch:
                     for p, b in enumerate(envs.tolist())
                 ]
             )
-        return np.clip(val, -LOG_CLIP, LOG_CLIP)
+        return np.clip(val, -FEATURE_LOG_CLIP, FEATURE_LOG_CLIP)
 
     def features(self, last_action: np.ndarray) -> np.ndarray:
         """Compact observation per episode, shape (B, 4 + action_dim), float32.

@@ -15,21 +15,28 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from consensus_env.envs.core import LOG_CLIP, EpisodeBatch
+from consensus_env._renamed import renamed_attributes
+from consensus_env.constants import (
+    FEATURE_LOG_CLIP,
+    GAIN_TUNING_ACTION_MODES,
+    GAIN_TUNING_MEASUREMENT_CLIP,
+)
+from consensus_env.envs.core import EpisodeBatch
 from consensus_env.scenarios import Scenario, check_fields, resolve_scenario
 
 __all__ = [
-    "ENV_ACTION_MODES",
-    "MEASUREMENT_CLIP",
     "GainTuningEnv",
     "gain_matrix_from_action",
     "make_scenario",
 ]
 
-#: Action modes of the Gymnasium envs (``"control"`` is PettingZoo-only).
-ENV_ACTION_MODES = ("scalar", "matrix", "gain")
-#: Bound on the normalised measurements of ``observation="measurements"``.
-MEASUREMENT_CLIP = 1.0e3
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "ENV_ACTION_MODES": ("GAIN_TUNING_ACTION_MODES", GAIN_TUNING_ACTION_MODES),
+        "MEASUREMENT_CLIP": ("GAIN_TUNING_MEASUREMENT_CLIP", GAIN_TUNING_MEASUREMENT_CLIP),
+    },
+)
 
 
 # --------------------------------------------------------------------- scenario
@@ -65,7 +72,7 @@ def action_dim(scenario: Scenario) -> int:
         return scenario.num_agents
     raise ValueError(
         f"action_mode {mode!r} is not available in GainTuning-v0; expected one of "
-        f"{ENV_ACTION_MODES} ('control' is the PettingZoo env's mode)"
+        f"{GAIN_TUNING_ACTION_MODES} ('control' is the PettingZoo env's mode)"
     )
 
 
@@ -148,12 +155,16 @@ def build_spaces(scenario: Scenario, num_channels: int) -> tuple[spaces.Box, spa
     dim = action_dim(scenario)
     act = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
     if scenario.observation == "features":
-        low = np.concatenate([[-LOG_CLIP, -LOG_CLIP, 0.0, -LOG_CLIP], -np.ones(dim)])
-        high = np.concatenate([[LOG_CLIP, LOG_CLIP, 1.0, LOG_CLIP], np.ones(dim)])
+        low = np.concatenate(
+            [[-FEATURE_LOG_CLIP, -FEATURE_LOG_CLIP, 0.0, -FEATURE_LOG_CLIP], -np.ones(dim)]
+        )
+        high = np.concatenate(
+            [[FEATURE_LOG_CLIP, FEATURE_LOG_CLIP, 1.0, FEATURE_LOG_CLIP], np.ones(dim)]
+        )
     else:
         m = num_channels * scenario.state_dim
-        low = np.concatenate([np.full(m, -MEASUREMENT_CLIP), [0.0], -np.ones(dim)])
-        high = np.concatenate([np.full(m, MEASUREMENT_CLIP), [1.0], np.ones(dim)])
+        low = np.concatenate([np.full(m, -GAIN_TUNING_MEASUREMENT_CLIP), [0.0], -np.ones(dim)])
+        high = np.concatenate([np.full(m, GAIN_TUNING_MEASUREMENT_CLIP), [1.0], np.ones(dim)])
     obs = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
     return obs, act
 
@@ -167,7 +178,7 @@ def observe(engine: EpisodeBatch, last_action: np.ndarray) -> np.ndarray:
         return engine.features(last_action)
     b = engine.num_envs
     meas = engine.measurements.reshape(b, -1) / np.sqrt(engine.q0)[:, None]
-    np.clip(meas, -MEASUREMENT_CLIP, MEASUREMENT_CLIP, out=meas)
+    np.clip(meas, -GAIN_TUNING_MEASUREMENT_CLIP, GAIN_TUNING_MEASUREMENT_CLIP, out=meas)
     frac = (engine.steps / engine.max_steps)[:, None]
     act = np.asarray(last_action, dtype=np.float64).reshape(b, -1)
     return np.concatenate([meas, frac, act], axis=1).astype(np.float32)

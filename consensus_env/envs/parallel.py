@@ -41,13 +41,15 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from consensus_env.envs.agent_batch import MEASUREMENT_CLIP, AgentBatch, nominal_scale
+from consensus_env._renamed import renamed_attributes
+from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
+from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
 from consensus_env.envs.core import EpisodeBatch, StepOutcome
+from consensus_env.envs.registration import NOISY_CONSENSUS_ID, PARALLEL_ENVS
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = [
-    "ENV_ID",
-    "MEASUREMENT_CLIP",
+    "NOISY_CONSENSUS_ID",
     "PARALLEL_ENVS",
     "AgentBatch",
     "NoisyConsensusParallelEnv",
@@ -58,10 +60,13 @@ __all__ = [
     "raw_env",
 ]
 
-#: Id of the environment in :data:`PARALLEL_ENVS`.
-ENV_ID = "consensus_env/NoisyConsensus-v0"
-#: Id -> module exposing ``parallel_env``, ``env`` and ``raw_env``.
-PARALLEL_ENVS: dict[str, str] = {ENV_ID: "consensus_env.envs.noisy_consensus_v0"}
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "ENV_ID": ("NOISY_CONSENSUS_ID", NOISY_CONSENSUS_ID),
+        "MEASUREMENT_CLIP": ("NOISY_CONSENSUS_MEASUREMENT_CLIP", NOISY_CONSENSUS_MEASUREMENT_CLIP),
+    },
+)
 
 
 class NoisyConsensusParallelEnv(ParallelEnv):
@@ -216,7 +221,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         *,
         action_mode: str | None = None,
         reward_scope: str = "team",
-        measurement_clip: float = MEASUREMENT_CLIP,
+        measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
@@ -401,7 +406,7 @@ def env(**config: Any) -> Any:
     return parallel_to_aec(parallel_env(**config))
 
 
-def make_parallel(env_id: str = ENV_ID, **config: Any) -> ParallelEnv:
+def make_parallel(env_id: str = NOISY_CONSENSUS_ID, **config: Any) -> ParallelEnv:
     """Create a registered parallel env by id (see :data:`PARALLEL_ENVS`).
 
     Raises

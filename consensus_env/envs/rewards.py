@@ -16,12 +16,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from consensus_env.constants import TINY
 from consensus_env.scenarios import Scenario
 
-__all__ = ["REWARD_BOUND", "TINY", "step_reward"]
+__all__ = ["REWARD_BOUND", "step_reward"]
 
-#: Floor under squared norms before division and logarithms.
-TINY = 1e-300
 #: Magnitude that non-finite rewards are mapped to (``float64`` max / 4).
 REWARD_BOUND = np.finfo(np.float64).max / 4
 
@@ -42,7 +41,7 @@ def step_reward(
 
     ``ms`` (mean-square criterion): ``r = -v / v_0``;
     ``log`` (almost-sure criterion): ``r = -(1/2) log(v / v_prev)``, the decay
-    of ``log sqrt(v)`` over the interval (both floored at :data:`TINY`).
+    of ``log sqrt(v)`` over the interval (both floored at :data:`~consensus_env.constants.TINY`).
 
     Then ``r -= drift_weight * drift_sq / v_0`` (when ``drift_sq`` is given),
     ``r -= effort_weight * effort``, ``r`` is clipped to

@@ -7,7 +7,7 @@ autoreset mode, which is SB3's convention) so that ::
     from stable_baselines3 import PPO
     from consensus_env.envs.sb3 import ConsensusVecEnv
 
-    model = PPO("MlpPolicy", ConsensusVecEnv(num_envs=64, scenario="ring10"))
+    model = PPO("MlpPolicy", ConsensusVecEnv("ring10", num_envs=64))
     model.learn(100_000)
 
 trains on all episodes advanced by one integrator call per step.
@@ -15,6 +15,7 @@ trains on all episodes advanced by one integrator call per step.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -34,6 +35,24 @@ __all__ = ["ConsensusVecEnv"]
 
 #: Attributes that ``get_attr`` reports per sub-env rather than shared.
 _PER_ENV_ATTRS = ("np_random", "sigma", "network")
+
+
+def _scenario_first(scenario: Any, num_envs: Any) -> tuple[Any, int]:
+    """``(scenario, num_envs)``, accepting the old order ``(num_envs, scenario)`` with a warning.
+
+    A scenario is never an integer, so an integer in first place can only be
+    the old order; it is honoured with a ``FutureWarning`` (never silently).
+    """
+    if isinstance(scenario, int | np.integer) and not isinstance(scenario, bool):
+        if num_envs is None or not isinstance(num_envs, int | np.integer):
+            warnings.warn(
+                "ConsensusVecEnv(num_envs, scenario) is the old argument order; call "
+                "ConsensusVecEnv(scenario, num_envs), as SharedPolicyVecEnv takes them",
+                FutureWarning,
+                stacklevel=3,
+            )
+            return ("ring10" if num_envs is None else num_envs), int(scenario)
+    return scenario, 8 if num_envs is None else num_envs
 
 
 class ConsensusVecEnv(VecEnv):
@@ -60,10 +79,10 @@ class ConsensusVecEnv(VecEnv):
 
     Parameters
     ----------
-    num_envs : int
-        Number of sub-envs (ignored when ``vector_env`` is given).
     scenario : str, Scenario, mapping or path
         As for ``GainTuning-v0``.
+    num_envs : int, default 8
+        Number of sub-envs (ignored when ``vector_env`` is given).
     vector_env : GainTuningVectorEnv, optional
         An existing native vector env in ``SAME_STEP`` autoreset mode.
     render_mode : {None, "rgb_array"}
@@ -74,13 +93,14 @@ class ConsensusVecEnv(VecEnv):
 
     def __init__(
         self,
-        num_envs: int = 8,
         scenario: Any = "ring10",
+        num_envs: int | None = None,
         *,
         vector_env: GainTuningVectorEnv | None = None,
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
+        scenario, num_envs = _scenario_first(scenario, num_envs)
         if vector_env is None:
             vector_env = GainTuningVectorEnv(
                 num_envs,

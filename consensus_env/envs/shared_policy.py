@@ -42,7 +42,8 @@ from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from consensus_env.envs.agent_batch import MEASUREMENT_CLIP, AgentBatch
+from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
+from consensus_env.envs.agent_batch import AgentBatch
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]
@@ -56,7 +57,9 @@ class SharedPolicyVecEnv(VecEnv):
     scenario : str, Path, Scenario or mapping
         As for :class:`~consensus_env.envs.parallel.NoisyConsensusParallelEnv`.
     num_envs : int
-        Parallel episodes ``B``; the VecEnv has ``B * N`` rows.
+        Parallel episodes ``B``; the VecEnv has ``B * N`` rows.  (Scenario
+        first, then ``num_envs``: the order of
+        :class:`~consensus_env.envs.sb3.ConsensusVecEnv` too.)
     seed : int, optional
         Episode ``b`` is seeded ``seed + b`` at the first reset -- the same
         stream as ``NoisyConsensusParallelEnv.reset(seed=seed + b)``.  Later
@@ -83,7 +86,7 @@ class SharedPolicyVecEnv(VecEnv):
         seed: int | None = None,
         action_mode: str | None = None,
         reward_scope: str = "team",
-        measurement_clip: float = MEASUREMENT_CLIP,
+        measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
         **overrides: Any,
     ) -> None:
         sc = resolve_scenario(scenario, **overrides)

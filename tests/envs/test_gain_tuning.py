@@ -10,7 +10,7 @@ import pytest
 
 import consensus_env  # noqa: F401  (registers the env)
 from consensus_env.envs.gain_tuning import GainTuningEnv, gain_matrix_from_action
-from consensus_env.envs.registration import ENV_ID
+from consensus_env.envs.registration import GAIN_TUNING_ID
 from consensus_env.envs.vector import GainTuningVectorEnv
 
 SHORT = {"horizon": 1.0}
@@ -49,7 +49,7 @@ def same(a: list[tuple], b: list[tuple]) -> bool:
 def test_gymnasium_check_env_without_warnings(kwargs: dict) -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make(ENV_ID, **kwargs)
+    env = gym.make(GAIN_TUNING_ID, **kwargs)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped, skip_render_check=False)
@@ -65,14 +65,14 @@ def test_sb3_check_env_without_warnings(kwargs: dict) -> None:
 
 
 def test_registration_make_and_make_vec() -> None:
-    env = gym.make(ENV_ID, scenario="ring10", sigma=0.7)
-    assert env.spec is not None and env.spec.id == ENV_ID
+    env = gym.make(GAIN_TUNING_ID, scenario="ring10", sigma=0.7)
+    assert env.spec is not None and env.spec.id == GAIN_TUNING_ID
     assert env.unwrapped.scenario.sigma == 0.7
     assert env.observation_space.dtype == np.float32
     assert env.action_space.dtype == np.float32
     assert np.all(np.isfinite(env.observation_space.low))
     assert np.all(np.isfinite(env.observation_space.high))
-    envs = gym.make_vec(ENV_ID, num_envs=3, sigma=0.7)
+    envs = gym.make_vec(GAIN_TUNING_ID, num_envs=3, sigma=0.7)
     assert isinstance(envs, GainTuningVectorEnv)
     assert envs.scenario.sigma == 0.7
     obs, _ = envs.reset(seed=0)

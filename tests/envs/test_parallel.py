@@ -13,7 +13,7 @@ from consensus_env import parallel_env
 from consensus_env.dynamics import ConsensusSDE
 from consensus_env.envs import noisy_consensus_v0
 from consensus_env.envs.parallel import (
-    ENV_ID,
+    NOISY_CONSENSUS_ID,
     PARALLEL_ENVS,
     NoisyConsensusParallelEnv,
     make_parallel,
@@ -68,10 +68,10 @@ def test_aec_api() -> None:
 
 
 def test_registry_and_module() -> None:
-    env = make_parallel(ENV_ID, scenario="hetero_star8")
+    env = make_parallel(NOISY_CONSENSUS_ID, scenario="hetero_star8")
     assert isinstance(env, NoisyConsensusParallelEnv)
     assert env.scenario.name == "hetero_star8"
-    assert ENV_ID in PARALLEL_ENVS
+    assert NOISY_CONSENSUS_ID in PARALLEL_ENVS
     assert noisy_consensus_v0.parallel_env is parallel_env
     with pytest.raises(ValueError, match="registered ids"):
         make_parallel("consensus_env/Nope-v0")

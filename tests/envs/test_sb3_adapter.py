@@ -15,7 +15,7 @@ def test_ppo_learns_through_adapter_with_vecnormalize() -> None:
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor, VecNormalize
 
-    venv = ConsensusVecEnv(8, horizon=1.0)
+    venv = ConsensusVecEnv(num_envs=8, horizon=1.0)
     venv.seed(0)
     wrapped = VecNormalize(VecCheckNan(VecMonitor(venv), raise_exception=True))
     model = PPO("MlpPolicy", wrapped, n_steps=32, batch_size=64, n_epochs=2, seed=0, device="cpu")
@@ -29,7 +29,7 @@ def test_ppo_learns_through_adapter_with_vecnormalize() -> None:
 
 
 def test_terminal_observation_and_time_limit_flag() -> None:
-    venv = ConsensusVecEnv(3, horizon=0.3)
+    venv = ConsensusVecEnv(num_envs=3, horizon=0.3)
     venv.seed(5)
     first = venv.reset()
     assert venv.reset_infos[0]["time"] == 0.0
@@ -51,7 +51,7 @@ def test_terminal_observation_and_time_limit_flag() -> None:
 
 
 def test_divergence_is_done_but_not_truncated() -> None:
-    venv = ConsensusVecEnv(2, gain_low=40.0, gain_high=60.0, sigma=2.0)
+    venv = ConsensusVecEnv(num_envs=2, gain_low=40.0, gain_high=60.0, sigma=2.0)
     venv.reset()
     for _ in range(50):
         _, rewards, dones, infos = venv.step(np.ones((2, 1), dtype=np.float32))
@@ -64,7 +64,7 @@ def test_divergence_is_done_but_not_truncated() -> None:
 
 
 def test_attribute_access_and_wrapping() -> None:
-    venv = ConsensusVecEnv(4, scenario="unknown_sigma")
+    venv = ConsensusVecEnv("unknown_sigma", 4)
     venv.reset()
     sig = venv.get_attr("sigma")
     assert len(sig) == 4 and len(set(sig)) == 4  # per sub-env, redrawn
@@ -80,7 +80,7 @@ def test_attribute_access_and_wrapping() -> None:
 
 
 def test_render_tiles_frames() -> None:
-    venv = ConsensusVecEnv(2, render_mode="rgb_array", horizon=0.2)
+    venv = ConsensusVecEnv(num_envs=2, render_mode="rgb_array", horizon=0.2)
     venv.reset()
     venv.step(np.zeros((2, 1), dtype=np.float32))
     img = venv.render()
@@ -92,3 +92,26 @@ def test_rejects_next_step_vector_env() -> None:
         ConsensusVecEnv(vector_env=GainTuningVectorEnv(2))
     ok = ConsensusVecEnv(vector_env=GainTuningVectorEnv(2, autoreset_mode=AutoresetMode.SAME_STEP))
     assert ok.num_envs == 2
+
+
+def test_argument_order_agrees_with_shared_policy_vecenv() -> None:
+    """(scenario, num_envs) like SharedPolicyVecEnv; the old order warns, never silently."""
+    import inspect
+
+    from consensus_env.envs.shared_policy import SharedPolicyVecEnv
+
+    for cls in (ConsensusVecEnv, SharedPolicyVecEnv):
+        params = list(inspect.signature(cls).parameters)
+        assert params[:2] == ["scenario", "num_envs"], cls
+    new = ConsensusVecEnv("unknown_sigma", 3)
+    assert new.num_envs == 3 and new.venv.scenario.name == "unknown_sigma"
+    with pytest.warns(FutureWarning, match="old argument order"):
+        old = ConsensusVecEnv(3, "unknown_sigma")
+    assert old.num_envs == 3 and old.venv.scenario == new.venv.scenario
+    with pytest.warns(FutureWarning, match="old argument order"):
+        assert ConsensusVecEnv(5).num_envs == 5
+    new.seed(4)
+    old.seed(4)
+    np.testing.assert_array_equal(new.reset(), old.reset())
+    with pytest.raises(TypeError, match="scenario"):
+        ConsensusVecEnv(3, 4)

@@ -1,0 +1,50 @@
+"""Every named numeric constant of the package, each named after what it bounds.
+
+The environment ids live in :mod:`consensus_env.envs.registration`; the
+choices of the scenario fields in :mod:`consensus_env.scenarios`.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "DENSE_MOMENT_LIMIT",
+    "DENSE_SPECTRUM_LIMIT",
+    "FEATURE_LOG_CLIP",
+    "GAIN_TUNING_ACTION_MODES",
+    "GAIN_TUNING_MEASUREMENT_CLIP",
+    "MATRIX_FREE_MOMENT_LIMIT",
+    "NOISY_CONSENSUS_ACTION_MODES",
+    "NOISY_CONSENSUS_MEASUREMENT_CLIP",
+    "NOISY_CONSENSUS_REWARD_SCOPES",
+    "TINY",
+]
+
+# ------------------------------------------------------------------ core
+#: Largest number of agents ``N`` for which :class:`~consensus_env.network.Network`
+#: builds dense ``A``/``L`` by default and computes the full spectrum (``eigh``).
+DENSE_SPECTRUM_LIMIT = 2000
+#: Largest ``(N n)^2`` for which :class:`~consensus_env.moments.MomentEngine`
+#: builds dense second-moment generators (``N n <= 50``).
+DENSE_MOMENT_LIMIT = 2500
+#: Largest ``(N n)^2`` the moment engine handles at all (matrix-free; ``N n <= 2000``).
+MATRIX_FREE_MOMENT_LIMIT = 4_000_000
+#: Floor under squared norms before divisions and logarithms.
+TINY = 1e-300
+
+# ------------------------------------------------------- both environments
+#: Bound on the log-scale observation features (finite observation spaces).
+FEATURE_LOG_CLIP = 50.0
+
+# ------------------------------------------- consensus_env/GainTuning-v0
+#: Action modes of the Gymnasium env and its vector twin.
+GAIN_TUNING_ACTION_MODES = ("scalar", "matrix", "gain")
+#: Bound on the normalised measurements of ``observation="measurements"``.
+GAIN_TUNING_MEASUREMENT_CLIP = 1.0e3
+
+# --------------------------------------- consensus_env/NoisyConsensus-v0
+#: Action modes of the PettingZoo env (and the shared-policy VecEnv).
+NOISY_CONSENSUS_ACTION_MODES = ("gain", "control")
+#: Reward scopes of the PettingZoo env.
+NOISY_CONSENSUS_REWARD_SCOPES = ("team", "local")
+#: Default bound ``c`` on the normalised measurements in each agent's observation.
+NOISY_CONSENSUS_MEASUREMENT_CLIP = 100.0
