@@ -39,13 +39,12 @@ divergence cut-off (negligible for stable gains) and is ``None`` for the
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
-from scipy import optimize
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
-from consensus_env.moments import MomentEngine
+from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 from consensus_env.theory import k_star_sigma_bar
@@ -140,7 +139,8 @@ def _build_engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
     return eng, eng.initial_moment(batch)
 
 
-def _effort(gain: np.ndarray, scenario: Scenario) -> float:
+def _effort(gain: np.ndarray) -> float:
+    """Squared gain of one control step, averaged over agents (the env's effort)."""
     return float(np.mean(np.asarray(gain, dtype=np.float64) ** 2))
 
 
@@ -169,7 +169,7 @@ def exact_expected_return(
     if ks.shape[0] != scenario.max_steps:
         raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")
     eng, q = _engine(scenario)
-    effort = scenario.effort_weight * float(sum(_effort(k, scenario) for k in ks))
+    effort = scenario.effort_weight * float(sum(_effort(k) for k in ks))
     if eng.dense:
         # One matrix per distinct gain for a whole control interval.
         w_msd, w_drift = eng.readouts()
@@ -202,29 +202,34 @@ def policy_expected_return(scenario: Scenario, policy: object) -> float | None:
     return exact_expected_return(scenario, policy.schedule(scenario.max_steps))
 
 
-def _clip_range(scenario: Scenario) -> tuple[float, float]:
-    return scenario.gain_range
+def _exact_cost(scenario: Scenario, schedule: np.ndarray) -> float:
+    """Minus the exact expected return (``1e300`` where it is infinite)."""
+    r = exact_expected_return(scenario, schedule)
+    if r is None:
+        raise ValueError(
+            f"scenario {scenario.name!r}: exact returns need the 'ms' reward without clipping"
+        )
+    return -r if np.isfinite(r) else 1e300
 
 
-def _maximise_return(
-    scenario: Scenario, expand: object, start: float, size: int
-) -> tuple[np.ndarray, float]:
-    """L-BFGS-B over ``size`` gains in the scenario's range; ``expand(x)`` maps the
-    optimisation variables to the per-step schedule.  Returns (x, exact return)."""
-    lo, hi = _clip_range(scenario)
-
-    def neg(x: np.ndarray) -> float:
-        r = exact_expected_return(scenario, expand(np.asarray(x)))
-        return -r if r is not None and np.isfinite(r) else 1e300
-
-    res = optimize.minimize(
-        neg,
-        np.full(size, start),
-        method="L-BFGS-B",
-        bounds=[(lo, hi)] * size,
-        options={"maxiter": 60},
+def _optimise(
+    scenario: Scenario, grid: int, expand: Callable[[np.ndarray], np.ndarray] | None, size: int
+) -> GainOptimum:
+    """:func:`consensus_env.moments.minimise_gains` of the exact expected return over
+    the scenario's gain range: a constant gain (grid, then Brent to ``1e-4``), and
+    with ``expand`` (optimisation variables -> per-step schedule) up to 60
+    L-BFGS-B iterations from it."""
+    steps = scenario.max_steps
+    return minimise_gains(
+        lambda k: _exact_cost(scenario, np.full(steps, k)),
+        scenario.gain_range,
+        grid=grid,
+        xatol=1e-4,
+        vector_cost=None if expand is None else lambda x: _exact_cost(scenario, expand(x)),
+        size=size,
+        maxiter=60,
+        fallback=False,
     )
-    return np.asarray(res.x), -float(res.fun)
 
 
 def exact_optimal_constant(
@@ -235,25 +240,9 @@ def exact_optimal_constant(
     A grid over the gain range, then a bounded scalar refinement around the best
     grid point.
     """
-    lo, hi = _clip_range(scenario)
-    steps = scenario.max_steps
-
-    def neg(k: float) -> float:
-        r = exact_expected_return(scenario, np.full(steps, k))
-        if r is None:
-            raise ValueError(
-                f"scenario {scenario.name!r}: exact returns need the 'ms' reward without clipping"
-            )
-        return -r if np.isfinite(r) else 1e300
-
-    ks = np.linspace(lo, hi, grid)
-    vals = [neg(k) for k in ks]
-    i = int(np.argmin(vals))
-    a, b = ks[max(i - 1, 0)], ks[min(i + 1, grid - 1)]
-    res = optimize.minimize_scalar(neg, bounds=(a, b), method="bounded", options={"xatol": 1e-4})
-    k = float(res.x) if res.fun <= vals[i] else float(ks[i])
-    pol = ConstantGain(scenario, k, multi_agent=multi_agent, name="exact-optimal constant")
-    pol.exact_value = -min(res.fun, vals[i])
+    best = _optimise(scenario, grid, None, 0)
+    pol = ConstantGain(scenario, best.gain, multi_agent=multi_agent, name="exact-optimal constant")
+    pol.exact_value = -best.value
     return pol
 
 
@@ -265,10 +254,11 @@ def exact_optimal_schedule(
     steps = scenario.max_steps
     segments = max(1, min(segments, steps))
     idx = np.minimum((np.arange(steps) * segments) // steps, segments - 1)
-    start = exact_optimal_constant(scenario).gain
-    x, value = _maximise_return(scenario, lambda ks: ks[idx], start, segments)
-    pol = GainSchedule(scenario, x[idx], multi_agent=multi_agent, name="exact-optimal schedule")
-    pol.exact_value = value
+    best = _optimise(scenario, 33, lambda ks: ks[idx], segments)
+    pol = GainSchedule(
+        scenario, best.gain[idx], multi_agent=multi_agent, name="exact-optimal schedule"
+    )
+    pol.exact_value = -best.value
     return pol
 
 
@@ -276,10 +266,7 @@ def exact_optimal_agent_gains(scenario: Scenario) -> AgentGains:
     """Constant per-agent gains ``k_i`` maximising the exact expected return
     (L-BFGS-B from the best common gain; multi-agent env)."""
     steps, n_agents = scenario.max_steps, scenario.num_agents
-    start = exact_optimal_constant(scenario).gain
-    x, value = _maximise_return(
-        scenario, lambda ks: np.broadcast_to(ks, (steps, n_agents)), start, n_agents
-    )
-    pol = AgentGains(scenario, x, name="exact-optimal per-agent")
-    pol.exact_value = value
+    best = _optimise(scenario, 33, lambda ks: np.broadcast_to(ks, (steps, n_agents)), n_agents)
+    pol = AgentGains(scenario, best.gain, name="exact-optimal per-agent")
+    pol.exact_value = -best.value
     return pol

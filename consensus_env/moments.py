@@ -47,7 +47,7 @@ Past a limit a :class:`ValueError` names it.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,9 +68,11 @@ __all__ = [
     "MomentEngine",
     "agent_gain_matrices",
     "consensus_value_error",
+    "default_gain_bounds",
     "em_second_moment",
     "expected_cost",
     "expected_disagreement",
+    "minimise_gains",
     "ms_decay_rate",
     "ms_gain_threshold",
     "optimal_agent_gains",
@@ -432,9 +434,25 @@ class MomentEngine:
         return np.kron(proj, eye_n).ravel(), np.kron(mean, eye_n).ravel()
 
     # ------------------------------------------------------- continuous time
-    def _z0(self, x0: Any) -> np.ndarray:
+    def initial_z_moment(self, x0: Any = None) -> np.ndarray:
+        """``E[z(0) z(0)^T]`` in the orthonormal coordinates ``z = U^T X`` (D, D).
+
+        The first ``d`` rows/columns are ``P(0) = E[delta_bar delta_bar^T]``, the
+        last ``n`` the (zero) drift of the average; ``x0`` as for
+        :meth:`initial_moment`.
+        """
         u = self.basis
         return u.T @ self.initial_moment(x0) @ u
+
+    def integrated_disagreement(self, kmat: np.ndarray, x0: Any = None) -> float:
+        """Exact ``int_0^inf E||delta(t)||^2 dt = tr S``, ``S = -L_P^{-1} P(0)`` (dense).
+
+        Finite only for an m.s. stable loop (check :meth:`stability` first).
+        """
+        d = self.d
+        p0 = self.initial_z_moment(x0)[:d, :d].reshape(-1)
+        s = np.linalg.solve(self.generator(kmat, "dd"), -p0)
+        return float(np.eye(d).reshape(-1) @ s)
 
     def msd(self, kmat: np.ndarray, times: Any, x0: Any = None) -> np.ndarray:
         """Exact ``E||delta(t)||^2`` at ``times`` (solution of (M))."""
@@ -446,7 +464,7 @@ class MomentEngine:
         # route is faster.
         if self.dense and (self.D <= 20 or self._key(kmat, "gendd") in self._cache):
             d = self.d
-            p0 = self._z0(x0)[:d, :d].reshape(-1)
+            p0 = self.initial_z_moment(x0)[:d, :d].reshape(-1)
             gen = self.generator(kmat, "dd")
             w = np.eye(d).reshape(-1)
             order = np.argsort(t)
@@ -473,7 +491,7 @@ class MomentEngine:
             raise ValueError("times must be >= 0")
         u = self.basis
         gen = self.generator(kmat, "z")
-        vec0 = self._z0(x0).reshape(-1)
+        vec0 = self.initial_z_moment(x0).reshape(-1)
         out = np.empty((t.size, self.D, self.D))
         for i, ti in enumerate(t):
             zz = (
@@ -582,7 +600,7 @@ class MomentEngine:
             )
         d = self.d
         a, g = self.z_operators(kmat)
-        z0 = self._z0(x0)
+        z0 = self.initial_z_moment(x0)
         p0 = z0[:d, :d]
         s = np.linalg.solve(self.generator(kmat, "dd"), -p0.reshape(-1)).reshape(d, d)
         a_dd, a_yd = a[:d, :d], a[d:, :d]
@@ -614,7 +632,7 @@ class MomentEngine:
         if len(kmats) != len(durations):
             raise ValueError("one duration per schedule segment is needed")
         d, dim = self.d, self.D
-        vec = self._z0(x0).reshape(-1)
+        vec = self.initial_z_moment(x0).reshape(-1)
         w = np.zeros((dim, dim))
         w[:d, :d] = np.eye(d)
         w = w.reshape(-1)
@@ -741,26 +759,120 @@ def expected_cost(
     )
 
 
-def _bounded_scalar_search(f: Any, lo: float, hi: float, grid: int = 41) -> tuple[float, float]:
-    """Minimise ``f`` on [lo, hi]: grid, then bounded Brent around the best point."""
+def minimise_gains(
+    constant_cost: Callable[[float], float],
+    bounds: tuple[float, float],
+    *,
+    grid: int = 41,
+    xatol: float = 1e-9,
+    vector_cost: Callable[[np.ndarray], float] | None = None,
+    size: int = 0,
+    maxiter: int | None = None,
+    fallback: bool = True,
+    objective: str = "cost",
+) -> GainOptimum:
+    """The one gain optimiser: best constant gain, then (optionally) a vector of gains.
+
+    1. Constant gain: ``constant_cost`` on ``grid`` equally spaced gains of
+       ``[lo, hi]`` (non-finite values count as ``+inf``), then bounded Brent
+       (``xatol``) between the neighbours of the best grid point; the better
+       of the two is kept.
+    2. With ``vector_cost`` (a schedule, per-agent gains): L-BFGS-B over
+       ``size`` gains in ``[lo, hi]`` (``maxiter`` iterations at most) from the
+       best constant; its result is kept unless it is worse than the constant
+       and ``fallback`` is set.
+
+    Every exact optimiser of the package -- :func:`optimal_constant_gain`,
+    :func:`optimal_schedule`, :func:`optimal_agent_gains` and the
+    exact-optimal baselines of ``agents.baselines`` -- is this function with a
+    different cost.  scipy has both steps but not a global scalar search
+    that survives the unstable (infinite-cost) part of a gain range, hence the grid.
+
+    Returns
+    -------
+    GainOptimum
+        ``gain`` a float (step 1 only) or an array of ``size``; ``value`` the
+        minimal cost; ``success`` the L-BFGS-B flag (``True`` for step 1 only).
+    """
+    lo, hi = bounds
     xs = np.linspace(lo, hi, grid)
-    vals = np.array([f(x) for x in xs])
+    vals = np.array([constant_cost(x) for x in xs])
     vals = np.where(np.isfinite(vals), vals, np.inf)
     i = int(np.argmin(vals))
     a, b = xs[max(i - 1, 0)], xs[min(i + 1, grid - 1)]
-    if b <= a:
-        return float(xs[i]), float(vals[i])
-    res = opt.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-9})
-    if res.fun <= vals[i]:
-        return float(res.x), float(res.fun)
-    return float(xs[i]), float(vals[i])
+    k, val = float(xs[i]), float(vals[i])
+    if b > a:
+        res = opt.minimize_scalar(
+            constant_cost, bounds=(a, b), method="bounded", options={"xatol": xatol}
+        )
+        if res.fun <= vals[i]:
+            k, val = float(res.x), float(res.fun)
+    if vector_cost is None:
+        return GainOptimum(gain=k, value=val, objective=objective, success=True)
+    options = {} if maxiter is None else {"maxiter": maxiter}
+    res = opt.minimize(
+        vector_cost,
+        np.full(size, k),
+        method="L-BFGS-B",
+        bounds=[(lo, hi)] * size,
+        options=options,
+    )
+    if res.fun <= val or not fallback:
+        best, val = np.asarray(res.x), float(res.fun)
+    else:
+        best = np.full(size, k)
+    return GainOptimum(gain=best, value=val, objective=objective, success=bool(res.success))
 
 
-def _default_bounds(eng: MomentEngine) -> tuple[float, float]:
-    """Gain search interval: ``(0, 2 N / ((N-1) sigma_min^2)]`` (twice Cor 4.1's bound)."""
+def default_gain_bounds(eng: MomentEngine) -> tuple[float, float]:
+    """Gain search interval ``(1e-6, 2 N / ((N-1) sigma_min^2)]`` (twice Cor 4.1's bound)."""
     norms = np.linalg.norm(eng.sigmas, ord=2, axis=(1, 2))
     s_lo = float(norms[norms > 0].min()) if np.any(norms > 0) else 1.0
     return 1e-6, 2.0 * eng.N / ((eng.N - 1) * s_lo**2)
+
+
+def _gain_costs(
+    eng: MomentEngine,
+    objective: str,
+    *,
+    horizon: float,
+    x0: Any,
+    terminal_weight: float,
+    consensus_weight: float,
+    gain_penalty: float,
+) -> Callable[[Any], float]:
+    """The cost of a constant gain ``k`` or per-agent gains ``(N,)`` for ``objective``."""
+    if objective == "rate":
+
+        def cost(k: Any) -> float:
+            return eng.stability(eng.gains(k)).abscissa
+
+    elif objective == "cost":
+
+        def cost(k: Any) -> float:
+            return eng.schedule_cost(
+                [eng.gains(k)],
+                [horizon],
+                x0,
+                terminal_weight=terminal_weight,
+                consensus_weight=consensus_weight,
+                gain_penalty=gain_penalty,
+            )
+
+    elif objective == "consensus_error":
+
+        def cost(k: Any) -> float:
+            kmat = eng.gains(k)
+            if not eng.stability(kmat).stable:
+                return np.inf
+            integral = eng.integrated_disagreement(kmat, x0)
+            return integral + consensus_weight * eng.consensus_value_error(kmat, x0)
+
+    else:
+        raise ValueError(
+            f"objective must be 'rate', 'cost' or 'consensus_error', found {objective!r}"
+        )
+    return cost
 
 
 def optimal_constant_gain(
@@ -776,7 +888,7 @@ def optimal_constant_gain(
     consensus_weight: float = 0.0,
     gain_penalty: float = 0.0,
 ) -> GainOptimum:
-    """Best constant scalar gain ``K = k I_n`` from the exact moments.
+    """Best constant scalar gain ``K = k I_n`` from the exact moments (:func:`minimise_gains`).
 
     Parameters
     ----------
@@ -788,46 +900,24 @@ def optimal_constant_gain(
         ``"consensus_error"``: minimise ``int_0^inf E||delta||^2 dt +
         consensus_weight E||x* - avg x(0)||^2`` (infinite horizon).
     bounds : (lo, hi), optional
-        Search interval (default :func:`_default_bounds`).
+        Search interval (default :func:`default_gain_bounds`).
     """
     eng = _engine(network, noise, state_dim)
-    lo, hi = bounds if bounds is not None else _default_bounds(eng)
+    cost = _gain_costs(
+        eng,
+        objective,
+        horizon=horizon,
+        x0=x0,
+        terminal_weight=terminal_weight,
+        consensus_weight=consensus_weight,
+        gain_penalty=gain_penalty,
+    )
+    best = minimise_gains(
+        cost, bounds if bounds is not None else default_gain_bounds(eng), objective=objective
+    )
     if objective == "rate":
-
-        def f(k: float) -> float:
-            return eng.stability(eng.gains(k)).abscissa
-
-        k, val = _bounded_scalar_search(f, lo, hi)
-        return GainOptimum(gain=k, value=-val, objective="rate", success=True)
-    if objective == "cost":
-
-        def f(k: float) -> float:
-            return eng.schedule_cost(
-                [eng.gains(k)],
-                [horizon],
-                x0,
-                terminal_weight=terminal_weight,
-                consensus_weight=consensus_weight,
-                gain_penalty=gain_penalty,
-            )
-
-        k, val = _bounded_scalar_search(f, lo, hi)
-        return GainOptimum(gain=k, value=val, objective="cost", success=True)
-    if objective == "consensus_error":
-
-        def f(k: float) -> float:
-            kmat = eng.gains(k)
-            if not eng.stability(kmat).stable:
-                return np.inf
-            d = eng.d
-            p0 = eng._z0(x0)[:d, :d].reshape(-1)
-            s = np.linalg.solve(eng.generator(kmat, "dd"), -p0)
-            integral = float(np.eye(d).reshape(-1) @ s)
-            return integral + consensus_weight * eng.consensus_value_error(kmat, x0)
-
-        k, val = _bounded_scalar_search(f, lo, hi)
-        return GainOptimum(gain=k, value=val, objective="consensus_error", success=True)
-    raise ValueError(f"objective must be 'rate', 'cost' or 'consensus_error', found {objective!r}")
+        return GainOptimum(gain=best.gain, value=-best.value, objective="rate", success=True)
+    return best
 
 
 def optimal_schedule(
@@ -846,39 +936,26 @@ def optimal_schedule(
     """Best open-loop piecewise-constant scalar schedule ``k_1..k_S`` (equal segments).
 
     Minimises the exact cost of :meth:`MomentEngine.schedule_cost` with
-    L-BFGS-B from the best constant gain; ``value`` is the optimal cost.
+    :func:`minimise_gains` (L-BFGS-B from the best constant gain); ``value``
+    is the optimal cost.
     """
     eng = _engine(network, noise, state_dim)
-    lo, hi = bounds if bounds is not None else _default_bounds(eng)
     tau = [horizon / segments] * segments
     kw = dict(
         terminal_weight=terminal_weight,
         consensus_weight=consensus_weight,
         gain_penalty=gain_penalty,
     )
-    const = optimal_constant_gain(
-        network,
-        eng.noise,
-        objective="cost",
-        state_dim=state_dim,
-        bounds=(lo, hi),
-        horizon=horizon,
-        x0=x0,
-        **kw,
-    )
 
-    def f(ks: np.ndarray) -> float:
+    def schedule_cost(ks: np.ndarray) -> float:
         return eng.schedule_cost([eng.gains(k) for k in ks], tau, x0, **kw)
 
-    res = opt.minimize(
-        f, np.full(segments, const.gain), method="L-BFGS-B", bounds=[(lo, hi)] * segments
-    )
-    best = res.x if res.fun <= const.value else np.full(segments, const.gain)
-    return GainOptimum(
-        gain=np.asarray(best),
-        value=float(min(res.fun, const.value)),
+    return minimise_gains(
+        _gain_costs(eng, "cost", horizon=horizon, x0=x0, **kw),
+        bounds if bounds is not None else default_gain_bounds(eng),
+        vector_cost=schedule_cost,
+        size=segments,
         objective="schedule cost",
-        success=bool(res.success),
     )
 
 
@@ -895,7 +972,8 @@ def optimal_agent_gains(
     consensus_weight: float = 0.0,
     gain_penalty: float = 0.0,
 ) -> GainOptimum:
-    """Best constant per-agent gains ``K_i = k_i I_n`` (L-BFGS-B from the best common gain).
+    """Best constant per-agent gains ``K_i = k_i I_n`` (:func:`minimise_gains`:
+    L-BFGS-B from the best common gain).
 
     Per-agent gains do not preserve the network average (the drift of the
     average is ``(1/N) sum_i k_i (L x)_i`` in the mean); the cost includes it
@@ -906,44 +984,30 @@ def optimal_agent_gains(
     objective : {"rate", "cost"}
         Maximise the exact m.s. decay rate, or minimise the finite-horizon cost.
     """
+    if objective not in ("rate", "cost"):
+        raise ValueError(f"objective must be 'rate' or 'cost', found {objective!r}")
     eng = _engine(network, noise, state_dim)
-    lo, hi = bounds if bounds is not None else _default_bounds(eng)
-    kw = dict(
+    cost = _gain_costs(
+        eng,
+        objective,
+        horizon=horizon,
+        x0=x0,
         terminal_weight=terminal_weight,
         consensus_weight=consensus_weight,
         gain_penalty=gain_penalty,
     )
-    const = optimal_constant_gain(
-        network,
-        eng.noise,
+    best = minimise_gains(
+        cost,
+        bounds if bounds is not None else default_gain_bounds(eng),
+        vector_cost=cost,
+        size=eng.N,
         objective=objective,
-        state_dim=state_dim,
-        bounds=(lo, hi),
-        horizon=horizon,
-        x0=x0,
-        **kw,
     )
     if objective == "rate":
-
-        def f(ks: np.ndarray) -> float:
-            return eng.stability(eng.gains(ks)).abscissa
-
-        start = -const.value
-    elif objective == "cost":
-
-        def f(ks: np.ndarray) -> float:
-            return eng.schedule_cost([eng.gains(ks)], [horizon], x0, **kw)
-
-        start = const.value
-    else:
-        raise ValueError(f"objective must be 'rate' or 'cost', found {objective!r}")
-    res = opt.minimize(f, np.full(eng.N, const.gain), method="L-BFGS-B", bounds=[(lo, hi)] * eng.N)
-    if res.fun <= start:
-        best, val = np.asarray(res.x), float(res.fun)
-    else:
-        best, val = np.full(eng.N, const.gain), float(start)
-    value = -val if objective == "rate" else val
-    return GainOptimum(gain=best, value=value, objective=objective, success=bool(res.success))
+        return GainOptimum(
+            gain=best.gain, value=-best.value, objective="rate", success=best.success
+        )
+    return best
 
 
 def ms_gain_threshold(
@@ -976,7 +1040,7 @@ def ms_gain_threshold(
     lo = 1e-6
     if not stable(lo):
         raise ValueError("the closed loop is not m.s. stable even for a tiny positive gain")
-    hi = 2.0 * _default_bounds(eng)[1]
+    hi = 2.0 * default_gain_bounds(eng)[1]
     while stable(hi):
         lo, hi = hi, 2 * hi
         if hi > 1e12:

@@ -1197,7 +1197,7 @@ def benchmark_moment_engine(
     t_engine = time.perf_counter() - t
     if eng.dense:
         d = eng.d
-        p0 = eng._z0(x0)[:d, :d].reshape(-1)
+        p0 = eng.initial_z_moment(x0)[:d, :d].reshape(-1)
         ref = float(np.eye(d).reshape(-1) @ sla.expm(eng.generator(km, "dd") * horizon) @ p0)
         eng.dense = False  # the independent matrix-free route (structured noise action)
         ref2 = float(eng._msd_matrix_free(km, np.array([horizon]), x0)[0])

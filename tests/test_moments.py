@@ -320,3 +320,41 @@ def test_interval_operator_equals_em_recursion(coupling: str) -> None:
     w_msd, w_drift = eng.readouts()
     assert w_msd @ q_end.ravel() == pytest.approx(moments.msd[-1], rel=1e-12)
     assert w_drift @ q_end.ravel() == pytest.approx(moments.drift_ms[-1], rel=1e-12, abs=1e-15)
+
+
+def test_minimise_gains_is_the_one_optimiser() -> None:
+    """Grid + Brent for a constant (surviving an infinite region), L-BFGS-B for a vector."""
+    from consensus_env.moments import minimise_gains
+
+    def cost(k: float) -> float:
+        return (k - 1.3) ** 2 if k < 3.0 else np.inf
+
+    best = minimise_gains(cost, (0.0, 4.0))
+    assert best.gain == pytest.approx(1.3, abs=1e-6) and best.success
+    target = np.array([0.5, 1.0, 2.5])
+
+    def vector_cost(x: np.ndarray) -> float:
+        return float(((x - target) ** 2).sum())
+
+    vec = minimise_gains(
+        lambda k: vector_cost(np.full(3, k)), (0.0, 4.0), vector_cost=vector_cost, size=3
+    )
+    np.testing.assert_allclose(vec.gain, target, atol=1e-5)
+    assert vec.value == pytest.approx(0.0, abs=1e-9)
+    # fallback: a vector phase that cannot beat the constant keeps the constant.
+    worse = minimise_gains(cost, (0.0, 4.0), vector_cost=lambda x: 10.0, size=2)
+    np.testing.assert_array_equal(worse.gain, np.full(2, best.gain))
+
+
+def test_integrated_disagreement_is_the_integral_of_the_msd() -> None:
+    from consensus_env.moments import MomentEngine
+
+    net = make_network("ring", num_agents=4)
+    eng = MomentEngine(net, HomogeneousNoise(0.3), 1)
+    km = eng.gains(1.0)
+    x0 = np.array([[1.0], [-0.5], [0.25], [2.0]])
+    from scipy.integrate import simpson
+
+    t = np.linspace(0.0, 40.0, 8001)
+    want = float(simpson(eng.msd(km, t, x0), x=t))
+    assert eng.integrated_disagreement(km, x0) == pytest.approx(want, rel=1e-5)
