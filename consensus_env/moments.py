@@ -475,7 +475,7 @@ class MomentEngine:
                 prev = t[idx]
                 out[idx] = w @ vec
             return out
-        return self._msd_matrix_free(kmat, t, x0)
+        return self.msd_matrix_free(kmat, t, x0)
 
     def second_moment(self, kmat: np.ndarray, times: Any, x0: Any = None) -> np.ndarray:
         """Exact full-state ``E[(x(t) - 1 (x) avg x(0)) (x(t) - 1 (x) avg x(0))^T]``.
@@ -550,7 +550,27 @@ class MomentEngine:
         np.add.at(out, (r[pe], r[pf]), core)
         return out.transpose(0, 2, 1, 3).reshape(self.D, self.D)
 
-    def _msd_matrix_free(self, kmat: np.ndarray, t: np.ndarray, x0: Any) -> np.ndarray:
+    def msd_expm(self, kmat: np.ndarray, horizon: float, x0: Any = None) -> float:
+        """``E||delta(T)||^2`` through ``scipy.linalg.expm`` of the dense ``P`` generator.
+
+        An independent second route to :meth:`msd` (dense regime), for cross-checks.
+        """
+        import scipy.linalg as sla
+
+        d = self.d
+        p0 = self.initial_z_moment(x0)[:d, :d].reshape(-1)
+        return float(np.eye(d).reshape(-1) @ sla.expm(self.generator(kmat, "dd") * horizon) @ p0)
+
+    def msd_matrix_free(self, kmat: np.ndarray, times: Any, x0: Any = None) -> np.ndarray:
+        """``E||delta(t)||^2`` at ``times`` by ``expm_multiply`` of the matrix-free
+        full-state operator (structured noise action), whatever the size regime.
+
+        The route :meth:`msd` takes for large systems; for small ones an
+        independent check of the dense route.
+        """
+        t = np.atleast_1d(np.asarray(times, dtype=np.float64))
+        if np.any(t < 0):
+            raise ValueError("times must be >= 0")
         op = self._linear_operator(kmat, project=False)
         q0 = self.initial_moment(x0).reshape(-1)
         order = np.argsort(t)

@@ -91,15 +91,15 @@ def test_check_sections_and_report_files(tmp_path: Path) -> None:
         )
 
     case = vf.Case("path(2)", make_network("path", num_agents=2), HomogeneousNoise(0.8))
-    vf._check_ms_thresholds(case, add)
-    vf._check_rates_and_errors(case, 0.5, "k=0.5", add, seed=0)
+    vf.mean_square.check_ms_thresholds(case, add)
+    vf.mean_square.check_rates_and_errors(case, 0.5, "k=0.5", add, seed=0)
     verdicts = {c.claim: c.verdict for c in checks}
     assert verdicts["Cor 4.1: m.s. consensus iff 0 < k < N/(sigma^2 (N-1))"] == "holds"
     assert verdicts["two agents: bound (8) is tight"] == "holds"
     # Thm 3.1's steady-state bound (4) is half the exact two-agent value: fails.
     assert verdicts["Thm 3.1 (4): E||x*-avg x(0)||^2 bound"] == "fails"
     report = vf.VerificationReport(checks, tmp_path, [], 0.1, True, 0)
-    vf._write_reports(report)
+    vf.report.write_reports(report)
     data = json.loads((tmp_path / "report.json").read_text())
     assert data["counts"]["fails"] == sum(c.verdict == "fails" for c in checks)
     assert "fails" in (tmp_path / "report.md").read_text()
