@@ -114,3 +114,32 @@ def test_run_verification_quick(tmp_path: Path) -> None:
     assert counts["fails"] > 0 and counts["holds"] > 0
     sim_rows = [c for c in report.checks if c.reference == "simulator oracle"]
     assert sim_rows and all(c.verdict == "holds" for c in sim_rows)
+
+
+def test_catalogue_names_every_case_the_run_picks() -> None:
+    from consensus_env.verify.run import ENGINE_CASES
+
+    for quick in (True, False):
+        cat = vf.catalogue(quick, seed=0)
+        for name in ENGINE_CASES[quick]:
+            assert cat[name].name == name
+        for group, names in cat.groups.items():
+            assert names and all(cat[n].name == n for n in names), group
+    quick = vf.catalogue(True, seed=0)
+    assert [c.name for c in quick.group("independent_as")][:2] == [
+        "path(2), homogeneous sigma=0.8, independent",
+        "ring(6), homogeneous sigma=0.8, independent",
+    ]
+    with pytest.raises(KeyError, match="no case named"):
+        quick["ring(7), homogeneous sigma=0.8, independent"]
+
+
+def test_plots_leave_the_matplotlib_backend_alone(tmp_path: Path) -> None:
+    import matplotlib
+
+    before = matplotlib.rcParams["backend"]
+    cat = vf.catalogue(True, seed=0)
+    files = vf.report.write_plots(tmp_path, cat.group("mean_square"), {}, seed=0)
+    assert [f.name for f in files] == ["rate_vs_gain.png", "two_agent_exponent.png"]
+    assert all(f.stat().st_size > 1000 for f in files)
+    assert matplotlib.rcParams["backend"] == before
