@@ -15,16 +15,18 @@ with increments ``dW_c ~ N(0, h)`` (one per Brownian motion ``c``; channel
 
 ``m_e`` is the increment of ``int (y_ji - x_i) dt`` over the substep, so the
 interval-averaged noisy relative measurement that agent ``i`` can observe over
-a control interval of length ``D`` (DESIGN.md) is ``(1/D) sum m_e``, built from
+a control interval of length ``D`` is ``(1/D) sum m_e``, built from
 the very increments that drive the state.  This is the only integrator of the
 project; environments, Monte Carlo and verification all call it.
 
 Layout and randomness
 ---------------------
 States are ``(batch, N, n)`` at the interface.  Internally an interval runs on
-an agent-major copy ``(N, n, batch)`` so the gather is a row copy and the
-scatter one sparse-times-dense product; nothing of size ``batch x N x E`` is
-ever built.  Standard normals for an interval are drawn up front with
+one of two layouts: up to ``DENSE_AGENTS`` (32) agents -- every preset -- a
+batch-major copy whose gather and scatter are dense matrix products (BLAS);
+above it an agent-major copy ``(N, n, batch)`` whose gather is a row copy and
+whose scatter is one sparse-times-dense product.  Nothing of size
+``batch x N x E`` is ever built.  Standard normals for an interval are drawn up front with
 :meth:`ConsensusSDE.draw_normals` from one or several
 :class:`numpy.random.Generator`: each generator owns a contiguous block of
 rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
@@ -291,7 +293,6 @@ class ConsensusSDE:
                     f"noise_scale must be finite with shape (batch,) = ({batch},), found "
                     f"{noise_scale.shape}"
                 )
-        push = None
         if drive is not None:
             drive = np.asarray(drive, dtype=np.float64)
             if drive.shape != x.shape or not np.all(np.isfinite(drive)):

@@ -10,8 +10,8 @@ Each ordered pair ``(i, j)`` with ``a_ij > 0`` is a *directed measurement
 channel*: agent ``i`` (the receiver) measures agent ``j`` (the sender) through
 its own noisy channel ``y_ji``.  Channels are stored sorted by receiver, so the
 channels of agent ``i`` are the contiguous slice
-``channel_offsets[i]:channel_offsets[i + 1]``; the integrator relies on this to
-scatter channel contributions into receivers with one segmented sum.  Each
+``channel_offsets[i]:channel_offsets[i + 1]`` (the per-agent observation
+tables of the PettingZoo env rely on this).  Each
 channel also knows its undirected link, which the symmetric Brownian coupling
 of Assumption 4.1 (``w_ji = w_ij``) uses.
 

@@ -111,10 +111,10 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
 def _cmd_verify(args: argparse.Namespace) -> int:
     from consensus_env.verify import run_verification
 
-    report = run_verification(args.out, quick=args.quick, seed=args.seed)
+    run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
-    return 0 if report is not None else 1
+    return 0
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:

@@ -408,13 +408,11 @@ def _theorem_4_1_rates(policy: Policy, sc: Scenario) -> tuple[float, float] | No
 
 
 def _plots(report: EvaluationReport, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     paths = []
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    ax = fig.subplots()
     for name, ro in report.rollouts.items():
         ax.semilogy(ro.times, ro.rel_disagreement.mean(axis=0), label=name)
     if report.paper_bounds is not None:
@@ -434,9 +432,9 @@ def _plots(report: EvaluationReport, out: Path) -> list[Path]:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "disagreement.png")
-    plt.close(fig)
     paths.append(out / "disagreement.png")
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    ax = fig.subplots()
     for name, ro in report.rollouts.items():
         g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1).mean(axis=2)
         ax.step(ro.times[1:], g.mean(axis=0), where="pre", label=name)
@@ -446,6 +444,5 @@ def _plots(report: EvaluationReport, out: Path) -> list[Path]:
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out / "gains.png")
-    plt.close(fig)
     paths.append(out / "gains.png")
     return paths

@@ -91,12 +91,10 @@ def monte_carlo_summary(
 
 def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path) -> None:
     """``||delta(t)||^2`` of 20 paths and the Monte Carlo mean with its 95% band."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    ax = fig.subplots()
     t = res.times
     for i in range(min(20, res.paths)):
         ax.semilogy(t, res.disagreement[i], color="0.75", lw=0.6)
@@ -113,4 +111,3 @@ def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)

@@ -232,10 +232,7 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
     The x axis lists the runs by their varying parameters; runs of other
     kinds or that lack the metric are left out of that plot.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     plots = out / "plots"
     plots.mkdir(parents=True, exist_ok=True)
@@ -252,7 +249,8 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
             ys.append(float(m[name]))
             ci = m.get(f"{name}_ci", m.get(f"{name.removesuffix('_mean_return')}_return_ci"))
             errs.append(float(ci) if isinstance(ci, int | float) and math.isfinite(ci) else 0.0)
-        fig, ax = plt.subplots(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        fig = Figure(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        ax = fig.subplots()
         ax.errorbar(range(len(xs)), ys, yerr=errs, fmt="o", capsize=3)
         ax.set_xticks(range(len(xs)))
         ax.set_xticklabels(xs, rotation=45, ha="right", fontsize=7)
@@ -261,7 +259,6 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         path = plots / f"{''.join(c if c.isalnum() or c in '._-' else '_' for c in name)}.png"
         fig.savefig(path, bbox_inches="tight")
-        plt.close(fig)
         paths.append(path)
     return paths
 

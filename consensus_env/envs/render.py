@@ -35,15 +35,12 @@ def render_frame(
     -------
     ndarray of uint8, shape (H, W, 3)
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     import networkx as nx
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     panels = 3 if gains is not None and len(gains) else 2
-    fig = plt.figure(figsize=(4.0 * panels, 3.2), dpi=80)
+    fig = Figure(figsize=(4.0 * panels, 3.2), dpi=80)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, panels, 1)
     states = np.asarray(states)
@@ -78,5 +75,4 @@ def render_frame(
     fig.tight_layout()
     fig.canvas.draw()
     rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
-    plt.close(fig)
     return rgb
