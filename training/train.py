@@ -30,7 +30,8 @@ import pickle
 import random
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -94,7 +95,6 @@ class TrainConfig:
     eval_episodes: int = 64
     progress_bar: bool = True
     torch_threads: int = 1
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Reject unknown algorithms and env ids with a clear message."""
@@ -261,11 +261,8 @@ class _Budget:
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Budget(BaseCallback):
-            def __init__(
-                self, out_dir: Path, every: int, budget: float | None, interrupt_at: int | None
-            ) -> None:
+            def __init__(self, out_dir: Path, every: int, budget: float | None) -> None:
                 super().__init__()
-                self.interrupt_at = interrupt_at
                 self.out_dir, self.every, self.budget = out_dir, every, budget
                 self.start = time.perf_counter()
                 self.last_saved = 0
@@ -275,9 +272,6 @@ class _Budget:
                 self.last_saved = self.model.num_timesteps
 
             def _on_step(self) -> bool:
-                stop_at = self.interrupt_at
-                if stop_at is not None and self.model.num_timesteps >= stop_at:
-                    raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
                 over = self.budget is not None and time.perf_counter() - self.start > self.budget
                 return not over
 
@@ -309,8 +303,18 @@ def _crn_eval_callback(eval_env: Any, seed: int, **kwargs: Any) -> Any:
     return CRNEvalCallback(eval_env, **kwargs)
 
 
-def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
+def train(cfg: TrainConfig, *, resume: bool = False, callbacks: Sequence[Any] = ()) -> TrainResult:
     """Train a gain tuner; see the module docstring.
+
+    Parameters
+    ----------
+    cfg : TrainConfig
+        The run.
+    resume : bool
+        Continue from the last checkpoint in ``cfg.out_dir`` (exactly).
+    callbacks : sequence of stable_baselines3 BaseCallback
+        Further SB3 callbacks, called after the built-in checkpoint/budget
+        callback and before the evaluation callback.
 
     Raises
     ------
@@ -364,10 +368,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             tensorboard_log=str(out / "tb"),
             **algo_kwargs,
         )
-    # extra["interrupt_at"]: raise KeyboardInterrupt at that step (tests of --resume).
-    callbacks = [
-        _Budget(out, cfg.checkpoint_every, cfg.budget_seconds, cfg.extra.get("interrupt_at"))
-    ]
+    callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds), *callbacks]
     best = None
     if cfg.eval_every > 0:
         eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)

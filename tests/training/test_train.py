@@ -41,6 +41,19 @@ def _cfg(out: Path, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
+def _interrupt_at(step: int):
+    """An SB3 callback that kills the run (KeyboardInterrupt) at ``step``."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Interrupt(BaseCallback):
+        def _on_step(self) -> bool:
+            if self.model.num_timesteps >= step:
+                raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
+            return True
+
+    return Interrupt()
+
+
 def _params(path: Path) -> list[torch.Tensor]:
     model = load_checkpoint_model("ppo", path)
     return [p.detach().clone() for p in model.policy.parameters()]
@@ -50,7 +63,7 @@ def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
     full = train(_cfg(tmp_path / "full"))
     assert full.timesteps == 800
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 500}))
+        train(_cfg(tmp_path / "cut"), callbacks=[_interrupt_at(500)])
     ckpts = sorted((tmp_path / "cut" / "checkpoints").iterdir())
     assert ckpts, "a checkpoint was written before the interruption"
     resumed = train(_cfg(tmp_path / "cut"), resume=True)
@@ -83,7 +96,7 @@ def test_sac_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
     kw = dict(algo="sac", hyperparams=hp, total_timesteps=200, n_envs=2, checkpoint_every=40)
     full = train(_cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 130}, **kw))
+        train(_cfg(tmp_path / "cut", **kw), callbacks=[_interrupt_at(130)])
     resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
     assert resumed.timesteps == full.timesteps
     a = load_checkpoint_model("sac", full.model_path).policy.parameters()
@@ -142,7 +155,7 @@ def test_frame_stack_training_resume_and_playback(tmp_path: Path) -> None:
     kw = dict(hyperparams=hp)
     full = train(_cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", extra={"interrupt_at": 500}, **kw))
+        train(_cfg(tmp_path / "cut", **kw), callbacks=[_interrupt_at(500)])
     resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
     for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
