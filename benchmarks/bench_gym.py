@@ -7,7 +7,7 @@
 * SB3 PPO training steps/s through :class:`ConsensusVecEnv` against
   ``make_vec_env`` (``DummyVecEnv``) of the single env.
 
-Targets (issue 4): native vector >= 20x SyncVectorEnv at 256 envs; single step
+Targets: native vector >= 20x SyncVectorEnv at 256 envs; single step
 <= 5x CartPole's.  Writes ``benchmarks/results/bench_gym.{json,md}`` and prints
 the ratios.  ``--quick`` shortens every measurement (a smoke run, noisier).
 

@@ -1,4 +1,4 @@
-"""Benchmark of the batched Euler-Maruyama integrator (issue 2, item 6).
+"""Benchmark of the batched Euler-Maruyama integrator.
 
 Usage::
 

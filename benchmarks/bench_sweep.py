@@ -1,4 +1,4 @@
-"""Benchmark of issue 7, item 5: an 8-run sweep serially in-process against Ray.
+"""Benchmark of the sweep runner: an 8-run sweep serially in-process against Ray.
 
 The sweep: 8 ``montecarlo`` runs (ring10, ``sigma`` in {0.3, 0.4, 0.5, 0.6} x
 gain in {k*, small-gain}, 8000 paths, horizon 10, dt 0.01: a few seconds of

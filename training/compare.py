@@ -7,7 +7,7 @@ writes a results folder: ``table.md``, ``results.csv``, ``results.json``,
 ``summary.json`` (the targets of the comparison, with paired CIs), plots, and
 the trained model under ``train/``.
 
-Scenarios (presets; letters as in the issue):
+Scenarios (presets, also named by the letters a-d):
 
 ``a`` / ``ring10``
     Homogeneous ring, the paper's setting.  Baselines: k*, the small-gain
