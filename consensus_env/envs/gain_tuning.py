@@ -208,8 +208,6 @@ def info_row(info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
 class GainTuningEnv(gym.Env):
     r"""Tune the consensus gain of a noisy multi-agent network (Li, Wu and Zhang).
 
-    ## Description
-
     ``N`` agents with states ``x_i`` in ``R^n`` run the consensus protocol
     ``u_i = K sum_j a_ij (y_ji - x_i)`` on an undirected graph, where every
     measurement ``y_ji = x_j + f_ji(x_j - x_i) xi_ji`` carries white noise whose
@@ -230,8 +228,8 @@ class GainTuningEnv(gym.Env):
     independent channels, ``D = 0.1``, horizon 5 (50 steps), gain range
     ``[0, 2 N / ((N - 1) sigma^2)] = [0, 8.89]`` (linear), reward ``ms``.
 
-    ## Action Space
-
+    Action space
+    ------------
     ``Box(-1, 1, (d,), float32)``.  Components outside ``[-1, 1]`` are
     **clipped** to it (so the gain always lies in the range; the clipped action
     is what the observation reports); NaN or inf raises ``ValueError``.
@@ -249,8 +247,8 @@ class GainTuningEnv(gym.Env):
     (:meth:`Scenario.gain_from_action`; :func:`gain_matrix_from_action`).
     ``"control"`` (direct control inputs) belongs to the PettingZoo env.
 
-    ## Observation Space
-
+    Observation space
+    -----------------
     ``Box(float32)`` with finite bounds, built **only from measurements**:
     the interval averages ``m_e = (1/D) int (y_ji - x_i) dt`` of every channel,
     which the integrator forms from the same Brownian increments that drive
@@ -273,8 +271,8 @@ class GainTuningEnv(gym.Env):
     components inner), clipped to ``[-1000, 1000]``; then the time fraction;
     then the last action.
 
-    ## Rewards
-
+    Reward
+    ------
     Per step (:meth:`EpisodeBatch.reward`), with ``delta`` the disagreement
     vector ``x - 1 (x) avg(x)``:
 
@@ -303,8 +301,8 @@ class GainTuningEnv(gym.Env):
     ``reward_clip``; both change the objective, which is
     stated here rather than hidden.
 
-    ## Starting State
-
+    Starting state
+    --------------
     Initial states from the scenario (``init="normal"``: i.i.d.
     ``N(0, init_scale^2)`` per component; ``uniform``; or a fixed state);
     ``sigma`` redrawn from ``sigma_range`` and the graph redrawn when the
@@ -314,43 +312,45 @@ class GainTuningEnv(gym.Env):
     ``self.np_random``, in a fixed order, and the number of draws per step does
     not depend on the action (common random numbers across policies).
 
-    ## Episode End
-
+    Episode end
+    -----------
     * Termination: divergence, i.e. ``||delta|| > divergence_threshold *
       ||delta(0)||`` or a non-finite path (a gain outside the stable range).
       ``info["diverged"]`` is then ``True``; the observation and reward stay
       finite (the state is frozen at the start of the blown interval).
     * Truncation: the time limit, ``horizon / control_interval`` steps.
 
-    ## Info
-
+    Info
+    ----
     ``gain`` (float, or array for ``matrix``/``gain``), ``delta_sq``
     (``||delta||^2``), ``drift_sq``, ``sigma`` (this episode's true noise
     level), ``diverged``, ``time``.  These are the true quantities, for
     evaluation and logging only; they are not in the observation.
 
-    ## Arguments
+    Arguments
+    ---------
+    scenario : str, Path, Scenario or mapping, default ``"ring10"``
+        A preset name (``ring10``, ``hetero_ring10``, ``hetero_star8``,
+        ``unknown_sigma``, ``speed_vs_error``), a :class:`Scenario`, a mapping,
+        or a path to a YAML/JSON scenario file
+        (:func:`~consensus_env.scenarios.resolve_scenario`).
+    render_mode : {None, "rgb_array"}
+        ``rgb_array``: agent states over time, the graph, the gains
+        (matplotlib, headless).
+    **overrides
+        Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
+        ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
+        ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
+        raise ``ValueError``.
 
-    ```python
-    import consensus_env, gymnasium as gym
-    env = gym.make("consensus_env/GainTuning-v0", scenario="ring10", render_mode=None,
-                   **overrides)
-    envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
-    ```
+    ``reset(options=...)`` takes no options (``None`` or ``{}``).  Made with::
 
-    * ``scenario``: a preset name (``ring10``, ``hetero_ring10``,
-      ``hetero_star8``, ``unknown_sigma``, ``speed_vs_error``), a
-      :class:`Scenario`, a dict, or a path to a YAML/JSON scenario file.
-    * ``**overrides``: any :class:`Scenario` field (``sigma``, ``horizon``,
-      ``action_mode``, ``observation``, ``reward``, ``reward_clip``,
-      ``gain_low``, ``gain_high``, ``gain_mapping``, ...).  Unknown keys and
-      bad values raise ``ValueError``.
-    * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib Agg; agent
-      states over time, the graph, the gains).
-    * ``reset(options=...)`` takes no options (``None`` or ``{}``).
+        import consensus_env, gymnasium as gym
+        env = gym.make("consensus_env/GainTuning-v0", scenario="ring10")
+        envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
 
-    ## Version History
-
+    Version history
+    ---------------
     * v0: initial version.
     """
 

@@ -199,7 +199,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     measurement_clip : float, default 100
     render_mode : {None, "rgb_array"}
         ``rgb_array``: states over time, the graph, the per-agent gains
-        (matplotlib Agg, headless).
+        (matplotlib, headless).
     **overrides
         Scenario fields (e.g. ``horizon=2.0``, ``reward="log"``).
 
