@@ -97,6 +97,60 @@ def _bind(network: Network, noise: NoiseModel | BoundNoise, state_dim: int) -> B
     raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise).__name__}")
 
 
+def _assume(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    state_dim: int,
+    theorem: str,
+    *,
+    coupling: str | None = None,
+    intensity: str | None = None,
+    connected: bool = False,
+) -> tuple[BoundNoise, Any]:
+    """Bind ``noise`` and check a theorem's standing assumptions, in one order.
+
+    Parameters
+    ----------
+    theorem : str
+        Named in every error message.
+    coupling : {"independent", "symmetric"}, optional
+        Assumption 2.2 (independent ``w_ji``) or Assumption 4.1 (``w_ji = w_ij``).
+    intensity : {"linear", "scalar", "homogeneous"}, optional
+        ``f_ji(x) = Sigma_ji x``; ``f_ji(x) = sigma_ji x``; ``f_ji(x) = sigma x``.
+    connected : bool
+        The graph is connected (``l_2(L) > 0``).
+
+    Returns
+    -------
+    bound : BoundNoise
+    intensities : ndarray, float or None
+        ``Sigma_ji`` (E, n, n) for ``"linear"``, ``sigma_ji`` (E,) for
+        ``"scalar"``, ``sigma`` for ``"homogeneous"``, else ``None``.
+
+    Raises
+    ------
+    ValueError
+        An assumption fails (coupling first, then the intensity, then the graph).
+    TypeError
+        A nonlinear ``f`` where ``"linear"`` is assumed, or bad argument types.
+    """
+    bound = _bind(network, noise, state_dim)
+    if coupling is not None:
+        _coupling(bound, coupling, theorem)
+    values: Any = None
+    if intensity == "linear":
+        values = _linear(bound, theorem)
+    elif intensity == "scalar":
+        values = _scalar_sigma(bound, theorem)
+    elif intensity == "homogeneous":
+        values = _homogeneous_sigma(bound, theorem)
+    elif intensity is not None:
+        raise ValueError(f"unknown intensity assumption {intensity!r}")
+    if connected:
+        _connected(network, theorem)
+    return bound, values
+
+
 def _connected(network: Network, theorem: str) -> None:
     if not network.is_connected or network.spectrum().lambda2 <= 1e-12:
         raise ValueError(f"{theorem} assumes a connected graph (l_2(L) > 0); the graph is not")
@@ -128,6 +182,15 @@ def _scalar_sigma(bound: BoundNoise, theorem: str) -> np.ndarray:
             f"{theorem} assumes scalar intensities f_ji(x) = sigma_ji x; found {bound.kind} noise"
         )
     return bound.sigma
+
+
+def _homogeneous_sigma(bound: BoundNoise, theorem: str) -> float:
+    sig = _scalar_sigma(bound, theorem)
+    if not np.all(sig == sig[0]):
+        raise ValueError(f"{theorem} assumes homogeneous noise f_ji(x) = sigma x; sigma_ji vary")
+    if sig[0] <= 0:
+        raise ValueError(f"{theorem} assumes sigma > 0, found {sig[0]}")
+    return float(sig[0])
 
 
 def _spec(network: Network) -> tuple[np.ndarray, np.ndarray]:
@@ -209,9 +272,9 @@ def theorem_3_1(
         Symmetric coupling (the theorem assumes Assumption 2.2) or a
         disconnected graph.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "Theorem 3.1")
-    _connected(network, "Theorem 3.1")
+    bound, _ = _assume(
+        network, noise, state_dim, "Theorem 3.1", coupling="independent", connected=True
+    )
     lam_min = float(_sym_eig(psi_f(network, bound, gain, state_dim)).min())
     kmat = common_gain_matrix(gain, state_dim)
     big_n = network.num_agents
@@ -242,9 +305,9 @@ def small_gain_condition(
     ValueError
         ``K`` not of the form ``k I_n``, symmetric coupling, disconnected graph.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "Theorem 3.2")
-    _connected(network, "Theorem 3.2")
+    bound, _ = _assume(
+        network, noise, state_dim, "Theorem 3.2", coupling="independent", connected=True
+    )
     k = common_scalar_gain(gain, state_dim, "Theorem 3.2")
     upper = small_gain_bound(network, bound, state_dim)
     margin = min(k, upper - k)
@@ -313,8 +376,7 @@ def phi_k(
     TypeError
         Nonlinear ``f_ji``.
     """
-    bound = _bind(network, noise, state_dim)
-    sig = _linear(bound, "Theorem 4.1")
+    _, sig = _assume(network, noise, state_dim, "Theorem 4.1", intensity="linear")
     kmat = common_gain_matrix(gain, state_dim)
     rb = reduced_channel_matrices(network)
     left = np.matmul(rb.transpose(0, 2, 1), rb)
@@ -378,10 +440,15 @@ def theorem_4_1(
     ValueError
         Symmetric coupling, disconnected graph.
     """
-    bound = _bind(network, noise, state_dim)
-    _linear(bound, "Theorem 4.1")
-    _coupling(bound, "independent", "Theorem 4.1")
-    _connected(network, "Theorem 4.1")
+    bound, _ = _assume(
+        network,
+        noise,
+        state_dim,
+        "Theorem 4.1",
+        coupling="independent",
+        intensity="linear",
+        connected=True,
+    )
     ev = _sym_eig(psi_k(network, bound, gain, state_dim))
     phimax = float(_sym_eig(phi_k(network, bound, gain, state_dim)).max())
     lo, hi = float(ev.min()), float(ev.max())
@@ -403,10 +470,15 @@ def theorem_4_2(
     necessary : Condition
         ``0 < k < N / (sigma_min^2 (N-1))`` (claimed necessary for m.s. consensus).
     """
-    bound = _bind(network, noise, state_dim)
-    sig = _scalar_sigma(bound, "Theorem 4.2")
-    _coupling(bound, "independent", "Theorem 4.2")
-    _connected(network, "Theorem 4.2")
+    _, sig = _assume(
+        network,
+        noise,
+        state_dim,
+        "Theorem 4.2",
+        coupling="independent",
+        intensity="scalar",
+        connected=True,
+    )
     k = common_scalar_gain(gain, state_dim, "Theorem 4.2")
     big_n = network.num_agents
     out = []
@@ -424,15 +496,6 @@ def theorem_4_2(
     return out[0], out[1]
 
 
-def _homogeneous_sigma(bound: BoundNoise, theorem: str) -> float:
-    sig = _scalar_sigma(bound, theorem)
-    if not np.all(sig == sig[0]):
-        raise ValueError(f"{theorem} assumes homogeneous noise f_ji(x) = sigma x; sigma_ji vary")
-    if sig[0] <= 0:
-        raise ValueError(f"{theorem} assumes sigma > 0, found {sig[0]}")
-    return float(sig[0])
-
-
 def corollary_4_1(
     network: Network, noise: NoiseModel | BoundNoise, gain: Any, state_dim: int = 1
 ) -> Condition:
@@ -440,10 +503,15 @@ def corollary_4_1(
 
     Homogeneous ``f_ji(x) = sigma x``, ``K = k I_n``, Assumption 2.2.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "Corollary 4.1")
-    sigma = _homogeneous_sigma(bound, "Corollary 4.1")
-    _connected(network, "Corollary 4.1")
+    _, sigma = _assume(
+        network,
+        noise,
+        state_dim,
+        "Corollary 4.1",
+        coupling="independent",
+        intensity="homogeneous",
+        connected=True,
+    )
     k = common_scalar_gain(gain, state_dim, "Corollary 4.1")
     big_n = network.num_agents
     upper = big_n / (sigma**2 * (big_n - 1))
@@ -459,9 +527,14 @@ def k_star(network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1)
     The gain maximising ``lambda_min(Psi_K)`` (the m.s. rate *bound*) over
     ``K = k I_n`` for homogeneous independent channels.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "the k* remark (Corollary 4.1)")
-    sigma = _homogeneous_sigma(bound, "the k* remark (Corollary 4.1)")
+    _, sigma = _assume(
+        network,
+        noise,
+        state_dim,
+        "the k* remark (Corollary 4.1)",
+        coupling="independent",
+        intensity="homogeneous",
+    )
     big_n = network.num_agents
     return big_n / (2 * (big_n - 1) * sigma**2)
 
@@ -475,9 +548,14 @@ def steady_state_coefficient(
     in the setting of Corollary 4.1, so that eq. (8) reads
     ``E||x* - avg x(0)||^2 <= coefficient ||delta(0)||^2``.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "the steady-state remark (Corollary 4.1)")
-    sigma = _homogeneous_sigma(bound, "the steady-state remark (Corollary 4.1)")
+    _, sigma = _assume(
+        network,
+        noise,
+        state_dim,
+        "the steady-state remark (Corollary 4.1)",
+        coupling="independent",
+        intensity="homogeneous",
+    )
     k = common_scalar_gain(gain, state_dim, "the steady-state remark")
     big_n = network.num_agents
     spec = network.spectrum()
@@ -503,10 +581,15 @@ def asymptotic_steady_state_bound(
         ``lambda2``, ``lambdaN``, ``max_degree``, ``diameter``,
         ``lambda2_claimed_lower = 4/diam``, ``lambda2_abreu_lower = 4/(N diam)``.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "the asymptotic remark (Corollary 4.1)")
-    sigma = _homogeneous_sigma(bound, "the asymptotic remark")
-    _connected(network, "the asymptotic remark")
+    _, sigma = _assume(
+        network,
+        noise,
+        state_dim,
+        "the asymptotic remark (Corollary 4.1)",
+        coupling="independent",
+        intensity="homogeneous",
+        connected=True,
+    )
     k = common_scalar_gain(gain, state_dim, "the asymptotic remark")
     big_n = network.num_agents
     d = network.max_degree
@@ -576,10 +659,15 @@ def mu(
     ValueError
         Symmetric coupling (assumptions of Theorem 4.1), disconnected graph.
     """
-    bound = _bind(network, noise, state_dim)
-    _linear(bound, "Theorem 4.3")
-    _coupling(bound, "independent", "Theorem 4.3")
-    _connected(network, "Theorem 4.3")
+    bound, _ = _assume(
+        network,
+        noise,
+        state_dim,
+        "Theorem 4.3",
+        coupling="independent",
+        intensity="linear",
+        connected=True,
+    )
     kmat = common_gain_matrix(gain, state_dim)
     psi = psi_k(network, bound, gain, state_dim)
     psi = 0.5 * (psi + psi.T)
@@ -616,8 +704,9 @@ def lambda_k(
     network: Network, noise: NoiseModel | BoundNoise, gain: Any, state_dim: int = 1
 ) -> float:
     """``lambda_K`` of the remark after Theorem 4.3 (certified: claimed ``mu >= lambda_K``)."""
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "independent", "the remark after Theorem 4.3")
+    bound, _ = _assume(
+        network, noise, state_dim, "the remark after Theorem 4.3", coupling="independent"
+    )
     kmat = common_gain_matrix(gain, state_dim)
     ms = _noise_blocks(network, bound, kmat)
     msym = ms + ms.transpose(0, 2, 1)
@@ -628,9 +717,9 @@ def lambda_k(
 def _symmetric_setting(
     network: Network, noise: NoiseModel | BoundNoise, gain: Any, state_dim: int, theorem: str
 ) -> tuple[BoundNoise, np.ndarray, np.ndarray]:
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "symmetric", theorem)
-    sig = _scalar_sigma(bound, theorem)
+    bound, sig = _assume(
+        network, noise, state_dim, theorem, coupling="symmetric", intensity="scalar"
+    )
     if np.any(sig <= 0):
         raise ValueError(f"{theorem} assumes sigma_ji > 0")
     if not np.allclose(sig, sig[network.reverse_channels()]):
@@ -715,10 +804,15 @@ def corollary_4_2(
     ``-(k + k^2 sigma^2/2) l_N <= ell <= -(k + k^2 sigma^2/2) l_2``, LIL
     coefficient ``|k| sigma l_N``.  Homogeneous ``sigma``, Assumption 4.1, ``K = k I_n``.
     """
-    bound = _bind(network, noise, state_dim)
-    _coupling(bound, "symmetric", "Corollary 4.2")
-    sigma = _homogeneous_sigma(bound, "Corollary 4.2")
-    _connected(network, "Corollary 4.2")
+    _, sigma = _assume(
+        network,
+        noise,
+        state_dim,
+        "Corollary 4.2",
+        coupling="symmetric",
+        intensity="homogeneous",
+        connected=True,
+    )
     k = common_scalar_gain(gain, state_dim, "Corollary 4.2")
     c = k + k**2 * sigma**2 / 2
     spec = network.spectrum()
