@@ -9,29 +9,24 @@ no per-episode Python loop), so one PPO policy trains on all agents at once
 -- parameter sharing without SuperSuit.  :class:`SharedPolicyAdapter` plays a
 trained model back in the ParallelEnv.
 
-Train and play back (the documented command)::
-
-    python -m consensus_env.envs.shared_policy train --scenario hetero_ring10 \\
-        --num-envs 16 --timesteps 200000 --seed 0 --out ppo_shared.zip
-    python -m consensus_env.envs.shared_policy play --model ppo_shared.zip \\
-        --scenario hetero_ring10 --episodes 5 --seed 1000
-
-or in Python::
+From the shell, ``consensus-env train --env consensus_env/NoisyConsensus-v0``
+trains on this VecEnv (checkpoints, exact resume, evaluation callback) and
+``consensus-env evaluate --policies model:<path>`` plays a model back.  In
+Python::
 
     from stable_baselines3 import PPO
     from stable_baselines3.common.vec_env import VecMonitor
     from consensus_env.envs.shared_policy import SharedPolicyVecEnv, SharedPolicyAdapter, play
     from consensus_env import parallel_env
 
-    venv = VecMonitor(SharedPolicyVecEnv("hetero_ring10", num_envs=16, seed=0))
+    venv = VecMonitor(SharedPolicyVecEnv("hetero_ring10", 16, seed=0))
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=1024).learn(200_000)
     results = play(parallel_env(scenario="hetero_ring10"), SharedPolicyAdapter(model), seed=1000)
 """
 
 from __future__ import annotations
 
-import argparse
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +41,7 @@ from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch
 from consensus_env.scenarios import Scenario, resolve_scenario
 
-__all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]
+__all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "play"]
 
 
 class SharedPolicyVecEnv(VecEnv):
@@ -276,78 +271,3 @@ def play(
             }
         )
     return results
-
-
-def _constant_policy(env: ParallelEnv, gain: float) -> Any:
-    act = np.float32(env.scenario.action_from_gain(gain))
-
-    def policy(obs: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {a: np.array([act], dtype=np.float32) for a in obs}
-
-    return policy
-
-
-def main(argv: Iterable[str] | None = None) -> int:
-    """Command line: ``train`` a shared PPO policy or ``play`` one back."""
-    from consensus_env.envs.parallel import parallel_env
-
-    parser = argparse.ArgumentParser(
-        prog="python -m consensus_env.envs.shared_policy",
-        description="Parameter-sharing PPO on NoisyConsensus-v0 (no SuperSuit).",
-    )
-    sub = parser.add_subparsers(dest="command", required=True)
-    for name in ("train", "play"):
-        p = sub.add_parser(name)
-        p.add_argument("--scenario", default="hetero_ring10", help="preset or .yaml/.json file")
-        p.add_argument("--reward-scope", choices=("team", "local"), default="team")
-        p.add_argument("--action-mode", choices=("gain", "control"), default=None)
-        p.add_argument("--seed", type=int, default=0)
-    tr = sub.choices["train"]
-    tr.add_argument("--num-envs", type=int, default=16)
-    tr.add_argument("--timesteps", type=int, default=200_000, help="agent-steps")
-    tr.add_argument("--n-steps", type=int, default=64)
-    tr.add_argument("--out", default="ppo_shared.zip")
-    pl = sub.choices["play"]
-    pl.add_argument("--model", required=True)
-    pl.add_argument("--episodes", type=int, default=5)
-    pl.add_argument("--baseline-gain", type=float, default=None, help="also play constant k")
-    args = parser.parse_args(None if argv is None else list(argv))
-
-    from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor
-
-    kw = {"action_mode": args.action_mode, "reward_scope": args.reward_scope}
-    if args.command == "train":
-        venv = VecMonitor(SharedPolicyVecEnv(args.scenario, args.num_envs, seed=args.seed, **kw))
-        rows = venv.num_envs
-        model = PPO(
-            "MlpPolicy",
-            venv,
-            n_steps=args.n_steps,
-            batch_size=min(rows * args.n_steps, 4096),
-            seed=args.seed,
-            verbose=1,
-        )
-        model.learn(total_timesteps=args.timesteps)
-        model.save(args.out)
-        print(f"saved {args.out} ({rows} rows = {args.num_envs} envs x {venv.venv.num_agents})")
-        return 0
-    env = parallel_env(scenario=args.scenario, **kw)
-    model = PPO.load(args.model, device="cpu")
-    runs = [("policy", SharedPolicyAdapter(model))]
-    if args.baseline_gain is not None:
-        runs.append((f"k={args.baseline_gain:g}", _constant_policy(env, args.baseline_gain)))
-    for label, policy in runs:
-        res = play(env, policy, args.episodes, seed=args.seed)
-        ret = np.array([r["return"] for r in res])
-        print(
-            f"{label}: return {ret.mean():.4f} +- {ret.std(ddof=0):.4f} over {len(res)} episodes; "
-            f"diverged {sum(r['diverged'] for r in res)}; final drift "
-            f"{np.mean([r['final_drift'] for r in res]):.4f}"
-        )
-        print("  mean gain per agent:", np.round(np.mean([r["mean_gain"] for r in res], 0), 3))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
