@@ -922,22 +922,19 @@ def optimal_constant_gain(
     bounds : (lo, hi), optional
         Search interval (default :func:`default_gain_bounds`).
     """
-    eng = _engine(network, noise, state_dim)
-    cost = _gain_costs(
-        eng,
+    return _optimal_gains(
+        network,
+        noise,
+        state_dim,
         objective,
+        bounds,
+        per_agent=False,
         horizon=horizon,
         x0=x0,
         terminal_weight=terminal_weight,
         consensus_weight=consensus_weight,
         gain_penalty=gain_penalty,
     )
-    best = minimise_gains(
-        cost, bounds if bounds is not None else default_gain_bounds(eng), objective=objective
-    )
-    if objective == "rate":
-        return GainOptimum(gain=best.gain, value=-best.value, objective="rate", success=True)
-    return best
 
 
 def optimal_schedule(
@@ -1006,21 +1003,40 @@ def optimal_agent_gains(
     """
     if objective not in ("rate", "cost"):
         raise ValueError(f"objective must be 'rate' or 'cost', found {objective!r}")
-    eng = _engine(network, noise, state_dim)
-    cost = _gain_costs(
-        eng,
+    return _optimal_gains(
+        network,
+        noise,
+        state_dim,
         objective,
+        bounds,
+        per_agent=True,
         horizon=horizon,
         x0=x0,
         terminal_weight=terminal_weight,
         consensus_weight=consensus_weight,
         gain_penalty=gain_penalty,
     )
+
+
+def _optimal_gains(
+    network: Network,
+    noise: NoiseModel | BoundNoise,
+    state_dim: int,
+    objective: str,
+    bounds: tuple[float, float] | None,
+    *,
+    per_agent: bool,
+    **costs: Any,
+) -> GainOptimum:
+    """The body of :func:`optimal_constant_gain` and :func:`optimal_agent_gains`:
+    :func:`minimise_gains` of one cost (a rate is reported as the rate)."""
+    eng = _engine(network, noise, state_dim)
+    cost = _gain_costs(eng, objective, **costs)
     best = minimise_gains(
         cost,
         bounds if bounds is not None else default_gain_bounds(eng),
-        vector_cost=cost,
-        size=eng.N,
+        vector_cost=cost if per_agent else None,
+        size=eng.N if per_agent else 0,
         objective=objective,
     )
     if objective == "rate":

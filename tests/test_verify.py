@@ -73,23 +73,8 @@ def test_constructed_true_and_false_claims() -> None:
 
 
 def test_check_sections_and_report_files(tmp_path: Path) -> None:
-    checks: list[vf.Check] = []
-
-    def add(claim, ref, case, relation, predicted, measured, se, method, note="", rtol=1e-6):
-        checks.append(
-            vf.Check(
-                claim,
-                ref,
-                case,
-                relation,
-                float(predicted),
-                float(measured),
-                float(se),
-                method,
-                note=note,
-            )
-        )
-
+    checks = vf.CheckList()
+    add = checks.add
     case = vf.Case("path(2)", make_network("path", num_agents=2), HomogeneousNoise(0.8))
     vf.mean_square.check_ms_thresholds(case, add)
     vf.mean_square.check_rates_and_errors(case, 0.5, "k=0.5", add, seed=0)
@@ -98,7 +83,7 @@ def test_check_sections_and_report_files(tmp_path: Path) -> None:
     assert verdicts["two agents: bound (8) is tight"] == "holds"
     # Thm 3.1's steady-state bound (4) is half the exact two-agent value: fails.
     assert verdicts["Thm 3.1 (4): E||x*-avg x(0)||^2 bound"] == "fails"
-    report = vf.VerificationReport(checks, tmp_path, [], 0.1, True, 0)
+    report = vf.VerificationReport(list(checks), tmp_path, [], 0.1, True, 0)
     vf.report.write_reports(report)
     data = json.loads((tmp_path / "report.json").read_text())
     assert data["counts"]["fails"] == sum(c.verdict == "fails" for c in checks)
