@@ -44,6 +44,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
+from consensus_env.constants import TINY
 from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
@@ -135,7 +136,7 @@ def _build_engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
         samples = np.stack([scenario.sample_initial_state(rng) for _ in range(4096)])
         d = samples - samples.mean(axis=1, keepdims=True)
         norms = np.sqrt((d**2).sum(axis=(1, 2)))
-        batch = samples / np.maximum(norms, 1e-300)[:, None, None]
+        batch = samples / np.maximum(norms, TINY)[:, None, None]
     return eng, eng.initial_moment(batch)
 
 

@@ -12,7 +12,6 @@ from consensus_env.dynamics import ConsensusSDE
 from consensus_env.envs.shared_policy import (
     SharedPolicyAdapter,
     SharedPolicyVecEnv,
-    main,
     play,
 )
 
@@ -125,13 +124,24 @@ def test_ppo_trains_and_plays_back() -> None:
         SharedPolicyAdapter(object())
 
 
-def test_cli_train_and_play(
+def test_one_cli_trains_and_plays_back_the_shared_policy(
     tmp_path: pytest.TempPathFactory, capsys: pytest.CaptureFixture
 ) -> None:
-    out = str(tmp_path / "m.zip")
-    common = ["--scenario", "hetero_star8", "--seed", "0"]
-    assert main(["train", *common, "--num-envs", "2", "--timesteps", "32", "--n-steps", "16",
-                 "--out", out]) == 0  # fmt: skip
-    assert main(["play", *common, "--model", out, "--episodes", "1", "--baseline-gain", "1"]) == 0
+    """``consensus-env train --env NoisyConsensus-v0`` then ``evaluate --policies model:``."""
+    from training.cli import main
+
+    out = tmp_path / "shared"
+    train_args = [
+        "train",
+        "--env",
+        "consensus_env/NoisyConsensus-v0",
+        "--scenario",
+        "hetero_star8",
+    ]
+    train_args += ["--timesteps", "64", "--n-envs", "2", "--eval-every", "0", "--no-progress"]
+    assert main([*train_args, "--seed", "0", "--out", str(out)]) == 0
+    policies = ["k_star", f"model:{out / 'model.zip'}"]
+    assert main(["evaluate", "--scenario", "hetero_star8", "--policies", *policies,
+                 "--episodes", "2", "--out", str(tmp_path / "eval")]) == 0  # fmt: skip
     text = capsys.readouterr().out
-    assert "policy: return" in text and "k=1: return" in text
+    assert "k* (paper)" in text and "| model |" in text
