@@ -15,16 +15,18 @@ with increments ``dW_c ~ N(0, h)`` (one per Brownian motion ``c``; channel
 
 ``m_e`` is the increment of ``int (y_ji - x_i) dt`` over the substep, so the
 interval-averaged noisy relative measurement that agent ``i`` can observe over
-a control interval of length ``D`` (DESIGN.md) is ``(1/D) sum m_e``, built from
+a control interval of length ``D`` is ``(1/D) sum m_e``, built from
 the very increments that drive the state.  This is the only integrator of the
 project; environments, Monte Carlo and verification all call it.
 
 Layout and randomness
 ---------------------
 States are ``(batch, N, n)`` at the interface.  Internally an interval runs on
-an agent-major copy ``(N, n, batch)`` so the gather is a row copy and the
-scatter one sparse-times-dense product; nothing of size ``batch x N x E`` is
-ever built.  Standard normals for an interval are drawn up front with
+one of two layouts: up to ``DENSE_AGENTS`` (32) agents -- every preset -- a
+batch-major copy whose gather and scatter are dense matrix products (BLAS);
+above it an agent-major copy ``(N, n, batch)`` whose gather is a row copy and
+whose scatter is one sparse-times-dense product.  Nothing of size
+``batch x N x E`` is ever built.  Standard normals for an interval are drawn up front with
 :meth:`ConsensusSDE.draw_normals` from one or several
 :class:`numpy.random.Generator`: each generator owns a contiguous block of
 rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
@@ -42,6 +44,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from consensus_env.gains import parse_gain
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -207,37 +210,22 @@ class ConsensusSDE:
     def _gain(
         self, gain: GainLike | None, gain_matrix: np.ndarray | None, batch: int
     ) -> tuple[str, np.ndarray]:
-        """Normalise a gain to internal agent-major broadcasting form."""
-        n_agents, n = self.network.num_agents, self.state_dim
-        if (gain is None) == (gain_matrix is None):
-            raise TypeError("give exactly one of gain (scalar k or k_i) and gain_matrix (K)")
-        if gain is not None:
-            g = np.asarray(gain, dtype=np.float64)
-            if not np.all(np.isfinite(g)):
-                raise ValueError("gain must be finite, found NaN or inf")
-            if g.ndim == 0:
-                return "scalar", g.astype(self.dtype)
-            if g.shape == (batch,):
-                return "scalar", g.astype(self.dtype)  # broadcasts over (N, n, B)
-            if g.shape == (batch, n_agents):
-                return "scalar", np.ascontiguousarray(g.T[:, None, :], dtype=self.dtype)
-            raise ValueError(
-                f"gain must be a scalar, shape (batch,) = ({batch},) or per-agent "
-                f"(batch, N) = ({batch}, {n_agents}); found {g.shape}"
-            )
-        k = np.asarray(gain_matrix, dtype=np.float64)
-        if not np.all(np.isfinite(k)):
-            raise ValueError("gain_matrix must be finite, found NaN or inf")
-        if k.shape == (n, n):
-            return "matrix", k.astype(self.dtype)
-        if k.shape == (batch, n, n):
-            return "path_matrix", k.astype(self.dtype)
-        if k.shape == (batch, n_agents, n, n):
-            return "agent_matrix", k.astype(self.dtype)
-        raise ValueError(
-            f"gain_matrix must have shape (n, n) = ({n}, {n}), (batch, n, n) or "
-            f"(batch, N, n, n); found {k.shape}"
+        """Normalise a gain (checked by :func:`~consensus_env.gains.parse_gain`) to
+        internal agent-major broadcasting form."""
+        form, g = parse_gain(
+            gain,
+            gain_matrix,
+            num_agents=self.network.num_agents,
+            state_dim=self.state_dim,
+            batch=batch,
         )
+        if form == "path_agent":
+            return "scalar", np.ascontiguousarray(g.T[:, None, :], dtype=self.dtype)
+        if form in ("scalar", "path"):
+            return "scalar", g.astype(self.dtype)  # (batch,) broadcasts over (N, n, B)
+        if form == "path_agent_matrix":
+            return "agent_matrix", g.astype(self.dtype)
+        return form, g.astype(self.dtype)  # "matrix" or "path_matrix"
 
     # ------------------------------------------------------------ integrate
     def integrate(
@@ -309,7 +297,6 @@ class ConsensusSDE:
                     f"noise_scale must be finite with shape (batch,) = ({batch},), found "
                     f"{noise_scale.shape}"
                 )
-        push = None
         if drive is not None:
             drive = np.asarray(drive, dtype=np.float64)
             if drive.shape != x.shape or not np.all(np.isfinite(drive)):

@@ -10,8 +10,8 @@ Each ordered pair ``(i, j)`` with ``a_ij > 0`` is a *directed measurement
 channel*: agent ``i`` (the receiver) measures agent ``j`` (the sender) through
 its own noisy channel ``y_ji``.  Channels are stored sorted by receiver, so the
 channels of agent ``i`` are the contiguous slice
-``channel_offsets[i]:channel_offsets[i + 1]``; the integrator relies on this to
-scatter channel contributions into receivers with one segmented sum.  Each
+``channel_offsets[i]:channel_offsets[i + 1]`` (the per-agent observation
+tables of the PettingZoo env rely on this).  Each
 channel also knows its undirected link, which the symmetric Brownian coupling
 of Assumption 4.1 (``w_ji = w_ij``) uses.
 
@@ -32,23 +32,19 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from consensus_env.constants import (
+    DENSE_SPECTRUM_LIMIT,
+    SPECTRUM_LU_FILL,
+    SPECTRUM_MAXITER,
+    SPECTRUM_TOL,
+)
+
 __all__ = [
-    "DENSE_LIMIT",
     "TOPOLOGIES",
     "Network",
     "Spectrum",
     "make_network",
 ]
-
-#: Above this many agents the Laplacian is returned sparse and the spectrum is
-#: computed with a sparse eigensolver (only l_2 and l_N; no eigenvectors).
-DENSE_LIMIT = 2000
-#: Restarts of each sparse Lanczos run in :meth:`Network.spectrum` (bounded work).
-SPECTRUM_MAXITER = 10
-#: Relative residual an eigenpair from the sparse path must reach to be reported.
-SPECTRUM_TOL = 1e-8
-#: Largest ``N x bandwidth`` for which the sparse path factorises ``L``.
-SPECTRUM_LU_FILL = 5 * 10**7
 
 
 @dataclass(frozen=True)
@@ -58,7 +54,8 @@ class Spectrum:
     Attributes
     ----------
     eigenvalues : ndarray, shape (N,) or None
-        All eigenvalues in ascending order (``None`` above :data:`DENSE_LIMIT`).
+        All eigenvalues in ascending order (``None`` above
+        ``DENSE_SPECTRUM_LIMIT`` agents).
     lambda2 : float
         Algebraic connectivity ``l_2(L)``.
     lambdaN : float
@@ -66,8 +63,8 @@ class Spectrum:
     phi : ndarray, shape (N, N-1) or None
         Orthonormal eigenvectors ``phi = [phi_2, ..., phi_N]`` of the nonzero
         eigenvalues (the disagreement basis of section III); ``None`` above
-        :data:`DENSE_LIMIT`.  For a disconnected graph the columns span the
-        complement of ``1`` but are not all eigenvectors of nonzero eigenvalues.
+        ``DENSE_SPECTRUM_LIMIT``.  For a disconnected graph the columns span
+        the complement of ``1`` but are not all eigenvectors of nonzero eigenvalues.
     computed : bool
         ``False`` when a sparse eigensolver did not converge within its
         iteration cap (see :meth:`Network.spectrum`); the value it could not
@@ -281,34 +278,36 @@ class Network:
         return self._cache.get("components", 1) == 1
 
     def adjacency(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
-        """Adjacency matrix ``A``; sparse by default above :data:`DENSE_LIMIT`."""
+        """Adjacency matrix ``A``; sparse by default above ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
         a = sp.csr_matrix((self.weights, (self.receivers, self.senders)), shape=(n, n))
         if sparse is None:
-            sparse = n > DENSE_LIMIT
+            sparse = n > DENSE_SPECTRUM_LIMIT
         return a if sparse else a.toarray()
 
     def laplacian(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
-        """Laplacian ``L = D - A`` (section II); sparse by default above :data:`DENSE_LIMIT`."""
+        """Laplacian ``L = D - A`` (section II); sparse by default above
+        ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
         a = self.adjacency(sparse=True)
         lap = (sp.diags(self.degrees) - a).tocsr()
         if sparse is None:
-            sparse = n > DENSE_LIMIT
+            sparse = n > DENSE_SPECTRUM_LIMIT
         return lap if sparse else lap.toarray()
 
     def spectrum(self) -> Spectrum:
         """Laplacian spectrum ``l_2``, ``l_N`` and the basis ``phi`` (cached).
 
-        Dense ``eigh`` up to :data:`DENSE_LIMIT` agents.  Above it, no
+        Dense ``eigh`` up to ``DENSE_SPECTRUM_LIMIT`` agents
+        (:mod:`consensus_env.constants`).  Above it, no
         eigenvectors, and each of ``l_N`` and ``l_2`` from bounded work:
 
         1. Lanczos (``scipy.sparse.linalg.eigsh``) on ``L`` (for ``l_N``) or
            on ``l_N I - L`` restricted to ``1^perp`` (for ``l_2``), at most
-           :data:`SPECTRUM_MAXITER` restarts -- fast when the extreme
+           ``SPECTRUM_MAXITER`` restarts -- fast when the extreme
            eigenvalue is well separated (expanders, random graphs);
         2. for thin graphs (reverse Cuthill-McKee bandwidth ``b`` with
-           ``N b <=`` :data:`SPECTRUM_LU_FILL`), first: shift-invert on a sparse LU factorisation
+           ``N b <=`` ``SPECTRUM_LU_FILL``), first: shift-invert on a sparse LU factorisation
            (``scipy.sparse.linalg.splu``): ``(L - s I)^{-1}`` with ``s`` just
            above the Gershgorin bound ``2 max_i d_i`` for ``l_N``, and
            ``P (L + d I)^{-1} P`` with ``P`` the projector on ``1^perp`` and
@@ -324,7 +323,7 @@ class Network:
         if "spectrum" in self._cache:
             return self._cache["spectrum"]
         n = self.num_agents
-        if n <= DENSE_LIMIT:
+        if n <= DENSE_SPECTRUM_LIMIT:
             vals, vecs = np.linalg.eigh(self.laplacian(sparse=False))
             vals = np.clip(vals, 0.0, None)
             vals[0] = 0.0

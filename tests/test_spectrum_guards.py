@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.network import DENSE_LIMIT, make_network
+from consensus_env.constants import DENSE_SPECTRUM_LIMIT as DENSE_LIMIT
+from consensus_env.network import make_network
 
 
 def test_sparse_ring_matches_the_closed_form() -> None:
@@ -36,7 +37,7 @@ def test_sparse_path_matches_the_closed_form() -> None:
 def test_sparse_path_is_certified_or_not_computed(monkeypatch, name: str, kw: dict) -> None:
     import consensus_env.network as network
 
-    monkeypatch.setattr(network, "DENSE_LIMIT", 100)  # the sparse path, a cheap oracle
+    monkeypatch.setattr(network, "DENSE_SPECTRUM_LIMIT", 100)  # the sparse path, a cheap oracle
     net = make_network(name, **kw)
     spec = net.spectrum()
     exact = np.linalg.eigvalsh(net.laplacian(sparse=False))

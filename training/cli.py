@@ -91,25 +91,17 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
-def _load_scenario(spec: str, **overrides):
-    from consensus_env.scenarios import Scenario, get_scenario
-
-    if Path(spec).suffix.lower() in (".yaml", ".yml", ".json"):
-        sc = Scenario.from_file(spec)
-        return sc.replace(**overrides) if overrides else sc
-    return get_scenario(spec, **overrides)
-
-
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
+    from consensus_env.scenarios import resolve_scenario
     from training.montecarlo import monte_carlo_summary, plot_disagreement
     from training.rundir import claim_run_folder, json_safe
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
-    sc = _load_scenario(args.scenario, **overrides)
+    sc = resolve_scenario(args.scenario, **overrides)
     ident = {k: getattr(args, k) for k in ("scenario", "sigma", "gain", "paths", "horizon", "dt")}
     with claim_run_folder(args.out, kind="simulate", identity=ident, overwrite=args.overwrite):
         summary, res = monte_carlo_summary(
@@ -144,10 +136,10 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
 def _cmd_verify(args: argparse.Namespace) -> int:
     from consensus_env.verify import run_verification
 
-    report = run_verification(args.out, quick=args.quick, seed=args.seed)
+    run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
-    return 0 if report is not None else 1
+    return 0
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
@@ -254,11 +246,12 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import policy_expected_return
+    from consensus_env.scenarios import resolve_scenario
     from training.compare import is_multi_agent
     from training.evaluate import evaluate
     from training.rundir import claim_run_folder
 
-    sc = _load_scenario(args.scenario)
+    sc = resolve_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc) for s in args.policies]
     ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
     with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):

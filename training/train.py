@@ -30,7 +30,8 @@ import pickle
 import random
 import time
 import zipfile
-from dataclasses import asdict, dataclass, field
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +97,6 @@ class TrainConfig:
     eval_episodes: int = 64
     progress_bar: bool = True
     torch_threads: int = 1
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Reject unknown algorithms and env ids with a clear message."""
@@ -267,11 +267,8 @@ class _Budget:
         from stable_baselines3.common.callbacks import BaseCallback
 
         class Budget(BaseCallback):
-            def __init__(
-                self, out_dir: Path, every: int, budget: float | None, interrupt_at: int | None
-            ) -> None:
+            def __init__(self, out_dir: Path, every: int, budget: float | None) -> None:
                 super().__init__()
-                self.interrupt_at = interrupt_at
                 self.out_dir, self.every, self.budget = out_dir, every, budget
                 self.start = time.perf_counter()
                 self.last_saved = 0
@@ -281,9 +278,6 @@ class _Budget:
                 self.last_saved = self.model.num_timesteps
 
             def _on_step(self) -> bool:
-                stop_at = self.interrupt_at
-                if stop_at is not None and self.model.num_timesteps >= stop_at:
-                    raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
                 over = self.budget is not None and time.perf_counter() - self.start > self.budget
                 return not over
 
@@ -310,17 +304,35 @@ def _total_timesteps(cfg: TrainConfig, hp: dict[str, Any]) -> int:
     return int(total)
 
 
-def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) -> TrainResult:
+def train(
+    cfg: TrainConfig,
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    callbacks: Sequence[Any] = (),
+) -> TrainResult:
     """Train a gain tuner; see the module docstring.
+
+    Parameters
+    ----------
+    cfg : TrainConfig
+        The run.
+    resume : bool
+        Continue from the last checkpoint in ``cfg.out_dir`` (exactly).
+    overwrite : bool
+        Replace the earlier run in ``cfg.out_dir`` (its files are deleted).
+    callbacks : sequence of stable_baselines3 BaseCallback
+        Further SB3 callbacks, called after the built-in checkpoint/budget
+        callback and before the evaluation callback.
 
     The run folder ``cfg.out_dir`` is claimed with
     :func:`~training.rundir.claim_run_folder` after every argument has been
     validated and before anything is written: a non-empty folder is refused
     unless ``resume`` (same algorithm, env id, scenario, number of envs and
     hyperparameters as the run in it; nothing is written before its
-    checkpoint has loaded) or ``overwrite`` (the earlier run is deleted); a
-    second concurrent writer is refused.  On resume the evaluation log and
-    the best model are kept (see :mod:`training.eval_history`).
+    checkpoint has loaded) or ``overwrite``; a second concurrent writer is
+    refused.  On resume the evaluation log and the best model are kept (see
+    :mod:`training.eval_history`).
 
     Raises
     ------
@@ -358,7 +370,7 @@ def train(cfg: TrainConfig, *, resume: bool = False, overwrite: bool = False) ->
         out, kind="train", identity=identity, resume=resume, overwrite=overwrite
     )
     with folder:
-        return _train_in(cfg, hp, env, out, n_envs, total, algo_kwargs, policy, resume)
+        return _train_in(cfg, hp, env, out, n_envs, total, algo_kwargs, policy, resume, callbacks)
 
 
 def _train_in(
@@ -371,6 +383,7 @@ def _train_in(
     algo_kwargs: dict[str, Any],
     policy: str,
     resume: bool,
+    callbacks: Sequence[Any],
 ) -> TrainResult:
     from stable_baselines3.common.callbacks import CallbackList
     from stable_baselines3.common.utils import set_random_seed
@@ -410,10 +423,7 @@ def _train_in(
                 indent=2,
             )
         )
-    # extra["interrupt_at"]: raise KeyboardInterrupt at that step (tests of --resume).
-    callbacks = [
-        _Budget(out, cfg.checkpoint_every, cfg.budget_seconds, cfg.extra.get("interrupt_at"))
-    ]
+    callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds), *callbacks]
     best = None
     if cfg.eval_every > 0:
         eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)

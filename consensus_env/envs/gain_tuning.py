@@ -9,89 +9,55 @@ cannot drift apart.
 
 from __future__ import annotations
 
-import dataclasses
-import os
-from collections.abc import Mapping
-from pathlib import Path
 from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from consensus_env.envs.core import LOG_CLIP, EpisodeBatch
-from consensus_env.scenarios import PRESETS, Scenario, get_scenario
+from consensus_env._renamed import renamed_attributes
+from consensus_env.constants import (
+    FEATURE_LOG_CLIP,
+    GAIN_TUNING_ACTION_MODES,
+    GAIN_TUNING_MEASUREMENT_CLIP,
+)
+from consensus_env.envs.core import EpisodeBatch
+from consensus_env.scenarios import Scenario, check_fields, resolve_scenario
 
 __all__ = [
-    "ENV_ACTION_MODES",
-    "MEASUREMENT_CLIP",
     "GainTuningEnv",
     "gain_matrix_from_action",
     "make_scenario",
 ]
 
-#: Action modes of the Gymnasium envs (``"control"`` is PettingZoo-only).
-ENV_ACTION_MODES = ("scalar", "matrix", "gain")
-#: Bound on the normalised measurements of ``observation="measurements"``.
-MEASUREMENT_CLIP = 1.0e3
-_SCENARIO_FILE_SUFFIXES = (".yaml", ".yml", ".json")
+__getattr__ = renamed_attributes(
+    __name__,
+    {
+        "ENV_ACTION_MODES": ("GAIN_TUNING_ACTION_MODES", GAIN_TUNING_ACTION_MODES),
+        "MEASUREMENT_CLIP": ("GAIN_TUNING_MEASUREMENT_CLIP", GAIN_TUNING_MEASUREMENT_CLIP),
+    },
+)
 
 
 # --------------------------------------------------------------------- scenario
 def make_scenario(scenario: Any = "ring10", **overrides: Any) -> Scenario:
-    """Resolve the ``scenario`` argument of the environments.
+    """The environments' ``scenario`` argument as a :class:`Scenario`.
 
-    Parameters
-    ----------
-    scenario : str, os.PathLike, Scenario or mapping
-        A preset name (:data:`consensus_env.scenarios.PRESETS`), a path to a
-        ``.yaml``/``.yml``/``.json`` scenario file, a :class:`Scenario`, or a
-        mapping accepted by :meth:`Scenario.from_dict`.
-    **overrides
-        :class:`Scenario` fields that replace the resolved values.
-
-    Returns
-    -------
-    Scenario
+    :func:`consensus_env.scenarios.resolve_scenario` (preset name, YAML/JSON
+    path, mapping or Scenario; a fresh object), with unknown keyword
+    arguments reported as environment arguments.
 
     Raises
     ------
     ValueError
-        Unknown preset, unknown field, bad value or malformed file.
+        Unknown preset, unknown argument, bad value or malformed file.
     FileNotFoundError
         A scenario file path that does not exist.
     TypeError
         ``scenario`` of another type.
     """
-    known = {f.name for f in dataclasses.fields(Scenario)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ValueError(
-            f"unknown environment argument(s) {unknown}; expected Scenario fields "
-            f"{sorted(known)} (or render_mode)"
-        )
-    if isinstance(scenario, Scenario):
-        base = scenario
-    elif isinstance(scenario, Mapping):
-        return Scenario.from_dict({**scenario, **overrides})
-    elif isinstance(scenario, str | os.PathLike):
-        text = os.fspath(scenario)
-        if isinstance(scenario, str) and text in PRESETS:
-            return get_scenario(text, **overrides)
-        path = Path(text)
-        if path.suffix.lower() in _SCENARIO_FILE_SUFFIXES or path.exists():
-            base = Scenario.from_file(path)
-        else:
-            raise ValueError(
-                f"scenario must be a preset name {sorted(PRESETS)} or a path to a "
-                f".yaml/.yml/.json file, found {text!r}"
-            )
-    else:
-        raise TypeError(
-            "scenario must be a preset name, a file path, a Scenario or a mapping, found "
-            f"{type(scenario).__name__}"
-        )
-    return base.replace(**overrides) if overrides else base
+    check_fields(overrides, what="environment argument(s)", extra=" (or render_mode)")
+    return resolve_scenario(scenario, **overrides)
 
 
 # ---------------------------------------------------------------- action codec
@@ -106,7 +72,7 @@ def action_dim(scenario: Scenario) -> int:
         return scenario.num_agents
     raise ValueError(
         f"action_mode {mode!r} is not available in GainTuning-v0; expected one of "
-        f"{ENV_ACTION_MODES} ('control' is the PettingZoo env's mode)"
+        f"{GAIN_TUNING_ACTION_MODES} ('control' is the PettingZoo env's mode)"
     )
 
 
@@ -210,12 +176,16 @@ def build_spaces(scenario: Scenario, num_channels: int) -> tuple[spaces.Box, spa
     dim = action_dim(scenario)
     act = spaces.Box(-1.0, 1.0, shape=(dim,), dtype=np.float32)
     if scenario.observation == "features":
-        low = np.concatenate([[-LOG_CLIP, -LOG_CLIP, 0.0, -LOG_CLIP], -np.ones(dim)])
-        high = np.concatenate([[LOG_CLIP, LOG_CLIP, 1.0, LOG_CLIP], np.ones(dim)])
+        low = np.concatenate(
+            [[-FEATURE_LOG_CLIP, -FEATURE_LOG_CLIP, 0.0, -FEATURE_LOG_CLIP], -np.ones(dim)]
+        )
+        high = np.concatenate(
+            [[FEATURE_LOG_CLIP, FEATURE_LOG_CLIP, 1.0, FEATURE_LOG_CLIP], np.ones(dim)]
+        )
     else:
         m = num_channels * scenario.state_dim
-        low = np.concatenate([np.full(m, -MEASUREMENT_CLIP), [0.0], -np.ones(dim)])
-        high = np.concatenate([np.full(m, MEASUREMENT_CLIP), [1.0], np.ones(dim)])
+        low = np.concatenate([np.full(m, -GAIN_TUNING_MEASUREMENT_CLIP), [0.0], -np.ones(dim)])
+        high = np.concatenate([np.full(m, GAIN_TUNING_MEASUREMENT_CLIP), [1.0], np.ones(dim)])
     obs = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
     return obs, act
 
@@ -229,7 +199,7 @@ def observe(engine: EpisodeBatch, last_action: np.ndarray) -> np.ndarray:
         return engine.features(last_action)
     b = engine.num_envs
     meas = engine.measurements.reshape(b, -1) / np.sqrt(engine.q0)[:, None]
-    np.clip(meas, -MEASUREMENT_CLIP, MEASUREMENT_CLIP, out=meas)
+    np.clip(meas, -GAIN_TUNING_MEASUREMENT_CLIP, GAIN_TUNING_MEASUREMENT_CLIP, out=meas)
     frac = (engine.steps / engine.max_steps)[:, None]
     act = np.asarray(last_action, dtype=np.float64).reshape(b, -1)
     return np.concatenate([meas, frac, act], axis=1).astype(np.float32)
@@ -259,8 +229,6 @@ def info_row(info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
 class GainTuningEnv(gym.Env):
     r"""Tune the consensus gain of a noisy multi-agent network (Li, Wu and Zhang).
 
-    ## Description
-
     ``N`` agents with states ``x_i`` in ``R^n`` run the consensus protocol
     ``u_i = K sum_j a_ij (y_ji - x_i)`` on an undirected graph, where every
     measurement ``y_ji = x_j + f_ji(x_j - x_i) xi_ji`` carries white noise whose
@@ -281,8 +249,8 @@ class GainTuningEnv(gym.Env):
     independent channels, ``D = 0.1``, horizon 5 (50 steps), gain range
     ``[0, 2 N / ((N - 1) sigma^2)] = [0, 8.89]`` (linear), reward ``ms``.
 
-    ## Action Space
-
+    Action space
+    ------------
     ``Box(-1, 1, (d,), float32)``.  Components outside ``[-1, 1]`` are
     **clipped** to it (so the gain always lies in the range; the clipped action
     is what the observation reports); NaN or inf raises ``ValueError``.
@@ -300,8 +268,8 @@ class GainTuningEnv(gym.Env):
     (:meth:`Scenario.gain_from_action`; :func:`gain_matrix_from_action`).
     ``"control"`` (direct control inputs) belongs to the PettingZoo env.
 
-    ## Observation Space
-
+    Observation space
+    -----------------
     ``Box(float32)`` with finite bounds, built **only from measurements**:
     the interval averages ``m_e = (1/D) int (y_ji - x_i) dt`` of every channel,
     which the integrator forms from the same Brownian increments that drive
@@ -324,8 +292,8 @@ class GainTuningEnv(gym.Env):
     components inner), clipped to ``[-1000, 1000]``; then the time fraction;
     then the last action.
 
-    ## Rewards
-
+    Reward
+    ------
     Per step (:meth:`EpisodeBatch.reward`), with ``delta`` the disagreement
     vector ``x - 1 (x) avg(x)``:
 
@@ -354,8 +322,8 @@ class GainTuningEnv(gym.Env):
     ``reward_clip``; both change the objective, which is
     stated here rather than hidden.
 
-    ## Starting State
-
+    Starting state
+    --------------
     Initial states from the scenario (``init="normal"``: i.i.d.
     ``N(0, init_scale^2)`` per component; ``uniform``; or a fixed state);
     ``sigma`` redrawn from ``sigma_range`` and the graph redrawn when the
@@ -365,47 +333,49 @@ class GainTuningEnv(gym.Env):
     ``self.np_random``, in a fixed order, and the number of draws per step does
     not depend on the action (common random numbers across policies).
 
-    ## Episode End
-
+    Episode end
+    -----------
     * Termination: divergence, i.e. ``||delta|| > divergence_threshold *
       ||delta(0)||`` or a non-finite path (a gain outside the stable range).
       ``info["diverged"]`` is then ``True``; the observation and reward stay
       finite (the state is frozen at the start of the blown interval).
     * Truncation: the time limit, ``horizon / control_interval`` steps.
 
-    ## Info
-
+    Info
+    ----
     ``gain`` (float, or array for ``matrix``/``gain``), ``delta_sq``
     (``||delta||^2``), ``drift_sq``, ``sigma`` (this episode's true noise
     level), ``diverged``, ``time``.  These are the true quantities, for
     evaluation and logging only; they are not in the observation.
 
-    ## Arguments
+    Arguments
+    ---------
+    scenario : str, Path, Scenario or mapping, default ``"ring10"``
+        A preset name (``ring10``, ``hetero_ring10``, ``hetero_star8``,
+        ``unknown_sigma``, ``speed_vs_error``), a :class:`Scenario`, a mapping,
+        or a path to a YAML/JSON scenario file
+        (:func:`~consensus_env.scenarios.resolve_scenario`).
+    render_mode : {None, "rgb_array"}
+        ``rgb_array``: agent states over time, the graph, the gains
+        (matplotlib, headless).
+    **overrides
+        Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
+        ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
+        ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
+        raise ``ValueError``.
 
-    ```python
-    import consensus_env, gymnasium as gym
-    env = gym.make("consensus_env/GainTuning-v0", scenario="ring10", render_mode=None,
-                   **overrides)
-    envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
-    ```
+    ``reset(options=...)`` takes no options (``None`` or ``{}``).  ``step``
+    before the first ``reset``, or after the episode ended (terminated or
+    truncated), raises :class:`gymnasium.error.ResetNeeded` (also on the
+    unwrapped env; ``gym.make``'s ``OrderEnforcing`` covers only the first
+    case).  Made with::
 
-    * ``scenario``: a preset name (``ring10``, ``hetero_ring10``,
-      ``hetero_star8``, ``unknown_sigma``, ``speed_vs_error``), a
-      :class:`Scenario`, a dict, or a path to a YAML/JSON scenario file.
-    * ``**overrides``: any :class:`Scenario` field (``sigma``, ``horizon``,
-      ``action_mode``, ``observation``, ``reward``, ``reward_clip``,
-      ``gain_low``, ``gain_high``, ``gain_mapping``, ...).  Unknown keys and
-      bad values raise ``ValueError``.
-    * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib Agg; agent
-      states over time, the graph, the gains).
-    * ``reset(options=...)`` takes no options (``None`` or ``{}``).
-    * ``step`` before the first ``reset``, or after the episode ended
-      (terminated or truncated), raises :class:`gymnasium.error.ResetNeeded`
-      (also on the unwrapped env; ``gym.make``'s ``OrderEnforcing`` only
-      covers the first case).
+        import consensus_env, gymnasium as gym
+        env = gym.make("consensus_env/GainTuning-v0", scenario="ring10")
+        envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
 
-    ## Version History
-
+    Version history
+    ---------------
     * v0: initial version.
     """
 

@@ -21,7 +21,7 @@ def test_float32_rewards_clips_and_flags() -> None:
 
 
 def test_adapter_at_the_widest_gain_range_passes_vec_check_nan() -> None:
-    venv = VecCheckNan(ConsensusVecEnv(4, "ring10", **WIDE), raise_exception=True)
+    venv = VecCheckNan(ConsensusVecEnv("ring10", 4, **WIDE), raise_exception=True)
     venv.seed(0)
     venv.reset()
     rng = np.random.default_rng(0)
@@ -39,7 +39,7 @@ def test_adapter_at_the_widest_gain_range_passes_vec_check_nan() -> None:
 def test_ppo_trains_at_the_widest_gain_range() -> None:
     from stable_baselines3 import PPO
 
-    venv = VecCheckNan(ConsensusVecEnv(4, "ring10", **WIDE), raise_exception=True)
+    venv = VecCheckNan(ConsensusVecEnv("ring10", 4, **WIDE), raise_exception=True)
     venv.seed(1)
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(64)  # used to die with torch's "found invalid values: nan"
