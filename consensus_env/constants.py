@@ -10,6 +10,7 @@ __all__ = [
     "DENSE_MOMENT_LIMIT",
     "DENSE_SPECTRUM_LIMIT",
     "FEATURE_LOG_CLIP",
+    "FLOAT32_REWARD_BOUND",
     "GAIN_TUNING_ACTION_MODES",
     "GAIN_TUNING_MEASUREMENT_CLIP",
     "MATRIX_FREE_MOMENT_LIMIT",
@@ -42,6 +43,9 @@ MATRIX_FREE_MOMENT_LIMIT = 4_000_000
 TINY = 1e-300
 
 # ------------------------------------------------------- both environments
+#: Bound on the magnitude of rewards the SB3 adapters hand to torch (float32):
+#: their squares and discounted sums over 10^4 steps stay below float32's 3.4e38.
+FLOAT32_REWARD_BOUND = 1e15
 #: Bound on the log-scale observation features (finite observation spaces).
 FEATURE_LOG_CLIP = 50.0
 

@@ -33,7 +33,7 @@ import numpy as np
 from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
 from consensus_env.dynamics import ConsensusSDE, IntervalResult
-from consensus_env.envs.rewards import step_reward
+from consensus_env.envs.rewards import divergence_penalty, step_reward
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 
@@ -270,6 +270,19 @@ class EpisodeBatch:
                 g = np.asarray(gain, dtype=np.float64).reshape(self.num_envs, -1)
                 effort = (g**2).mean(axis=1)
         reward = self.reward(prev_delta_sq, delta_sq, drift_sq, effort)
+        if blown.any():
+            # Divergence is the worst outcome: the documented terminal penalty.
+            penalty = divergence_penalty(
+                sc,
+                self.steps,
+                value=delta_sq,
+                reference=self.delta0_sq,
+                previous=prev_delta_sq,
+                blown_up=res.diverged,
+                effort=effort,
+                drift_sq=drift_sq,
+            )
+            reward = np.where(blown, penalty, reward)
         truncated = (self.steps >= self.max_steps) & ~blown
         return StepOutcome(
             measurements=meas,

@@ -306,6 +306,19 @@ class GainTuningEnv(gym.Env):
       (the consensus-value error) and ``effort_weight`` times the squared gain
       (mean of ``k^2``, or ``sum K_ij^2``);
     * clipped to ``[-reward_clip, reward_clip]`` when ``reward_clip`` is set.
+    * **Divergence is the worst outcome.**  The diverging step's reward is
+      the terminal penalty of :func:`~consensus_env.envs.rewards.divergence_penalty`:
+      what that step and all ``T - k`` steps left would get with the
+      disagreement held at the divergence threshold ``theta``
+      (``ms``: ``-theta^2`` each, i.e. ``-(T - k + 1) theta^2``; ``log``: the
+      return to the threshold plus ``-log(theta)`` per step left; with
+      ``reward_clip = c``: ``-c`` per step left, not clipped), times
+      ``1 + h`` with ``h`` in ``[0, 1]`` growing with how far past the
+      threshold the interval ended (``h = 1`` for a non-finite path).  So it
+      is strictly worse the earlier and the harder the loop blows up, and a
+      diverging policy never out-scores one that stays below the threshold.
+      The value is finite in float64; the SB3 adapters clip rewards to
+      ``+-1e15`` for float32 (``info["reward_clipped"]``).
 
     **The ``ms`` reward is heavy-tailed.**  For two agents with ``f = sigma x``
     the disagreement ``delta = x_2 - x_1`` is a geometric Brownian motion,
@@ -337,8 +350,9 @@ class GainTuningEnv(gym.Env):
     -----------
     * Termination: divergence, i.e. ``||delta|| > divergence_threshold *
       ||delta(0)||`` or a non-finite path (a gain outside the stable range).
-      ``info["diverged"]`` is then ``True``; the observation and reward stay
-      finite (the state is frozen at the start of the blown interval).
+      ``info["diverged"]`` is then ``True``; the observation stays finite
+      (the state is frozen at the start of the blown interval) and the
+      reward is the divergence penalty above.
     * Truncation: the time limit, ``horizon / control_interval`` steps.
 
     Info
@@ -376,6 +390,13 @@ class GainTuningEnv(gym.Env):
 
     Version history
     ---------------
+    * v0 (this release): a diverging step pays the terminal divergence
+      penalty.  Earlier builds of v0 scored it from the restored state with
+      no penalty, so that blowing the network up could earn the best
+      return; returns of episodes that diverged are not comparable with
+      theirs (episodes that do not diverge score exactly as before).  The id
+      stays ``v0`` so that hyperparameter files, RL Zoo keys and saved runs
+      keep working.
     * v0: initial version.
     """
 

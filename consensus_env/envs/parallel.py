@@ -160,6 +160,12 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     measurable and is not in the local reward; on a diverging step (no
     measurements) every agent gets the team reward.
 
+    **Divergence is the worst outcome** (both scopes): the diverging step's
+    team reward is the terminal penalty of
+    :func:`~consensus_env.envs.rewards.divergence_penalty` -- the reward of
+    that step and every step left held at the divergence threshold, times
+    ``1 + h`` for how hard it blew up -- as in ``GainTuning-v0``.
+
     Per-agent gains break average preservation (``1^T L_K != 0`` for unequal
     ``k_i``): the network average -- the consensus value -- drifts even
     without noise.  ``info[agent]["drift"]`` reports ``||avg x - avg x(0)||``
@@ -206,6 +212,9 @@ class NoisyConsensusParallelEnv(ParallelEnv):
 
     Version history
     ---------------
+    * v0 (this release): diverging steps pay the terminal divergence penalty
+      (earlier builds of v0 scored them from the restored state, so blowing
+      up could pay); non-diverging episodes score as before.
     * v0: initial release.
     """
 

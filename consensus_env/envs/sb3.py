@@ -13,9 +13,9 @@ autoreset mode, which is SB3's convention) so that ::
 trains on all episodes advanced by one integrator call per step.
 
 Rewards cross into torch here, as float32: :func:`float32_rewards` clips them
-to ``[-REWARD_BOUND, REWARD_BOUND]`` (``NaN`` to ``-REWARD_BOUND``) so that
-neither the cast nor PPO's squared value errors and discounted sums overflow
-float32; every clipped reward sets ``info["reward_clipped"]`` of its sub-env
+to ``+-FLOAT32_REWARD_BOUND`` (:mod:`consensus_env.constants`; ``NaN`` to
+the lower bound) so that neither the cast nor PPO's squared value errors and
+discounted sums overflow float32; every clipped reward sets ``info["reward_clipped"]`` of its sub-env
 and counts in ``info["reward_clip_count"]`` (clipped rewards of this adapter
 so far).  The bound is far beyond any reward of a non-diverging episode with
 the default ``divergence_threshold`` (whose per-step ``ms`` reward is at
@@ -38,17 +38,14 @@ from stable_baselines3.common.vec_env.base_vec_env import (
     VecEnvStepReturn,
 )
 
+from consensus_env.constants import FLOAT32_REWARD_BOUND
 from consensus_env.envs.vector import GainTuningVectorEnv
 
-__all__ = ["REWARD_BOUND", "ConsensusVecEnv", "float32_rewards"]
-
-#: Bound on the magnitude of rewards handed to SB3 (float32): squares and
-#: discounted sums over 10^4 steps stay below float32's maximum, 3.4e38.
-REWARD_BOUND = 1e15
+__all__ = ["FLOAT32_REWARD_BOUND", "ConsensusVecEnv", "float32_rewards"]
 
 
 def float32_rewards(rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rewards as finite float32 within ``[-REWARD_BOUND, REWARD_BOUND]``.
+    """Rewards as finite float32 within ``[-FLOAT32_REWARD_BOUND, FLOAT32_REWARD_BOUND]``.
 
     Returns
     -------
@@ -57,8 +54,9 @@ def float32_rewards(rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         Which rewards were outside the bound (or ``NaN``).
     """
     r = np.asarray(rewards, dtype=np.float64)
-    clipped = ~(np.abs(r) <= REWARD_BOUND)
-    r = np.clip(np.nan_to_num(r, nan=-REWARD_BOUND), -REWARD_BOUND, REWARD_BOUND)
+    clipped = ~(np.abs(r) <= FLOAT32_REWARD_BOUND)
+    bound = FLOAT32_REWARD_BOUND
+    r = np.clip(np.nan_to_num(r, nan=-bound), -bound, bound)
     return r.astype(np.float32), clipped
 
 

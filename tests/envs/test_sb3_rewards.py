@@ -1,4 +1,4 @@
-"""Rewards that cross into SB3/torch are finite float32 within REWARD_BOUND."""
+"""Rewards that cross into SB3/torch are finite float32 within FLOAT32_REWARD_BOUND."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from stable_baselines3.common.vec_env import VecCheckNan
 
-from consensus_env.envs.sb3 import REWARD_BOUND, ConsensusVecEnv, float32_rewards
+from consensus_env.envs.sb3 import FLOAT32_REWARD_BOUND, ConsensusVecEnv, float32_rewards
 
 WIDE = {"gain_high": 1e12, "horizon": 1.0, "substeps": 2}
 
@@ -16,7 +16,8 @@ def test_float32_rewards_clips_and_flags() -> None:
     r32, clipped = float32_rewards(r)
     assert r32.dtype == np.float32 and np.all(np.isfinite(r32))
     np.testing.assert_array_equal(clipped, [False, True, True, True, True, False])
-    assert r32[1] == np.float32(-REWARD_BOUND) and r32[3] == np.float32(REWARD_BOUND)
+    bound = np.float32(FLOAT32_REWARD_BOUND)
+    assert r32[1] == -bound and r32[3] == bound
     assert r32[0] == -1.0 and r32[5] == 3.0
 
 
@@ -30,7 +31,7 @@ def test_adapter_at_the_widest_gain_range_passes_vec_check_nan() -> None:
         act = rng.uniform(-1, 1, size=(4, 1)).astype(np.float32)
         _, rew, _, infos = venv.step(act)
         assert rew.dtype == np.float32 and np.all(np.isfinite(rew))
-        assert np.all(np.abs(rew) <= REWARD_BOUND)
+        assert np.all(np.abs(rew) <= FLOAT32_REWARD_BOUND)
         total = infos[0]["reward_clip_count"]
         assert all(isinstance(i["reward_clipped"], bool) for i in infos)
     assert total == venv.venv.reward_clip_count
@@ -55,7 +56,7 @@ def test_shared_policy_adapter_rewards_are_finite_float32() -> None:
     venv.reset()
     for _ in range(10):
         _, rew, _, _ = venv.step(np.ones((venv.num_envs, venv.action_space.shape[0]), np.float32))
-        assert rew.dtype == np.float32 and np.all(np.abs(rew) <= REWARD_BOUND)
+        assert rew.dtype == np.float32 and np.all(np.abs(rew) <= FLOAT32_REWARD_BOUND)
 
 
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
