@@ -92,9 +92,22 @@ def small_gain_policy(scenario: Scenario, *, multi_agent: bool = False) -> Const
 def fixed_gain_policy(
     scenario: Scenario, gain: float, *, multi_agent: bool = False
 ) -> ConstantGain:
-    """A user-chosen constant gain."""
+    """A user-chosen constant gain, inside the scenario's gain range.
+
+    Raises
+    ------
+    ValueError
+        ``gain`` not finite or outside ``scenario.gain_range`` (the env would
+        clip it, so the policy would run another gain than its label says).
+    """
     if not np.isfinite(gain):
         raise ValueError(f"gain must be finite, found {gain}")
+    lo, hi = scenario.gain_range
+    if not lo <= gain <= hi:
+        raise ValueError(
+            f"gain must lie in the scenario's gain range [{lo:g}, {hi:g}] (gain_low, "
+            f"gain_high), found {gain:g}"
+        )
     return ConstantGain(scenario, float(gain), multi_agent=multi_agent, name=f"fixed k={gain:g}")
 
 

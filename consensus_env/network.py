@@ -143,6 +143,10 @@ class Network:
             self-loops, asymmetric (directed) adjacency, no edges, or a
             disconnected graph (its components are named) unless allowed.
         """
+        if np.iscomplexobj(adjacency) or (
+            sp.issparse(adjacency) and np.issubdtype(adjacency.dtype, np.complexfloating)
+        ):
+            raise TypeError("adjacency must be real; found complex weights")
         if sp.issparse(adjacency):
             a = sp.csr_matrix(adjacency, dtype=np.float64)
         else:

@@ -84,7 +84,26 @@ def _fail(key: str, expected: str, found: Any) -> None:
     raise ValueError(f"scenario field {key!r}: expected {expected}, found {found!r}")
 
 
+#: Largest magnitude of ``sigma``, ``1 / sigma`` and ``divergence_threshold``:
+#: their squares (in ``k*``, the bounds and the divergence test) stay finite.
+SCALE_LIMIT = 1e100
+#: Most control intervals an episode may have.
+MAX_EPISODE_STEPS = 10**9
+
+
 def _number(key: str, value: Any, *, low: float | None = None, strict: bool = False) -> float:
+    if isinstance(value, str):
+        try:
+            float(value)
+        except ValueError:
+            pass
+        else:
+            _fail(
+                key,
+                "a number (YAML 1.1 reads a float without a dot or without a signed exponent, "
+                "such as 1e-1 or 1.0e308, as a string: write 0.1, 1.0e-1 or 1.0e+308)",
+                value,
+            )
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         _fail(key, "a number", value)
     v = float(value)
@@ -92,6 +111,47 @@ def _number(key: str, value: Any, *, low: float | None = None, strict: bool = Fa
         _fail(key, "a finite number", value)
     if low is not None and (v < low or (strict and v == low)):
         _fail(key, f"a number {'>' if strict else '>='} {low}", value)
+    return v
+
+
+def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """A JSON object that refuses repeated keys (the last one would win silently)."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise ValueError(f"scenario file: key {key!r} appears twice")
+        out[key] = value
+    return out
+
+
+def _load_yaml_unique(text: str) -> Any:
+    """``yaml.safe_load`` that refuses repeated keys in a mapping."""
+    import yaml
+
+    class UniqueKeyLoader(yaml.SafeLoader):
+        pass
+
+    def construct(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+        seen = set()
+        for key_node, _ in node.value:
+            key = loader.construct_object(key_node, deep=True)
+            if key in seen:
+                raise ValueError(
+                    f"scenario file: key {key!r} appears twice "
+                    f"(line {key_node.start_mark.line + 1})"
+                )
+            seen.add(key)
+        return loader.construct_mapping(node, deep=True)
+
+    UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, construct)
+    return yaml.load(text, Loader=UniqueKeyLoader)  # a SafeLoader subclass: no tags run code
+
+
+def _sigma(key: str, value: Any) -> float:
+    """A noise level: 0, or in ``[1 / SCALE_LIMIT, SCALE_LIMIT]``."""
+    v = _number(key, value, low=0.0)
+    if v and not 1.0 / SCALE_LIMIT <= v <= SCALE_LIMIT:
+        _fail(key, f"0 or a number in [{1 / SCALE_LIMIT:g}, {SCALE_LIMIT:g}]", value)
     return v
 
 
@@ -233,8 +293,12 @@ class Scenario:
             _fail("resample_graph", "a bool", self.resample_graph)
         if self.resample_graph and self.graph not in RANDOM_TOPOLOGIES:
             _fail("resample_graph", f"True only for graph in {RANDOM_TOPOLOGIES}", self.graph)
+        if self.adjacency is not None and self.graph != "adjacency":
+            _fail(
+                "adjacency", f"None unless graph='adjacency' (graph is {self.graph!r})", "a matrix"
+            )
         _choice("noise", self.noise, NOISE_KINDS)
-        _number("sigma", self.sigma, low=0.0)
+        _sigma("sigma", self.sigma)
         _choice("coupling", self.coupling, COUPLINGS)
         _integer("state_dim", self.state_dim, 1)
         if not isinstance(self.sigma_links, list | tuple):
@@ -242,7 +306,17 @@ class Scenario:
         for item in self.sigma_links:
             if not (isinstance(item, list | tuple) and len(item) == 3):
                 _fail("sigma_links", "entries [i, j, sigma]", item)
-            _number("sigma_links sigma", item[2], low=0.0)
+            for end in item[:2]:
+                if (
+                    isinstance(end, bool)
+                    or not (
+                        isinstance(end, int | np.integer)
+                        or (isinstance(end, float) and end.is_integer())
+                    )
+                    or end < 0
+                ):
+                    _fail("sigma_links", "agent indices i, j that are integers >= 0", item)
+            _sigma("sigma_links sigma", item[2])
         if self.noise == "channel" and self.resample_graph:
             _fail("resample_graph", "False for per-link noise='channel'", True)
         if self.sigma_links and self.noise != "channel":
@@ -263,8 +337,10 @@ class Scenario:
         if self.sigma_range is not None:
             if not (isinstance(self.sigma_range, list | tuple) and len(self.sigma_range) == 2):
                 _fail("sigma_range", "[low, high]", self.sigma_range)
-            lo = _number("sigma_range[0]", self.sigma_range[0], low=0.0)
-            hi = _number("sigma_range[1]", self.sigma_range[1], low=0.0)
+            lo = _sigma("sigma_range[0]", self.sigma_range[0])
+            hi = _sigma("sigma_range[1]", self.sigma_range[1])
+            if self.sigma == 0:
+                _fail("sigma", "> 0 with sigma_range (the drawn sigma scales the nominal one)", 0)
             if hi < lo:
                 _fail("sigma_range", "low <= high", self.sigma_range)
             if self.noise != "homogeneous":
@@ -274,6 +350,12 @@ class Scenario:
         _number("control_interval", self.control_interval, low=0.0, strict=True)
         if self.control_interval > self.horizon:
             _fail("control_interval", f"<= horizon = {self.horizon}", self.control_interval)
+        if self.horizon / self.control_interval > MAX_EPISODE_STEPS:
+            _fail(
+                "horizon",
+                f"at most {MAX_EPISODE_STEPS:.0e} control intervals of {self.control_interval}",
+                self.horizon,
+            )
         _integer("substeps", self.substeps, 1)
         _choice("init", self.init, INIT_KINDS)
         _number("init_scale", self.init_scale, low=0.0, strict=True)
@@ -300,6 +382,10 @@ class Scenario:
         _number("drift_weight", self.drift_weight, low=0.0)
         _number("effort_weight", self.effort_weight, low=0.0)
         _number("divergence_threshold", self.divergence_threshold, low=1.0, strict=True)
+        if self.divergence_threshold > SCALE_LIMIT:
+            _fail(
+                "divergence_threshold", f"a number <= {SCALE_LIMIT:g}", self.divergence_threshold
+            )
 
     # ------------------------------------------------------------- loading
     @classmethod
@@ -329,11 +415,9 @@ class Scenario:
         text = p.read_text()
         try:
             if p.suffix.lower() in (".yaml", ".yml"):
-                import yaml
-
-                data = yaml.safe_load(text)
+                data = _load_yaml_unique(text)
             elif p.suffix.lower() == ".json":
-                data = json.loads(text)
+                data = json.loads(text, object_pairs_hook=_unique_pairs)
             else:
                 raise ValueError(f"scenario file must end in .yaml, .yml or .json, found {p.name}")
         except (json.JSONDecodeError, ImportError) as exc:
