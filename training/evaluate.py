@@ -85,6 +85,13 @@ def mean_ci(x: np.ndarray) -> tuple[float, float]:
     return float(x.mean()), float(Z95 * x.std(ddof=1) / np.sqrt(x.size))
 
 
+def _pm(mean: float, ci: float, fmt: str, ci_fmt: str | None = None) -> str:
+    """``mean ± ci``, or ``mean (no CI: 1 episode)`` when the CI is undefined."""
+    if not np.isfinite(ci):
+        return f"{mean:{fmt}} (no CI: 1 episode)"
+    return f"{mean:{fmt}} ± {ci:{ci_fmt or fmt}}"
+
+
 def _episode_rngs(seeds: Sequence[int]) -> list[np.random.Generator]:
     from gymnasium.utils import seeding
 
@@ -262,10 +269,10 @@ class EvaluationReport:
             exact = "—" if r["exact_return"] is None else f"{r['exact_return']:.4f}"
             lines.append(
                 f"| {r['policy']}{' (oracle)' if r['oracle'] else ''} | "
-                f"{r['mean_return']:.4f} ± {r['return_ci']:.4f} | "
-                f"{r['paired_diff']:+.4f} ± {r['paired_ci']:.4f} | {exact} | "
+                f"{_pm(r['mean_return'], r['return_ci'], '.4f')} | "
+                f"{_pm(r['paired_diff'], r['paired_ci'], '+.4f', '.4f')} | {exact} | "
                 f"{100 * r['diverged_fraction']:.1f}% | {r['median_time_to_eps']:.3g} | "
-                f"{r['consensus_error']:.4g} ± {r['consensus_error_ci']:.2g} |"
+                f"{_pm(r['consensus_error'], r['consensus_error_ci'], '.4g', '.2g')} |"
             )
         return head + "\n".join(lines) + "\n"
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from training.rundir import path_component
+from training.rundir import path_component, strict_json_dumps
 from training.sweep_jobs import RunOutcome, execute_run
 from training.sweep_spec import Run, SweepSpec, load_sweep
 
@@ -163,7 +163,7 @@ def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, 
     if outcome.traceback:
         (run_dir / "traceback.txt").write_text(outcome.traceback)
     record = _record(run, outcome, attempt)
-    _atomic_write(run_dir / METRICS, json.dumps(record, indent=2, default=str))
+    _atomic_write(run_dir / METRICS, strict_json_dumps(record, indent=2))
     return record
 
 

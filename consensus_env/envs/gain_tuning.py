@@ -119,7 +119,10 @@ def check_actions(actions: Any, batch: int, dim: int, what: str) -> np.ndarray:
     ValueError
         Wrong shape or a NaN/inf entry.
     """
-    raw = np.asarray(actions)
+    try:
+        raw = np.asarray(actions)
+    except ValueError:  # ragged nested lists
+        raise ValueError(f"{what} must be a rectangular array, found {actions!r}") from None
     if np.iscomplexobj(raw):
         raise TypeError(f"{what} must be real, found complex dtype {raw.dtype}")
     if raw.dtype.kind not in "biuf":

@@ -1,0 +1,187 @@
+"""Fuzz tests: random scenario files, env actions and CLI arguments.
+
+Every input either raises one of the documented error types (``ValueError``,
+``TypeError``; ``gymnasium.error.ResetNeeded`` never arises here) with a
+message that names the offending field or argument, or runs and produces
+finite outputs.  Bounded example counts, derandomised (reproducible in CI).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from consensus_env.envs.gain_tuning import GainTuningEnv
+from consensus_env.scenarios import Scenario
+
+FUZZ = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+)
+
+weird_floats = st.sampled_from(
+    [0.0, -1.0, 1e-300, 1e-200, 1e300, 1e308, math.inf, -math.inf, math.nan, 0.5, 2.0, 1e6]
+)
+weird = st.one_of(
+    weird_floats,
+    st.floats(allow_nan=True, allow_infinity=True, width=64),
+    st.integers(-5, 50),
+    st.booleans(),
+    st.none(),
+    st.sampled_from(["", "1.0e308", "ring", "abc", "1e-1", "../x"]),
+    st.lists(st.integers(-2, 12), max_size=4),
+)
+
+FIELD_VALUES = {
+    "name": st.one_of(st.text(max_size=8), st.integers()),
+    "graph": st.sampled_from(
+        ["ring", "path", "star", "complete", "grid", "torus", "adjacency", 3]
+    ),
+    "graph_params": st.one_of(
+        st.fixed_dictionaries({"num_agents": st.integers(-1, 12)}),
+        st.just({"rows": 2, "cols": 3}),
+        weird,
+    ),
+    "sigma": weird,
+    "sigma_range": st.one_of(st.none(), st.tuples(weird_floats, weird_floats), weird),
+    "noise": st.sampled_from(["homogeneous", "channel", "matrix", "log_quantizer", "bad"]),
+    "sigma_links": st.one_of(st.just([[0, 1, 0.4]]), st.just([[0.5, 1, 0.4]]), weird),
+    "coupling": st.sampled_from(["independent", "symmetric", "other"]),
+    "state_dim": st.one_of(st.integers(-1, 3), weird),
+    "horizon": weird,
+    "control_interval": weird,
+    "substeps": st.one_of(st.integers(-1, 6), weird),
+    "gain_low": weird,
+    "gain_high": weird,
+    "gain_mapping": st.sampled_from(["linear", "log", "cubic"]),
+    "reward": st.sampled_from(["ms", "log", "exp"]),
+    "reward_clip": st.one_of(st.none(), weird),
+    "drift_weight": weird,
+    "effort_weight": weird,
+    "divergence_threshold": weird,
+    "init_scale": weird,
+    "adjacency": st.one_of(st.none(), st.just([[0, 1], [1, 0]]), weird),
+    "bogus_key": weird,
+}
+
+scenario_dicts = st.dictionaries(
+    st.sampled_from(sorted(FIELD_VALUES)), st.just(None), max_size=5
+).flatmap(lambda keys: st.fixed_dictionaries({k: FIELD_VALUES[k] for k in keys}))
+
+
+def _names_a_field(message: str, keys: list[str]) -> bool:
+    return any(k in message for k in keys) or "scenario" in message or "graph" in message
+
+
+def _small(sc: Scenario) -> bool:
+    return sc.num_agents <= 40 and sc.max_steps <= 10_000 and sc.substeps <= 50
+
+
+@FUZZ
+@given(data=scenario_dicts, seed=st.integers(0, 2**16))
+def test_scenario_fields_fail_clearly_or_run_finite(data: dict, seed: int) -> None:
+    try:
+        sc = Scenario.from_dict({"preset": "ring10", **data})
+        if not _small(sc):
+            return
+        env = GainTuningEnv(sc)
+    except (ValueError, TypeError) as exc:
+        assert _names_a_field(str(exc), list(data)), (data, str(exc))
+        return
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    for _ in range(3):
+        assert np.all(np.isfinite(obs))
+        obs, r, term, trunc, _ = env.step(env.action_space.sample() * 0 + rng.uniform(-1, 1))
+        assert math.isfinite(r)
+        if term or trunc:
+            break
+
+
+actions = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True, width=32), max_size=5),
+    st.lists(st.lists(st.floats(-2, 2), min_size=1, max_size=3), min_size=1, max_size=3),
+    st.none(),
+    st.text(max_size=3),
+    st.complex_numbers(max_magnitude=2),
+)
+
+
+@FUZZ
+@given(action=actions, mode=st.sampled_from(["scalar", "matrix", "gain"]))
+def test_env_actions_fail_clearly_or_step_finite(action, mode: str) -> None:
+    env = GainTuningEnv("ring10", action_mode=mode, state_dim=2, horizon=1.0, gain_high=1e12)
+    env.reset(seed=0)
+    try:
+        obs, r, *_ = env.step(action)
+    except (ValueError, TypeError) as exc:
+        assert "action" in str(exc), str(exc)
+        return
+    assert np.all(np.isfinite(obs)) and math.isfinite(r)
+
+
+cli_values = {
+    "--paths": st.sampled_from(["1", "4", "0", "-3", "x", "1e3", "2.5"]),
+    "--horizon": st.sampled_from(["0.2", "1", "0", "-1", "inf", "nan", "1e308", "abc"]),
+    "--dt": st.sampled_from(["0.05", "0.5", "5", "0", "-1", "nan", "1e-9"]),
+    "--sigma": st.sampled_from(["0.5", "0", "-1", "1e200", "nan", "x"]),
+    "--gain": st.sampled_from(["1", "0", "-5", "1e9", "nan", "inf", "x"]),
+    "--scenario": st.sampled_from(["ring10", "hetero_ring10", "nope", "missing.yaml", "c"]),
+}
+
+
+@FUZZ
+@given(
+    args=st.dictionaries(st.sampled_from(sorted(cli_values)), st.just(None), max_size=4).flatmap(
+        lambda keys: st.fixed_dictionaries({k: cli_values[k] for k in keys})
+    )
+)
+def test_cli_arguments_fail_clearly_or_write_finite_results(
+    args: dict, tmp_path_factory: pytest.TempPathFactory, capsys
+) -> None:
+    from training.cli import main
+
+    out = tmp_path_factory.mktemp("sim") / "out"
+    argv = ["simulate", "--out", str(out)]
+    if "--paths" not in args:
+        argv += ["--paths", "4"]
+    if "--horizon" not in args:
+        argv += ["--horizon", "0.2"]
+    for k, v in args.items():
+        argv += [f"{k}={v}"]
+    try:
+        rc = main(argv)
+    except SystemExit as exc:  # argparse: the message names the argument
+        assert exc.code == 2
+        err = capsys.readouterr().err
+        assert any(k in err for k in args), (argv, err)
+        return
+    captured = capsys.readouterr()
+    assert rc in (0, 2), (argv, captured.err)
+    if rc == 2:
+        assert "error:" in captured.err
+        assert not out.exists() or not any(p.name == "summary.json" for p in out.iterdir())
+        return
+    summary = json.loads(
+        (out / "summary.json").read_text(),
+        parse_constant=lambda t: pytest.fail(f"non-standard JSON {t}"),
+    )
+    for key in ("msd_final_relative", "gain", "k_star"):
+        assert summary[key] is None or isinstance(summary[key], float | int | str)
+
+
+def test_fuzz_inputs_reach_both_outcomes(tmp_path: Path) -> None:
+    """The strategies above produce valid inputs too (so the finite checks run)."""
+    sc = Scenario.from_dict({"preset": "ring10", "sigma": 0.5, "horizon": 1.0})
+    assert _small(sc)
+    with pytest.raises(ValueError, match="sigma"):
+        Scenario.from_dict({"preset": "ring10", "sigma": math.nan})
