@@ -752,7 +752,9 @@ def simulate(
     gain, gain_matrix :
         As in :meth:`ConsensusSDE.integrate` (per-path forms need shape
         ``(paths, ...)``), or a callable ``t -> gain`` giving a schedule that
-        is piecewise constant between recorded times.
+        is piecewise constant between recorded times.  A gain of shape
+        ``(N,)`` with ``paths == N`` is refused as ambiguous (per path here,
+        per agent in :mod:`consensus_env.lyapunov`): use ``(paths, N)``.
     state_dim : int
         ``n``.
     x0 : ndarray, optional
@@ -845,6 +847,12 @@ def simulate(
         if arr.shape[0] != paths:
             raise ValueError(
                 f"a per-path gain needs leading dimension paths = {paths}, found {arr.shape}"
+            )
+        if not is_matrix and arr.shape == (n_agents,) and paths == n_agents:
+            # (paths,) per path or (N,) per agent (as lyapunov reads it)? Refuse to guess.
+            raise ValueError(
+                f"gain of shape ({paths},) is ambiguous with paths = N = {paths}: give per-agent "
+                f"gains as shape (paths, N), or per-path gains with another number of paths"
             )
         part = arr[lo:hi]
         if rows > hi - lo:

@@ -128,6 +128,7 @@ def load_rl_policy(
             f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
         )
     frame_stack = meta.get("frame_stack", 1)
+    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path))
     return SB3Policy(
         model,
         obs_rms=obs_rms,
@@ -137,6 +138,30 @@ def load_rl_policy(
         frame_stack=frame_stack,
         name=name,
     )
+
+
+def _check_model_fits(model: Any, sc: Scenario, multi: bool, stack: int, path: Path) -> None:
+    """Refuse a model whose spaces do not match the scenario's env (a clear error,
+    not a broadcast error deep inside the rollout)."""
+    if multi:
+        from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+
+        env = NoisyConsensusParallelEnv(sc)
+        obs_space = env.observation_space(env.possible_agents[0])
+        act_space = env.action_space(env.possible_agents[0])
+    else:
+        from consensus_env.envs.gain_tuning import GainTuningEnv
+
+        env = GainTuningEnv(sc)
+        obs_space, act_space = env.observation_space, env.action_space
+    want_obs = (obs_space.shape[0] * stack, *obs_space.shape[1:])
+    got_obs, got_act = model.observation_space.shape, model.action_space.shape
+    if tuple(got_obs) != want_obs or tuple(got_act) != tuple(act_space.shape):
+        raise ValueError(
+            f"model {path} was trained for observations {tuple(got_obs)} and actions "
+            f"{tuple(got_act)}; scenario {sc.name!r} gives {want_obs} and "
+            f"{tuple(act_space.shape)} -- evaluate it on the scenario it was trained on"
+        )
 
 
 def compare(

@@ -94,3 +94,17 @@ def test_function_noise_cannot_corrupt_the_state() -> None:
         simulate(net, FunctionNoise(in_place, 0.5), 0.5, paths=4, horizon=0.1)
     ok = simulate(net, FunctionNoise(lambda r: 0.1 * r, 0.5), 0.5, paths=4, horizon=0.1)
     assert np.all(np.isfinite(ok.msd))
+
+
+def test_simulate_refuses_a_gain_that_is_per_path_or_per_agent() -> None:
+    from consensus_env.dynamics import simulate
+    from consensus_env.network import make_network
+    from consensus_env.noise import HomogeneousNoise
+
+    net, noise = make_network("ring", num_agents=6), HomogeneousNoise(0.5)
+    k = np.linspace(0.5, 1.5, 6)
+    with pytest.raises(ValueError, match="ambiguous"):
+        simulate(net, noise, k, paths=6, horizon=0.1)
+    per_agent = simulate(net, noise, np.broadcast_to(k, (6, 6)), paths=6, horizon=0.1)
+    per_path = simulate(net, noise, np.linspace(0.5, 1.5, 7), paths=7, horizon=0.1)
+    assert np.all(np.isfinite(per_agent.msd)) and np.all(np.isfinite(per_path.msd))

@@ -99,3 +99,22 @@ def test_cli_os_errors_name_the_path(tmp_path: Path, capsys) -> None:
     assert "--out" in err and "not a folder" in err
     assert main(["evaluate", "--policies", f"model:{tmp_path / 'nope.zip'}"]) == 2
     assert "not found" in capsys.readouterr().err
+
+
+def test_model_on_another_scenario_is_a_clear_error(tmp_path: Path) -> None:
+    from training.compare import load_rl_policy
+
+    res = train(
+        TrainConfig(
+            out_dir=tmp_path / "r",
+            n_envs=2,
+            total_timesteps=32,
+            eval_every=0,
+            progress_bar=False,
+            scenario={"preset": "ring10", **FAST},
+            hyperparams=_hp(tmp_path, "policy: MlpPolicy\nn_steps: 16\nbatch_size: 32"),
+        )
+    )
+    other = get_scenario("ring10", action_mode="matrix", state_dim=2, **FAST)
+    with pytest.raises(ValueError, match="evaluate it on the scenario it was trained on"):
+        load_rl_policy(res.model_path, None, other)
