@@ -17,9 +17,10 @@ to ``+-FLOAT32_REWARD_BOUND`` (:mod:`consensus_env.constants`; ``NaN`` to
 the lower bound) so that neither the cast nor PPO's squared value errors and
 discounted sums overflow float32; every clipped reward sets
 ``info["reward_clipped"]`` of its sub-env and counts in
-``info["reward_clip_count"]`` (clipped rewards of this adapter so far).  The bound is far beyond any reward of a non-diverging episode with
-the default ``divergence_threshold`` (whose per-step ``ms`` reward is at
-least ``-divergence_threshold**2 = -1e12``).
+``info["reward_clip_count"]`` (clipped rewards of this adapter so far).
+The bound is far beyond any reward of a non-diverging episode with the
+default ``divergence_threshold`` (whose per-step ``ms`` reward is at least
+``-divergence_threshold**2 = -1e12``).
 """
 
 from __future__ import annotations
