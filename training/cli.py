@@ -130,13 +130,17 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--quick", action="store_true", help="CI mode (under two minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/verify"))
+    _add_overwrite(p)
     p.set_defaults(func=_cmd_verify)
 
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     from consensus_env.verify import run_verification
+    from training.rundir import claim_run_folder
 
-    run_verification(args.out, quick=args.quick, seed=args.seed)
+    ident = {"quick": args.quick, "seed": args.seed}
+    with claim_run_folder(args.out, kind="verify", identity=ident, overwrite=args.overwrite):
+        run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
     return 0
