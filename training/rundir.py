@@ -1,6 +1,6 @@
 """Run folders: one folder belongs to one run.
 
-Every command that writes results (``train``, ``evaluate``, ``compare``,
+Every command that writes results (``train``, ``evaluate``, ``compare``, ``verify``,
 ``simulate``) claims its output folder through :func:`claim_run_folder`
 *after* its arguments have been validated and *before* it writes anything.
 The rules:
