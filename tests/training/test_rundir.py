@@ -192,3 +192,31 @@ def test_sweep_name_from_file_stays_one_component(tmp_path: Path, monkeypatch) -
     res = run_sweep(spec, executor="serial", progress=False)
     assert res.out_dir == Path("results/sweeps/escape")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_lock_holds_across_processes(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    code = (
+        "import sys, time\n"
+        "from training.rundir import claim_run_folder\n"
+        f"f = claim_run_folder({str(out)!r}, kind='train', identity={{}})\n"
+        "print('claimed', flush=True)\n"
+        "time.sleep(60)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, env=env)
+    try:
+        assert proc.stdout.readline().strip() == b"claimed"
+        with pytest.raises(RunFolderError, match=f"in use by another run \\(pid {proc.pid}\\)"):
+            claim_run_folder(out, kind="train", identity={}, resume=True)
+    finally:
+        proc.kill()
+        proc.wait()
+    time.sleep(0.05)
+    # The kernel dropped the dead process's lock: no stale lock.
+    claim_run_folder(out, kind="train", identity={}, resume=True).release()
