@@ -216,13 +216,17 @@ def _read_marker(path: Path, arg: str) -> dict[str, Any] | None:
     return data
 
 
-def _differences(saved: Mapping[str, Any], now: Mapping[str, Any]) -> list[str]:
-    keys = sorted(set(saved) | set(now))
-    return [
-        f"{k}: folder has {saved.get(k)!r}, this run has {now.get(k)!r}"
-        for k in keys
-        if saved.get(k) != now.get(k)
-    ]
+def _differences(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for k in sorted(set(saved) | set(now)):
+        a, b = saved.get(k), now.get(k)
+        if a == b:
+            continue
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            out.extend(_differences(a, b, f"{prefix}{k}."))
+        else:
+            out.append(f"{prefix}{k}: folder has {a!r}, this run has {b!r}")
+    return out
 
 
 def claim_run_folder(
