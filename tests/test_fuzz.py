@@ -1,4 +1,4 @@
-"""Fuzz tests: random scenario files, env actions and CLI arguments.
+"""Fuzz tests: random scenario files, env actions and CLI arguments (simulate, evaluate).
 
 Every input either raises one of the documented error types (``ValueError``,
 ``TypeError``; ``gymnasium.error.ResetNeeded`` never arises here) with a
@@ -185,3 +185,62 @@ def test_fuzz_inputs_reach_both_outcomes(tmp_path: Path) -> None:
     assert _small(sc)
     with pytest.raises(ValueError, match="sigma"):
         Scenario.from_dict({"preset": "ring10", "sigma": math.nan})
+
+
+eval_values = {
+    "--policies": st.lists(
+        st.sampled_from(
+            [
+                "k_star",
+                "small_gain",
+                "fixed:1",
+                "fixed:-5",
+                "fixed:x",
+                "fixed:1e99",
+                "model:missing.zip",
+                "bogus",
+                "oracle",
+            ]
+        ),
+        min_size=1,
+        max_size=3,
+        unique=True,
+    ),
+    "--episodes": st.sampled_from(["1", "2", "0", "-1", "x"]),
+    "--epsilon": st.sampled_from(["0.01", "0", "-1", "nan", "inf"]),
+    "--scenario": st.sampled_from(["ring10", "unknown_sigma", "nope", "d"]),
+}
+
+
+@settings(FUZZ, max_examples=25)
+@given(
+    args=st.dictionaries(st.sampled_from(sorted(eval_values)), st.just(None), max_size=3).flatmap(
+        lambda keys: st.fixed_dictionaries({k: eval_values[k] for k in keys})
+    )
+)
+def test_evaluate_arguments_fail_clearly_or_write_strict_json(
+    args: dict, tmp_path_factory: pytest.TempPathFactory, capsys
+) -> None:
+    from training.cli import main
+
+    out = tmp_path_factory.mktemp("ev") / "out"
+    argv = ["evaluate", "--out", str(out)]
+    if "--episodes" not in args:
+        argv += ["--episodes", "2"]
+    for k, v in args.items():
+        argv += [k, *v] if isinstance(v, list) else [f"{k}={v}"]
+    try:
+        rc = main(argv)
+    except SystemExit as exc:
+        assert exc.code == 2
+        assert any(k in capsys.readouterr().err for k in args)
+        return
+    err = capsys.readouterr().err
+    assert rc in (0, 2), (argv, err)
+    if rc == 2:
+        assert "error:" in err and not (out / "results.json").exists()
+        return
+    json.loads(
+        (out / "results.json").read_text(),
+        parse_constant=lambda t: pytest.fail(f"non-standard JSON {t}"),
+    )
