@@ -151,8 +151,21 @@ def _assume(
     return bound, values
 
 
+def _spectrum(network: Network) -> Any:
+    """``network.spectrum()``, refusing one whose sparse eigensolver gave up
+    (``computed=False``: ``l_2``/``l_N`` are ``nan``), so no result is silently ``nan``."""
+    spec = network.spectrum()
+    if not spec.computed:
+        raise ValueError(
+            f"the Laplacian spectrum of {network.name} (N = {network.num_agents}) was not "
+            "computed (the sparse eigensolver did not converge within its cap); this result "
+            "needs l_2 and l_N"
+        )
+    return spec
+
+
 def _connected(network: Network, theorem: str) -> None:
-    if not network.is_connected or network.spectrum().lambda2 <= 1e-12:
+    if not network.is_connected or _spectrum(network).lambda2 <= 1e-12:
         raise ValueError(f"{theorem} assumes a connected graph (l_2(L) > 0); the graph is not")
 
 
@@ -278,7 +291,7 @@ def theorem_3_1(
     lam_min = float(_sym_eig(psi_f(network, bound, gain, state_dim)).min())
     kmat = common_gain_matrix(gain, state_dim)
     big_n = network.num_agents
-    lam_n = network.spectrum().lambdaN
+    lam_n = _spectrum(network).lambdaN
     ok = lam_min > 0
     ss = (
         float(np.linalg.norm(kmat, 2)) ** 2
@@ -558,7 +571,7 @@ def steady_state_coefficient(
     )
     k = common_scalar_gain(gain, state_dim, "the steady-state remark")
     big_n = network.num_agents
-    spec = network.spectrum()
+    spec = _spectrum(network)
     denom = big_n * (big_n - (big_n - 1) * sigma**2 * k) * spec.lambda2
     return float(sigma**2 * k * spec.lambdaN / denom) if denom > 0 and k > 0 else np.inf
 
@@ -595,7 +608,7 @@ def asymptotic_steady_state_bound(
     d = network.max_degree
     diam = float(nx.diameter(network.to_networkx()))
     denom = 2 * big_n**2 * (1 - (big_n - 1) * sigma**2 * k / big_n)
-    spec = network.spectrum()
+    spec = _spectrum(network)
     return {
         "coefficient": float(sigma**2 * k * d * (big_n - 1) / denom) if denom > 0 else np.inf,
         "lambda2": spec.lambda2,
@@ -815,7 +828,7 @@ def corollary_4_2(
     )
     k = common_scalar_gain(gain, state_dim, "Corollary 4.2")
     c = k + k**2 * sigma**2 / 2
-    spec = network.spectrum()
+    spec = _spectrum(network)
     cond = Condition("Corollary 4.2: k + k^2 sigma^2/2 > 0", c > 0, float(c), {"k": k})
     rates = Theorem44(
         -c * spec.lambda2,

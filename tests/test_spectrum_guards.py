@@ -55,3 +55,14 @@ def test_ring_of_ten_to_the_five_finishes() -> None:
     spec = make_network("ring", num_agents=n).spectrum()
     assert spec.computed
     np.testing.assert_allclose(spec.lambda2, 2 * (1 - np.cos(2 * np.pi / n)), rtol=1e-5)
+
+
+def test_theory_refuses_a_spectrum_that_was_not_computed(monkeypatch) -> None:
+    import consensus_env.network as network
+    from consensus_env.noise import HomogeneousNoise
+    from consensus_env.theory import theorem_4_1
+
+    net = make_network("ring", num_agents=50)
+    net._cache["spectrum"] = network.Spectrum(None, np.nan, np.nan, None, computed=False)
+    with pytest.raises(ValueError, match="not computed"):
+        theorem_4_1(net, HomogeneousNoise(0.5), 0.5)
