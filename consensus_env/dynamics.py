@@ -287,8 +287,8 @@ class ConsensusSDE:
                     f"{self.num_brownian}), found {normals.shape}"
                 )
             substeps, chunks = normals.shape[0], iter((normals,))
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, found {dt}")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ValueError(f"dt must be > 0 and finite, found {dt}")
         kind, k = self._gain(gain, gain_matrix, batch)
         if noise_scale is not None:
             noise_scale = np.asarray(noise_scale, dtype=self.dtype)

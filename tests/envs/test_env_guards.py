@@ -108,3 +108,15 @@ def test_simulate_refuses_a_gain_that_is_per_path_or_per_agent() -> None:
     per_agent = simulate(net, noise, np.broadcast_to(k, (6, 6)), paths=6, horizon=0.1)
     per_path = simulate(net, noise, np.linspace(0.5, 1.5, 7), paths=7, horizon=0.1)
     assert np.all(np.isfinite(per_agent.msd)) and np.all(np.isfinite(per_path.msd))
+
+
+@pytest.mark.parametrize("dt", [np.inf, np.nan, 0.0, -1.0])
+def test_integrator_refuses_a_non_finite_interval(dt: float) -> None:
+    from consensus_env.dynamics import ConsensusSDE
+    from consensus_env.network import make_network
+    from consensus_env.noise import HomogeneousNoise
+
+    sde = ConsensusSDE(make_network("ring", num_agents=5), HomogeneousNoise(0.5), 1)
+    x = np.random.default_rng(0).standard_normal((2, 5, 1))
+    with pytest.raises(ValueError, match="dt must be > 0 and finite"):
+        sde.step(x, dt, 4, np.random.default_rng(0), gain=0.5)
