@@ -484,9 +484,17 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         Gymnasium-only modes ``scalar``/``matrix`` mean ``"gain"`` here).
     reward_scope : {"team", "local"}, default ``"team"``
     measurement_clip : float, default 100
-    render_mode : {None, "rgb_array"}
-        ``rgb_array``: states over time, the graph, the per-agent gains
-        (matplotlib Agg, headless).
+    render_mode : {None, "rgb_array", "human"}
+        ``rgb_array``: :meth:`render` returns the frame (states over time,
+        the graph, the per-agent gains; matplotlib Agg, headless, the same
+        size for the whole episode).  ``human``: every ``reset``/``step``
+        draws that frame in a matplotlib window (nothing shows under a
+        non-interactive backend such as Agg) and :meth:`render` returns
+        ``None`` (PettingZoo's convention).
+    max_cycles : int, optional
+        Episode length in steps (PettingZoo's name): the same as
+        ``horizon = max_cycles * control_interval``.  Giving both
+        ``max_cycles`` and a different ``horizon`` is an error.
     **overrides
         Scenario fields (e.g. ``horizon=2.0``, ``reward="log"``).
 
@@ -497,7 +505,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
 
     metadata: ClassVar[dict[str, Any]] = {
         "name": "noisy_consensus_v0",
-        "render_modes": ["rgb_array"],
+        "render_modes": ["rgb_array", "human"],
         "render_fps": 10,
         "is_parallelizable": True,
     }
@@ -510,9 +518,12 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         reward_scope: str = "team",
         measurement_clip: float = MEASUREMENT_CLIP,
         render_mode: str | None = None,
+        max_cycles: int | None = None,
         **overrides: Any,
     ) -> None:
         sc = resolve_scenario(scenario, **overrides)
+        if max_cycles is not None:
+            sc = _with_max_cycles(sc, max_cycles, overrides.get("horizon"))
         if action_mode is None:
             action_mode = "control" if sc.action_mode == "control" else "gain"
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -544,6 +555,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         self.np_random: np.random.Generator | None = None
         self.np_random_seed: int | None = None
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._window: Any = None
 
     # -------------------------------------------------------------- spaces
     def observation_space(self, agent: str) -> spaces.Box:
@@ -575,6 +587,8 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         self.agents = self.possible_agents[:]
         if self.render_mode is not None:
             self._history = [(0.0, self.engine.state[0].copy(), np.zeros(len(self.agents)))]
+        if self.render_mode == "human":
+            self._show()
         return self._observations(), self._infos(None)
 
     def step(
@@ -620,6 +634,8 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         if self.render_mode is not None:
             t = float(self.engine.steps[0]) * self.scenario.control_interval
             self._history.append((t, self.engine.state[0].copy(), self._batch.gains[0].copy()))
+        if self.render_mode == "human":
+            self._show()
         if term or trunc:
             self.agents = []
         return obs, rewards, terminations, truncations, infos
@@ -648,12 +664,26 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         return infos
 
     def render(self) -> np.ndarray | None:
-        """An RGB frame of the episode so far (``render_mode="rgb_array"``)."""
+        """The RGB frame of the episode so far (``"rgb_array"``); ``None`` in
+        ``"human"`` mode (the window is redrawn)."""
         if self.render_mode is None:
             gymnasium.logger.warn(
                 "You are calling render() without a render_mode; pass render_mode='rgb_array'."
             )
             return None
+        if self.render_mode == "human":
+            self._show()
+            return None
+        return self._frame()
+
+    def _show(self) -> None:
+        from consensus_env.envs.render import HumanWindow
+
+        if self._window is None:
+            self._window = HumanWindow(f"NoisyConsensus-v0 {self.scenario.name}")
+        self._window.show(self._frame())
+
+    def _frame(self) -> np.ndarray:
         from consensus_env.envs.render import render_frame
 
         if not self._history:
@@ -670,7 +700,34 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         )
 
     def close(self) -> None:
-        """Nothing to release (rendering opens no window)."""
+        """Close the ``"human"`` window, if one was opened."""
+        if self._window is not None:
+            self._window.close()
+            self._window = None
+
+
+def _with_max_cycles(sc: Scenario, max_cycles: Any, horizon: Any) -> Scenario:
+    """``sc`` with ``horizon = max_cycles * control_interval`` (PettingZoo's episode length)."""
+    if (
+        isinstance(max_cycles, bool)
+        or not isinstance(max_cycles, int | np.integer)
+        or max_cycles < 1
+    ):
+        raise ValueError(f"max_cycles must be a positive integer, found {max_cycles!r}")
+    new_horizon = int(max_cycles) * sc.control_interval
+    if horizon is not None and not np.isclose(float(horizon), new_horizon):
+        raise ValueError(
+            f"max_cycles = {max_cycles} means horizon = {new_horizon} "
+            f"(control_interval {sc.control_interval}), found horizon = {horizon!r}; "
+            "give one of them"
+        )
+    sc = sc.replace(horizon=new_horizon)
+    if sc.max_steps != int(max_cycles):  # rounding of horizon / control_interval
+        raise ValueError(
+            f"max_cycles = {max_cycles} gives {sc.max_steps} steps with control_interval "
+            f"{sc.control_interval}"
+        )
+    return sc
 
 
 def parallel_env(**config: Any) -> NoisyConsensusParallelEnv:
@@ -678,7 +735,7 @@ def parallel_env(**config: Any) -> NoisyConsensusParallelEnv:
 
     ``config`` are the keyword arguments of :class:`NoisyConsensusParallelEnv`
     (``scenario``, ``action_mode``, ``reward_scope``, ``measurement_clip``,
-    ``render_mode``) and scenario field overrides.
+    ``render_mode``, ``max_cycles``) and scenario field overrides.
     """
     return NoisyConsensusParallelEnv(**config)
 

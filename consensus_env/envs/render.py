@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from consensus_env.network import Network
 
-__all__ = ["render_frame"]
+__all__ = ["HumanWindow", "render_frame"]
 
 
 def render_frame(
@@ -26,8 +28,11 @@ def render_frame(
         Times of the recorded states.
     states : ndarray, shape (T, N, n)
         Agent states; the first component is plotted.
-    gains : ndarray, shape (T,) or (T, N), optional
-        Gains chosen so far (a third panel when given).
+    gains : ndarray, shape (T - 1,) or (T - 1, N), optional
+        Gains chosen so far, drawn in the third panel.  The panel is always
+        there (empty before the first step), so every frame of an episode has
+        the same size -- video writers (Gymnasium's ``RecordVideo``, SB3's
+        ``VecVideoRecorder``) need that.
     title : str
         Figure title.
 
@@ -35,15 +40,14 @@ def render_frame(
     -------
     ndarray of uint8, shape (H, W, 3)
     """
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     import networkx as nx
     from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
-    panels = 3 if gains is not None and len(gains) else 2
-    fig = plt.figure(figsize=(4.0 * panels, 3.2), dpi=80)
+    # A bare Figure on an Agg canvas: no pyplot state, no backend switch (which
+    # would close the user's own pyplot windows).
+    panels = 3
+    fig = Figure(figsize=(4.0 * panels, 3.2), dpi=80)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, panels, 1)
     states = np.asarray(states)
@@ -67,16 +71,50 @@ def render_frame(
         )
     ax.set_title(f"graph (N={network.num_agents})")
     ax.axis("off")
-    if panels == 3:
-        ax = fig.add_subplot(1, panels, 3)
+    ax = fig.add_subplot(1, panels, 3)
+    if gains is not None and len(gains):
         g = np.asarray(gains)
         ax.step(times[1 : len(g) + 1], g.reshape(len(g), -1), where="pre", lw=0.8)
-        ax.set_xlabel("t")
-        ax.set_title("gain")
+    ax.set_xlabel("t")
+    ax.set_title("gain")
     if title:
         fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
+    # A fixed layout (not tight_layout, which depends on tick labels) keeps
+    # the panels in place from frame to frame; the canvas size is fixed by
+    # figsize and dpi alone.
+    fig.subplots_adjust(left=0.07, right=0.98, bottom=0.16, top=0.82, wspace=0.3)
     fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
-    plt.close(fig)
-    return rgb
+    return np.asarray(fig.canvas.buffer_rgba())[:, :, :3].copy()
+
+
+class HumanWindow:
+    """A matplotlib window showing the latest frame (``render_mode="human"``).
+
+    Under a non-interactive backend (Agg, the headless default) the figure is
+    drawn off screen and nothing is shown; no call blocks or sleeps.
+    """
+
+    def __init__(self, title: str = "") -> None:
+        import matplotlib.pyplot as plt
+
+        self._plt = plt
+        self._fig = plt.figure(num=title or None)
+        self._ax = self._fig.add_axes((0.0, 0.0, 1.0, 1.0))
+        self._ax.axis("off")
+        self._image: Any = None
+
+    def show(self, frame: np.ndarray) -> None:
+        """Draw ``frame`` (uint8, shape (H, W, 3)) in the window."""
+        if self._image is None:
+            self._image = self._ax.imshow(frame)
+            h, w = frame.shape[:2]
+            self._fig.set_size_inches(w / self._fig.dpi, h / self._fig.dpi)
+            self._plt.show(block=False)
+        else:
+            self._image.set_data(frame)
+        self._fig.canvas.draw_idle()
+        self._fig.canvas.flush_events()
+
+    def close(self) -> None:
+        """Close the window."""
+        self._plt.close(self._fig)

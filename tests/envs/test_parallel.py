@@ -104,7 +104,7 @@ def test_invalid_arguments_and_actions() -> None:
     with pytest.raises(ValueError, match="reward_scope"):
         parallel_env(reward_scope="global")
     with pytest.raises(ValueError, match="render_mode"):
-        parallel_env(render_mode="human")
+        parallel_env(render_mode="ansi")
     with pytest.raises(ValueError, match="unknown scenario"):
         parallel_env(scenario="nope")
     with pytest.raises(ValueError, match="measurement_clip"):
