@@ -51,12 +51,27 @@ class ConsensusVecEnv(VecEnv):
     ``seed + i``.  Wrap in ``VecMonitor`` for episode statistics and in
     ``VecNormalize`` for normalisation (both supported).
 
-    Attribute access: the sub-envs share one engine, so :meth:`get_attr`
-    returns the vector env's attribute for each index, except ``np_random``,
-    ``sigma`` and ``network``, which are per sub-env; :meth:`set_attr` sets a
-    shared attribute and needs all indices; :meth:`env_method` calls the
-    vector env's method once and splits a per-sub-env sequence result
-    (length ``num_envs``) by index, else repeats it.
+    Attribute access follows SB3's ``VecEnv`` contract: ``indices`` selects
+    the sub-envs acted on, and no other sub-env is touched.
+
+    * :meth:`get_attr`: ``np_random``, ``sigma`` and ``network`` are per
+      sub-env; an attribute set with :meth:`set_attr` on some sub-envs is
+      theirs alone; anything else is the shared vector env's attribute,
+      reported once per index.
+    * :meth:`set_attr`: ``np_random`` (a ``numpy.random.Generator``) is set
+      per sub-env; a new attribute is stored per sub-env (as ``DummyVecEnv``
+      sets it on each env object); an attribute of the shared vector env
+      (one engine drives every sub-env, e.g. ``scenario``) can only be set for
+      all indices, and a subset is a ``ValueError`` rather than a silent
+      change of every sub-env.
+    * :meth:`env_method`: ``reset`` resets only the selected sub-envs
+      (``seed=s`` seeds each with ``s``, as ``DummyVecEnv`` passes it to
+      every selected env) and returns ``(obs, info)`` per index; ``render``
+      returns the selected sub-envs' frames; ``get_wrapper_attr`` is
+      :meth:`get_attr`.  Any other method acts on the shared vector env, so
+      it is called once when every index is selected (a per-sub-env sequence
+      result of length ``num_envs`` is split by index, anything else
+      repeated) and refused for a subset.
 
     Parameters
     ----------
@@ -100,6 +115,7 @@ class ConsensusVecEnv(VecEnv):
             )
         self.venv = vector_env
         self._actions: np.ndarray | None = None
+        self._own_attrs: list[dict[str, Any]] = [{} for _ in range(vector_env.num_envs)]
         super().__init__(
             vector_env.num_envs,
             vector_env.single_observation_space,
@@ -160,8 +176,13 @@ class ConsensusVecEnv(VecEnv):
         if indices is None:
             return list(range(self.num_envs))
         if isinstance(indices, int | np.integer):
-            return [int(indices)]
-        return [int(i) for i in indices]
+            idx = [int(indices)]
+        else:
+            idx = [int(i) for i in indices]
+        bad = [i for i in idx if not 0 <= i < self.num_envs]
+        if bad:
+            raise IndexError(f"indices must be in [0, {self.num_envs}), found {bad}")
+        return idx
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
         idx = self._indices(indices)
@@ -172,19 +193,38 @@ class ConsensusVecEnv(VecEnv):
             return [float(venv.engine.sigma[i]) for i in idx]
         if attr_name == "network":
             return [venv.engine.network_of(i) for i in idx]
-        value = getattr(venv, attr_name)  # AttributeError propagates (has_attr relies on it)
-        return [value for _ in idx]
+        out = []
+        for i in idx:
+            own = self._own_attrs[i]
+            if attr_name in own:
+                out.append(own[attr_name])
+            else:
+                # AttributeError propagates (has_attr relies on it).
+                out.append(getattr(venv, attr_name))
+        return out
 
     def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
         idx = self._indices(indices)
-        if sorted(idx) != list(range(self.num_envs)):
-            raise ValueError(
-                f"the sub-envs of ConsensusVecEnv share one engine: set {attr_name!r} for all "
-                f"indices, found {idx}"
-            )
+        if attr_name == "np_random":
+            if not isinstance(value, np.random.Generator):
+                raise TypeError(
+                    f"np_random must be a numpy.random.Generator, found {type(value).__name__}"
+                )
+            for i in idx:
+                self.venv.np_randoms[i] = value
+            return
         if attr_name in _PER_ENV_ATTRS:
             raise ValueError(f"{attr_name!r} is per sub-env and read-only here")
-        setattr(self.venv, attr_name, value)
+        if hasattr(self.venv, attr_name):
+            if sorted(set(idx)) != list(range(self.num_envs)):
+                raise ValueError(
+                    f"{attr_name!r} is an attribute of the one engine all sub-envs share: "
+                    f"set it for all indices (None), found indices {idx}"
+                )
+            setattr(self.venv, attr_name, value)
+            return
+        for i in idx:
+            self._own_attrs[i][attr_name] = value
 
     def env_method(
         self,
@@ -194,10 +234,40 @@ class ConsensusVecEnv(VecEnv):
         **method_kwargs: Any,
     ) -> list[Any]:
         idx = self._indices(indices)
+        if method_name == "reset":
+            return self._reset_some(idx, *method_args, **method_kwargs)
+        if method_name == "render":
+            frames = self.venv.render(*method_args, **method_kwargs)
+            return [None if frames is None else frames[i] for i in idx]
+        if method_name == "get_wrapper_attr":
+            return self.get_attr(*method_args, indices=idx, **method_kwargs)
+        if sorted(set(idx)) != list(range(self.num_envs)):
+            raise ValueError(
+                f"{method_name!r} is a method of the one engine all sub-envs share: call it "
+                f"for all indices (None), found indices {idx}; per sub-env are 'reset', "
+                "'render' and 'get_wrapper_attr'"
+            )
         result = getattr(self.venv, method_name)(*method_args, **method_kwargs)
         if isinstance(result, list | tuple) and len(result) == self.num_envs:
             return [result[i] for i in idx]
         return [result for _ in idx]
+
+    def _reset_some(
+        self, idx: list[int], *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> list[tuple[np.ndarray, dict[str, Any]]]:
+        """Reset sub-envs ``idx`` only (``env_method("reset", indices=...)``)."""
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
+            raise TypeError(f"seed must be None or an int, found {seed!r}")
+        mask = np.zeros(self.num_envs, dtype=bool)
+        mask[idx] = True
+        seeds: list[int | None] = [None] * self.num_envs
+        for i in idx:
+            seeds[i] = None if seed is None else int(seed)
+        obs, info = self.venv.reset(seed=seeds, options={**(options or {}), "reset_mask": mask})
+        infos = self._split(info)
+        for i in idx:
+            self.reset_infos[i] = infos[i]
+        return [(obs[i], infos[i]) for i in idx]
 
     def env_is_wrapped(
         self, wrapper_class: type[gym.Wrapper], indices: VecEnvIndices = None

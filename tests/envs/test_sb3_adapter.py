@@ -73,8 +73,10 @@ def test_attribute_access_and_wrapping() -> None:
     assert venv.has_attr("scenario") and not venv.has_attr("no_such_attribute")
     venv.set_attr("custom_flag", 3)
     assert venv.get_attr("custom_flag") == [3] * 4
-    with pytest.raises(ValueError, match="all"):
-        venv.set_attr("custom_flag", 4, indices=[0])
+    venv.set_attr("custom_flag", 4, indices=[0])  # per sub-env (SB3's contract)
+    assert venv.get_attr("custom_flag") == [4, 3, 3, 3]
+    with pytest.raises(ValueError, match="all indices"):
+        venv.set_attr("scenario", venv.venv.scenario, indices=[0])
     assert venv.env_is_wrapped(object) == [False] * 4
     assert venv.env_method("sub_env_info", {"sigma": np.arange(4.0)}, 2) == [{"sigma": 2.0}] * 4
 
