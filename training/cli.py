@@ -24,6 +24,7 @@ sweep
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 from collections.abc import Sequence
@@ -32,6 +33,42 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["build_parser", "main"]
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` shows every option's default (argparse's own formatter).
+
+    argparse prints defaults only for options with a help text; an option
+    without one gets ``(default: ...)`` as its help, unless its default is
+    ``None`` or it is a flag.
+    """
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if (
+            action.help is None
+            and action.option_strings
+            and action.default is not None
+            and action.default is not False
+            and action.default is not argparse.SUPPRESS
+        ):
+            action = copy.copy(action)
+            action.help = "(default: %(default)s)"
+        return super()._format_action(action)
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False:  # nothing worth saying
+            return action.help
+        return super()._get_help_string(action)
+
+
+def package_version() -> str:
+    """The installed version of ``consensus-env`` (``unknown`` when not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("consensus-env")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def _positive_int(text: str) -> int:
@@ -57,6 +94,7 @@ def _positive_float(text: str) -> float:
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
+        formatter_class=_HelpFormatter,
         help="Monte Carlo of the closed loop; summary + disagreement plot",
         description="Monte Carlo of the noisy consensus SDE on a scenario. The default is "
         "the paper's setting: ring of 10 agents, homogeneous sigma = 0.5, k = k*.",
@@ -109,7 +147,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _add_verify(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("verify", help="check every claim of the paper; report.md + report.json")
+    p = sub.add_parser(
+        "verify",
+        formatter_class=_HelpFormatter,
+        help="check every claim of the paper; report.md + report.json",
+    )
     p.add_argument("--quick", action="store_true", help="CI mode (under two minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/verify"))
@@ -131,6 +173,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "train",
+        formatter_class=_HelpFormatter,
         help="train a gain tuner with stable-baselines3",
         description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
         "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
@@ -146,7 +189,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=_positive_int, default=50_000)
     p.add_argument("--eval-every", type=int, default=20_000)
     p.add_argument("--out", type=Path, default=Path("runs/train"))
-    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue from the latest state: the end of a finished run, else the last checkpoint",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
 
@@ -210,7 +257,11 @@ def _policy_from_spec(spec: str, sc):
 
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="evaluate policies on common random numbers")
+    p = sub.add_parser(
+        "evaluate",
+        formatter_class=_HelpFormatter,
+        help="evaluate policies on common random numbers",
+    )
     p.add_argument("--scenario", default="ring10")
     p.add_argument("--policies", nargs="+", default=["k_star", "exact_constant"], help=POLICY_HELP)
     p.add_argument("--episodes", type=_positive_int, default=1000)
@@ -245,6 +296,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _add_compare(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "compare",
+        formatter_class=_HelpFormatter,
         help="the main job: k* and exact optima against PPO-tuned gains",
         description="Compute the baselines, train PPO within a wall-time budget, evaluate "
         "everything on common-random-number episodes, print the table and write a results "
@@ -284,6 +336,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
+        formatter_class=_HelpFormatter,
         help="a grid of train/evaluate, Monte Carlo and verify runs on Ray",
         description="Run every run of a sweep file (YAML: name, defaults, grid, runs; see "
         "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray tasks. Each run writes "
@@ -332,7 +385,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="consensus-env",
         description="Multi-agent consensus with relative-state-dependent measurement noise.",
+        formatter_class=_HelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_compare(sub)
     _add_simulate(sub)

@@ -28,6 +28,7 @@ Scenarios (presets; letters as in the issue):
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,7 +156,7 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -211,12 +212,19 @@ def compare(
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            # Relative to the results folder, so the folder can move (and be
+            # committed) without naming the machine that wrote it.
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (POSIX separators)."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:

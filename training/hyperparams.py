@@ -101,9 +101,22 @@ def _literal_or_activation(node: ast.AST, text: str) -> Any:
         ) from None
 
 
-def default_file(algo: str) -> Path:
-    """The bundled hyperparameter file of ``algo``."""
-    return Path(str(resources.files("training") / "hyperparams" / f"{algo}.yml"))
+#: Env ids whose settings are not RL Zoo input: the shared policy on the
+#: PettingZoo env (one VecEnv row per agent), kept out of the files RL Zoo reads.
+SHARED_POLICY_IDS = ("consensus_env/NoisyConsensus-v0",)
+
+
+def default_file(algo: str, env_id: str | None = None) -> Path:
+    """The bundled hyperparameter file of ``algo`` for ``env_id``.
+
+    ``training/hyperparams/<algo>.yml`` (RL Zoo's format, read by RL Zoo as
+    is) for Gymnasium ids; ``training/hyperparams/shared_policy/<algo>.yml``
+    for :data:`SHARED_POLICY_IDS`.
+    """
+    root = resources.files("training") / "hyperparams"
+    if env_id in SHARED_POLICY_IDS:
+        root = root / "shared_policy"
+    return Path(str(root / f"{algo}.yml"))
 
 
 def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
@@ -116,7 +129,7 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     env_id : str
         Key in the file (e.g. ``"consensus_env/GainTuning-v0"``).
     path : path, optional
-        File to read (default: the bundled ``training/hyperparams/<algo>.yml``).
+        File to read (default: the bundled file, :func:`default_file`).
 
     Raises
     ------
@@ -127,7 +140,7 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; expected one of {ALGORITHMS}")
-    p = Path(path) if path is not None else default_file(algo)
+    p = Path(path) if path is not None else default_file(algo, env_id)
     if not p.is_file():
         raise FileNotFoundError(f"hyperparameter file not found: {p}")
     try:

@@ -267,9 +267,9 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
 
 
 def _progress(total: int, initial: int, enabled: bool) -> Any:
-    from tqdm.auto import tqdm
+    from training.progress import progress_bar
 
-    return tqdm(total=total, initial=initial, desc="sweep", unit="run", disable=not enabled)
+    return progress_bar(total, initial=initial, desc="sweep", unit="run", disable=not enabled)
 
 
 def _serial(pending: list[Run], on_done: Callable[[Run, RunOutcome], None]) -> None:

@@ -6,14 +6,17 @@ shared-parameter agent VecEnv for ``consensus_env/NoisyConsensus-v0``), wraps
 it in :class:`~stable_baselines3.common.vec_env.VecNormalize` when the
 hyperparameters say so, and trains PPO, SAC or TD3 with
 
-* a progress bar (tqdm + rich, SB3's ``progress_bar``);
+* a progress bar on stderr (:func:`training.progress.training_progress`:
+  seconds of the budget for a budgeted run, else steps);
 * TensorBoard logs under ``<out>/tb``;
 * periodic checkpoints under ``<out>/checkpoints/step_<n>/`` holding the
   model, the VecNormalize statistics, the environment's full state (episode
   states and random generators), the last observation and the Python, NumPy
-  and torch RNG states -- so ``resume=True`` continues from the last
-  checkpoint with nothing lost: the step counter goes on and the result equals
-  an uninterrupted run with the same seed;
+  and torch RNG states, and one more at the end of the run -- so
+  ``resume=True`` continues from the latest state (the final one of a
+  finished run, to extend it with a larger ``total_timesteps``) with nothing
+  lost: the step counter goes on, no step is logged twice, and the result
+  equals an uninterrupted run with the same seed;
 * :class:`~stable_baselines3.common.callbacks.EvalCallback` on a separately
   seeded environment, keeping the best model as ``<out>/best_model.zip``;
 * the final model ``<out>/model.zip`` with ``<out>/vecnormalize.pkl``.
@@ -38,6 +41,7 @@ import numpy as np
 
 from training.envs import ENV_IDS, make_sb3_env
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
+from training.progress import training_progress
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
 
@@ -72,6 +76,8 @@ class TrainConfig:
         Environment steps between checkpoints (rounded up to whole rollouts).
     eval_every : int
         Environment steps between evaluations (0 disables the EvalCallback).
+        Steps are SB3's: VecEnv rows, so on ``NoisyConsensus-v0`` one step of
+        ``n_envs`` episodes of ``N`` agents counts ``n_envs * N``.
     eval_episodes : int
         Episodes per evaluation.
     progress_bar : bool
@@ -330,10 +336,6 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     n_envs = cfg.n_envs or int(hp.get("n_envs", 1))
     total = cfg.total_timesteps or int(hp.get("n_timesteps", 100_000))
     algo_kwargs = {k: v for k, v in hp.items() if k not in ZOO_KEYS}
-    if cfg.algo == "ppo" and "n_steps" in algo_kwargs:
-        # A minibatch never exceeds one rollout (n_steps * n_envs).
-        rollout = int(algo_kwargs["n_steps"]) * n_envs
-        algo_kwargs["batch_size"] = min(int(algo_kwargs.get("batch_size", 64)), rollout)
     policy = hp.get("policy", "MlpPolicy")
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(
@@ -344,8 +346,17 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         )
     )
     env = _build_env(cfg, hp, n_envs, cfg.seed, training=True)
+    # SB3 counts steps in VecEnv rows: n_envs episodes for GainTuning-v0, n_envs
+    # episodes times N agents for the shared policy on NoisyConsensus-v0.
+    rows = int(env.num_envs)
+    if cfg.algo == "ppo" and "n_steps" in algo_kwargs:
+        # A minibatch never exceeds one rollout (n_steps * rows).
+        rollout = int(algo_kwargs["n_steps"]) * rows
+        algo_kwargs["batch_size"] = min(int(algo_kwargs.get("batch_size", 64)), rollout)
     cls = _algo_class(cfg.algo)
     if resume:
+        # The latest state: the end-of-run checkpoint when the run finished, so a
+        # resumed run redoes no steps and TensorBoard gets no step twice.
         ckpts = _checkpoints(out)
         if not ckpts:
             raise FileNotFoundError(
@@ -376,7 +387,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
                 eval_env,
                 cfg.seed + 10_000,
                 n_eval_episodes=cfg.eval_episodes,
-                eval_freq=max(1, cfg.eval_every // n_envs),
+                eval_freq=max(1, cfg.eval_every // rows),
                 best_model_save_path=str(out),
                 log_path=str(out / "eval"),
                 deterministic=True,
@@ -385,6 +396,8 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         )
         best = out / "best_model.zip"
     remaining = max(0, total - model.num_timesteps)
+    if cfg.progress_bar:
+        callbacks.append(training_progress(remaining, cfg.budget_seconds))
     t0 = time.perf_counter()
     if remaining:
         model.learn(
@@ -392,10 +405,14 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             callback=CallbackList(callbacks),
             reset_num_timesteps=not resume,
             tb_log_name=cfg.algo,
-            progress_bar=cfg.progress_bar,
         )
     wall = time.perf_counter() - t0
     model.save(out / "model.zip")
+    last = _checkpoints(out)
+    if not last or int(last[-1].name.split("_")[1]) < model.num_timesteps:
+        # The final state as a checkpoint too: ``--resume`` with more steps
+        # continues from here rather than from the last periodic checkpoint.
+        _save_checkpoint(model, out)
     vn = None
     norm = _find_vecnormalize(model.get_env())
     if norm is not None:

@@ -284,6 +284,12 @@ def _constant_policy(env: ParallelEnv, gain: float) -> Any:
     return policy
 
 
+def _default_tb_dir(out: str) -> str:
+    """``ppo_shared.zip`` -> ``ppo_shared_tb``: TensorBoard logs beside the model."""
+    path = str(out)
+    return (path[: -len(".zip")] if path.endswith(".zip") else path) + "_tb"
+
+
 def main(argv: Iterable[str] | None = None) -> int:
     """Command line: ``train`` a shared PPO policy or ``play`` one back."""
     from consensus_env.envs.parallel import parallel_env
@@ -294,7 +300,7 @@ def main(argv: Iterable[str] | None = None) -> int:
     )
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("train", "play"):
-        p = sub.add_parser(name)
+        p = sub.add_parser(name, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
         p.add_argument("--scenario", default="hetero_ring10", help="preset or .yaml/.json file")
         p.add_argument("--reward-scope", choices=("team", "local"), default="team")
         p.add_argument("--action-mode", choices=("gain", "control"), default=None)
@@ -304,6 +310,11 @@ def main(argv: Iterable[str] | None = None) -> int:
     tr.add_argument("--timesteps", type=int, default=200_000, help="agent-steps")
     tr.add_argument("--n-steps", type=int, default=64)
     tr.add_argument("--out", default="ppo_shared.zip")
+    tr.add_argument(
+        "--tensorboard-log",
+        default=None,
+        help="TensorBoard folder (default: next to --out, <out without .zip>_tb)",
+    )
     pl = sub.choices["play"]
     pl.add_argument("--model", required=True)
     pl.add_argument("--episodes", type=int, default=5)
@@ -324,8 +335,9 @@ def main(argv: Iterable[str] | None = None) -> int:
             batch_size=min(rows * args.n_steps, 4096),
             seed=args.seed,
             verbose=1,
+            tensorboard_log=args.tensorboard_log or _default_tb_dir(args.out),
         )
-        model.learn(total_timesteps=args.timesteps)
+        model.learn(total_timesteps=args.timesteps, tb_log_name="ppo_shared")
         model.save(args.out)
         print(f"saved {args.out} ({rows} rows = {args.num_envs} envs x {venv.venv.num_agents})")
         return 0
