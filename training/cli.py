@@ -18,7 +18,8 @@ evaluate
     Any set of policies (baselines and saved models) on the same episodes.
 sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
-    file, as Ray tasks (needs the ``ray`` extra).
+    file, as Ray Tune trials, or an Optuna search of the grid (needs the
+    ``ray`` extra).
 """
 
 from __future__ import annotations
@@ -337,18 +338,35 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
         formatter_class=_HelpFormatter,
-        help="a grid of train/evaluate, Monte Carlo and verify runs on Ray",
+        help="a grid of train/evaluate, Monte Carlo and verify runs on Ray Tune",
         description="Run every run of a sweep file (YAML: name, defaults, grid, runs; see "
-        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray tasks. Each run writes "
-        "OUT/<run_id>/ (metrics.json, model, plots); the driver writes OUT/results.csv, "
-        "OUT/results.md and OUT/plots/<metric>.png. Failed runs are recorded and retried by "
-        '--resume. Needs Ray: pip install -e ".[ray]".',
+        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray Tune trials, or search "
+        "its grid with Optuna (--search optuna). Each run writes OUT/<run_id>/ (metrics.json, "
+        "model, plots); the driver writes OUT/results.csv, OUT/results.md and "
+        "OUT/plots/<metric>.png; Tune's experiment is OUT/tune/. --resume restores it (failed "
+        'runs are retried). Needs Ray: pip install -e ".[ray]".',
     )
     p.add_argument("sweep_file", type=Path, metavar="SWEEP.yml", help="sweep file")
     p.add_argument("--address", default=None, help="Ray cluster address (default: local)")
     p.add_argument("--resume", action="store_true", help="skip runs already complete")
     p.add_argument("--out", type=Path, default=None, help="default: results/sweeps/<name>")
     p.add_argument("--num-cpus", type=_positive_int, default=None, help="CPUs of local Ray")
+    p.add_argument(
+        "--max-failures",
+        type=int,
+        default=0,
+        help="retries of a failed run within the sweep (Tune's FailureConfig)",
+    )
+    p.add_argument(
+        "--search",
+        choices=("grid", "optuna"),
+        default="grid",
+        help="run the whole grid, or sample it with Optuna (needs --metric and --mode)",
+    )
+    p.add_argument("--metric", default=None, help="metric a search optimises")
+    p.add_argument("--mode", choices=("min", "max"), default=None, help="direction of --metric")
+    p.add_argument("--num-samples", type=_positive_int, default=8, help="trials of a search")
+    p.add_argument("--search-seed", type=int, default=0, help="seed of the search's sampler")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 
@@ -364,6 +382,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             address=args.address,
             num_cpus=args.num_cpus,
             progress=not args.no_progress,
+            max_failures=args.max_failures,
+            search=args.search,
+            metric=args.metric,
+            mode=args.mode,
+            num_samples=args.num_samples,
+            seed=args.search_seed,
         )
     except ImportError as exc:
         print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
@@ -371,12 +395,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except FileExistsError as exc:
         print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
         return 2
-    print((res.out_dir / "results.md").read_text()[:4000])
+    if (res.out_dir / "results.md").is_file():
+        print((res.out_dir / "results.md").read_text()[:4000])
     print(
         f"{len(res.executed)} runs executed ({len(res.failed)} failed), "
         f"{len(res.skipped)} skipped as complete, {res.wall_seconds:.1f} s; "
         f"wrote {res.out_dir}/results.csv, results.md and plots/"
     )
+    if res.best is not None:
+        print(
+            f"best of the search: {res.best['metric']} = {res.best['value']} at "
+            f"{res.best['point']} (run {res.best['run_id']}); all trials in "
+            f"{res.out_dir}/search.csv"
+        )
     return 1 if res.failed else 0
 
 

@@ -1,27 +1,39 @@
-"""``consensus-env sweep``: grids of train/evaluate, Monte Carlo and verification runs on Ray.
+"""``consensus-env sweep``: grids of train/evaluate, Monte Carlo and verification runs on Ray Tune.
 
 A sweep file (YAML, see :mod:`training.sweep_spec`) expands into runs with
-deterministic ids.  :func:`run_sweep` submits every run that is not yet
-complete as a Ray task with its declared ``num_cpus`` / ``num_gpus``, and as
-each task finishes, the driver
+deterministic ids.  :func:`run_sweep` hands the runs that are not yet
+complete to :class:`ray.tune.Tuner` -- one trial per run, the runs as a
+``tune.grid_search`` over their parameters, each trial with its declared
+``num_cpus`` / ``num_gpus`` (``tune.with_resources``) -- so scheduling,
+cluster placement, retries (``--max-failures``: Tune's ``FailureConfig``),
+experiment state and ``--resume`` (``Tuner.restore``, failed trials
+restarted) are Ray Tune's.  ``--search optuna`` samples the grid with
+``OptunaSearch`` (the grid's lists become ``tune.choice`` spaces) instead of
+running all of it, for ``--num-samples`` trials, optimising ``--metric`` in
+``--mode``; the trials' table is ``ResultGrid.get_dataframe``
+(``search.csv``).
 
-1. writes the files the job produced into ``<out>/<run_id>/`` (the worker
-   sends them back, so no shared file system is needed);
-2. writes ``<out>/<run_id>/metrics.json`` *last*, atomically (temporary file
-   then rename) -- a run folder with a complete ``metrics.json`` is a complete
-   run; a failed run also gets ``traceback.txt``;
-3. rewrites the aggregated ``<out>/results.csv`` and ``<out>/results.md``.
+What Tune lacks and this module keeps:
 
-At the end (also after Ctrl-C) it draws ``<out>/plots/<metric>.png``, one
-per numeric metric across the runs.  An interrupted driver therefore loses
-only the runs in flight; ``--resume`` skips every run whose ``metrics.json``
-is complete with ``status: ok``.  **Failed runs are retried** on
-``--resume`` (their ``attempt`` counter goes up); runs whose ``metrics.json``
-is missing or unreadable are rerun.
+* the safe YAML schema and the run kinds (:mod:`training.sweep_spec`,
+  :mod:`training.sweep_jobs`);
+* a results folder a person reads: each trial writes
+  ``<out>/<run_id>/`` (the job's files, ``traceback.txt`` on failure) and
+  ``<out>/<run_id>/metrics.json`` *last*, atomically -- a folder with a
+  complete ``metrics.json`` is a complete run, whatever happens to the
+  driver; the driver writes ``<out>/results.csv``, ``<out>/results.md`` and
+  ``<out>/plots/<metric>.png`` (one per numeric metric that varies).
+  Tune's own experiment (state, per-trial logs) is under ``<out>/tune*/``.
 
-Ray is optional (``pip install -e ".[ray]"``).  ``executor="serial"`` runs the
-same jobs in this process without Ray (used by the benchmark and as a
-fallback for debugging).
+``--resume`` restores the Tune experiment (finished trials are kept, failed
+ones restarted, interrupted ones run again) and then runs, in a new Tune
+experiment, any run whose ``metrics.json`` is still missing or incomplete
+(a deleted folder, a changed sweep file); complete runs are never touched.
+As with Ray Tune's ``storage_path``, a multi-node cluster (``--address``)
+needs ``--out`` on storage that every node sees.
+
+``executor="serial"`` runs the same jobs in this process without Ray (for
+debugging and as the benchmark's anchor).
 """
 
 from __future__ import annotations
@@ -32,8 +44,7 @@ import math
 import os
 import shutil
 import time
-import traceback
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,24 +54,33 @@ from training.sweep_spec import Run, SweepSpec, load_sweep
 
 __all__ = [
     "RAY_INSTALL_HINT",
+    "SEARCHES",
     "SweepResult",
     "aggregate",
+    "experiments",
     "load_metrics",
+    "plot_metrics",
+    "record_run",
     "require_ray",
     "run_sweep",
 ]
 
 RAY_INSTALL_HINT = (
-    "the sweep command runs on Ray, which is not installed; install the optional extra with\n"
-    '    pip install -e ".[ray]"\n'
-    '(or pip install "consensus-env[ray]")'
+    "the sweep command runs on Ray Tune, which is not installed; install the optional extra "
+    'with\n    pip install -e ".[ray]"\n(or pip install "consensus-env[ray]")'
 )
+
+#: Ways to choose the runs: the whole grid, or a search over it.
+SEARCHES = ("grid", "optuna")
 
 #: Columns of every row of the aggregated table, before params and metrics.
 BASE_COLUMNS = ("run_id", "kind", "status", "attempt", "wall_seconds", "error")
 
 #: File name of the per-run record (written last: it marks a complete run).
 METRICS = "metrics.json"
+
+#: Prefix of the bookkeeping keys a trial reports to Tune besides its metrics.
+_TUNE_KEY = "sweep_"
 
 
 @dataclass
@@ -79,6 +99,11 @@ class SweepResult:
         Wall time of the driver.
     plot_seconds : float
         Of which drawing the plots at the end.
+    best : dict, optional
+        With a search: the best trial's run id, metric value and point.
+    tune_results : ray.tune.ResultGrid, optional
+        The trials of the last Tune experiment this call ran (``None`` with
+        the serial executor or when nothing ran).
     """
 
     out_dir: Path
@@ -88,12 +113,15 @@ class SweepResult:
     failed: list[str] = field(default_factory=list)
     wall_seconds: float = 0.0
     plot_seconds: float = 0.0
+    best: dict[str, Any] | None = None
+    tune_results: Any = None
 
 
 def require_ray() -> Any:
-    """Import Ray or raise :class:`ImportError` with the install command."""
+    """Import Ray Tune or raise :class:`ImportError` with the install command."""
     try:
         import ray
+        from ray import tune  # noqa: F401
     except ImportError as exc:
         raise ImportError(RAY_INSTALL_HINT) from exc
     return ray
@@ -151,8 +179,8 @@ def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, 
     """Write the run's files, its traceback if any, then ``metrics.json``."""
     run_dir = out / run.run_id
     if run_dir.exists():  # a retried run: drop what an earlier attempt left
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True)
+        shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
     for rel, data in outcome.files.items():
         target = (run_dir / rel).resolve()
         if run_dir.resolve() not in target.parents:
@@ -166,6 +194,40 @@ def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, 
     return record
 
 
+def _portable(params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` with relative file paths made absolute (a worker's cwd differs)."""
+    out = dict(params)
+    for key in ("scenario", "hyperparams"):
+        value = out.get(key)
+        if isinstance(value, str) and value.lower().endswith((".yml", ".yaml", ".json")):
+            if Path(value).exists() and not Path(value).is_absolute():
+                out[key] = str(Path(value).resolve())
+    return out
+
+
+def record_run(run: Run, out: Path) -> dict[str, Any]:
+    """Execute ``run`` and write ``<out>/<run_id>/`` (``metrics.json`` last).
+
+    What a Tune trial (and the serial executor) does.  ``attempt`` counts
+    the executions of the run so far (1 + that of its previous record).
+    """
+    prev = load_metrics(out / run.run_id)
+    attempt = int(prev.get("attempt", 1)) + 1 if prev is not None else 1
+    outcome = execute_run(run.run_id, run.kind, _portable(run.params))
+    return _store(out, run, outcome, attempt)
+
+
+def experiments(out: Path) -> list[Path]:
+    """Ray Tune experiment folders under ``out`` (``tune``, ``tune-2``, ...), oldest first."""
+    found = [
+        p
+        for p in Path(out).glob("tune*")
+        if p.is_dir() and (p.name == "tune" or (p.name[:5] == "tune-" and p.name[5:].isdigit()))
+    ]
+    return sorted(found, key=lambda p: 0 if p.name == "tune" else int(p.name[5:]))
+
+
+# --------------------------------------------------------------- tables
 def _flat_row(rec: dict[str, Any]) -> dict[str, Any]:
     row = {k: rec.get(k) for k in BASE_COLUMNS}
     row.update({f"param.{k}": v for k, v in rec.get("label", {}).items()})
@@ -216,26 +278,30 @@ def _cell(value: Any, column: str) -> str:
 
 
 def _numeric_metrics(records: list[dict[str, Any]]) -> list[str]:
-    names: dict[str, None] = {}
+    """Numeric metrics worth a chart: those that take more than one value, or
+    that only one run reports.  A metric that is the same in several runs (a
+    parameter echoed back, such as ``lambda2`` of a fixed graph) is left out."""
+    values: dict[str, list[float]] = {}
     for rec in records:
         if rec.get("status") != "ok":
             continue
         for key, value in rec.get("metrics", {}).items():
             if isinstance(value, int | float) and not isinstance(value, bool):
-                names.setdefault(key)
-    return [n for n in names if not n.endswith("_ci")]
+                values.setdefault(key, []).append(float(value))
+    return [
+        n for n, v in values.items() if not n.endswith("_ci") and (len(v) == 1 or len(set(v)) > 1)
+    ]
 
 
 def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
-    """One PNG per numeric metric: its value in every ok run (error bar: ``<metric>_ci``).
+    """One PNG per numeric metric that varies: its value in every ok run
+    (error bar: ``<metric>_ci``).
 
     The x axis lists the runs by their varying parameters; runs of other
     kinds or that lack the metric are left out of that plot.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     plots = out / "plots"
     plots.mkdir(parents=True, exist_ok=True)
@@ -252,7 +318,9 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
             ys.append(float(m[name]))
             ci = m.get(f"{name}_ci", m.get(f"{name.removesuffix('_mean_return')}_return_ci"))
             errs.append(float(ci) if isinstance(ci, int | float) and math.isfinite(ci) else 0.0)
-        fig, ax = plt.subplots(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        fig = Figure(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        FigureCanvasAgg(fig)
+        ax = fig.add_subplot()
         ax.errorbar(range(len(xs)), ys, yerr=errs, fmt="o", capsize=3)
         ax.set_xticks(range(len(xs)))
         ax.set_xticklabels(xs, rotation=45, ha="right", fontsize=7)
@@ -261,7 +329,6 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         path = plots / f"{''.join(c if c.isalnum() or c in '._-' else '_' for c in name)}.png"
         fig.savefig(path, bbox_inches="tight")
-        plt.close(fig)
         paths.append(path)
     return paths
 
@@ -272,56 +339,7 @@ def _progress(total: int, initial: int, enabled: bool) -> Any:
     return progress_bar(total, initial=initial, desc="sweep", unit="run", disable=not enabled)
 
 
-def _serial(pending: list[Run], on_done: Callable[[Run, RunOutcome], None]) -> None:
-    for run in pending:
-        on_done(run, execute_run(run.run_id, run.kind, run.params))
-
-
-def _ray_execute(
-    pending: list[Run],
-    on_done: Callable[[Run, RunOutcome], None],
-    *,
-    address: str | None,
-    num_cpus: int | None,
-) -> None:
-    ray = require_ray()
-    started = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-        if address is None:
-            kwargs["num_cpus"] = num_cpus
-        else:
-            kwargs["address"] = address
-        ray.init(**kwargs)
-        started = True
-    task = ray.remote(execute_run)
-    futures: dict[Any, Run] = {}
-    waiting: list[Any] = []
-    try:
-        for run in pending:
-            opts = {"num_cpus": run.num_cpus, "num_gpus": run.num_gpus, "max_retries": 0}
-            futures[task.options(**opts).remote(run.run_id, run.kind, run.params)] = run
-        waiting = list(futures)
-        while waiting:
-            done, waiting = ray.wait(waiting, num_returns=1)
-            run = futures[done[0]]
-            try:
-                outcome = ray.get(done[0])
-            except Exception as exc:  # the task itself died (worker crash, OOM kill, ...)
-                outcome = RunOutcome(
-                    run_id=run.run_id,
-                    status="failed",
-                    error=f"{type(exc).__name__}: {exc}",
-                    traceback=traceback.format_exc(),
-                )
-            on_done(run, outcome)
-    finally:
-        for ref in waiting:  # interrupted: do not leave tasks running on a shared cluster
-            ray.cancel(ref, force=True)
-        if started:
-            ray.shutdown()
-
-
+# ----------------------------------------------------------------- driver
 def run_sweep(
     spec: SweepSpec | str | Path,
     out_dir: Path | None = None,
@@ -331,6 +349,12 @@ def run_sweep(
     num_cpus: int | None = None,
     executor: str = "ray",
     progress: bool = True,
+    max_failures: int = 0,
+    search: str = "grid",
+    metric: str | None = None,
+    mode: str | None = None,
+    num_samples: int = 8,
+    seed: int = 0,
 ) -> SweepResult:
     """Run a sweep; see the module docstring.
 
@@ -341,36 +365,57 @@ def run_sweep(
     out_dir : path, optional
         Results folder (default ``results/sweeps/<name>``).
     resume : bool
-        Skip runs whose ``metrics.json`` is complete with ``status: ok``;
-        failed runs are retried.
+        Restore the Tune experiment; skip runs whose ``metrics.json`` is
+        complete with ``status: ok``; failed runs are retried.
     address : str, optional
         Ray cluster address (passed to ``ray.init``); default: a local instance.
     num_cpus : int, optional
         CPUs of the local Ray instance (default: all); ignored with ``address``.
     executor : {"ray", "serial"}
-        Ray tasks, or one after the other in this process.
+        Ray Tune trials, or one run after the other in this process.
     progress : bool
-        Show a tqdm progress bar.
+        Show a progress bar (stderr).
+    max_failures : int
+        Times Tune retries a failed trial (``FailureConfig(max_failures)``).
+    search : {"grid", "optuna"}
+        The whole grid (and explicit runs), or ``OptunaSearch`` over the grid.
+    metric, mode : str
+        With a search: the metric to optimise and ``"min"`` or ``"max"``.
+    num_samples : int
+        With a search: the number of trials.
+    seed : int
+        With a search: the sampler's seed.
 
     Raises
     ------
     ImportError
-        ``executor="ray"`` without Ray installed (the message says how to install it).
+        ``executor="ray"`` without Ray Tune installed (the message says how).
     ValueError
-        Invalid sweep file or executor.
+        Invalid sweep file, executor or search options.
     FileExistsError
         ``out_dir`` holds results of runs and ``resume`` is false.
     """
     t0 = time.perf_counter()
     if executor not in ("ray", "serial"):
         raise ValueError(f"executor must be 'ray' or 'serial', found {executor!r}")
-    if executor == "ray":
-        require_ray()
+    if search not in SEARCHES:
+        raise ValueError(f"search must be one of {SEARCHES}, found {search!r}")
+    if isinstance(max_failures, bool) or not isinstance(max_failures, int) or max_failures < 0:
+        raise ValueError(f"max_failures must be an integer >= 0, found {max_failures!r}")
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
+    if search != "grid":
+        _check_search(spec, executor, metric, mode, num_samples)
+    if executor == "ray":
+        require_ray()
     out = Path(out_dir) if out_dir is not None else Path("results/sweeps") / spec.name
-    previous = {run.run_id: load_metrics(out / run.run_id) for run in spec.runs}
-    if not resume and any(rec is not None for rec in previous.values()):
+    runs = list(spec.runs) if search == "grid" else []
+    if search == "grid":
+        previous = {run.run_id: load_metrics(out / run.run_id) for run in runs}
+    else:  # the points sampled so far
+        previous = {p.parent.name: load_metrics(p.parent) for p in out.glob(f"*/{METRICS}")}
+    started = any(rec is not None for rec in previous.values()) or bool(experiments(out))
+    if not resume and started:
         raise FileExistsError(
             f"{out} already holds results of this sweep; pass --resume to continue it "
             "or choose another --out"
@@ -378,49 +423,126 @@ def run_sweep(
     out.mkdir(parents=True, exist_ok=True)
     _atomic_write(
         out / "sweep.json",
-        json.dumps({"name": spec.name, "runs": [r.to_dict() for r in spec.runs]}, indent=2),
+        json.dumps(
+            {"name": spec.name, "search": search, "runs": [r.to_dict() for r in spec.runs]},
+            indent=2,
+        ),
     )
     result = SweepResult(out_dir=out)
     pending = []
-    for run in spec.runs:
+    for run in runs:
         rec = previous[run.run_id]
         if resume and rec is not None and rec["status"] == "ok":
-            result.records[run.run_id] = rec
             result.skipped.append(run.run_id)
         else:
             pending.append(run)
-    order = [run.run_id for run in spec.runs]
-
-    def table() -> None:
-        aggregate([result.records[i] for i in order if i in result.records], out)
-
-    bar = _progress(len(spec.runs), len(result.skipped), progress)
-
-    def on_done(run: Run, outcome: RunOutcome) -> None:
-        prev = previous[run.run_id]
-        attempt = (int(prev.get("attempt", 1)) + 1) if prev is not None else 1
-        result.records[run.run_id] = _store(out, run, outcome, attempt)
-        result.executed.append(run.run_id)
-        if outcome.status != "ok":
-            result.failed.append(run.run_id)
-        table()
-        bar.update(1)
-        bar.set_postfix(failed=len(result.failed), refresh=False)
-
+    before = {i: (previous[i] or {}).get("attempt") for i in previous}
+    total = len(runs) if search == "grid" else num_samples
+    grid = None
     try:
-        if result.skipped:
-            table()
         if executor == "serial":
-            _serial(pending, on_done)
-        elif pending:
-            _ray_execute(pending, on_done, address=address, num_cpus=num_cpus)
+            bar = _progress(total, len(result.skipped), progress)
+            try:
+                for run in pending:
+                    rec = record_run(run, out)
+                    bar.update(1)
+                    bar.set_postfix(failed=int(rec["status"] != "ok"), refresh=False)
+            finally:
+                bar.close()
+        elif pending or search != "grid" or (resume and experiments(out)):
+            from training.sweep_tune import progress_callback, tune_execute
+
+            grid = tune_execute(
+                spec,
+                pending,
+                out,
+                before,
+                resume=resume,
+                address=address,
+                num_cpus=num_cpus,
+                max_failures=max_failures,
+                progress=progress_callback(total, len(result.skipped), progress),
+                search=search,
+                metric=metric,
+                mode=mode,
+                num_samples=num_samples,
+                seed=seed,
+            )
     finally:
-        bar.close()
-        records = [result.records[i] for i in order if i in result.records]
+        _collect_records(result, runs, out, before, search)
+        records = list(result.records.values())
         if records:
-            table()
+            aggregate(records, out)
             t_plot = time.perf_counter()
             plot_metrics(records, out)
             result.plot_seconds = time.perf_counter() - t_plot
         result.wall_seconds = time.perf_counter() - t0
+    result.tune_results = grid
+    if search != "grid" and grid is not None:
+        result.best = _write_search(grid, out, metric, mode)
     return result
+
+
+def _check_search(
+    spec: SweepSpec, executor: str, metric: str | None, mode: str | None, num_samples: int
+) -> None:
+    if executor != "ray":
+        raise ValueError("a search (--search optuna) runs on Ray Tune: use executor='ray'")
+    if not spec.grid:
+        raise ValueError("a search samples the sweep file's `grid`; this file has none")
+    if spec.source.get("runs"):
+        raise ValueError(
+            "a search samples the `grid` only; move the explicit `runs` to another sweep file"
+        )
+    if not isinstance(metric, str) or not metric:
+        raise ValueError(f"a search needs --metric (a metric of the runs), found {metric!r}")
+    if mode not in ("min", "max"):
+        raise ValueError(f"a search needs --mode 'min' or 'max', found {mode!r}")
+    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"num_samples must be a positive integer, found {num_samples!r}")
+
+
+def _collect_records(
+    result: SweepResult,
+    runs: list[Run],
+    out: Path,
+    before: dict[str, int | None],
+    search: str,
+) -> None:
+    """Read the runs' records back from their folders (the trials wrote them).
+
+    A run was executed by this call when its record is new or its ``attempt``
+    changed (``before``: the attempts found at the start)."""
+    if search == "grid":
+        ids = [r.run_id for r in runs]
+    else:  # the sampled points: every run folder of this results folder
+        ids = sorted(p.parent.name for p in out.glob(f"*/{METRICS}"))
+    for run_id in ids:
+        rec = load_metrics(out / run_id)
+        if rec is None:
+            continue
+        result.records[run_id] = rec
+        if run_id not in before or rec.get("attempt") != before[run_id]:
+            result.executed.append(run_id)
+            if rec["status"] != "ok":
+                result.failed.append(run_id)
+    if search != "grid":
+        result.skipped = [i for i in result.records if i not in result.executed]
+
+
+def _write_search(grid: Any, out: Path, metric: str | None, mode: str | None) -> dict | None:
+    """``search.csv`` (``ResultGrid.get_dataframe``) and the best trial."""
+    frame = grid.get_dataframe()
+    keep = [c for c in frame.columns if c.startswith(("config/point/", f"{_TUNE_KEY}"))]
+    keep += [metric] if metric in frame.columns else []
+    frame[keep].to_csv(out / "search.csv", index=False)
+    try:
+        best = grid.get_best_result(metric=metric, mode=mode)
+    except RuntimeError:  # no trial reported the metric
+        return None
+    return {
+        "run_id": best.metrics.get(f"{_TUNE_KEY}run_id"),
+        "metric": metric,
+        "value": best.metrics.get(metric),
+        "point": best.config.get("point"),
+    }

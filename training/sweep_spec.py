@@ -173,13 +173,71 @@ class Run:
             "label": self.label,
         }
 
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Run:
+        """Inverse of :meth:`to_dict`."""
+        return cls(
+            run_id=data["run_id"],
+            kind=data["kind"],
+            params=dict(data["params"]),
+            num_cpus=float(data["num_cpus"]),
+            num_gpus=float(data["num_gpus"]),
+            label=dict(data["label"]),
+        )
+
 
 @dataclass(frozen=True)
 class SweepSpec:
-    """A parsed sweep: its name and its runs in order."""
+    """A parsed sweep: its name, its runs in order, and the file it came from.
+
+    ``source`` is the validated YAML mapping; :meth:`point_run` builds the run
+    of any point of its grid (a search samples points instead of expanding
+    the whole grid).
+    """
 
     name: str
     runs: tuple[Run, ...]
+    source: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def grid(self) -> dict[str, list[Any]]:
+        """The grid of the file (key -> list of values), empty when it has none."""
+        return dict(self.source.get("grid") or {})
+
+    def point_run(self, point: Mapping[str, Any]) -> Run:
+        """The run of the grid point ``point`` (grid key -> one value).
+
+        Its parameters are the file's defaults with ``point`` applied, as for
+        the grid expansion; its label is ``point`` and its id is built like
+        every run id (so the same point always gives the same folder).
+
+        Raises
+        ------
+        ValueError
+            A key that is not a grid key, or an invalid value.
+        """
+        unknown = sorted(set(point) - set(self.grid))
+        if unknown:
+            raise ValueError(
+                f"sweep point: unknown key(s) {unknown}; the grid keys are {sorted(self.grid)}"
+            )
+        one = parse_sweep(
+            {
+                "name": self.name,
+                "defaults": self.source.get("defaults") or {},
+                "grid": {k: [point[k]] for k in self.grid if k in point},
+            }
+        )
+        run = one.runs[0]
+        label = {k: point[k] for k in self.grid if k in point}
+        return Run(
+            _run_id(run.kind, run.params, label),
+            run.kind,
+            run.params,
+            run.num_cpus,
+            run.num_gpus,
+            label,
+        )
 
 
 def _bad(where: str, expected: str, found: Any) -> ValueError:
@@ -265,6 +323,13 @@ def _flat(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
         else:
             out[name] = value
     return out
+
+
+def _run_id(kind: str, params: Mapping[str, Any], label: Mapping[str, Any]) -> str:
+    """``<kind>-<varying values>-<hash>`` (see the module docstring)."""
+    digest = hashlib.sha256(_canonical(kind, params).encode()).hexdigest()[:10]
+    readable = "-".join([kind, *(f"{k.rsplit('.', 1)[-1]}{_slug(v)}" for k, v in label.items())])
+    return f"{readable[:60]}-{digest}"
 
 
 def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
@@ -358,17 +423,13 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
     runs: list[Run] = []
     seen: dict[str, str] = {}
     for (where, kind, params, res), flat in zip(resolved, flats, strict=True):
-        digest = hashlib.sha256(_canonical(kind, params).encode()).hexdigest()[:10]
         label = {k: flat.get(k) for k in varying[kind]}
-        readable = "-".join(
-            [kind, *(f"{k.rsplit('.', 1)[-1]}{_slug(v)}" for k, v in label.items())]
-        )
-        run_id = f"{readable[:60]}-{digest}"
+        run_id = _run_id(kind, params, label)
         if run_id in seen:
             raise ValueError(f"sweep file: {where} repeats {seen[run_id]} (same parameters)")
         seen[run_id] = where
         runs.append(Run(run_id, kind, params, res["num_cpus"], res["num_gpus"], label))
-    return SweepSpec(name=name, runs=tuple(runs))
+    return SweepSpec(name=name, runs=tuple(runs), source=copy.deepcopy(dict(data)))
 
 
 def load_sweep(path: str | Path) -> SweepSpec:

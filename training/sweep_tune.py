@@ -1,0 +1,252 @@
+"""The Ray Tune side of :mod:`training.sweep`: the trainable, its resources,
+the progress callback and the Tuner (fresh, or restored for ``--resume``).
+
+Imported only when Ray is installed (``pip install -e ".[ray]"``).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Any
+
+from ray import tune
+
+from training.sweep import (
+    _TUNE_KEY,
+    _progress,
+    experiments,
+    load_metrics,
+    record_run,
+)
+from training.sweep_spec import Run, SweepSpec
+
+__all__ = ["RunFailed", "progress_callback", "tune_execute"]
+
+
+class RunFailed(RuntimeError):
+    """A run's job raised: the trial errors, so Tune's FailureConfig applies."""
+
+
+def _tune_report(rec: dict[str, Any]) -> dict[str, Any]:
+    """The flat result a trial reports to Tune: its metrics plus ``sweep_*`` keys."""
+    report = {k: v for k, v in rec["metrics"].items() if not k.startswith(_TUNE_KEY)}
+    report.update(
+        {
+            f"{_TUNE_KEY}run_id": rec["run_id"],
+            f"{_TUNE_KEY}status": rec["status"],
+            f"{_TUNE_KEY}attempt": rec["attempt"],
+            f"{_TUNE_KEY}wall_seconds": rec["wall_seconds"],
+        }
+    )
+    return report
+
+
+def _tune_trainable(config: dict[str, Any]) -> None:
+    """One trial: one run (grid) or one sampled grid point (search)."""
+    out = Path(config["out"])
+    if "point" in config:
+        spec = SweepSpec(name=config["name"], runs=(), source=config["source"])
+        run = spec.point_run(config["point"])
+        done = load_metrics(out / run.run_id)
+        # A search may sample a point twice: the runs are deterministic, so a
+        # complete record of the same parameters is the answer.
+        if done is not None and done["status"] == "ok" and done["params"] == run.params:
+            tune.report(_tune_report(done))
+            return
+    else:
+        run = Run.from_dict(config["run"])
+    rec = record_run(run, out)
+    tune.report(_tune_report(rec))
+    if rec["status"] != "ok":
+        raise RunFailed(f"run {run.run_id} failed: {rec['error']}")
+
+
+def _resources(config: dict[str, Any]) -> dict[str, float]:
+    if "point" in config:
+        spec = SweepSpec(name=config["name"], runs=(), source=config["source"])
+        run = spec.point_run(config["point"])
+    else:
+        run = Run.from_dict(config["run"])
+    return {"cpu": run.num_cpus, "gpu": run.num_gpus}
+
+
+def _trial_name(trial: Any) -> str:
+    cfg = trial.config
+    rid = cfg["run"]["run_id"] if "run" in cfg else "point"
+    return f"{rid[:80]}_{trial.trial_id}"
+
+
+def progress_callback(total: int, initial: int, enabled: bool) -> Any:
+    """A Tune callback ticking the sweep's bar (Tune saves it with the experiment)."""
+    return SweepProgress(total, initial, enabled)
+
+
+class SweepProgress(tune.Callback):
+    """Ticks the sweep's progress bar (stderr) as trials end.
+
+    Tune saves its callbacks with the experiment; the bar itself is not
+    saved, a restored experiment draws a new one.
+    """
+
+    def __init__(self, total: int, initial: int, enabled: bool) -> None:
+        self.total, self.initial, self.enabled = total, initial, enabled
+        self.bar: Any = None
+        self.failed = 0
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {**self.__dict__, "bar": None}
+
+    def _tick(self, failed: bool) -> None:
+        if self.bar is None:
+            self.bar = _progress(self.total, self.initial, self.enabled)
+        self.failed += int(failed)
+        self.bar.update(1)
+        self.bar.set_postfix(failed=self.failed, refresh=False)
+
+    def on_trial_complete(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._tick(False)
+
+    def on_trial_error(self, iteration: int, trials: list, trial: Any, **info: Any) -> None:
+        self._tick(True)
+
+    def on_experiment_end(self, trials: list, **info: Any) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _tuner(
+    name: str,
+    out: Path,
+    param_space: dict[str, Any],
+    *,
+    max_failures: int,
+    progress: Any,
+    search: str,
+    metric: str | None,
+    mode: str | None,
+    num_samples: int,
+    seed: int,
+) -> Any:
+    tune_config: dict[str, Any] = {
+        "trial_name_creator": _trial_name,
+        "trial_dirname_creator": _trial_name,
+        # A finished trial's worker takes the next trial of the same resources:
+        # each worker imports numpy, scipy, torch and this package once.
+        "reuse_actors": True,
+    }
+    if search == "optuna":
+        from ray.tune.search.optuna import OptunaSearch
+
+        tune_config.update(
+            search_alg=OptunaSearch(metric=metric, mode=mode, seed=seed),
+            num_samples=num_samples,
+            metric=metric,
+            mode=mode,
+        )
+    return tune.Tuner(
+        tune.with_resources(_tune_trainable, _resources),
+        param_space=param_space,
+        tune_config=tune.TuneConfig(**tune_config),
+        run_config=tune.RunConfig(
+            name=name,
+            storage_path=str(out.resolve()),
+            failure_config=tune.FailureConfig(max_failures=max_failures),
+            callbacks=[progress],
+            verbose=0,
+        ),
+    )
+
+
+def _ran(out: Path, run: Run, before: dict[str, int | None]) -> bool:
+    """Whether ``run`` got a new record since the attempts ``before`` were read."""
+    rec = load_metrics(out / run.run_id)
+    return rec is not None and rec.get("attempt") != before.get(run.run_id)
+
+
+def tune_execute(
+    spec: SweepSpec,
+    pending: list[Run],
+    out: Path,
+    before: dict[str, int | None],
+    *,
+    resume: bool,
+    address: str | None,
+    num_cpus: int | None,
+    max_failures: int,
+    progress: Any,
+    search: str,
+    metric: str | None,
+    mode: str | None,
+    num_samples: int,
+    seed: int,
+) -> Any:
+    """Run ``pending`` (or the search) on Ray Tune; return the last ResultGrid.
+
+    With ``resume``, the latest Tune experiment under ``out`` is restored
+    first (``Tuner.restore``, errored trials restarted); ``before`` holds the
+    runs' attempts found at the start, to tell which runs it ran.
+    """
+    import ray
+
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address is None:
+            kwargs["num_cpus"] = num_cpus
+        else:
+            kwargs["address"] = address
+        ray.init(**kwargs)
+        started = True
+    # Tune's console output (experiment tables, per-trial results, tracebacks of
+    # failed trials) would bury the sweep's own bar and table; every trial's
+    # outcome, traceback included, is in its run folder and in Tune's experiment.
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    tune_logger = logging.getLogger("ray.tune")
+    level = tune_logger.level
+    tune_logger.setLevel(logging.CRITICAL)
+    common = {"out": str(out.resolve())}
+    options = dict(
+        max_failures=max_failures,
+        progress=progress,
+        search=search,
+        metric=metric,
+        mode=mode,
+        num_samples=num_samples,
+        seed=seed,
+    )
+    grid = None
+    try:
+        previous = experiments(out)
+        if resume and previous and tune.Tuner.can_restore(str(previous[-1].resolve())):
+            tuner = tune.Tuner.restore(
+                str(previous[-1].resolve()),
+                trainable=tune.with_resources(_tune_trainable, _resources),
+                restart_errored=True,
+            )
+            grid = tuner.fit()
+            # Runs the restored experiment did not run again (not in it, or whose
+            # folder was removed after it finished) go to a new experiment.
+            pending = [r for r in pending if not _ran(out, r, before)]
+            if search != "grid" or not pending:
+                return grid
+        name = "tune" if not previous else f"tune-{len(previous) + 1}"
+        if search == "grid":
+            if not pending:
+                return grid
+            space = {**common, "run": tune.grid_search([r.to_dict() for r in pending])}
+        else:
+            space = {
+                **common,
+                "name": spec.name,
+                "source": spec.source,
+                "point": {k: tune.choice(v) for k, v in spec.grid.items()},
+            }
+        grid = _tuner(name, out, space, **options).fit()
+        return grid
+    finally:
+        tune_logger.setLevel(level)
+        if started:
+            ray.shutdown()
