@@ -27,7 +27,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 import consensus_env  # noqa: F401  (registers the Gymnasium id)
 from consensus_env.envs import noisy_consensus_v0
-from consensus_env.envs.registration import ENV_ID
+from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID
 from consensus_env.scenarios import PRESETS
 
 PRESET_NAMES = sorted(PRESETS)
@@ -61,7 +61,7 @@ def test_sb3_check_env_and_vec_check_nan(preset: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(GainTuningEnv(preset, **SHORT), warn=True)
-    venv = VecCheckNan(ConsensusVecEnv(3, preset, **SHORT), raise_exception=True)
+    venv = VecCheckNan(ConsensusVecEnv(preset, 3, **SHORT), raise_exception=True)
     venv.seed(0)
     venv.reset()
     rng = np.random.default_rng(0)

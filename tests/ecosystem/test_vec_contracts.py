@@ -18,7 +18,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 import consensus_env  # noqa: F401  (registers the Gymnasium id)
 from consensus_env.envs.gain_tuning import GainTuningEnv
-from consensus_env.envs.registration import ENV_ID
+from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID
 from consensus_env.envs.sb3 import ConsensusVecEnv
 from consensus_env.envs.vector import GainTuningVectorEnv
 
@@ -26,7 +26,7 @@ KW = {"scenario": "unknown_sigma", "horizon": 1.0}
 
 
 def _pair(n: int = 4) -> tuple[ConsensusVecEnv, DummyVecEnv]:
-    ours = ConsensusVecEnv(n, **KW)
+    ours = ConsensusVecEnv(num_envs=n, **KW)
     ref = DummyVecEnv([lambda: GainTuningEnv(**KW) for _ in range(n)])
     for v in (ours, ref):
         v.seed(10)
@@ -72,7 +72,7 @@ def test_env_method_reset_without_seed_continues_each_generator() -> None:
 
 
 def test_env_method_render_and_refusals() -> None:
-    venv = ConsensusVecEnv(3, render_mode="rgb_array", horizon=0.3)
+    venv = ConsensusVecEnv("ring10", 3, render_mode="rgb_array", horizon=0.3)
     venv.reset()
     frames = venv.env_method("render", indices=[2])
     assert len(frames) == 1 and frames[0].ndim == 3

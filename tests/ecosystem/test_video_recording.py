@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import consensus_env  # noqa: F401  (registers the Gymnasium id)
-from consensus_env.envs.registration import ENV_ID
+from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID
 from consensus_env.scenarios import PRESETS
 
 pytest.importorskip("moviepy", reason="video recording needs moviepy (the dev extra)")
@@ -55,7 +55,7 @@ def test_sb3_vec_video_recorder(tmp_path: Path) -> None:
 
     from consensus_env.envs.sb3 import ConsensusVecEnv
 
-    venv = ConsensusVecEnv(2, "ring10", render_mode="rgb_array", horizon=0.5)
+    venv = ConsensusVecEnv("ring10", 2, render_mode="rgb_array", horizon=0.5)
     length = 8
     venv = VecVideoRecorder(
         venv, str(tmp_path), record_video_trigger=lambda step: step == 0, video_length=length
