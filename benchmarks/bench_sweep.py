@@ -1,27 +1,31 @@
-"""Benchmark of issue 7, item 5: an 8-run sweep serially in-process against Ray.
+"""Benchmark of the sweep engines on the same 8 runs: Ray Tune against bare Ray tasks.
 
 The sweep: 8 ``montecarlo`` runs (ring10, ``sigma`` in {0.3, 0.4, 0.5, 0.6} x
-gain in {k*, small-gain}, 8000 paths, horizon 10, dt 0.01: a few seconds of
-one core each).  Measured, best of ``--repeats`` each:
+gain in {k*, small-gain}, ``--paths`` paths, horizon 10, dt 0.01: about a
+second or two of one core each).  Three engines run it, interleaved, best of
+``--repeats`` each, on one local Ray instance of ``--num-cpus`` CPUs:
 
 * ``serial``: :func:`training.sweep.run_sweep` with ``executor="serial"``
-  (same jobs, same result files, in this process);
-* ``ray``: the same with Ray tasks (``num_cpus=1`` each) on a local instance
-  with ``--num-cpus`` CPUs (default 2); ``ray.init`` is timed separately;
-* per-task overhead: an 8-run sweep of near-empty Monte Carlo runs (8 paths,
-  10 steps) on the same Ray instance, whose wall time is almost all
-  scheduling, worker start-up/import, result transfer and driver-side file
-  and table writes; and the driver-side cost per result (the same tiny sweep
-  run serially).
+  (same jobs and result files, in this process) -- the anchor;
+* ``ray_tasks``: the engine the sweep had before Ray Tune, reproduced here:
+  one ``ray.remote`` task per run (:func:`training.sweep_jobs.execute_run`,
+  ``num_cpus=1``), ``ray.wait`` for each result, the driver writing the run's
+  files and ``metrics.json``, the tables at the end;
+* ``tune``: :func:`training.sweep.run_sweep` on Ray Tune (a ``Tuner`` with
+  one trial per run).
 
-From these it writes ``benchmarks/results/sweep.json`` and ``sweep.md`` with
-the serial/Ray ratio and an Amdahl-style estimate for a cluster.
+Per-trial overhead: the same engines on near-empty runs (8 paths, 10 steps),
+with 2 and with 8 runs, so that the fixed cost of a sweep (Tune: setting up
+the experiment, writing its state) and the cost per run separate:
+``wall(n) = fixed + ceil(n / P) (c + o)``.
+
+Writes ``benchmarks/results/sweep.json`` and ``sweep.md``.
 
 Usage::
 
     pip install -e ".[ray]"
-    python benchmarks/bench_sweep.py            # about 3 minutes on 2 cores
-    python benchmarks/bench_sweep.py --quick    # smaller runs, about 1 minute
+    python benchmarks/bench_sweep.py            # a few minutes on 2 cores
+    python benchmarks/bench_sweep.py --quick    # smaller runs
 """
 
 from __future__ import annotations
@@ -41,13 +45,16 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from training.sweep import run_sweep
-from training.sweep_spec import parse_sweep
+from training.sweep import _store, aggregate, plot_metrics, run_sweep
+from training.sweep_jobs import execute_run
+from training.sweep_spec import SweepSpec, parse_sweep
 
 RESULTS = Path(__file__).resolve().parent / "results"
+ENGINES = ("serial", "ray_tasks", "tune")
 
 
-def _spec(paths: int, horizon: float, dt: float, name: str) -> Any:
+def _spec(paths: int, horizon: float, dt: float, runs: int, name: str) -> SweepSpec:
+    sigmas = [0.3, 0.4, 0.5, 0.6][: max(1, runs // 2)]
     return parse_sweep(
         {
             "name": name,
@@ -59,33 +66,61 @@ def _spec(paths: int, horizon: float, dt: float, name: str) -> Any:
                 "dt": dt,
                 "num_cpus": 1,
             },
-            "grid": {"sigma": [0.3, 0.4, 0.5, 0.6], "gain": ["k_star", "small_gain"]},
+            "grid": {"sigma": sigmas, "gain": ["k_star", "small_gain"]},
         }
     )
 
 
-def _once(spec: Any, executor: str) -> dict[str, float]:
-    out = Path(tempfile.mkdtemp(prefix="bench-sweep-"))
+def _ray_tasks_sweep(spec: SweepSpec, out: Path) -> dict[str, Any]:
+    """The pre-Tune engine: bare Ray tasks, results stored by the driver."""
+    import ray
+
+    out.mkdir(parents=True, exist_ok=True)
+    task = ray.remote(execute_run)
+    futures = {
+        task.options(num_cpus=run.num_cpus, num_gpus=run.num_gpus, max_retries=0).remote(
+            run.run_id, run.kind, run.params
+        ): run
+        for run in spec.runs
+    }
+    waiting, records = list(futures), {}
+    while waiting:
+        done, waiting = ray.wait(waiting, num_returns=1)
+        run = futures[done[0]]
+        records[run.run_id] = _store(out, run, ray.get(done[0]), 1)
+        aggregate([records[r.run_id] for r in spec.runs if r.run_id in records], out)
+    t0 = time.perf_counter()
+    plot_metrics([records[r.run_id] for r in spec.runs], out)
+    return {"records": records, "plot_seconds": time.perf_counter() - t0}
+
+
+def _once(spec: SweepSpec, engine: str) -> dict[str, float]:
+    out = Path(tempfile.mkdtemp(prefix="bench-sweep-")) / "out"
     try:
         load = os.getloadavg()[0]
         t0 = time.perf_counter()
-        res = run_sweep(spec, out, executor=executor, progress=False)
+        if engine == "ray_tasks":
+            res = _ray_tasks_sweep(spec, out)
+            recs, plots = list(res["records"].values()), res["plot_seconds"]
+        else:
+            executor = "serial" if engine == "serial" else "ray"
+            sweep = run_sweep(spec, out, executor=executor, progress=False)
+            recs, plots = list(sweep.records.values()), sweep.plot_seconds
         wall = time.perf_counter() - t0
-        if res.failed:
-            raise RuntimeError(f"benchmark runs failed: {res.failed}")
-        recs = res.records.values()
+        if len(recs) != len(spec.runs) or any(r["status"] != "ok" for r in recs):
+            raise RuntimeError(f"benchmark runs failed under {engine}")
         return {
             "wall": wall,
-            "plot_seconds": res.plot_seconds,
+            "plot_seconds": plots,
             "job_seconds": sum(r["wall_seconds"] for r in recs),
             "cpu_seconds": sum(r["cpu_seconds"] for r in recs),
             "loadavg_1min": load,
         }
     finally:
-        shutil.rmtree(out, ignore_errors=True)
+        shutil.rmtree(out.parent, ignore_errors=True)
 
 
-def _summarise(samples: list[dict[str, float]]) -> dict[str, Any]:
+def _best(samples: list[dict[str, float]]) -> dict[str, Any]:
     best = min(samples, key=lambda x: x["wall"])
     return {
         "wall_best": best["wall"],
@@ -101,85 +136,49 @@ def main() -> int:
     """Run the benchmark and write the results files."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
-    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--repeats", type=int, default=2)
     p.add_argument("--num-cpus", type=int, default=2)
+    p.add_argument("--paths", type=int, default=None, help="default 2000 (quick: 1000)")
     args = p.parse_args()
     import ray
 
     load_before = os.getloadavg()
-    paths = 1000 if args.quick else 4000
-    work = _spec(paths, 10.0, 0.01, "bench8")
-    tiny = _spec(8, 0.1, 0.01, "bench8_tiny")
-    n = len(work.runs)
+    paths = args.paths or (1000 if args.quick else 2000)
+    work = _spec(paths, 10.0, 0.01, 8, "bench8")
+    tiny = {n: _spec(8, 0.1, 0.01, n, f"bench{n}_tiny") for n in (2, 8)}
+    n, cpus = len(work.runs), args.num_cpus
 
     t0 = time.perf_counter()
-    ray.init(num_cpus=args.num_cpus, include_dashboard=False, log_to_driver=False)
+    ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False)
     init_s = time.perf_counter() - t0
-    samples: dict[str, list[dict[str, float]]] = {
-        "serial": [],
-        "ray": [],
-        "tiny_serial": [],
-        "tiny_ray": [],
-    }
+    samples: dict[str, list[dict[str, float]]] = {}
     try:
-        # The first sweep on a fresh instance also pays for starting worker processes.
-        cold_tiny = _summarise([_once(tiny, "ray")])
-        # Serial and Ray repeats interleaved, so that both see the same background load.
-        for _ in range(args.repeats):
-            samples["tiny_serial"].append(_once(tiny, "serial"))
-            samples["tiny_ray"].append(_once(tiny, "ray"))
-            samples["serial"].append(_once(work, "serial"))
-            samples["ray"].append(_once(work, "ray"))
+        # Warm-up: start the worker processes once for each engine (cold-start cost).
+        cold = {e: _once(tiny[8], e)["wall"] for e in ENGINES[1:]}
+        for _ in range(args.repeats):  # engines interleaved: they share the background load
+            for engine in ENGINES:
+                for k in (2, 8):
+                    samples.setdefault(f"tiny{k}_{engine}", []).append(_once(tiny[k], engine))
+                samples.setdefault(engine, []).append(_once(work, engine))
     finally:
         ray.shutdown()
-    serial, on_ray = _summarise(samples["serial"]), _summarise(samples["ray"])
-    serial_tiny, warm_tiny = _summarise(samples["tiny_serial"]), _summarise(samples["tiny_ray"])
+    best = {k: _best(v) for k, v in samples.items()}
 
-    cpus = args.num_cpus
-    t_task = serial["job_seconds_sum_best"] / n  # one run's compute, serial in-process
-    tiny_compute = serial_tiny["job_seconds_sum_best"] / n
-    plots = serial["plot_seconds_best"]  # drawn once, at the end of a sweep
-    # Driver per result: write the run's files and metrics.json, rewrite the table
-    # (near-empty runs done serially, minus their compute and the final plots).
-    driver_per_run = max(
-        (serial_tiny["wall_best"] - serial_tiny["plot_seconds_best"]) / n - tiny_compute, 0.0
-    )
-    # Near-empty runs on warm Ray: wall ~ plots + ceil(n/P)*(c + o) + n*d; solve for o.
-    overhead_per_task = max(
-        (warm_tiny["wall_best"] - warm_tiny["plot_seconds_best"] - n * driver_per_run)
-        / math.ceil(n / cpus)
-        - tiny_compute,
-        0.0,
-    )
-    ratio = serial["wall_best"] / on_ray["wall_best"]
-    ratio_with_init = serial["wall_best"] / (on_ray["wall_best"] + init_s)
-    # Contention: CPU time the jobs got per second of their wall time (1 = a whole core).
-    share_serial = serial["cpu_seconds_sum_best"] / serial["job_seconds_sum_best"]
-    share_ray = on_ray["cpu_seconds_sum_best"] / on_ray["job_seconds_sum_best"]
-    ideal = min(cpus, n)
-
-    # Throughput model of the same sweep on P CPUs (tasks independent; the driver
-    # stores results while the workers compute, so it only limits throughput):
-    #   T(P) = init + plots + max(ceil(n/P) * (t + o), n * d + t + o)
-    def model(procs: int, runs: int) -> float:
-        per = t_task + overhead_per_task
-        return init_s + plots + max(math.ceil(runs / procs) * per, runs * driver_per_run + per)
-
-    def serial_model(runs: int) -> float:
-        return plots + runs * (t_task + driver_per_run)
-
-    estimates = [
-        {
-            "runs": runs,
-            "cpus": procs,
-            "predicted_seconds": model(procs, runs),
-            "speedup_vs_serial": serial_model(runs) / model(procs, runs),
+    per_run: dict[str, dict[str, float]] = {}
+    for engine in ENGINES:
+        w2, w8 = best[f"tiny2_{engine}"], best[f"tiny8_{engine}"]
+        procs = 1 if engine == "serial" else cpus
+        c = w8["job_seconds_sum_best"] / 8  # compute of one near-empty run
+        rounds8, rounds2 = math.ceil(8 / procs), math.ceil(2 / procs)
+        wall8 = w8["wall_best"] - w8["plot_seconds_best"]
+        wall2 = w2["wall_best"] - w2["plot_seconds_best"]
+        o = max((wall8 - wall2) / (rounds8 - rounds2) - c, 0.0) if rounds8 > rounds2 else 0.0
+        per_run[engine] = {
+            "overhead_seconds_per_run": o,
+            "fixed_seconds_per_sweep": max(wall2 - rounds2 * (c + o), 0.0),
+            "tiny8_wall": w8["wall_best"],
         }
-        for runs in (8, 64, 512)
-        for procs in (2, 8, 64, 512)
-        if procs <= runs
-    ]
-    predicted_2 = model(cpus, n) - init_s
+    serial = best["serial"]["wall_best"]
     result = {
         "machine": {
             "cpus_visible": os.cpu_count(),
@@ -190,24 +189,15 @@ def main() -> int:
             "loadavg_after": os.getloadavg(),
         },
         "sweep": {"runs": n, "paths": paths, "horizon": 10.0, "dt": 0.01, "ray_cpus": cpus},
-        "serial": serial,
-        "ray": on_ray,
         "ray_init_seconds": init_s,
-        "tiny_serial": serial_tiny,
-        "tiny_ray_cold": cold_tiny,
-        "tiny_ray_warm": warm_tiny,
-        "per_run_compute_seconds": t_task,
-        "driver_seconds_per_run": driver_per_run,
-        "plot_seconds": plots,
-        "idle_machine_ratio_estimate": ratio * share_serial / share_ray,
-        "ray_overhead_seconds_per_task": overhead_per_task,
-        "ratio_serial_over_ray": ratio,
-        "ratio_serial_over_ray_incl_init": ratio_with_init,
-        "cpu_share_per_job_serial": share_serial,
-        "cpu_share_per_job_ray": share_ray,
-        "ideal_ratio": ideal,
-        "model_prediction_ray_seconds": predicted_2,
-        "cluster_estimates": estimates,
+        "cold_tiny8_wall": cold,
+        "best": best,
+        "per_run": per_run,
+        "speedup_vs_serial": {e: serial / best[e]["wall_best"] for e in ENGINES},
+        "compute_seconds_per_run": best["serial"]["job_seconds_sum_best"] / n,
+        "cpu_share_per_job": {
+            e: best[e]["cpu_seconds_sum_best"] / best[e]["job_seconds_sum_best"] for e in ENGINES
+        },
     }
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = "sweep_quick" if args.quick else "sweep"
@@ -218,76 +208,51 @@ def main() -> int:
 
 
 def _markdown(r: dict[str, Any]) -> str:
-    s = r["sweep"]
-    n = s["runs"]
+    s, b, pr, sp = r["sweep"], r["best"], r["per_run"], r["speedup_vs_serial"]
+    share = r["cpu_share_per_job"]
+    label = {
+        "serial": "serial, in process (anchor)",
+        "ray_tasks": "bare Ray tasks (the engine before Ray Tune)",
+        "tune": "Ray Tune (`Tuner`, one trial per run)",
+    }
     rows = "\n".join(
-        f"| {e['runs']} | {e['cpus']} | {e['predicted_seconds']:.1f} | "
-        f"{e['speedup_vs_serial']:.1f}x |"
-        for e in r["cluster_estimates"]
+        f"| {label[e]} | {b[e]['wall_best']:.2f} | {sp[e]:.2f}x | "
+        f"{pr[e]['overhead_seconds_per_run']:.3f} | {pr[e]['fixed_seconds_per_sweep']:.2f} | "
+        f"{share[e]:.2f} |"
+        for e in ENGINES
     )
-    fixed = r["ray_init_seconds"] + r["plot_seconds"]
-    per = r["per_run_compute_seconds"] + r["ray_overhead_seconds_per_task"]
-    serial_part = fixed / (fixed + n * per)
-    driver_cap = per / r["driver_seconds_per_run"] if r["driver_seconds_per_run"] else math.inf
-    return f"""# Sweep: serial in-process vs Ray ({s["ray_cpus"]} CPUs)
+    cold = r["cold_tiny8_wall"]
+    return f"""# Sweep engines: Ray Tune against bare Ray tasks ({s["ray_cpus"]} CPUs)
 
-{n} `montecarlo` runs (ring10, sigma in {{0.3, 0.4, 0.5, 0.6}} x gain in
-{{k*, small-gain}}, {s["paths"]} paths, horizon {s["horizon"]}, dt {s["dt"]}), written by
-`benchmarks/bench_sweep.py`. Machine: {r["machine"]["cpus_visible"]} CPUs visible,
-Python {r["machine"]["python"]}, Ray {r["machine"]["ray"]}. Serial and Ray sweeps
-interleaved, best of {len(r["serial"]["samples"])} each. Load average (1 min)
-{r["machine"]["loadavg_before"][0]:.2f} before, {r["machine"]["loadavg_after"][0]:.2f} after:
-other processes on this shared machine competed for the same 2 cores. CPU time a
-job got per second of wall time: {r["cpu_share_per_job_serial"]:.2f} serial,
-{r["cpu_share_per_job_ray"]:.2f} on Ray (1.00 = a whole core to itself).
+{s["runs"]} `montecarlo` runs (ring10, sigma in {{0.3, 0.4, 0.5, 0.6}} x gain in
+{{k*, small-gain}}, {s["paths"]} paths, horizon {s["horizon"]}, dt {s["dt"]}; one run computes
+for {r["compute_seconds_per_run"]:.2f} s in process), written by `benchmarks/bench_sweep.py`.
+Machine: {r["machine"]["cpus_visible"]} CPUs visible, Python {r["machine"]["python"]},
+Ray {r["machine"]["ray"]}. Engines interleaved, best of {len(b["serial"]["samples"])} each, on
+one local Ray instance (`ray.init`: {r["ray_init_seconds"]:.1f} s, not counted). Load
+average (1 min) {r["machine"]["loadavg_before"][0]:.2f} before,
+{r["machine"]["loadavg_after"][0]:.2f} after: other processes shared the 2 cores.
 
-| | wall (s) |
-|---|---:|
-| serial, in process (`executor="serial"`) | {r["serial"]["wall_best"]:.2f} |
-| Ray, {s["ray_cpus"]} CPUs, instance already up | {r["ray"]["wall_best"]:.2f} |
-| `ray.init` (local, no dashboard) | {r["ray_init_seconds"]:.2f} |
-| **ratio serial / Ray** | **{r["ratio_serial_over_ray"]:.2f}x** (ideal {r["ideal_ratio"]}x) |
-| ratio including `ray.init` | {r["ratio_serial_over_ray_incl_init"]:.2f}x |
-| ratio x CPU shares (rough idle-machine estimate) | {r["idle_machine_ratio_estimate"]:.2f}x |
-
-Per-run quantities:
-
-* compute of one run (job time in process): {r["per_run_compute_seconds"]:.2f} s;
-* Ray overhead per task (near-empty runs on a warm instance, less their compute
-  and the driver's work: scheduling, argument and result transfer):
-  {r["ray_overhead_seconds_per_task"]:.3f} s; the first sweep on a cold instance took
-  {r["tiny_ray_cold"]["wall_best"]:.2f} s for {n} near-empty runs (worker processes
-  start and import numpy, scipy, matplotlib and consensus_env once each);
-* driver per result (write the run's files and `metrics.json`, rewrite
-  `results.csv`/`results.md`): {r["driver_seconds_per_run"]:.3f} s;
-* plots at the end (one PNG per metric): {r["plot_seconds"]:.2f} s.
-
-## Scaling estimate for a cluster
-
-Runs are independent tasks. What does not parallelise is `ray.init` (or joining
-a cluster) and the plots at the end; the driver stores each result while the
-workers go on computing, so it only caps the throughput at one result per
-``d``. With ``n`` runs of compute ``t``, per-task overhead ``o`` and driver cost
-``d`` on ``P`` CPUs:
-
-    T(P) ≈ init + plots + max(ceil(n / P)·(t + o), n·d + t + o)
-
-It predicts {r["model_prediction_ray_seconds"]:.2f} s for this sweep on {s["ray_cpus"]} CPUs
-without `ray.init` (measured {r["ray"]["wall_best"]:.2f} s; the difference is the
-contention above). The fixed part is {100 * serial_part:.0f}% of T(1)
-of this 8-run sweep (Amdahl bound {1 / serial_part:.0f}x); the driver stops keeping
-up beyond about (t + o)/d = {driver_cap:.0f} CPUs busy with runs this short.
-Longer runs (`train_eval`: tens of seconds to minutes) push both limits up in
-proportion. Predicted (same per-run costs; a cluster adds the network transfer
-of each run's files, KB to a few MB here):
-
-| runs | CPUs | predicted wall (s) | speed-up vs serial |
-|---:|---:|---:|---:|
+| engine | wall (s) | vs serial | overhead per run (s) | fixed per sweep (s) | CPU share |
+|---|---:|---:|---:|---:|---:|
 {rows}
 
-Caveats: `results.csv`/`results.md` are rewritten after every result, O(n) per
-result (O(n²) in all; negligible below a few thousand runs); cluster nodes
-need this package installed (or a Ray runtime environment that provides it).
+Overheads come from near-empty runs (8 paths, 10 steps), 2 and 8 of them:
+`wall(n) = fixed + ceil(n / P) (c + o)` with `c` their compute, solved for the
+per-run overhead `o` and the fixed cost; the serial engine's `o` is the
+driver's work per result (write the files and `metrics.json`), Ray's and
+Tune's add scheduling and transfer, and Tune's fixed cost is its experiment
+(trial bookkeeping, experiment state and per-trial logs on disk, the
+controller loop). The first sweep of each engine on a fresh instance (worker
+processes start and import numpy, scipy, torch and this package) took
+{cold["ray_tasks"]:.1f} s (tasks) and {cold["tune"]:.1f} s (Tune) for 8 near-empty runs.
+CPU share per job: CPU seconds a job got per second of its wall time (1.00 = a
+whole core to itself).
+
+Runs this short (about a second each) are the worst case for Tune's fixed
+cost; a `train_eval` run (tens of seconds to minutes) makes it negligible,
+and what Tune adds -- `Tuner.restore`, `FailureConfig`, search algorithms,
+cluster-aware placement -- is what the sweep now relies on.
 """
 
 
