@@ -194,26 +194,29 @@ def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, 
     return record
 
 
-def _portable(params: dict[str, Any]) -> dict[str, Any]:
-    """``params`` with relative file paths made absolute (a worker's cwd differs)."""
+def _portable(params: dict[str, Any], base: Path) -> dict[str, Any]:
+    """``params`` with relative file paths taken relative to ``base`` (the
+    driver's working folder: a Tune trial runs in its own folder)."""
     out = dict(params)
     for key in ("scenario", "hyperparams"):
         value = out.get(key)
         if isinstance(value, str) and value.lower().endswith((".yml", ".yaml", ".json")):
-            if Path(value).exists() and not Path(value).is_absolute():
-                out[key] = str(Path(value).resolve())
+            if not Path(value).is_absolute():
+                out[key] = str(Path(base) / value)
     return out
 
 
-def record_run(run: Run, out: Path) -> dict[str, Any]:
+def record_run(run: Run, out: Path, base: Path | None = None) -> dict[str, Any]:
     """Execute ``run`` and write ``<out>/<run_id>/`` (``metrics.json`` last).
 
     What a Tune trial (and the serial executor) does.  ``attempt`` counts
     the executions of the run so far (1 + that of its previous record).
+    Relative scenario and hyperparameter files are read relative to ``base``
+    (default: the working folder); the record keeps the parameters as given.
     """
     prev = load_metrics(out / run.run_id)
     attempt = int(prev.get("attempt", 1)) + 1 if prev is not None else 1
-    outcome = execute_run(run.run_id, run.kind, _portable(run.params))
+    outcome = execute_run(run.run_id, run.kind, _portable(run.params, base or Path.cwd()))
     return _store(out, run, outcome, attempt)
 
 
@@ -449,7 +452,7 @@ def run_sweep(
                     bar.set_postfix(failed=int(rec["status"] != "ok"), refresh=False)
             finally:
                 bar.close()
-        elif pending or search != "grid" or (resume and experiments(out)):
+        elif pending or search != "grid":
             from training.sweep_tune import progress_callback, tune_execute
 
             grid = tune_execute(

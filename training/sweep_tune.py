@@ -57,7 +57,7 @@ def _tune_trainable(config: dict[str, Any]) -> None:
             return
     else:
         run = Run.from_dict(config["run"])
-    rec = record_run(run, out)
+    rec = record_run(run, out, Path(config["cwd"]))
     tune.report(_tune_report(rec))
     if rec["status"] != "ok":
         raise RunFailed(f"run {run.run_id} failed: {rec['error']}")
@@ -207,7 +207,7 @@ def tune_execute(
     tune_logger = logging.getLogger("ray.tune")
     level = tune_logger.level
     tune_logger.setLevel(logging.CRITICAL)
-    common = {"out": str(out.resolve())}
+    common = {"out": str(out.resolve()), "cwd": os.getcwd()}
     options = dict(
         max_failures=max_failures,
         progress=progress,

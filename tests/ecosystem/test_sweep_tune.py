@@ -23,12 +23,17 @@ def local_ray():
     ray.shutdown()
 
 
-def test_grid_runs_as_tune_trials(tmp_path: Path, local_ray) -> None:
+def test_grid_runs_as_tune_trials(tmp_path: Path, local_ray, monkeypatch) -> None:
     from ray import tune
 
-    spec = parse_sweep({"defaults": MC, "grid": {"sigma": [0.3, 0.5]}})
-    res = run_sweep(spec, tmp_path, progress=False)
+    # A scenario file named relative to the working folder (a trial runs elsewhere).
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "sc.yml").write_text("preset: ring10\nsigma: 0.4\n")
+    spec = parse_sweep({"defaults": MC, "grid": {"sigma": [0.3, 0.5], "scenario": ["sc.yml"]}})
+    res = run_sweep(spec, tmp_path / "out", progress=False)
+    tmp_path = tmp_path / "out"
     assert res.executed == [r.run_id for r in spec.runs] and not res.failed
+    assert load_metrics(tmp_path / spec.runs[0].run_id)["params"]["scenario"] == "sc.yml"
     exp = tmp_path / "tune"
     assert tune.Tuner.can_restore(str(exp))
     frame = res.tune_results.get_dataframe()  # ray.tune.ResultGrid
