@@ -15,9 +15,10 @@ second or two of one core each).  Three engines run it, interleaved, best of
   one trial per run).
 
 Per-trial overhead: the same engines on near-empty runs (8 paths, 10 steps),
-with 2 and with 8 runs, so that the fixed cost of a sweep (Tune: setting up
+with 2 and with 16 runs, so that the fixed cost of a sweep (Tune: setting up
 the experiment, writing its state) and the cost per run separate:
-``wall(n) = fixed + ceil(n / P) (c + o)``.
+``wall(n) = fixed + ceil(n / P) (c + o)``, ``c`` the in-process compute of
+one such run.
 
 Writes ``benchmarks/results/sweep.json`` and ``sweep.md``.
 
@@ -51,10 +52,13 @@ from training.sweep_spec import SweepSpec, parse_sweep
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ENGINES = ("serial", "ray_tasks", "tune")
+#: Sizes of the near-empty sweeps whose difference gives the cost per run.
+TINY = (2, 16)
 
 
 def _spec(paths: int, horizon: float, dt: float, runs: int, name: str) -> SweepSpec:
-    sigmas = [0.3, 0.4, 0.5, 0.6][: max(1, runs // 2)]
+    # 8 runs: sigma in {0.3, 0.4, 0.5, 0.6}; more runs take more sigmas.
+    sigmas = [round(0.3 + 0.1 * i, 2) for i in range(max(1, runs // 2))]
     return parse_sweep(
         {
             "name": name,
@@ -145,7 +149,7 @@ def main() -> int:
     load_before = os.getloadavg()
     paths = args.paths or (1000 if args.quick else 2000)
     work = _spec(paths, 10.0, 0.01, 8, "bench8")
-    tiny = {n: _spec(8, 0.1, 0.01, n, f"bench{n}_tiny") for n in (2, 8)}
+    tiny = {n: _spec(8, 0.1, 0.01, n, f"bench{n}_tiny") for n in TINY}
     n, cpus = len(work.runs), args.num_cpus
 
     t0 = time.perf_counter()
@@ -154,10 +158,10 @@ def main() -> int:
     samples: dict[str, list[dict[str, float]]] = {}
     try:
         # Warm-up: start the worker processes once for each engine (cold-start cost).
-        cold = {e: _once(tiny[8], e)["wall"] for e in ENGINES[1:]}
+        cold = {e: _once(tiny[TINY[0]], e)["wall"] for e in ENGINES[1:]}
         for _ in range(args.repeats):  # engines interleaved: they share the background load
             for engine in ENGINES:
-                for k in (2, 8):
+                for k in TINY:
                     samples.setdefault(f"tiny{k}_{engine}", []).append(_once(tiny[k], engine))
                 samples.setdefault(engine, []).append(_once(work, engine))
     finally:
@@ -166,17 +170,18 @@ def main() -> int:
 
     per_run: dict[str, dict[str, float]] = {}
     for engine in ENGINES:
-        w2, w8 = best[f"tiny2_{engine}"], best[f"tiny8_{engine}"]
+        small, large = (best[f"tiny{k}_{engine}"] for k in TINY)
         procs = 1 if engine == "serial" else cpus
-        c = w8["job_seconds_sum_best"] / 8  # compute of one near-empty run
-        rounds8, rounds2 = math.ceil(8 / procs), math.ceil(2 / procs)
-        wall8 = w8["wall_best"] - w8["plot_seconds_best"]
-        wall2 = w2["wall_best"] - w2["plot_seconds_best"]
-        o = max((wall8 - wall2) / (rounds8 - rounds2) - c, 0.0) if rounds8 > rounds2 else 0.0
+        # Compute of one near-empty run, as measured in process (the anchor).
+        c = best[f"tiny{TINY[1]}_serial"]["job_seconds_sum_best"] / TINY[1]
+        r_small, r_large = (math.ceil(k / procs) for k in TINY)
+        wall_small = small["wall_best"] - small["plot_seconds_best"]
+        wall_large = large["wall_best"] - large["plot_seconds_best"]
+        o = (wall_large - wall_small) / (r_large - r_small) - c
         per_run[engine] = {
             "overhead_seconds_per_run": o,
-            "fixed_seconds_per_sweep": max(wall2 - rounds2 * (c + o), 0.0),
-            "tiny8_wall": w8["wall_best"],
+            "fixed_seconds_per_sweep": wall_small - r_small * (c + o),
+            "tiny_walls": [small["wall_best"], large["wall_best"]],
         }
     serial = best["serial"]["wall_best"]
     result = {
@@ -205,6 +210,12 @@ def main() -> int:
     (RESULTS / f"{stem}.md").write_text(_markdown(result))
     print(_markdown(result))
     return 0
+
+
+def _walls(per_run: dict[str, dict[str, Any]]) -> str:
+    return "; ".join(
+        f"{e} " + " / ".join(f"{w:.2f}" for w in per_run[e]["tiny_walls"]) + " s" for e in ENGINES
+    )
 
 
 def _markdown(r: dict[str, Any]) -> str:
@@ -237,15 +248,19 @@ average (1 min) {r["machine"]["loadavg_before"][0]:.2f} before,
 |---|---:|---:|---:|---:|---:|
 {rows}
 
-Overheads come from near-empty runs (8 paths, 10 steps), 2 and 8 of them:
-`wall(n) = fixed + ceil(n / P) (c + o)` with `c` their compute, solved for the
-per-run overhead `o` and the fixed cost; the serial engine's `o` is the
-driver's work per result (write the files and `metrics.json`), Ray's and
-Tune's add scheduling and transfer, and Tune's fixed cost is its experiment
-(trial bookkeeping, experiment state and per-trial logs on disk, the
-controller loop). The first sweep of each engine on a fresh instance (worker
-processes start and import numpy, scipy, torch and this package) took
-{cold["ray_tasks"]:.1f} s (tasks) and {cold["tune"]:.1f} s (Tune) for 8 near-empty runs.
+Overheads come from near-empty runs (8 paths, 10 steps), {TINY[0]} and {TINY[1]} of
+them (best walls: {_walls(pr)}):
+`wall(n) = fixed + ceil(n / P) (c + o)` with `c` the in-process compute of one
+such run, solved for the per-run overhead `o` (per round of `P` parallel
+runs) and the fixed cost; the serial engine's `o` is the driver's work per
+result (write the files and `metrics.json`), Ray's and Tune's add
+scheduling, transfer and the slower compute of a contended worker, and
+Tune's fixed cost is its experiment (placement groups, trial bookkeeping,
+experiment state and per-trial logs on disk, the controller loop). A
+negative value is noise of the loaded machine. The first sweep of each
+engine on a fresh instance (worker processes start and import numpy, scipy,
+torch and this package) took {cold["ray_tasks"]:.1f} s (tasks) and
+{cold["tune"]:.1f} s (Tune) for {TINY[0]} near-empty runs.
 CPU share per job: CPU seconds a job got per second of its wall time (1.00 = a
 whole core to itself).
 
