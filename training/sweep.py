@@ -49,6 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from training.rundir import path_component
 from training.sweep_jobs import RunOutcome, execute_run
 from training.sweep_spec import Run, SweepSpec, load_sweep
 
@@ -366,7 +367,8 @@ def run_sweep(
     spec : SweepSpec or path
         Parsed sweep or a YAML sweep file.
     out_dir : path, optional
-        Results folder (default ``results/sweeps/<name>``).
+        Results folder (default ``results/sweeps/<name>``, the name made one
+        path component by :func:`~training.rundir.path_component`).
     resume : bool
         Restore the Tune experiment; skip runs whose ``metrics.json`` is
         complete with ``status: ok``; failed runs are retried.
@@ -411,7 +413,10 @@ def run_sweep(
         _check_search(spec, executor, metric, mode, num_samples)
     if executor == "ray":
         require_ray()
-    out = Path(out_dir) if out_dir is not None else Path("results/sweeps") / spec.name
+    if out_dir is not None:
+        out = Path(out_dir)
+    else:  # the name comes from a file: one path component, never a path
+        out = Path("results/sweeps") / path_component(spec.name, what="sweep name")
     runs = list(spec.runs) if search == "grid" else []
     if search == "grid":
         previous = {run.run_id: load_metrics(out / run.run_id) for run in runs}
