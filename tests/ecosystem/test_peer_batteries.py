@@ -76,6 +76,8 @@ def test_sb3_check_env_and_vec_check_nan(preset: str) -> None:
 def test_parallel_api_test(preset: str) -> None:
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # parallel_api_test reports key problems as warnings
+        # ... and passes a dummy reset option, which the env names and ignores.
+        warnings.filterwarnings("ignore", message="NoisyConsensus-v0 reset takes no options")
         parallel_api_test(noisy_consensus_v0.parallel_env(scenario=preset, **SHORT), 40)
 
 

@@ -69,8 +69,9 @@ def test_train_refuses_a_used_folder_and_overwrite_removes_the_old_run(tmp_path:
         train(_cfg(out, seed=4))
     assert _snapshot(out) == before
     train(_cfg(out, seed=4, total_timesteps=100, checkpoint_every=10**9), overwrite=True)
-    # The first run's later checkpoints are gone, not mixed into the second run.
-    assert not (out / "checkpoints").exists()
+    # The first run's later checkpoints are gone, not mixed into the second run:
+    # the only checkpoint is the second run's end-of-run state.
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_100"]
     assert json.loads((out / "config.json").read_text())["seed"] == 4
 
 
@@ -134,5 +135,5 @@ def test_compare_writes_under_out_whatever_the_scenario_name(tmp_path: Path) -> 
     again = compare(
         sc, budget=60, timesteps=100, episodes=2, out_dir=out, progress_bar=False, overwrite=True
     )
-    assert again.summary["model"] == str(res.out_dir / "train" / "model.zip")
+    assert again.summary["model"] == "train/model.zip"  # relative to the results folder
     assert not stale.exists()
