@@ -18,12 +18,14 @@ evaluate
     Any set of policies (baselines and saved models) on the same episodes.
 sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
-    file, as Ray tasks (needs the ``ray`` extra).
+    file, as Ray Tune trials, or an Optuna search of the grid (needs the
+    ``ray`` extra).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import pickle
 import sys
@@ -33,6 +35,42 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["build_parser", "main"]
+
+
+class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """``--help`` shows every option's default (argparse's own formatter).
+
+    argparse prints defaults only for options with a help text; an option
+    without one gets ``(default: ...)`` as its help, unless its default is
+    ``None`` or it is a flag.
+    """
+
+    def _format_action(self, action: argparse.Action) -> str:
+        if (
+            action.help is None
+            and action.option_strings
+            and action.default is not None
+            and action.default is not False
+            and action.default is not argparse.SUPPRESS
+        ):
+            action = copy.copy(action)
+            action.help = "(default: %(default)s)"
+        return super()._format_action(action)
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        if action.default is None or action.default is False:  # nothing worth saying
+            return action.help
+        return super()._get_help_string(action)
+
+
+def package_version() -> str:
+    """The installed version of ``consensus-env`` (``unknown`` when not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("consensus-env")
+    except PackageNotFoundError:
+        return "unknown"
 
 
 def _positive_int(text: str) -> int:
@@ -67,6 +105,7 @@ def _add_overwrite(p: argparse.ArgumentParser) -> None:
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "simulate",
+        formatter_class=_HelpFormatter,
         help="Monte Carlo of the closed loop; summary + disagreement plot",
         description="Monte Carlo of the noisy consensus SDE on a scenario. The default is "
         "the paper's setting: ring of 10 agents, homogeneous sigma = 0.5, k = k*.",
@@ -126,7 +165,11 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _add_verify(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("verify", help="check every claim of the paper; report.md + report.json")
+    p = sub.add_parser(
+        "verify",
+        formatter_class=_HelpFormatter,
+        help="check every claim of the paper; report.md + report.json",
+    )
     p.add_argument("--quick", action="store_true", help="CI mode (under two minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/verify"))
@@ -152,6 +195,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser(
         "train",
+        formatter_class=_HelpFormatter,
         help="train a gain tuner with stable-baselines3",
         description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
         "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
@@ -170,8 +214,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="continue the run in --out from its last checkpoint (algorithm, env, scenario, "
-        "number of envs and hyperparameters must match)",
+        help="continue the run in --out from its latest state: the end of a finished run, "
+        "else the last checkpoint (algorithm, env, scenario, number of envs and "
+        "hyperparameters must match)",
     )
     _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
@@ -237,7 +282,11 @@ def _policy_from_spec(spec: str, sc):
 
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="evaluate policies on common random numbers")
+    p = sub.add_parser(
+        "evaluate",
+        formatter_class=_HelpFormatter,
+        help="evaluate policies on common random numbers",
+    )
     p.add_argument("--scenario", default="ring10")
     p.add_argument("--policies", nargs="+", default=["k_star", "exact_constant"], help=POLICY_HELP)
     p.add_argument("--episodes", type=_positive_int, default=1000)
@@ -277,6 +326,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 def _add_compare(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "compare",
+        formatter_class=_HelpFormatter,
         help="the main job: k* and exact optima against PPO-tuned gains",
         description="Compute the baselines, train PPO within a wall-time budget, evaluate "
         "everything on common-random-number episodes, print the table and write a results "
@@ -318,18 +368,36 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 def _add_sweep(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "sweep",
-        help="a grid of train/evaluate, Monte Carlo and verify runs on Ray",
+        formatter_class=_HelpFormatter,
+        help="a grid of train/evaluate, Monte Carlo and verify runs on Ray Tune",
         description="Run every run of a sweep file (YAML: name, defaults, grid, runs; see "
-        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray tasks. Each run writes "
-        "OUT/<run_id>/ (metrics.json, model, plots); the driver writes OUT/results.csv, "
-        "OUT/results.md and OUT/plots/<metric>.png. Failed runs are recorded and retried by "
-        '--resume. Needs Ray: pip install -e ".[ray]".',
+        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray Tune trials, or search "
+        "its grid with Optuna (--search optuna). Each run writes OUT/<run_id>/ (metrics.json, "
+        "model, plots); the driver writes OUT/results.csv, OUT/results.md and "
+        "OUT/plots/<metric>.png; Tune's experiment is OUT/tune/. --resume restores it (failed "
+        'runs are retried). Needs Ray: pip install -e ".[ray]".',
     )
     p.add_argument("sweep_file", type=Path, metavar="SWEEP.yml", help="sweep file")
     p.add_argument("--address", default=None, help="Ray cluster address (default: local)")
     p.add_argument("--resume", action="store_true", help="skip runs already complete")
     p.add_argument("--out", type=Path, default=None, help="default: results/sweeps/<name>")
     p.add_argument("--num-cpus", type=_positive_int, default=None, help="CPUs of local Ray")
+    p.add_argument(
+        "--max-failures",
+        type=int,
+        default=0,
+        help="retries of a failed run within the sweep (Tune's FailureConfig)",
+    )
+    p.add_argument(
+        "--search",
+        choices=("grid", "optuna"),
+        default="grid",
+        help="run the whole grid, or sample it with Optuna (needs --metric and --mode)",
+    )
+    p.add_argument("--metric", default=None, help="metric a search optimises")
+    p.add_argument("--mode", choices=("min", "max"), default=None, help="direction of --metric")
+    p.add_argument("--num-samples", type=_positive_int, default=8, help="trials of a search")
+    p.add_argument("--search-seed", type=int, default=0, help="seed of the search's sampler")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_sweep)
 
@@ -345,6 +413,12 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             address=args.address,
             num_cpus=args.num_cpus,
             progress=not args.no_progress,
+            max_failures=args.max_failures,
+            search=args.search,
+            metric=args.metric,
+            mode=args.mode,
+            num_samples=args.num_samples,
+            seed=args.search_seed,
         )
     except ImportError as exc:
         print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
@@ -352,12 +426,19 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     except FileExistsError as exc:
         print(f"consensus-env sweep: error: {exc}", file=sys.stderr)
         return 2
-    print((res.out_dir / "results.md").read_text()[:4000])
+    if (res.out_dir / "results.md").is_file():
+        print((res.out_dir / "results.md").read_text()[:4000])
     print(
         f"{len(res.executed)} runs executed ({len(res.failed)} failed), "
         f"{len(res.skipped)} skipped as complete, {res.wall_seconds:.1f} s; "
         f"wrote {res.out_dir}/results.csv, results.md and plots/"
     )
+    if res.best is not None:
+        print(
+            f"best of the search: {res.best['metric']} = {res.best['value']} at "
+            f"{res.best['point']} (run {res.best['run_id']}); all trials in "
+            f"{res.out_dir}/search.csv"
+        )
     return 1 if res.failed else 0
 
 
@@ -366,7 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="consensus-env",
         description="Multi-agent consensus with relative-state-dependent measurement noise.",
+        formatter_class=_HelpFormatter,
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_compare(sub)
     _add_simulate(sub)

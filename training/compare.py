@@ -28,6 +28,7 @@ Scenarios (presets, also named by the letters a-d):
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -194,7 +195,7 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     overwrite : bool
         Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
         first, trained model included); without it a non-empty folder is
@@ -272,12 +273,19 @@ def _compare_in(
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            # Relative to the results folder, so the folder can move (and be
+            # committed) without naming the machine that wrote it.
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
     (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (POSIX separators)."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
