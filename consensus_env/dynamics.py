@@ -35,6 +35,7 @@ draws never depends on the gain (common random numbers).
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -42,6 +43,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from consensus_env.backends import is_torch_tensor, make_ops
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -100,12 +102,32 @@ class ConsensusSDE:
         Intensity model and Brownian coupling.
     state_dim : int
         ``n``, the dimension of each agent's state.
-    dtype : {numpy.float64, numpy.float32}
-        Working precision (float64 by default).
+    dtype : float64 or float32
+        Working precision (float64 by default): a numpy dtype, or for
+        ``backend="torch"`` also ``torch.float32`` / ``torch.float64``.
     blowup : float, optional
         A path whose ``max |x|`` exceeds this is flagged as diverged
         (default ``finfo(dtype).max ** 0.25``, so that squared norms of
         flagged states still fit in the dtype).
+    backend : {"numpy", "torch"}
+        Array library of the loop (:mod:`consensus_env.backends`).  Both run
+        the same operators and the same arithmetic.  With ``"torch"``,
+        :meth:`integrate` and :meth:`step` take and return torch tensors on
+        ``device``, or take numpy arrays and return numpy arrays (the loop
+        still runs in torch); the two kinds are never mixed in one call.
+    device : str or torch.device, optional
+        ``"cpu"`` (default) or a CUDA device, ``backend="torch"`` only.
+
+    Notes
+    -----
+    Random numbers: numpy :class:`~numpy.random.Generator` objects give the
+    same normals on either back end (so a torch run with numpy generators
+    reproduces a numpy run to rounding); ``torch.Generator`` objects on the
+    device (``backend="torch"``) draw there, one ``(rows, C)`` block per
+    substep and generator, so their streams too do not depend on how the
+    substeps are split into intervals.  A :class:`~consensus_env.noise.FunctionNoise`
+    callable is numpy code: on the torch back end each substep copies the
+    relative states to the host and back (a warning says so).
     """
 
     def __init__(
@@ -114,14 +136,17 @@ class ConsensusSDE:
         noise: NoiseModel | BoundNoise,
         state_dim: int = 1,
         *,
-        dtype: Any = np.float64,
+        dtype: Any = None,
         blowup: float | None = None,
+        backend: str = "numpy",
+        device: Any = None,
     ) -> None:
         if not isinstance(network, Network):
             raise TypeError(f"network must be a Network, found {type(network).__name__}")
-        self.dtype = np.dtype(dtype)
-        if self.dtype not in (np.dtype(np.float64), np.dtype(np.float32)):
-            raise ValueError(f"dtype must be float64 or float32, found {self.dtype}")
+        self.ops = make_ops(backend, dtype, device)
+        self.backend = self.ops.name
+        self.device = self.ops.device
+        self.dtype = self.ops.np_dtype
         if isinstance(noise, NoiseModel):
             noise = noise.bind(network, state_dim)
         elif not isinstance(noise, BoundNoise):
@@ -133,6 +158,13 @@ class ConsensusSDE:
                 f"noise is bound for E={noise.num_channels}, n={noise.state_dim}; the "
                 f"network has E={network.num_channels} and state_dim={state_dim}"
             )
+        if noise.kind == "function" and self.backend != "numpy":
+            warnings.warn(
+                "FunctionNoise is a numpy callable: on backend='torch' every substep copies "
+                "the relative states to the host, calls it, and copies the result back",
+                UserWarning,
+                stacklevel=2,
+            )
         self.network = network
         self.noise = noise
         self.state_dim = int(state_dim)
@@ -141,11 +173,11 @@ class ConsensusSDE:
         )
         if not self.blowup > 0:
             raise ValueError(f"blowup must be > 0, found {blowup}")
-        self._buffer: np.ndarray | None = None  # normals chunk of step(), reused
+        self._buffer: Any = None  # normals chunk of step(), reused
         self._layout: _Layout = (
-            _DenseLayout(network, noise, self.dtype)
+            _DenseLayout(network, noise, self.ops)
             if network.num_agents <= DENSE_AGENTS
-            else _SparseLayout(network, noise, self.dtype)
+            else _SparseLayout(network, noise, self.ops)
         )
 
     # ---------------------------------------------------------------- noise
@@ -154,14 +186,49 @@ class ConsensusSDE:
         """Brownian motions ``C`` drawn per substep and path."""
         return self.noise.num_brownian
 
+    def generators(self, seed: Any, count: int = 1) -> list[Any]:
+        """``count`` independent generators of this back end's native kind.
+
+        numpy: ``Generator(PCG64(s))``; torch: ``torch.Generator`` on the
+        device.  Child ``b`` is seeded from ``SeedSequence(seed).spawn(count)[b]``.
+        """
+        children = np.random.SeedSequence(seed).spawn(int(count))
+        if self.backend == "numpy":
+            return [np.random.Generator(np.random.PCG64(c)) for c in children]
+        return [self.ops.generator(int(c.generate_state(1, np.uint64)[0] >> 1)) for c in children]
+
+    def _generator_kind(self, rngs: Sequence[Any]) -> str:
+        kinds = set()
+        for g in rngs:
+            if isinstance(g, np.random.Generator):
+                kinds.add("numpy")
+            elif self.backend == "torch" and isinstance(g, self.ops.torch.Generator):
+                if g.device.type != self.device.type:
+                    raise ValueError(
+                        f"a torch.Generator on {g.device} cannot draw for the integrator on "
+                        f"{self.device}"
+                    )
+                kinds.add("torch")
+            else:
+                allowed = "numpy.random.Generator" + (
+                    " or torch.Generator" if self.backend == "torch" else ""
+                )
+                raise TypeError(
+                    f"rngs must be {allowed} objects (backend={self.backend!r}), found "
+                    f"{type(g).__name__}"
+                )
+        if len(kinds) > 1:
+            raise TypeError("rngs mixes numpy and torch generators; use one kind")
+        return kinds.pop() if kinds else "numpy"
+
     def draw_normals(
         self,
-        rngs: np.random.Generator | Sequence[np.random.Generator],
+        rngs: Any,
         batch: int,
         substeps: int,
         *,
-        out: np.ndarray | None = None,
-    ) -> np.ndarray:
+        out: Any = None,
+    ) -> Any:
         """Standard normals for one interval, shape (substeps, batch, C).
 
         Parameters
@@ -169,26 +236,53 @@ class ConsensusSDE:
         rngs : Generator or sequence of Generators
             One generator for the whole batch, or ``G`` generators that own
             ``batch / G`` consecutive rows each (``G`` must divide ``batch``).
+            numpy generators give a numpy array; ``torch.Generator`` objects
+            (``backend="torch"``) a tensor on the device, drawn substep by substep.
         batch, substeps : int
             Paths and Euler-Maruyama substeps of the interval.
-        out : ndarray, optional
+        out : array, optional
             A C-contiguous buffer of that shape and the integrator's dtype to
             fill (saves allocating, and page-faulting, a fresh array per interval).
         """
         c = self.num_brownian
-        if isinstance(rngs, np.random.Generator):
+        if isinstance(rngs, np.random.Generator) or not isinstance(rngs, Sequence):
             rngs = (rngs,)
+        kind = self._generator_kind(rngs)
         groups = len(rngs)
         if groups == 0 or batch % groups:
             raise ValueError(f"{groups} generators cannot split a batch of {batch} rows evenly")
         rows = batch // groups
         shape = (substeps, batch, c)
+        if kind == "torch":
+            ops = self.ops
+            if out is None:
+                out = ops.empty(shape)
+            elif (
+                not ops.native(out)
+                or tuple(out.shape) != shape
+                or out.dtype != ops.dtype
+                or not out.is_contiguous()
+            ):
+                raise ValueError(
+                    f"out must be a contiguous {ops.dtype} tensor of shape {shape}, found "
+                    f"{getattr(out, 'dtype', type(out).__name__)} {tuple(np.shape(out))}"
+                )
+            for s in range(substeps):
+                row = out[s]
+                for g, gen in enumerate(rngs):
+                    ops.normal_(row[g * rows : (g + 1) * rows], gen)
+            return out
         if out is None:
             out = np.empty(shape, dtype=self.dtype)
-        elif out.shape != shape or out.dtype != self.dtype or not out.flags.c_contiguous:
+        elif (
+            not isinstance(out, np.ndarray)
+            or out.shape != shape
+            or out.dtype != self.dtype
+            or not out.flags.c_contiguous
+        ):
             raise ValueError(
                 f"out must be a C-contiguous {self.dtype} array of shape {shape}, found "
-                f"{out.dtype} {out.shape}"
+                f"{getattr(out, 'dtype', type(out).__name__)} {np.shape(out)}"
             )
         if groups == 1:
             rngs[0].standard_normal(out=out, dtype=self.dtype)
@@ -235,39 +329,75 @@ class ConsensusSDE:
             f"(batch, N, n, n); found {k.shape}"
         )
 
+    def _io_mode(self, arrays: dict[str, Any]) -> bool:
+        """Whether the call is native (torch tensors in and out) on this back end.
+
+        Rejects torch tensors on the numpy back end, and a mix of numpy arrays
+        and torch tensors on the torch back end (nothing is converted silently).
+        """
+        tensors = [k for k, v in arrays.items() if is_torch_tensor(v)]
+        if self.backend == "numpy":
+            if tensors:
+                raise TypeError(
+                    f"{', '.join(tensors)} is a torch.Tensor but this ConsensusSDE has "
+                    "backend='numpy'; pass numpy arrays or build it with backend='torch'"
+                )
+            return False
+        arrays_np = [k for k, v in arrays.items() if isinstance(v, np.ndarray) and v.ndim > 0]
+        if tensors and arrays_np:
+            raise TypeError(
+                f"{', '.join(tensors)} is a torch.Tensor but {', '.join(arrays_np)} is a "
+                "numpy array; pass all arrays as torch tensors (results are tensors) or all "
+                "as numpy arrays (results are numpy)"
+            )
+        native = is_torch_tensor(arrays["x"])
+        if native:
+            for k in tensors:
+                self.ops.check_device(k, arrays[k])
+        elif tensors:
+            raise TypeError(
+                f"x is a numpy array but {', '.join(tensors)} is a torch.Tensor; pass all "
+                "arrays as torch tensors or all as numpy arrays"
+            )
+        return native
+
+    def _host(self, a: Any) -> Any:
+        """A (small) tensor argument as numpy for validation."""
+        return self.ops.to_numpy(a) if is_torch_tensor(a) else a
+
     # ------------------------------------------------------------ integrate
     def integrate(
         self,
-        x: np.ndarray,
+        x: Any,
         dt: float,
-        normals: np.ndarray,
+        normals: Any,
         *,
         gain: GainLike | None = None,
-        gain_matrix: np.ndarray | None = None,
-        noise_scale: np.ndarray | None = None,
-        drive: np.ndarray | None = None,
+        gain_matrix: Any = None,
+        noise_scale: Any = None,
+        drive: Any = None,
         measure: bool = False,
     ) -> IntervalResult:
         """Advance one control interval of length ``dt`` with given normals.
 
         Parameters
         ----------
-        x : ndarray, shape (batch, N, n)
+        x : array, shape (batch, N, n)
             State at the start of the interval (not modified).
         dt : float
             Interval length ``D``; the substep is ``h = D / substeps``.
-        normals : ndarray, shape (substeps, batch, C)
+        normals : array, shape (substeps, batch, C)
             Standard normals from :meth:`draw_normals`.
-        gain : float or ndarray, optional
+        gain : float or array, optional
             ``K = k I_n`` with ``k`` a scalar, per path ``(batch,)`` or per
             agent ``(batch, N)`` (``K_i = k_i I_n``).
-        gain_matrix : ndarray, optional
+        gain_matrix : array, optional
             ``K`` as ``(n, n)``, per path ``(batch, n, n)`` or per agent
             ``(batch, N, n, n)``.
-        noise_scale : ndarray, shape (batch,), optional
+        noise_scale : array, shape (batch,), optional
             Per-path factor ``s_b >= 0`` on every intensity, ``f -> s_b f``
             (a noise level redrawn per episode).
-        drive : ndarray, shape (batch, N, n), optional
+        drive : array, shape (batch, N, n), optional
             Exogenous input ``v_i`` held over the interval, ``dx_i += v_i dt``
             (agents that set their control input directly; use ``gain=0``).
         measure : bool
@@ -276,62 +406,83 @@ class ConsensusSDE:
         Returns
         -------
         IntervalResult
+            numpy arrays, or torch tensors on the device when ``x`` is a tensor.
+            Gains given as tensors are validated on the host (a small copy).
         """
-        x = np.asarray(x)
+        ops = self.ops
+        stream = isinstance(normals, _NormalStream)
+        native = self._io_mode(
+            {
+                "x": x,
+                "normals": None if stream else normals,
+                "gain": gain,
+                "gain_matrix": gain_matrix,
+                "noise_scale": noise_scale,
+                "drive": drive,
+            }
+        )
+        if not native:
+            x = np.asarray(x)
         net, n = self.network, self.state_dim
-        if x.ndim != 3 or x.shape[1:] != (net.num_agents, n):
+        if x.ndim != 3 or tuple(x.shape[1:]) != (net.num_agents, n):
             raise ValueError(
                 f"state must have shape (batch, N, n) = (batch, {net.num_agents}, {n}), "
-                f"found {x.shape}"
+                f"found {tuple(x.shape)}"
             )
         batch = x.shape[0]
-        if isinstance(normals, _NormalStream):
+        if stream:
+            if normals.native != native:
+                raise TypeError(
+                    "torch generators draw tensors: the state must then be a torch tensor "
+                    "(and numpy generators go with numpy states)"
+                )
             substeps, chunks = normals.substeps, iter(normals)
         else:
-            normals = np.asarray(normals)
-            if normals.ndim != 3 or normals.shape[1:] != (batch, self.num_brownian):
+            if not native:
+                normals = np.asarray(normals)
+            if normals.ndim != 3 or tuple(normals.shape[1:]) != (batch, self.num_brownian):
                 raise ValueError(
                     f"normals must have shape (substeps, batch, C) = (S, {batch}, "
-                    f"{self.num_brownian}), found {normals.shape}"
+                    f"{self.num_brownian}), found {tuple(normals.shape)}"
                 )
             substeps, chunks = normals.shape[0], iter((normals,))
+        if not native and self.backend != "numpy":
+            chunks = (ops.from_numpy(c) for c in chunks)
         if not dt > 0:
             raise ValueError(f"dt must be > 0, found {dt}")
-        kind, k = self._gain(gain, gain_matrix, batch)
+        kind, k = self._gain(self._host(gain), self._host(gain_matrix), batch)
         if noise_scale is not None:
-            noise_scale = np.asarray(noise_scale, dtype=self.dtype)
+            noise_scale = np.asarray(self._host(noise_scale), dtype=self.dtype)
             if noise_scale.shape != (batch,) or not np.all(np.isfinite(noise_scale)):
                 raise ValueError(
                     f"noise_scale must be finite with shape (batch,) = ({batch},), found "
                     f"{noise_scale.shape}"
                 )
-        push = None
         if drive is not None:
-            drive = np.asarray(drive, dtype=np.float64)
-            if drive.shape != x.shape or not np.all(np.isfinite(drive)):
+            if not _all_finite(drive) or tuple(drive.shape) != tuple(x.shape):
                 raise ValueError(
-                    f"drive must be finite with the state's shape {x.shape}, found {drive.shape}"
+                    f"drive must be finite with the state's shape {tuple(x.shape)}, found "
+                    f"{tuple(np.shape(drive))}"
                 )
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
-        dtype = self.dtype
 
         lay = self._layout
         state = lay.to_internal(x)
-        start = state.copy()
-        acc = np.zeros(lay.channel_shape(batch, n), dtype=dtype) if measure else None
-        rel = np.empty(lay.channel_shape(batch, n), dtype=dtype)
-        coef = np.empty(lay.coef_shape(batch), dtype=dtype)
-        v = np.empty_like(state)
-        k_int = lay.gain(kind, k)
+        start = ops.copy(state)
+        acc = ops.zeros(lay.channel_shape(batch, n)) if measure else None
+        rel = ops.empty(lay.channel_shape(batch, n))
+        coef = ops.empty(lay.coef_shape(batch))
+        v = ops.empty(tuple(state.shape))
         if noise_scale is not None and np.all(noise_scale == 1):
             noise_scale = None
-        scale = None if noise_scale is None else lay.path_vector(noise_scale)
+        scale = None if noise_scale is None else lay.path_vector(ops.from_numpy(noise_scale))
         push = None if drive is None else lay.to_internal(drive) * h
         noise_kind = self.noise.kind
         # A common scalar gain is folded into the operators (one pass less).
         folded = kind == "scalar" and np.ndim(k) == 0
         kf = float(k) if folded else 1.0
+        k_int = None if folded else lay.gain(kind, ops.from_numpy(k))
         # Without measurements, scalar noise uses the split form of the same step,
         #   sum_e a_e r_e (h + sigma_e dW_e) = -h (L x)_i + sum_e a_e sigma_e r_e dW_e,
         # with h, sigma_e sqrt(h) and a common k folded into two fixed operators.
@@ -339,14 +490,14 @@ class ConsensusSDE:
         if split:
             noise_op = lay.scatter_operator(kf * sqrt_h, self.noise.sigma)
             flow_op = lay.flow_operator(kf * h)
-            flow = np.empty_like(state)
+            flow = ops.empty(tuple(state.shape))
         else:
             scat = lay.scatter_operator(kf)
         # sigma_e sqrt(h): a scalar for homogeneous noise, else laid out like coef
         # (broadcasting a short per-channel vector inside the loop is slow).
         sig = lay.channel_scale(sqrt_h, batch) if noise_kind == "scalar" else None
         # Overflow is possible only on paths that blow up; they are flagged below.
-        with np.errstate(over="ignore", invalid="ignore"):
+        with ops.quiet():
             for chunk in chunks:
                 for slab in chunk:
                     z = lay.channel_normals(slab)  # dW_c(e) / sqrt(h), coef layout
@@ -359,7 +510,7 @@ class ConsensusSDE:
                     else:
                         if noise_kind == "scalar":
                             # m_e = r_e (h + sigma_e dW_e)
-                            np.multiply(z, sig, out=coef)
+                            ops.multiply(z, sig, out=coef)
                             if scale is not None:
                                 coef *= scale
                             coef += h
@@ -367,7 +518,7 @@ class ConsensusSDE:
                             incr = rel
                         else:
                             f = lay.intensity(rel, self.noise)
-                            np.multiply(z, sqrt_h, out=coef)
+                            ops.multiply(z, sqrt_h, out=coef)
                             if scale is not None:
                                 coef *= scale
                             f *= lay.expand(coef)
@@ -390,21 +541,24 @@ class ConsensusSDE:
         if acc is not None:
             acc /= dt
             measurements = lay.from_internal(acc)
-        return IntervalResult(
-            state=lay.from_internal(state), measurements=measurements, diverged=diverged
-        )
+        state = lay.from_internal(state)
+        if not native and self.backend != "numpy":
+            state, diverged = ops.to_numpy(state), ops.to_numpy(diverged)
+            if measurements is not None:
+                measurements = ops.to_numpy(measurements)
+        return IntervalResult(state=state, measurements=measurements, diverged=diverged)
 
     def step(
         self,
-        x: np.ndarray,
+        x: Any,
         dt: float,
         substeps: int,
-        rngs: np.random.Generator | Sequence[np.random.Generator],
+        rngs: Any,
         *,
         gain: GainLike | None = None,
-        gain_matrix: np.ndarray | None = None,
-        noise_scale: np.ndarray | None = None,
-        drive: np.ndarray | None = None,
+        gain_matrix: Any = None,
+        noise_scale: Any = None,
+        drive: Any = None,
         measure: bool = False,
     ) -> IntervalResult:
         """Draw the interval's normals from ``rngs`` and :meth:`integrate`.
@@ -430,6 +584,12 @@ class ConsensusSDE:
         )
 
 
+def _all_finite(a: Any) -> bool:
+    if is_torch_tensor(a):
+        return bool(a.isfinite().all())
+    return bool(np.all(np.isfinite(np.asarray(a, dtype=np.float64))))
+
+
 #: Normals drawn per chunk by :meth:`ConsensusSDE.step` (about 1 MB of float64).
 CHUNK_NORMALS = 1 << 17
 
@@ -441,13 +601,10 @@ class _NormalStream:
     equal one :meth:`ConsensusSDE.draw_normals` call for the whole interval.
     """
 
-    def __init__(
-        self,
-        sde: ConsensusSDE,
-        rngs: np.random.Generator | Sequence[np.random.Generator],
-        batch: int,
-        substeps: int,
-    ) -> None:
+    def __init__(self, sde: ConsensusSDE, rngs: Any, batch: int, substeps: int) -> None:
+        if isinstance(rngs, np.random.Generator) or not isinstance(rngs, Sequence):
+            rngs = (rngs,)
+        self.native = sde._generator_kind(rngs) == "torch"
         self.sde, self.rngs, self.batch, self.substeps = sde, rngs, batch, substeps
         per = max(1, batch * sde.num_brownian)
         self.chunk = max(1, min(substeps, CHUNK_NORMALS // per))
@@ -455,8 +612,8 @@ class _NormalStream:
     def __iter__(self):
         sde, shape = self.sde, (self.chunk, self.batch, self.sde.num_brownian)
         buf = sde._buffer
-        if buf is None or buf.shape != shape:
-            buf = sde._buffer = np.empty(shape, dtype=sde.dtype)
+        if buf is None or tuple(buf.shape) != shape or is_torch_tensor(buf) != self.native:
+            buf = sde._buffer = sde.ops.empty(shape) if self.native else np.empty(shape, sde.dtype)
         done = 0
         while done < self.substeps:
             m = min(self.chunk, self.substeps - done)
@@ -476,7 +633,8 @@ class _Layout:
     ``_DenseLayout`` keeps states as ``(B, n, N)`` and channels as
     ``(B, n, E)``; ``_SparseLayout`` keeps ``(N, n, B)`` and ``(E, n, B)``.
     In both, the channel axis of a per-channel coefficient array is where
-    :meth:`expand` broadcasts it against the ``n`` axis.
+    :meth:`expand` broadcasts it against the ``n`` axis.  Operators are built
+    once with numpy/scipy and handed to the back end's ``ops``.
     """
 
     #: Axis permutation from the interface ``(B, N, n)`` to the internal layout.
@@ -484,63 +642,82 @@ class _Layout:
     #: Axis of the paths in the internal layout.
     path_axis: int
 
-    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
+    def __init__(self, network: Network, noise: BoundNoise, ops: Any) -> None:
+        self.ops = ops
         self.n_agents = network.num_agents
         self.n_channels = network.num_channels
-        self.bidx = None if noise.coupling == "independent" else noise.brownian_index
-        self.dtype = dtype
+        self.bidx = None if noise.coupling == "independent" else ops.index(noise.brownian_index)
+        self.dtype = dtype = ops.np_dtype
         self._sigma = noise.sigma.astype(dtype) if noise.kind == "scalar" else None
         self._homogeneous = noise.kind == "scalar" and noise.is_homogeneous
-        self._mats = noise.matrices.astype(dtype) if noise.kind == "matrix" else None
+        self._mats = ops.dense(noise.matrices) if noise.kind == "matrix" else None
         self.from_axes = tuple(int(a) for a in np.argsort(self.to_axes))
+        self._ops_cache: dict[Any, Any] = {}
 
-    def to_internal(self, x: np.ndarray) -> np.ndarray:
+    def _cached(self, key: Any, build: Callable[[], Any]) -> Any:
+        if key not in self._ops_cache:
+            if len(self._ops_cache) > 32:
+                self._ops_cache.clear()
+            self._ops_cache[key] = build()
+        return self._ops_cache[key]
+
+    def to_internal(self, x: Any) -> Any:
         """A C-contiguous *copy* of ``x`` (B, N, n) in the internal layout."""
-        return np.array(np.asarray(x).transpose(self.to_axes), dtype=self.dtype, order="C")
+        if not self.ops.native(x):
+            x = self.ops.from_numpy(np.asarray(x))
+        return self.ops.permuted_copy(x, self.to_axes)
 
-    def from_internal(self, internal: np.ndarray) -> np.ndarray:
+    def from_internal(self, internal: Any) -> Any:
         """States (or channel arrays) back to ``(B, N or E, n)``."""
-        return np.ascontiguousarray(internal.transpose(self.from_axes))
+        return self.ops.permuted(internal, self.from_axes)
 
-    def _paths(self, paths: np.ndarray) -> np.ndarray:
+    def _paths(self, paths: Any) -> Any:
         shape = [1, 1, 1]
         shape[self.path_axis] = -1
         return paths.reshape(shape)
 
-    def peak(self, state: np.ndarray) -> np.ndarray:
+    def peak(self, state: Any) -> Any:
         """``max |x|`` per path."""
         axes = tuple(a for a in range(3) if a != self.path_axis)
-        return np.abs(state).max(axis=axes)
+        return self.ops.amax_abs(state, axes)
 
-    def restore(self, state: np.ndarray, start: np.ndarray, paths: np.ndarray) -> None:
+    def restore(self, state: Any, start: Any, paths: Any) -> None:
         """Put the flagged paths back to their state at the interval start."""
-        np.copyto(state, start, where=self._paths(paths))
+        self.ops.copy_where(state, start, self._paths(paths))
 
-    def zero_paths(self, acc: np.ndarray, paths: np.ndarray) -> None:
+    def zero_paths(self, acc: Any, paths: Any) -> None:
         """Zero the flagged paths of a channel accumulator."""
-        np.copyto(acc, 0.0, where=self._paths(paths))
+        self.ops.copy_where(acc, 0.0, self._paths(paths))
 
     @staticmethod
-    def expand(coef: np.ndarray) -> np.ndarray:
+    def expand(coef: Any) -> Any:
         """Broadcast a per-channel coefficient against the ``n`` axis."""
         return coef.reshape(coef.shape[0], 1, coef.shape[1])  # a view with plain strides
+
+    def function_intensity(self, rel: Any, noise: BoundNoise, axes: tuple[int, ...]) -> Any:
+        """``f(rel)`` of a numpy callable: internal channel layout -> (..., E, n) and back."""
+        host = self.ops.to_numpy(rel) if self.ops.name != "numpy" else rel
+        f = np.asarray(noise.function(host.transpose(axes)))
+        back = np.array(f.transpose(np.argsort(axes)), dtype=self.dtype)
+        return back if self.ops.name == "numpy" else self.ops.from_numpy(back)
 
 
 class _DenseLayout(_Layout):
     to_axes = (0, 2, 1)  # states (B, n, N), channels (B, n, E)
     path_axis = 0
 
-    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
-        super().__init__(network, noise, dtype)
+    def __init__(self, network: Network, noise: BoundNoise, ops: Any) -> None:
+        super().__init__(network, noise, ops)
+        dtype = self.dtype
         e = np.arange(network.num_channels)
         diff = np.zeros((network.num_agents, network.num_channels), dtype=dtype)
         np.add.at(diff, (network.senders, e), 1.0)
         np.add.at(diff, (network.receivers, e), -1.0)
-        self._diff = diff  # rel = x @ diff
+        self._diff = ops.dense(diff)  # rel = x @ diff
         scat = np.zeros((network.num_channels, network.num_agents), dtype=dtype)
         scat[e, network.receivers] = network.weights
-        self._scat = scat  # v = incr @ scat
-        self._lap = network.laplacian(sparse=False).astype(dtype)
+        self._scat_np = scat  # v = incr @ scat
+        self._lap_np = network.laplacian(sparse=False).astype(dtype)
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (batch, n, self.n_channels)
@@ -548,72 +725,85 @@ class _DenseLayout(_Layout):
     def coef_shape(self, batch: int) -> tuple[int, ...]:
         return (batch, self.n_channels)
 
-    def channel_normals(self, slab: np.ndarray) -> np.ndarray:
+    def channel_normals(self, slab: Any) -> Any:
         return slab if self.bidx is None else slab[:, self.bidx]
 
-    def channel_scale(self, sqrt_h: float, batch: int) -> float | np.ndarray:
+    def channel_scale(self, sqrt_h: float, batch: int) -> Any:
         if self._homogeneous:
             return float(self._sigma[0]) * sqrt_h
-        return np.tile(self._sigma * sqrt_h, (batch, 1))  # (B, E)
+        return self.ops.dense(np.tile(self._sigma * sqrt_h, (batch, 1)))  # (B, E)
 
-    def path_vector(self, values: np.ndarray) -> np.ndarray:
+    def path_vector(self, values: Any) -> Any:
         return values[:, None]
 
-    def gather(self, state: np.ndarray, out: np.ndarray) -> None:
+    def gather(self, state: Any, out: Any) -> None:
         b, n, _ = state.shape
-        np.matmul(state.reshape(b * n, -1), self._diff, out=out.reshape(b * n, -1))
+        self.ops.matmul(state.reshape(b * n, -1), self._diff, out=out.reshape(b * n, -1))
 
-    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> np.ndarray:
+    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> Any:
         """``scale * a_e (* channel_e)``: channels -> receivers, ``v = incr @ op``."""
         if channel is None:
-            return self._scat * scale if scale != 1.0 else self._scat
-        return self._scat * (scale * channel.astype(self.dtype))[:, None]
+            return self._cached(("scat", scale), lambda: self.ops.dense(self._scat_np * scale))
+        return self._cached(
+            ("scat-ch", scale, channel.tobytes()),
+            lambda: self.ops.dense(self._scat_np * (scale * channel.astype(self.dtype))[:, None]),
+        )
 
-    def flow_operator(self, scale: float) -> np.ndarray:
+    def flow_operator(self, scale: float) -> Any:
         """``-scale L`` (symmetric), applied as ``v = x @ op``."""
-        return -scale * self._lap
+        return self._cached(("flow", scale), lambda: self.ops.dense(-scale * self._lap_np))
 
-    @staticmethod
-    def scatter(incr: np.ndarray, out: np.ndarray, op: np.ndarray) -> None:
+    def scatter(self, incr: Any, out: Any, op: Any) -> None:
         b, n, _ = incr.shape
-        np.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
+        self.ops.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
 
-    def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
+    def intensity(self, rel: Any, noise: BoundNoise) -> Any:
         if self._mats is not None:
-            return np.einsum("eij,bje->bie", self._mats, rel)
-        f = np.asarray(noise.function(rel.transpose(0, 2, 1)))
-        return np.array(f.transpose(0, 2, 1), dtype=self.dtype)
+            return self.ops.einsum("eij,bje->bie", self._mats, rel)
+        return self.function_intensity(rel, noise, (0, 2, 1))
 
-    def gain(self, kind: str, k: np.ndarray) -> np.ndarray:
+    def gain(self, kind: str, k: Any) -> Any:
         if kind == "scalar" and k.ndim == 1:
             return k[:, None, None]
         if kind == "scalar" and k.ndim == 3:  # (N, 1, B) agent-major from _gain
-            return np.ascontiguousarray(k.transpose(2, 1, 0))
+            return self.ops.permuted(k, (2, 1, 0))
         return k
 
-    @staticmethod
-    def apply_gain(kind: str, k: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def apply_gain(self, kind: str, k: Any, v: Any) -> Any:
         if kind == "scalar":
             v *= k
             return v
         if kind in ("matrix", "path_matrix"):
-            return np.matmul(k, v)
-        return np.einsum("bNij,bjN->biN", k, v)
+            return k @ v
+        return self.ops.einsum("bNij,bjN->biN", k, v)
 
 
 class _SparseLayout(_Layout):
     to_axes = (1, 2, 0)  # states (N, n, B), channels (E, n, B)
     path_axis = 2
 
-    def __init__(self, network: Network, noise: BoundNoise, dtype: np.dtype) -> None:
-        super().__init__(network, noise, dtype)
-        self._snd = network.senders
-        self._rcv = network.receivers
-        self._scat = sp.csr_matrix(
+    def __init__(self, network: Network, noise: BoundNoise, ops: Any) -> None:
+        super().__init__(network, noise, ops)
+        dtype = self.dtype
+        e = network.num_channels
+        diff = sp.csr_matrix(
+            (
+                np.r_[np.ones(e), -np.ones(e)].astype(dtype),
+                (np.r_[np.arange(e), np.arange(e)], np.r_[network.senders, network.receivers]),
+            ),
+            shape=(e, network.num_agents),
+        )
+        # r = x_snd - x_rcv: row indices (numpy) and the same map as a sparse D (torch).
+        self._pairs = (
+            ops.index(network.senders),
+            ops.index(network.receivers),
+            ops.sparse(diff) if ops.name != "numpy" else None,
+        )
+        self._scat_np = sp.csr_matrix(
             (network.weights.astype(dtype), (network.receivers, np.arange(network.num_channels))),
             shape=(network.num_agents, network.num_channels),
         )
-        self._lap = network.laplacian(sparse=True).astype(dtype)
+        self._lap_np = network.laplacian(sparse=True).astype(dtype)
 
     def channel_shape(self, batch: int, n: int) -> tuple[int, ...]:
         return (self.n_channels, n, batch)
@@ -621,56 +811,56 @@ class _SparseLayout(_Layout):
     def coef_shape(self, batch: int) -> tuple[int, ...]:
         return (self.n_channels, batch)
 
-    def channel_normals(self, slab: np.ndarray) -> np.ndarray:
+    def channel_normals(self, slab: Any) -> Any:
         return slab.T if self.bidx is None else slab.T[self.bidx]
 
-    def channel_scale(self, sqrt_h: float, batch: int) -> float | np.ndarray:
+    def channel_scale(self, sqrt_h: float, batch: int) -> Any:
         if self._homogeneous:
             return float(self._sigma[0]) * sqrt_h
-        return np.repeat((self._sigma * sqrt_h)[:, None], batch, axis=1)  # (E, B)
+        return self.ops.dense(np.repeat((self._sigma * sqrt_h)[:, None], batch, axis=1))
 
     @staticmethod
-    def path_vector(values: np.ndarray) -> np.ndarray:
+    def path_vector(values: Any) -> Any:
         return values
 
-    def gather(self, state: np.ndarray, out: np.ndarray) -> None:
-        np.subtract(state[self._snd], state[self._rcv], out=out)
+    def gather(self, state: Any, out: Any) -> None:
+        self.ops.gather_diff(state, self._pairs, out)
 
-    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> sp.csr_matrix:
+    def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> Any:
         """``scale * a_e (* channel_e)``: channels -> receivers, ``v = op @ incr``."""
         if channel is None:
-            return self._scat * scale if scale != 1.0 else self._scat
-        return (self._scat @ sp.diags(scale * channel.astype(self.dtype))).tocsr()
+            return self._cached(("scat", scale), lambda: self.ops.sparse(self._scat_np * scale))
+        return self._cached(
+            ("scat-ch", scale, channel.tobytes()),
+            lambda: self.ops.sparse(self._scat_np @ sp.diags(scale * channel.astype(self.dtype))),
+        )
 
-    def flow_operator(self, scale: float) -> sp.csr_matrix:
+    def flow_operator(self, scale: float) -> Any:
         """``-scale L``, applied as ``v = op @ x``."""
-        return (-scale * self._lap).tocsr()
+        return self._cached(("flow", scale), lambda: self.ops.sparse(-scale * self._lap_np))
 
-    @staticmethod
-    def scatter(incr: np.ndarray, out: np.ndarray, op: sp.csr_matrix) -> None:
+    def scatter(self, incr: Any, out: Any, op: Any) -> None:
         e, n, b = incr.shape
-        out[...] = (op @ incr.reshape(e, n * b)).reshape(out.shape)
+        self.ops.spmm(op, incr.reshape(e, n * b), out.reshape(out.shape[0], n * b))
 
-    def intensity(self, rel: np.ndarray, noise: BoundNoise) -> np.ndarray:
+    def intensity(self, rel: Any, noise: BoundNoise) -> Any:
         if self._mats is not None:
-            return np.matmul(self._mats, rel)
-        f = np.asarray(noise.function(rel.transpose(2, 0, 1)))
-        return np.array(f.transpose(1, 2, 0), dtype=self.dtype)
+            return self._mats @ rel
+        return self.function_intensity(rel, noise, (2, 0, 1))
 
     @staticmethod
-    def gain(kind: str, k: np.ndarray) -> np.ndarray:
+    def gain(kind: str, k: Any) -> Any:
         return k
 
-    @staticmethod
-    def apply_gain(kind: str, k: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def apply_gain(self, kind: str, k: Any, v: Any) -> Any:
         if kind == "scalar":
             v *= k
             return v
         if kind == "matrix":
-            return np.matmul(k, v)
+            return k @ v
         if kind == "path_matrix":
-            return np.einsum("bij,njb->nib", k, v)
-        return np.einsum("bnij,njb->nib", k, v)
+            return self.ops.einsum("bij,njb->nib", k, v)
+        return self.ops.einsum("bnij,njb->nib", k, v)
 
 
 # ---------------------------------------------------------------- Monte Carlo
@@ -746,10 +936,12 @@ def simulate(
     dt: float = 1e-2,
     record_every: int | None = None,
     seed: int | None = 0,
-    dtype: Any = np.float64,
-    block_paths: int = 256,
+    dtype: Any = None,
+    block_paths: int | None = None,
     chunk_paths: int | None = None,
     max_normals: int = 1 << 22,
+    backend: str = "numpy",
+    device: Any = None,
 ) -> SimulationResult:
     """Monte Carlo of the closed loop with memory bounded by what is recorded.
 
@@ -775,12 +967,18 @@ def simulate(
         Record every this many steps (default: about 100 records).
     seed : int or None
         Path block ``b`` (rows ``b*block_paths ...``) draws from
-        ``Generator(PCG64(SeedSequence(seed, spawn_key=(b,))))``, so results
-        do not depend on ``chunk_paths`` or ``record_every``.
+        ``Generator(PCG64(SeedSequence(seed, spawn_key=(b,))))`` (numpy), or
+        from a ``torch.Generator`` on the device seeded from that
+        ``SeedSequence`` (torch), so results do not depend on ``chunk_paths``
+        or ``record_every``.
     dtype : {float64, float32}
-        Working precision.
-    block_paths : int
-        Rows per random stream.
+        Working precision (float64 by default).
+    block_paths : int, optional
+        Rows per random stream (default 256 on numpy; on torch, ``paths``:
+        one stream, since every torch stream costs one draw call per substep).
+    backend, device :
+        As in :class:`ConsensusSDE`.  On torch the paths stay on the device;
+        only the recorded summaries come back to the host.
     chunk_paths : int, optional
         Paths integrated together (rounded to a multiple of ``block_paths``;
         default: all).  Bounds memory with ``max_normals``.
@@ -791,12 +989,16 @@ def simulate(
     -------
     SimulationResult
     """
+    if block_paths is None:
+        block_paths = 256 if backend == "numpy" else paths
     for name, val in (("paths", paths), ("block_paths", block_paths)):
         if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
             raise ValueError(f"{name} must be a positive integer, found {val!r}")
     if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
         raise ValueError(f"horizon and dt must be finite and > 0, found {horizon}, {dt}")
-    sde = ConsensusSDE(network, noise, state_dim, dtype=dtype)
+    sde = ConsensusSDE(network, noise, state_dim, dtype=dtype, backend=backend, device=device)
+    ops = sde.ops
+    on_torch = sde.backend != "numpy"
     n_agents, n = network.num_agents, state_dim
     steps = max(1, round(horizon / dt))
     if record_every is None:
@@ -823,12 +1025,14 @@ def simulate(
     dtime = np.full(paths, np.inf)
     n_blocks = -(-paths // block_paths)
     root = np.random.SeedSequence(seed)
-    rngs = [
-        np.random.Generator(
-            np.random.PCG64(np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, b)))
-        )
+    seqs = [
+        np.random.SeedSequence(root.entropy, spawn_key=(*root.spawn_key, b))
         for b in range(n_blocks)
     ]
+    if on_torch:
+        rngs = [ops.generator(int(q.generate_state(1, np.uint64)[0] >> 1)) for q in seqs]
+    else:
+        rngs = [np.random.Generator(np.random.PCG64(q)) for q in seqs]
 
     def chunk_gain(g: Any, is_matrix: bool, t_now: float, lo: int, hi: int, rows: int) -> Any:
         """The gain at time ``t_now`` for rows ``lo:hi``, padded to ``rows``."""
@@ -836,6 +1040,8 @@ def simulate(
             return None
         arr = np.asarray(g(t_now) if callable(g) else g, dtype=np.float64)
         if arr.ndim < (3 if is_matrix else 1):
+            if on_torch:
+                return ops.from_numpy(arr, ops.dtype) if arr.ndim else float(arr)
             return arr  # shared by every path
         if arr.shape[0] != paths:
             raise ValueError(
@@ -844,9 +1050,15 @@ def simulate(
         part = arr[lo:hi]
         if rows > hi - lo:
             part = np.concatenate([part, np.repeat(part[-1:], rows - (hi - lo), axis=0)])
-        return part
+        return ops.from_numpy(part, ops.dtype) if on_torch else part
 
-    def record(idx: int, st: np.ndarray, lo: int, hi: int) -> None:
+    def record(idx: int, st: Any, lo: int, hi: int) -> None:
+        if on_torch:
+            x = st[: hi - lo].double()
+            mean = x.mean(dim=-2, keepdim=True)
+            dis[lo:hi, idx] = ops.to_numpy(((x - mean) ** 2).sum(dim=(1, 2)))
+            avg[lo:hi, idx] = ops.to_numpy(mean[:, 0, :])
+            return
         x = st[: hi - lo].astype(np.float64)
         dis[lo:hi, idx] = (disagreement(x) ** 2).sum(axis=(1, 2))
         avg[lo:hi, idx] = network_average(x)
@@ -857,7 +1069,11 @@ def simulate(
         # Pad the last block so each generator owns exactly block_paths rows.
         rows = len(blocks) * block_paths
         chunk_rngs = [rngs[b] for b in blocks]
-        if x0 is None:
+        if x0 is None and on_torch:
+            state = ops.empty((rows, n_agents, n))
+            for b, r in enumerate(chunk_rngs):
+                ops.normal_(state[b * block_paths : (b + 1) * block_paths], r)
+        elif x0 is None:
             state = np.concatenate(
                 [r.standard_normal((block_paths, n_agents, n)) for r in chunk_rngs]
             ).astype(sde.dtype)
@@ -865,11 +1081,15 @@ def simulate(
             full = np.broadcast_to(x0, (paths, n_agents, n)) if x0.ndim == 2 else x0
             state = np.zeros((rows, n_agents, n), dtype=sde.dtype)
             state[: hi - lo] = full[lo:hi]
+            if on_torch:
+                state = ops.from_numpy(state)
         alive = np.ones(rows, dtype=bool)
+        if on_torch:
+            alive = ops.torch.ones(rows, dtype=ops.torch.bool, device=ops.device)
         died = np.full(rows, np.inf)
         record(0, state, lo, hi)
         max_sub = max(1, max_normals // max(1, sde.num_brownian * rows))
-        buffers: dict[int, np.ndarray] = {}
+        buffers: dict[int, Any] = {}
         for r in range(1, n_rec):
             t_now = float(record_steps[r - 1] * dt)
             todo = record_steps[r] - record_steps[r - 1]
@@ -877,6 +1097,15 @@ def simulate(
             gm = chunk_gain(gain_matrix, True, t_now, lo, hi, rows)
             while todo > 0:
                 sub = min(todo, max_sub)
+                if on_torch:  # torch streams: drawn substep by substep while integrating
+                    res = sde.step(state, sub * dt, sub, chunk_rngs, gain=g, gain_matrix=gm)
+                    new = res.diverged & alive
+                    if bool(new.any()):
+                        died[ops.to_numpy(new)] = times[r]
+                    alive &= ~res.diverged
+                    state = ops.torch.where(alive[:, None, None], res.state, state)
+                    todo -= sub
+                    continue
                 if sub not in buffers:
                     buffers[sub] = np.empty((sub, rows, sde.num_brownian), dtype=sde.dtype)
                 normals = sde.draw_normals(chunk_rngs, rows, sub, out=buffers[sub])
