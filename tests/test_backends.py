@@ -238,3 +238,30 @@ def test_import_does_not_import_torch() -> None:
     code = "import sys, consensus_env, consensus_env.dynamics; print('torch' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False", out.stdout + out.stderr
+
+
+def test_vector_and_shared_policy_envs_take_the_torch_backend() -> None:
+    """Same seeds, same numpy streams: the torch integrator reproduces the numpy episodes."""
+    from consensus_env.envs.shared_policy import SharedPolicyVecEnv
+    from consensus_env.envs.vector import GainTuningVectorEnv
+
+    runs = {}
+    for be in ("numpy", "torch"):
+        env = GainTuningVectorEnv(4, "ring10", backend=be)
+        obs, _ = env.reset(seed=0)
+        rewards = []
+        for t in range(5):
+            act = np.full((4, 1), 0.2 * t - 0.4, dtype=np.float32)
+            obs, rew, _, _, _ = env.step(act)
+            rewards.append(rew)
+        runs[be] = (obs, np.array(rewards))
+        assert env.engine.sde_of(0).backend == be
+    np.testing.assert_allclose(runs["torch"][0], runs["numpy"][0], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(runs["torch"][1], runs["numpy"][1], rtol=1e-10, atol=1e-10)
+    shared = {}
+    for be in ("numpy", "torch"):
+        venv = SharedPolicyVecEnv("ring10", 2, seed=1, backend=be)
+        venv.reset()
+        out = venv.step(np.zeros((venv.num_envs, venv.action_space.shape[0]), np.float32))
+        shared[be] = out[1]
+    np.testing.assert_allclose(shared["torch"], shared["numpy"], rtol=1e-10, atol=1e-12)

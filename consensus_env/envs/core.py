@@ -26,6 +26,7 @@ features.  No dynamics time elapses.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -79,6 +80,11 @@ class EpisodeBatch:
         Number of parallel episodes.
     dtype : numpy dtype
         Integrator precision.
+    backend, device :
+        Array back end of the integrator and its device (see
+        :class:`~consensus_env.dynamics.ConsensusSDE`).  Episode bookkeeping
+        stays in numpy and the normals come from the episodes' numpy
+        generators on either back end (the same streams).
 
     Notes
     -----
@@ -87,7 +93,15 @@ class EpisodeBatch:
     advances all episodes together.
     """
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1, dtype: type = np.float64) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_envs: int = 1,
+        dtype: type = np.float64,
+        *,
+        backend: str = "numpy",
+        device: Any = None,
+    ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, found {type(scenario).__name__}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -95,6 +109,7 @@ class EpisodeBatch:
         self.scenario = sc = scenario
         self.num_envs = b = num_envs
         self.dtype = np.dtype(dtype)
+        self.backend, self.device = backend, device
         self.num_agents = n_agents = sc.num_agents
         self.state_dim = n = sc.state_dim
         self.max_steps = sc.max_steps
@@ -125,7 +140,14 @@ class EpisodeBatch:
     # ------------------------------------------------------------- plumbing
     def _make_sde(self, network: Network) -> ConsensusSDE:
         noise = self.scenario.build_noise(network)
-        return ConsensusSDE(network, noise, self.scenario.state_dim, dtype=self.dtype)
+        return ConsensusSDE(
+            network,
+            noise,
+            self.scenario.state_dim,
+            dtype=self.dtype,
+            backend=self.backend,
+            device=self.device,
+        )
 
     def network_of(self, env: int) -> Network:
         """The graph of episode ``env``."""

@@ -143,6 +143,9 @@ class AgentBatch:
         Shared team reward or each agent's own measured-disagreement reward.
     measurement_clip : float
         Bound ``c`` on the normalised measurements.
+    backend, device :
+        Array back end of the integrator (``"numpy"`` or ``"torch"``) and its
+        device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
 
     Notes
     -----
@@ -159,6 +162,8 @@ class AgentBatch:
         action_mode: str = "gain",
         reward_scope: str = "team",
         measurement_clip: float = MEASUREMENT_CLIP,
+        backend: str = "numpy",
+        device: Any = None,
     ) -> None:
         if action_mode not in ACTION_MODES:
             raise ValueError(f"action_mode must be one of {ACTION_MODES}, found {action_mode!r}")
@@ -176,7 +181,7 @@ class AgentBatch:
                 f"measurement_clip must be a finite number > 0, found {measurement_clip!r}"
             )
         self.scenario = sc = scenario
-        self.engine = eng = EpisodeBatch(sc, num_envs)
+        self.engine = eng = EpisodeBatch(sc, num_envs, backend=backend, device=device)
         self.num_envs = b = num_envs
         self.num_agents = n_agents = sc.num_agents
         self.state_dim = n = sc.state_dim

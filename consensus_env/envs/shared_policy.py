@@ -64,6 +64,9 @@ class SharedPolicyVecEnv(VecEnv):
         ``reset()`` calls of the ParallelEnv do.
     action_mode, reward_scope, measurement_clip, **overrides
         As for the ParallelEnv.
+    backend, device :
+        Array back end of the integrator (``"numpy"`` or ``"torch"``) and its
+        device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
 
     Notes
     -----
@@ -84,6 +87,8 @@ class SharedPolicyVecEnv(VecEnv):
         action_mode: str | None = None,
         reward_scope: str = "team",
         measurement_clip: float = MEASUREMENT_CLIP,
+        backend: str = "numpy",
+        device: Any = None,
         **overrides: Any,
     ) -> None:
         sc = resolve_scenario(scenario, **overrides)
@@ -101,6 +106,8 @@ class SharedPolicyVecEnv(VecEnv):
             action_mode=action_mode,
             reward_scope=reward_scope,
             measurement_clip=measurement_clip,
+            backend=backend,
+            device=device,
         )
         self.num_parallel = num_envs
         self.num_agents = sc.num_agents

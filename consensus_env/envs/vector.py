@@ -79,6 +79,9 @@ class GainTuningVectorEnv(VectorEnv):
         Rendering.
     autoreset_mode : AutoresetMode or str
         ``"NextStep"`` (default), ``"SameStep"`` or ``"Disabled"``.
+    backend, device :
+        Array back end of the integrator (``"numpy"`` or ``"torch"``) and its
+        device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
     **overrides
         :class:`~consensus_env.scenarios.Scenario` fields.
     """
@@ -94,6 +97,9 @@ class GainTuningVectorEnv(VectorEnv):
         scenario: Any = "ring10",
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        *,
+        backend: str = "numpy",
+        device: Any = None,
         **overrides: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int | np.integer):
@@ -118,7 +124,7 @@ class GainTuningVectorEnv(VectorEnv):
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self._dim = action_dim(sc)
-        self._engine = EpisodeBatch(sc, b)
+        self._engine = EpisodeBatch(sc, b, backend=backend, device=device)
         self.single_observation_space, self.single_action_space = build_spaces(
             sc, self._engine.network.num_channels
         )
