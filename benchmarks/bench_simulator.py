@@ -66,7 +66,11 @@ TARGETS = {
     "ours_over_floor": ("<=", 1.3),
     "torchsde_over_ours": (">=", 4.0),
     "sdeint_over_ours": (">=", 20.0),
+    "torch_speedup": (">=", 2.5),
+    "torch_over_torch_floor": ("<=", 1.3),
 }
+LARGE_TARGETS = {"torch_speedup": (">=", 2.5)}
+GPU_PATHS = (65_536, 1_048_576)
 
 
 # ------------------------------------------------------------------ helpers
@@ -183,9 +187,109 @@ def machine_info() -> dict[str, Any]:
     return info
 
 
+# ------------------------------------------------------------- torch paths
+def torch_info(threads: int | None) -> dict[str, Any]:
+    """torch version, thread count used, CUDA availability."""
+    try:
+        import torch
+    except ImportError as exc:
+        return {"status": "not installed", "error": str(exc)}
+    if threads:
+        torch.set_num_threads(threads)
+    info = {
+        "status": "ok",
+        "version": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "cuda": torch.cuda.is_available(),
+    }
+    if info["cuda"]:
+        info["cuda_device"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def torch_run(
+    net, k: float, x0: np.ndarray, steps: int, interval: int, h: float, repeats: int, device: str
+) -> dict[str, Any]:
+    """``ConsensusSDE(backend="torch", dtype=float32)`` stepping, and torch's RNG floor.
+
+    The floor draws the same normals the same way (one ``(paths, C)`` block per
+    substep from a ``torch.Generator`` into a preallocated buffer).
+    """
+    import torch
+
+    sde = ConsensusSDE(
+        net, HomogeneousNoise(SIGMA), backend="torch", dtype=torch.float32, device=device
+    )
+    paths, c = x0.shape[0], sde.num_brownian
+    xt = torch.as_tensor(x0, dtype=torch.float32, device=device)
+    n_int = steps // interval
+    sync = torch.cuda.synchronize if device.startswith("cuda") else (lambda: None)
+
+    def run() -> Any:
+        gen = sde.generators(0)[0]
+        x = xt
+        for _ in range(n_int):
+            x = sde.step(x, interval * h, interval, gen, gain=k).state
+        sync()
+        return x
+
+    buf = torch.empty((paths, c), dtype=torch.float32, device=device)
+
+    def floor() -> None:
+        gen = sde.generators(0)[0]
+        for _ in range(steps):
+            buf.normal_(generator=gen)
+        sync()
+
+    run()
+    floor()
+    t_run = timed(run, repeats)
+    t_floor = timed(floor, repeats)
+    x = t_run["result"].double().cpu().numpy()
+    dis = (disagreement(x) ** 2).sum(axis=(1, 2))
+    out = {"torch": strip(t_run), "torch_floor": strip(t_floor), "device": device}
+    out["torch_msd_T"] = float(dis.mean())
+    out["torch_msd_T_se"] = float(dis.std(ddof=1) / np.sqrt(dis.size))
+    out["torch_path_steps_per_s"] = paths * steps / t_run["best_s"]
+    out["torch_over_torch_floor"] = t_run["best_s"] / t_floor["best_s"]
+    return out
+
+
+def gpu_case(numpy_path_steps_per_s: float, h: float, repeats: int) -> dict[str, Any]:
+    """Ring N = 10 on CUDA at 65,536 and 1,048,576 paths; 'not measured' without a GPU."""
+    try:
+        import torch
+    except ImportError as exc:
+        return {"status": "not measured", "reason": f"torch not installed ({exc})"}
+    if not torch.cuda.is_available():
+        return {
+            "status": "not measured",
+            "reason": "no CUDA device (torch.cuda.is_available() is False, torch "
+            f"{torch.__version__})",
+        }
+    net = make_network("ring", num_agents=10)
+    k = 10 / (2 * 9 * SIGMA**2)
+    rows = []
+    for paths in GPU_PATHS:
+        steps, interval = 200, 100
+        x0 = np.random.default_rng(12345).standard_normal((paths, 10, 1))
+        r = torch_run(net, k, x0, steps, interval, h, repeats, "cuda")
+        r.update(paths=paths, steps=steps)
+        r["speedup_vs_cpu_numpy"] = r["torch_path_steps_per_s"] / numpy_path_steps_per_s
+        rows.append(r)
+    return {"status": "ok", "device": torch.cuda.get_device_name(0), "rows": rows}
+
+
 # ---------------------------------------------------------------- ring case
 def ring_case(
-    paths: int, steps: int, h: float, interval: int, repeats: int, sdeint_paths: int, seed: int = 0
+    paths: int,
+    steps: int,
+    h: float,
+    interval: int,
+    repeats: int,
+    sdeint_paths: int,
+    seed: int = 0,
+    with_torch: bool = True,
 ) -> dict[str, Any]:
     n_agents = 10
     net = make_network("ring", num_agents=n_agents)
@@ -257,6 +361,10 @@ def ring_case(
     res["ours_msd_T_se"] = float(dis.std(ddof=1) / np.sqrt(dis.size))
     res["ours_path_steps_per_s"] = paths * steps / t_ours["best_s"]
 
+    # torch back end, float32, CPU
+    res["torch_backend"] = (
+        torch_run(net, k, x0, steps, interval, h, repeats, "cpu") if with_torch else None
+    )
     # (b) torchsde
     res["torchsde"] = torchsde_anchor(net, k, x0, steps, h, repeats)
     # (c) sdeint per path
@@ -270,6 +378,9 @@ def ring_case(
     ratios["torchsde_over_ours"] = (
         res["torchsde"]["best_s"] / ours_best if "best_s" in res["torchsde"] else None
     )
+    tb = res["torch_backend"]
+    ratios["torch_speedup"] = ours_best / tb["torch"]["best_s"] if tb else None
+    ratios["torch_over_torch_floor"] = tb["torch_over_torch_floor"] if tb else None
     ratios["sdeint_over_ours"] = (
         res["sdeint"]["extrapolated_best_s"] / ours_best
         if "extrapolated_best_s" in res["sdeint"]
@@ -391,7 +502,13 @@ def sdeint_anchor(
 
 # ------------------------------------------------------------- large case
 def large_case(
-    paths: int, intervals: int, interval: int, h: float, repeats: int, seed: int = 0
+    paths: int,
+    intervals: int,
+    interval: int,
+    h: float,
+    repeats: int,
+    seed: int = 0,
+    with_torch: bool = True,
 ) -> dict[str, Any]:
     n_agents = 10_000
     t0 = time.perf_counter()
@@ -431,6 +548,10 @@ def large_case(
         "agent_updates_per_s": paths * steps * n_agents / best,
     }
 
+    if with_torch:
+        tr = torch_run(net, k, x0, steps, interval, h, repeats, "cpu")
+        res["torch_backend"] = tr
+        res["torch_speedup"] = best / tr["torch"]["best_s"]
     # Memory of one interval (draw + integrate), each in a fresh process so
     # that the tracemalloc peak and the ru_maxrss growth are its own.
     mem = [memory_child(paths, sub, h, seed) for sub in sorted({1, interval})]
@@ -528,6 +649,12 @@ def render(results: dict[str, Any]) -> str:
         f"OPENBLAS_CORETYPE={b.get('OPENBLAS_CORETYPE')}"
     )
     ts = r["torchsde"]
+    ti = results.get("torch", {})
+    if ti.get("status") == "ok":
+        lines.append(
+            f"- torch back end: torch {ti['version']}, {ti['threads']} intra-op thread(s) "
+            f"(--torch-threads), CUDA available: {ti['cuda']}"
+        )
     if ts.get("status") == "ok":
         lines.append(
             f"- torch {ts['torch']} ({ts['torch_threads']} threads), "
@@ -563,6 +690,20 @@ def render(results: dict[str, Any]) -> str:
         "(ours / this)",
     )
     row("integrate only (normals pre-drawn)", r["integrate_only"], None, "")
+    tb = r.get("torch_backend")
+    if tb:
+        row(
+            "torch back end, float32, CPU (ConsensusSDE.step, torch.Generator)",
+            tb["torch"],
+            rat["torch_speedup"],
+            "ours/torch >= 2.5",
+        )
+        row(
+            "(a'') torch floor: Tensor.normal_, same normals, preallocated",
+            tb["torch_floor"],
+            rat["torch_over_torch_floor"],
+            "torch/floor <= 1.3",
+        )
     row(
         "(b) torchsde sdeint euler, general noise",
         ts,
@@ -583,12 +724,16 @@ def render(results: dict[str, Any]) -> str:
         "extrapolated_median_s",
     )
     lines.append("")
-    lines.append("Ratios are computed from the best times. ")
+    lines.append(
+        "Ratios are computed from the best times; the ratio column of the torch row is "
+        "numpy time / torch time, of the torch floor row torch time / torch floor. "
+    )
     lines.append(
         f"Ours: {r['ours_path_steps_per_s']:.3g} path-steps/s. "
         f"Sanity E||delta(T)||^2 (+- 1 s.e.): ours {r['ours_msd_T']:.4f} +- "
         f"{r['ours_msd_T_se']:.4f}"
         + (f", torchsde {ts['msd_T']:.4f} +- {ts['msd_T_se']:.4f}" if "msd_T" in ts else "")
+        + (f", torch back end {tb['torch_msd_T']:.4f} +- {tb['torch_msd_T_se']:.4f}" if tb else "")
         + ".\n"
     )
     verdict = []
@@ -613,6 +758,17 @@ def render(results: dict[str, Any]) -> str:
         f"{big['channel_updates_per_s']:.4g} channel-updates/s, "
         f"{big['agent_updates_per_s']:.4g} agent-updates/s"
     )
+    tbig = big.get("torch_backend")
+    if tbig:
+        tt = tbig["torch"]
+        ok = big["torch_speedup"] >= LARGE_TARGETS["torch_speedup"][1]
+        lines.append(
+            f"- torch back end, float32, CPU: best {tt['best_s']:.3f} s, median "
+            f"{tt['median_s']:.3f} s, {tbig['torch_path_steps_per_s']:.4g} path-steps/s; "
+            f"speedup {big['torch_speedup']:.2f}x over numpy float64 (target >= 2.5): "
+            f"{'MET' if ok else 'NOT MET'}; torch/torch floor "
+            f"{tbig['torch_over_torch_floor']:.2f}"
+        )
     lines.append("")
     lines.append(
         "| substeps/interval | tracemalloc peak MB | maxrss growth MB | normals MB "
@@ -636,7 +792,27 @@ def render(results: dict[str, Any]) -> str:
         "maxrss growth is the rise of the peak RSS (VmHWM, reset just before the "
         "interval) over the RSS before it; each row is measured in a fresh process."
     )
+    lines.append("")
+    lines.extend(render_gpu(results.get("gpu", {"status": "not measured", "reason": "not run"})))
     return "\n".join(lines) + "\n"
+
+
+def render_gpu(g: dict[str, Any]) -> list[str]:
+    """The GPU section: written by the script whether or not a GPU was there."""
+    lines = ["## GPU (torch back end, float32, ring N=10)\n"]
+    if g.get("status") != "ok":
+        lines.append(f"Not measured: {g.get('reason', 'no GPU')}.")
+        return lines
+    lines.append(f"Device: {g['device']}.\n")
+    lines.append("| paths | steps | best s | path-steps/s | torch/floor | speedup vs CPU numpy |")
+    lines.append("|---:|---:|---:|---:|---:|---:|")
+    for r in g["rows"]:
+        lines.append(
+            f"| {r['paths']} | {r['steps']} | {r['torch']['best_s']:.3f} | "
+            f"{r['torch_path_steps_per_s']:.4g} | {r['torch_over_torch_floor']:.2f} | "
+            f"{r['speedup_vs_cpu_numpy']:.1f}x |"
+        )
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -645,6 +821,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--interval", type=int, default=100, help="substeps per ring interval")
     p.add_argument("--h", type=float, default=1e-3)
+    p.add_argument(
+        "--torch-threads",
+        type=int,
+        default=1,
+        help="torch intra-op threads for the torch rows (default 1: on a small shared "
+        "machine two OpenMP threads thrash; 0 keeps torch's default)",
+    )
+    p.add_argument("--no-torch", action="store_true", help="skip the torch back-end rows")
     p.add_argument("--memory-probe", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.memory_probe:
@@ -665,10 +849,16 @@ def main(argv: list[str] | None = None) -> int:
         "machine": machine_info(),
         "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+    with_torch = not args.no_torch
+    results["torch"] = torch_info(args.torch_threads) if with_torch else {"status": "skipped"}
+    with_torch = with_torch and results["torch"]["status"] == "ok"
     # The large case first, so that its maxrss growth is not hidden under the
     # ring case's buffers.
-    results["large"] = large_case(h=1e-3, **big_kw)
-    results["ring"] = ring_case(h=args.h, **ring_kw)
+    results["large"] = large_case(h=1e-3, with_torch=with_torch, **big_kw)
+    results["ring"] = ring_case(h=args.h, with_torch=with_torch, **ring_kw)
+    results["gpu"] = gpu_case(
+        results["ring"]["ours_path_steps_per_s"], args.h, 2 if args.quick else 3
+    )
     results["total_s"] = time.perf_counter() - t_start
 
     md = render(results)

@@ -114,6 +114,26 @@ class NumpyOps:
         out[...] = op @ b
 
     @staticmethod
+    def addmm(base: Any, op: Any, b: Any, out: Any) -> None:
+        """``out = base + op @ b`` (``out`` may not alias ``b``)."""
+        prod = op @ b
+        np.add(base, prod, out=out)
+
+    @staticmethod
+    def add_flow_and_noise(
+        x: Any, rel: Any, noise_op: Any, flow_op: Any, tmp: Any, tmp2: Any, left: bool
+    ) -> None:
+        """``x += rel N + x F`` (``left``: ``x += N rel + F x``), with two scratch buffers."""
+        if left:
+            tmp[...] = noise_op @ rel
+            tmp2[...] = flow_op @ x
+        else:
+            np.matmul(rel, noise_op, out=tmp)
+            np.matmul(x, flow_op, out=tmp2)
+        tmp += tmp2
+        x += tmp
+
+    @staticmethod
     def gather_diff(state: np.ndarray, pairs: Any, out: np.ndarray) -> None:
         """``out[e] = state[snd[e]] - state[rcv[e]]`` (row gathers)."""
         snd, rcv, _ = pairs
@@ -270,6 +290,21 @@ class TorchOps:
 
     def spmm(self, op: Any, b: Any, out: Any) -> None:
         self.torch.mm(op, b, out=out)
+
+    def addmm(self, base: Any, op: Any, b: Any, out: Any) -> None:
+        self.torch.addmm(base, op, b, out=out)
+
+    def add_flow_and_noise(
+        self, x: Any, rel: Any, noise_op: Any, flow_op: Any, tmp: Any, tmp2: Any, left: bool
+    ) -> None:
+        """``x += rel N + x F`` as two fused ``addmm`` calls (``tmp2`` unused)."""
+        addmm = self.torch.addmm
+        if left:
+            addmm(x, flow_op, x, out=tmp)  # x + F x
+            addmm(tmp, noise_op, rel, out=x)  # ... + N rel
+        else:
+            addmm(x, x, flow_op, out=tmp)
+            addmm(tmp, rel, noise_op, out=x)
 
     def gather_diff(self, state: Any, pairs: Any, out: Any) -> None:
         """``out[e] = state[snd[e]] - state[rcv[e]]`` as one sparse product ``D @ state``

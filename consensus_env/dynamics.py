@@ -174,11 +174,13 @@ class ConsensusSDE:
         if not self.blowup > 0:
             raise ValueError(f"blowup must be > 0, found {blowup}")
         self._buffer: Any = None  # normals chunk of step(), reused
-        self._layout: _Layout = (
-            _DenseLayout(network, noise, self.ops)
-            if network.num_agents <= DENSE_AGENTS
-            else _SparseLayout(network, noise, self.ops)
-        )
+        small = network.num_agents <= DENSE_AGENTS
+        if self.backend == "numpy" and small:
+            self._layout: _Layout = _DenseLayout(network, noise, self.ops)
+        else:
+            # torch: agent-major always (its GEMMs are faster with the paths
+            # innermost), with dense operators on small graphs.
+            self._layout = _SparseLayout(network, noise, self.ops, dense_ops=small)
 
     # ---------------------------------------------------------------- noise
     @property
@@ -237,12 +239,16 @@ class ConsensusSDE:
             One generator for the whole batch, or ``G`` generators that own
             ``batch / G`` consecutive rows each (``G`` must divide ``batch``).
             numpy generators give a numpy array; ``torch.Generator`` objects
-            (``backend="torch"``) a tensor on the device, drawn substep by substep.
+            (``backend="torch"``) a tensor on the device, drawn substep by
+            substep, each generator filling its ``(C, rows)`` block: the tensor
+            is the ``(substeps, batch, C)`` view of channel-major storage
+            ``(substeps, C, batch)``, the layout the loop consumes.
         batch, substeps : int
             Paths and Euler-Maruyama substeps of the interval.
         out : array, optional
             A C-contiguous buffer of that shape and the integrator's dtype to
-            fill (saves allocating, and page-faulting, a fresh array per interval).
+            fill (saves allocating, and page-faulting, a fresh array per interval);
+            for torch generators, a tensor whose ``transpose(1, 2)`` is contiguous.
         """
         c = self.num_brownian
         if isinstance(rngs, np.random.Generator) or not isinstance(rngs, Sequence):
@@ -256,21 +262,22 @@ class ConsensusSDE:
         if kind == "torch":
             ops = self.ops
             if out is None:
-                out = ops.empty(shape)
+                out = ops.empty((substeps, c, batch)).transpose(1, 2)
             elif (
                 not ops.native(out)
                 or tuple(out.shape) != shape
                 or out.dtype != ops.dtype
-                or not out.is_contiguous()
+                or not out.transpose(1, 2).is_contiguous()
             ):
                 raise ValueError(
-                    f"out must be a contiguous {ops.dtype} tensor of shape {shape}, found "
-                    f"{getattr(out, 'dtype', type(out).__name__)} {tuple(np.shape(out))}"
+                    f"out must be a {ops.dtype} tensor of shape {shape} whose transpose(1, 2) "
+                    f"is contiguous, found {getattr(out, 'dtype', type(out).__name__)} "
+                    f"{tuple(np.shape(out))}"
                 )
             for s in range(substeps):
-                row = out[s]
+                block = out[s].T  # (C, batch), contiguous
                 for g, gen in enumerate(rngs):
-                    ops.normal_(row[g * rows : (g + 1) * rows], gen)
+                    ops.normal_(block[:, g * rows : (g + 1) * rows], gen)
             return out
         if out is None:
             out = np.empty(shape, dtype=self.dtype)
@@ -491,7 +498,13 @@ class ConsensusSDE:
             noise_op = lay.scatter_operator(kf * sqrt_h, self.noise.sigma)
             flow_op = lay.flow_operator(kf * h)
             flow = ops.empty(tuple(state.shape))
+            fused = (
+                lay.split_substep(state, rel, v, flow, kf * sqrt_h, self.noise.sigma, kf * h)
+                if folded
+                else None
+            )
         else:
+            fused = None
             scat = lay.scatter_operator(kf)
         # sigma_e sqrt(h): a scalar for homogeneous noise, else laid out like coef
         # (broadcasting a short per-channel vector inside the loop is slow).
@@ -501,7 +514,13 @@ class ConsensusSDE:
             for chunk in chunks:
                 for slab in chunk:
                     z = lay.channel_normals(slab)  # dW_c(e) / sqrt(h), coef layout
-                    lay.gather(state, rel)  # r_e = x_j - x_i
+                    if fused is None:
+                        lay.gather(state, rel)  # r_e = x_j - x_i
+                    if fused is not None:
+                        fused(z)  # x += sum_e a_e sigma_e sqrt(h) r_e z_e k - h k L x
+                        if push is not None:
+                            state += push
+                        continue
                     if split:
                         rel *= lay.expand(z)
                         lay.scatter(rel, v, noise_op)  # sum_e a_e sigma_e sqrt(h) r_e z_e (k)
@@ -605,20 +624,43 @@ class _NormalStream:
         if isinstance(rngs, np.random.Generator) or not isinstance(rngs, Sequence):
             rngs = (rngs,)
         self.native = sde._generator_kind(rngs) == "torch"
+        if not rngs or batch % len(rngs):
+            raise ValueError(f"{len(rngs)} generators cannot split a batch of {batch} rows evenly")
         self.sde, self.rngs, self.batch, self.substeps = sde, rngs, batch, substeps
         per = max(1, batch * sde.num_brownian)
         self.chunk = max(1, min(substeps, CHUNK_NORMALS // per))
 
     def __iter__(self):
+        if self.native:
+            yield from self._torch_slabs()
+            return
         sde, shape = self.sde, (self.chunk, self.batch, self.sde.num_brownian)
         buf = sde._buffer
         if buf is None or tuple(buf.shape) != shape or is_torch_tensor(buf) != self.native:
-            buf = sde._buffer = sde.ops.empty(shape) if self.native else np.empty(shape, sde.dtype)
+            buf = sde._buffer = (
+                sde.ops.empty((shape[0], shape[2], shape[1])).transpose(1, 2)
+                if self.native
+                else np.empty(shape, sde.dtype)
+            )
         done = 0
         while done < self.substeps:
             m = min(self.chunk, self.substeps - done)
             yield sde.draw_normals(self.rngs, self.batch, m, out=buf[:m])
             done += m
+
+    def _torch_slabs(self):
+        """One substep at a time: exactly what :meth:`ConsensusSDE.draw_normals` draws."""
+        sde, c, batch = self.sde, self.sde.num_brownian, self.batch
+        buf = sde._buffer
+        if buf is None or not is_torch_tensor(buf) or tuple(buf.shape) != (c, batch):
+            buf = sde._buffer = sde.ops.empty((c, batch))
+        rows = batch // len(self.rngs)
+        blocks = [(buf[:, g * rows : (g + 1) * rows], gen) for g, gen in enumerate(self.rngs)]
+        slab = (buf.T,)
+        for _ in range(self.substeps):
+            for block, gen in blocks:
+                block.normal_(generator=gen)
+            yield slab
 
 
 #: Up to this many agents the integrator runs batch-major with dense
@@ -757,6 +799,34 @@ class _DenseLayout(_Layout):
         b, n, _ = incr.shape
         self.ops.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
 
+    def split_substep(
+        self,
+        state: Any,
+        rel: Any,
+        v: Any,
+        flow: Any,
+        noise_scale: float,
+        sigma: np.ndarray,
+        flow_scale: float,
+    ) -> Callable[[Any], None]:
+        """One split-form substep on fixed buffers, as a function of the channel normals.
+
+        ``rel = x D``; ``rel *= z``; ``x += rel @ S - flow_scale x L`` with
+        ``S = noise_scale a_e sigma_e`` (channels -> receivers).
+        """
+        ops, diff, expand = self.ops, self._diff, self.expand
+        noise_op = self.scatter_operator(noise_scale, sigma)
+        flow_op = self.flow_operator(flow_scale)
+        b, n, _ = state.shape
+        s2, r2, v2, f2 = (a.reshape(b * n, -1) for a in (state, rel, v, flow))
+
+        def substep(z: Any) -> None:
+            ops.matmul(s2, diff, out=r2)
+            rel.__imul__(expand(z))
+            ops.add_flow_and_noise(s2, r2, noise_op, flow_op, v2, f2, left=False)
+
+        return substep
+
     def intensity(self, rel: Any, noise: BoundNoise) -> Any:
         if self._mats is not None:
             return self.ops.einsum("eij,bje->bie", self._mats, rel)
@@ -782,11 +852,15 @@ class _SparseLayout(_Layout):
     to_axes = (1, 2, 0)  # states (N, n, B), channels (E, n, B)
     path_axis = 2
 
-    def __init__(self, network: Network, noise: BoundNoise, ops: Any) -> None:
+    def __init__(
+        self, network: Network, noise: BoundNoise, ops: Any, dense_ops: bool = False
+    ) -> None:
         super().__init__(network, noise, ops)
         dtype = self.dtype
+        self._dense_ops = dense_ops
+        self._as_op = (lambda a: ops.dense(a.toarray())) if dense_ops else ops.sparse
         e = network.num_channels
-        diff = sp.csr_matrix(
+        self._diff_np = diff = sp.csr_matrix(
             (
                 np.r_[np.ones(e), -np.ones(e)].astype(dtype),
                 (np.r_[np.arange(e), np.arange(e)], np.r_[network.senders, network.receivers]),
@@ -797,7 +871,7 @@ class _SparseLayout(_Layout):
         self._pairs = (
             ops.index(network.senders),
             ops.index(network.receivers),
-            ops.sparse(diff) if ops.name != "numpy" else None,
+            self._as_op(diff) if ops.name != "numpy" else None,
         )
         self._scat_np = sp.csr_matrix(
             (network.weights.astype(dtype), (network.receivers, np.arange(network.num_channels))),
@@ -829,19 +903,87 @@ class _SparseLayout(_Layout):
     def scatter_operator(self, scale: float, channel: np.ndarray | None = None) -> Any:
         """``scale * a_e (* channel_e)``: channels -> receivers, ``v = op @ incr``."""
         if channel is None:
-            return self._cached(("scat", scale), lambda: self.ops.sparse(self._scat_np * scale))
+            return self._cached(("scat", scale), lambda: self._as_op(self._scat_np * scale))
         return self._cached(
             ("scat-ch", scale, channel.tobytes()),
-            lambda: self.ops.sparse(self._scat_np @ sp.diags(scale * channel.astype(self.dtype))),
+            lambda: self._as_op(self._scat_np @ sp.diags(scale * channel.astype(self.dtype))),
         )
 
     def flow_operator(self, scale: float) -> Any:
         """``-scale L``, applied as ``v = op @ x``."""
-        return self._cached(("flow", scale), lambda: self.ops.sparse(-scale * self._lap_np))
+        return self._cached(("flow", scale), lambda: self._as_op(-scale * self._lap_np))
 
     def scatter(self, incr: Any, out: Any, op: Any) -> None:
         e, n, b = incr.shape
         self.ops.spmm(op, incr.reshape(e, n * b), out.reshape(out.shape[0], n * b))
+
+    def split_substep(
+        self,
+        state: Any,
+        rel: Any,
+        v: Any,
+        flow: Any,
+        noise_scale: float,
+        sigma: np.ndarray,
+        flow_scale: float,
+    ) -> Callable[[Any], None]:
+        """One split-form substep on fixed buffers, as a function of the channel normals.
+
+        With the stacked operator ``[D; I - flow_scale L]`` one product gives
+        ``[rel; x - flow_scale L x]``; then ``rel *= z`` and ``x = (x - flow_scale
+        L x) + S rel`` with ``S = noise_scale a_e sigma_e`` (channels -> receivers):
+        two products and a multiply per substep.  On torch with a sparse graph the
+        last product is an ``index_add_`` by receiver (``S``'s weights multiplied
+        into ``z`` first unless they are all equal), which torch runs faster than
+        its sparse CSR product.
+        """
+        ops = self.ops
+        noise_op = self.scatter_operator(noise_scale, sigma)
+        m, n, b = state.shape
+        e = rel.shape[0]
+
+        def build() -> Any:
+            eye = sp.eye(m, dtype=self.dtype, format="csr")
+            return self._as_op(sp.vstack([self._diff_np, eye - flow_scale * self._lap_np]).tocsr())
+
+        stack = self._cached(("stack", flow_scale), build)
+        both = ops.empty((e + m, n * b))
+        r2, base = both[:e], both[e:]
+        r3 = r2.reshape(e, n, b)
+        s2 = state.reshape(m, n * b)
+
+        if ops.name == "torch" and not self._dense_ops:
+            w = np.asarray(self._scat_np.multiply(1.0).sum(axis=0)).ravel() * noise_scale
+            w = w * sigma.astype(self.dtype)  # a_e sigma_e noise_scale, channel order
+            rcv, base3 = self._pairs[1], base.reshape(m, n, b)
+            if np.all(w == w[0]):
+                alpha = float(w[0])
+
+                def substep(z: Any) -> None:
+                    ops.spmm(stack, s2, out=both)
+                    r3.__imul__(z.reshape(e, 1, b))
+                    base3.index_add_(0, rcv, r3, alpha=alpha)
+                    s2.copy_(base)
+
+                return substep
+            w_col = ops.dense(w[:, None])
+            zw = ops.empty((e, b))
+
+            def substep(z: Any) -> None:
+                ops.spmm(stack, s2, out=both)
+                ops.multiply(z, w_col, out=zw)
+                r3.__imul__(zw.reshape(e, 1, b))
+                base3.index_add_(0, rcv, r3)
+                s2.copy_(base)
+
+            return substep
+
+        def substep(z: Any) -> None:
+            ops.spmm(stack, s2, out=both)
+            r3.__imul__(z.reshape(e, 1, b))
+            ops.addmm(base, noise_op, r2, out=s2)
+
+        return substep
 
     def intensity(self, rel: Any, noise: BoundNoise) -> Any:
         if self._mats is not None:
