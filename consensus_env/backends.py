@@ -26,8 +26,9 @@ import scipy.sparse as sp
 
 __all__ = ["BACKENDS", "NumpyOps", "TorchOps", "is_torch_tensor", "make_ops"]
 
-#: Back ends accepted by ``ConsensusSDE(backend=...)``.
-BACKENDS = ("numpy", "torch")
+#: Back ends accepted by ``ConsensusSDE(backend=...)`` (``"numba"``: numpy arrays
+#: and generators, the interval in a compiled kernel; see ``numba_kernel``).
+BACKENDS = ("numpy", "torch", "numba")
 
 
 def is_torch_tensor(a: Any) -> bool:

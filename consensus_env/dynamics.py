@@ -35,6 +35,7 @@ draws never depends on the gain (common random numbers).
 
 from __future__ import annotations
 
+import sys
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -143,8 +144,15 @@ class ConsensusSDE:
     ) -> None:
         if not isinstance(network, Network):
             raise TypeError(f"network must be a Network, found {type(network).__name__}")
-        self.ops = make_ops(backend, dtype, device)
-        self.backend = self.ops.name
+        self._kernel = None
+        if backend == "numba":
+            from consensus_env import numba_kernel
+
+            self.ops = make_ops("numpy", dtype, device)
+            self._kernel = numba_kernel.load()
+        else:
+            self.ops = make_ops(backend, dtype, device)
+        self.backend = "numba" if self._kernel is not None else self.ops.name
         self.device = self.ops.device
         self.dtype = self.ops.np_dtype
         if isinstance(noise, NoiseModel):
@@ -157,6 +165,12 @@ class ConsensusSDE:
             raise ValueError(
                 f"noise is bound for E={noise.num_channels}, n={noise.state_dim}; the "
                 f"network has E={network.num_channels} and state_dim={state_dim}"
+            )
+        if self._kernel is not None and noise.kind != "scalar":
+            raise ValueError(
+                f"backend='numba' covers scalar intensities sigma_e (HomogeneousNoise, "
+                f"ChannelNoise); found a {noise.kind} noise model: use backend='numpy' or "
+                "'torch'"
             )
         if noise.kind == "function" and self.backend != "numpy":
             warnings.warn(
@@ -342,12 +356,16 @@ class ConsensusSDE:
         Rejects torch tensors on the numpy back end, and a mix of numpy arrays
         and torch tensors on the torch back end (nothing is converted silently).
         """
-        tensors = [k for k, v in arrays.items() if is_torch_tensor(v)]
-        if self.backend == "numpy":
+        torch = sys.modules.get("torch")
+        if torch is None:  # no tensor can exist before torch is imported
+            return False
+        tensors = [k for k, v in arrays.items() if isinstance(v, torch.Tensor)]
+        if self.backend != "torch":
             if tensors:
                 raise TypeError(
                     f"{', '.join(tensors)} is a torch.Tensor but this ConsensusSDE has "
-                    "backend='numpy'; pass numpy arrays or build it with backend='torch'"
+                    f"backend={self.backend!r}; pass numpy arrays or build it with "
+                    "backend='torch'"
                 )
             return False
         arrays_np = [k for k, v in arrays.items() if isinstance(v, np.ndarray) and v.ndim > 0]
@@ -473,6 +491,18 @@ class ConsensusSDE:
                 )
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
+        if self._kernel is not None:
+            return self._integrate_compiled(
+                x,
+                np.concatenate(list(chunks)) if stream else normals,
+                h,
+                dt,
+                kind,
+                k,
+                noise_scale,
+                drive,
+                measure,
+            )
 
         lay = self._layout
         state = lay.to_internal(x)
@@ -567,6 +597,73 @@ class ConsensusSDE:
                 measurements = ops.to_numpy(measurements)
         return IntervalResult(state=state, measurements=measurements, diverged=diverged)
 
+    def _integrate_compiled(
+        self,
+        x: np.ndarray,
+        normals: np.ndarray,
+        h: float,
+        dt: float,
+        kind: str,
+        k: np.ndarray,
+        noise_scale: np.ndarray | None,
+        drive: Any,
+        measure: bool,
+    ) -> IntervalResult:
+        """The interval with the compiled kernel (:mod:`consensus_env.numba_kernel`)."""
+        if kind != "scalar":
+            raise ValueError(
+                "backend='numba' covers scalar gains (common, per path or per agent); "
+                "gain_matrix needs backend='numpy' or 'torch'"
+            )
+        batch, n_agents = x.shape[0], self.network.num_agents
+        dtype = self.dtype
+        gains = np.empty((batch, n_agents), dtype=dtype)
+        if k.ndim == 3:  # (N, 1, B) agent-major from _gain
+            gains[...] = k[:, 0, :].T
+        else:
+            gains[...] = k[:, None] if k.ndim == 1 else k
+        net, noise = self.network, self.noise
+        cached = getattr(self, "_kernel_args", None)
+        if cached is None or cached[-1].shape[0] != batch:
+            self._kernel_args = cached = (
+                net.senders.astype(np.int64),
+                net.receivers.astype(np.int64),
+                net.weights.astype(dtype),
+                noise.sigma.astype(dtype),
+                noise.brownian_index.astype(np.int64),
+                np.zeros((batch, n_agents, self.state_dim), dtype),  # no drive
+                np.ones(batch, dtype),  # unit noise scale
+            )
+        snd, rcv, w, sig, bidx, no_drive, unit = cached
+        state = np.array(x, dtype=dtype, order="C")
+        scale = unit if noise_scale is None else noise_scale.astype(dtype)
+        push = no_drive if drive is None else np.ascontiguousarray(drive, dtype=dtype)
+        meas = np.zeros((batch, snd.shape[0], self.state_dim), dtype=dtype)
+        diverged = np.zeros(batch, dtype=bool)
+        z = np.ascontiguousarray(normals, dtype=dtype)
+        self._kernel(
+            state,
+            z,
+            snd,
+            rcv,
+            w,
+            sig,
+            bidx,
+            gains,
+            scale,
+            push,
+            h,
+            meas,
+            measure,
+            self.blowup,
+            diverged,
+        )
+        if measure:
+            meas /= dt
+        return IntervalResult(
+            state=state, measurements=meas if measure else None, diverged=diverged
+        )
+
     def step(
         self,
         x: Any,
@@ -590,7 +687,10 @@ class ConsensusSDE:
             raise TypeError(f"substeps must be an integer, found {substeps!r}")
         if substeps < 1:
             raise ValueError(f"substeps must be >= 1, found {substeps}")
-        normals = _NormalStream(self, rngs, np.shape(x)[0], int(substeps))
+        if self._kernel is not None:  # small batches: the whole interval at once
+            normals = self.draw_normals(rngs, np.shape(x)[0], int(substeps))
+        else:
+            normals = _NormalStream(self, rngs, np.shape(x)[0], int(substeps))
         return self.integrate(
             x,
             dt,

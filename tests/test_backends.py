@@ -265,3 +265,74 @@ def test_vector_and_shared_policy_envs_take_the_torch_backend() -> None:
         out = venv.step(np.zeros((venv.num_envs, venv.action_space.shape[0]), np.float32))
         shared[be] = out[1]
     np.testing.assert_allclose(shared["torch"], shared["numpy"], rtol=1e-10, atol=1e-12)
+
+
+# ------------------------------------------------------------------ numba
+@pytest.mark.parametrize("coupling", ["independent", "symmetric"])
+def test_numba_kernel_matches_numpy_and_shares_its_streams(coupling) -> None:
+    pytest.importorskip("numba")
+    net = make_network("ring", num_agents=5)
+    sig = np.random.default_rng(1).uniform(0.1, 0.6, net.num_channels)
+    sig = 0.5 * (sig + sig[net.reverse_channels()])
+    for noise, n in ((HomogeneousNoise(0.4, coupling), 1), (ChannelNoise(sig, coupling), 2)):
+        ref = ConsensusSDE(net, noise, n)
+        fast = ConsensusSDE(net, noise, n, backend="numba")
+        rng = np.random.default_rng(0)
+        batch = 3
+        x = rng.standard_normal((batch, 5, n))
+        for kw in (
+            {"gain": 0.7},
+            {"gain": rng.uniform(0.2, 1, batch)},
+            {"gain": rng.uniform(0.2, 1, (batch, 5))},
+        ):
+            for measure in (False, True):
+                extra = {}
+                if measure:
+                    extra = {
+                        "noise_scale": rng.uniform(0.5, 2, batch),
+                        "drive": 0.1 * rng.standard_normal(x.shape),
+                    }
+                r1, r2 = np.random.default_rng(9), np.random.default_rng(9)
+                a = ref.step(x, 0.3, 7, r1, measure=measure, **kw, **extra)
+                b = fast.step(x, 0.3, 7, r2, measure=measure, **kw, **extra)
+                # same normals drawn: the generators end in the same state
+                assert r1.bit_generator.state == r2.bit_generator.state
+                np.testing.assert_allclose(b.state, a.state, rtol=1e-12, atol=1e-13)
+                if measure:
+                    np.testing.assert_allclose(
+                        b.measurements, a.measurements, rtol=1e-12, atol=1e-13
+                    )
+                np.testing.assert_array_equal(b.diverged, a.diverged)
+
+
+def test_numba_flags_divergence_and_rejects_what_it_does_not_cover() -> None:
+    pytest.importorskip("numba")
+    net = make_network("complete", num_agents=4)
+    fast = ConsensusSDE(net, HomogeneousNoise(3.0), backend="numba")
+    x = np.ones((2, 4, 1))
+    x[:, 0] = -1.0
+    res = fast.step(
+        x, 50.0, 200, np.random.default_rng(0), gain=np.array([50.0, 0.01]), measure=True
+    )
+    assert res.diverged.tolist() == [True, False]
+    np.testing.assert_array_equal(res.state[0], x[0])
+    assert np.all(res.measurements[0] == 0) and np.all(np.isfinite(res.state))
+    with pytest.raises(ValueError, match="scalar gains"):
+        fast.step(x, 0.1, 2, np.random.default_rng(0), gain_matrix=np.eye(1))
+    with pytest.raises(ValueError, match="scalar intensities"):
+        ConsensusSDE(net, MatrixNoise(np.zeros((net.num_channels, 1, 1))), backend="numba")
+    with pytest.raises(TypeError, match="backend='numba'"):
+        fast.integrate(torch.zeros(2, 4, 1), 0.1, torch.zeros(1, 2, net.num_channels), gain=1.0)
+
+
+def test_gym_env_takes_the_numba_backend() -> None:
+    pytest.importorskip("numba")
+    from consensus_env.envs.gain_tuning import GainTuningEnv
+
+    out = {}
+    for be in ("numpy", "numba"):
+        env = GainTuningEnv("ring10", backend=be)
+        obs, _ = env.reset(seed=4)
+        rews = [env.step(np.array([0.1 * t], np.float32))[1] for t in range(5)]
+        out[be] = (obs, rews)
+    np.testing.assert_allclose(out["numba"][1], out["numpy"][1], rtol=1e-10)

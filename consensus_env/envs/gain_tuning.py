@@ -378,6 +378,9 @@ class GainTuningEnv(gym.Env):
     * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib Agg; agent
       states over time, the graph, the gains).
     * ``reset(options=...)`` takes no options (``None`` or ``{}``).
+    * ``backend``, ``device``: the integrator's array back end (``"numpy"``,
+      ``"torch"``, or ``"numba"``: the compiled small-batch kernel, the fastest
+      single env) and device; the random streams are the numpy generators' on all.
 
     ## Version History
 
@@ -387,7 +390,13 @@ class GainTuningEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
-        self, scenario: Any = "ring10", render_mode: str | None = None, **overrides: Any
+        self,
+        scenario: Any = "ring10",
+        render_mode: str | None = None,
+        *,
+        backend: str = "numpy",
+        device: Any = None,
+        **overrides: Any,
     ) -> None:
         self.scenario = sc = make_scenario(scenario, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -397,7 +406,7 @@ class GainTuningEnv(gym.Env):
             )
         self.render_mode = render_mode
         self._dim = action_dim(sc)
-        self._engine = EpisodeBatch(sc, 1)
+        self._engine = EpisodeBatch(sc, 1, backend=backend, device=device)
         self.observation_space, self.action_space = build_spaces(
             sc, self._engine.network.num_channels
         )
