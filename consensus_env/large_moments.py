@@ -1,0 +1,377 @@
+"""Exact Euler-Maruyama second moments and gain optimisers for large sparse networks.
+
+The dense moment engine (:mod:`consensus_env.moments`) builds generators on
+``vec(Q)``, ``(N n)^2 x (N n)^2``, and stops at ``N n = 50``.  For scalar
+states (``n = 1``) and scalar intensities ``f_ji(x) = sigma_ji x`` this module
+propagates the full second moment ``Q_t = E[X_t X_t^T]`` (``X = x - 1 avg x(0)``,
+``N x N``) of the Euler-Maruyama chain with sparse operators only::
+
+    Q_{t+1} = Phi Q_t Phi^T + h D M(Q_t) D,     Phi = I - h D L,  D = diag(k_1..k_N),
+    M(Q)_{i(e) i(f)} += a_e sigma_e a_f sigma_f (Q_{j j'} - Q_{j i'} - Q_{i j'} + Q_{i i'})
+
+over the pairs of channels ``e = (i <- j)``, ``f = (i' <- j')`` that share a
+Brownian motion (``e = f`` under independent coupling, where ``M(Q)`` is
+diagonal; the two directions of a link under symmetric coupling).  This is
+recursion (EM) of :mod:`consensus_env.moments` written for per-agent scalar
+gains: ``G_c Q G_c^T`` has exactly these entries.  A step costs two sparse
+products with an ``N x N`` dense matrix (``O(|E| N)``), no ``N^4`` object is
+ever formed, and memory is ``O(N^2)`` per stored step.
+
+Cost and gradient
+-----------------
+For gains held constant over ``S`` steps of length ``h``::
+
+    J(k) = h sum_{t<S} E||delta_t||^2 + w_T E||delta_S||^2 + w_c E||avg_S - avg_0||^2
+           + gain_penalty h S mean_i k_i^2,
+
+the left-point sum of the running cost of
+:meth:`~consensus_env.moments.MomentEngine.schedule_cost` on the chain itself.
+Its gradient in all ``k_i`` comes from one adjoint (backward) sweep,
+``Lambda_t = C_t + Phi^T Lambda_{t+1} Phi + h M^*(D Lambda_{t+1} D)``, and::
+
+    dJ/dk_i = sum_t [ -2 h sum_j (Lambda_{t+1} o L Q_t Phi^T)_ij
+                      + 2 h sum_j (Lambda_{t+1})_ij M(Q_t)_ij k_j ] + (penalty term),
+
+so a gradient costs about twice a cost evaluation, whatever ``N``.
+scipy's L-BFGS-B then finds exact-optimal per-agent gains; the best constant
+gain is the same problem on the line ``k_i = k``.
+
+Scope: ``n = 1``, scalar (homogeneous or per-channel) intensities, either
+coupling; the chain's step ``h`` is that of the simulator being matched.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.optimize as opt
+import scipy.sparse as sp
+
+from consensus_env.network import Network
+from consensus_env.noise import BoundNoise, NoiseModel
+
+__all__ = ["LargeGainOptimum", "SparseEMMoments"]
+
+
+@dataclass(frozen=True)
+class LargeGainOptimum:
+    """Result of :meth:`SparseEMMoments.optimal_agent_gains` / ``optimal_constant_gain``.
+
+    Attributes
+    ----------
+    gain : float or ndarray of shape (N,)
+        Optimal common gain ``k`` or per-agent gains ``k_i``.
+    value : float
+        Exact cost ``J`` at the optimum.
+    success : bool
+        L-BFGS-B's convergence flag.
+    evaluations : int
+        Cost-and-gradient evaluations.
+    seconds : float
+        Wall time of the optimisation.
+    """
+
+    gain: Any
+    value: float
+    success: bool
+    evaluations: int
+    seconds: float
+
+
+class SparseEMMoments:
+    """Exact EM second moments, cost and adjoint gradient for per-agent scalar gains.
+
+    Parameters
+    ----------
+    network : Network
+        Communication graph (any size; sparse).
+    noise : NoiseModel or BoundNoise
+        Scalar intensities ``sigma_ji`` (homogeneous or per channel), either coupling.
+    h : float
+        Euler-Maruyama step of the chain.
+
+    Raises
+    ------
+    TypeError
+        For matrix or function intensities, or a network that is not a Network.
+    ValueError
+        For a bad ``h``.
+    """
+
+    def __init__(self, network: Network, noise: NoiseModel | BoundNoise, h: float) -> None:
+        if not isinstance(network, Network):
+            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        bound = noise.bind(network, 1) if isinstance(noise, NoiseModel) else noise
+        if not isinstance(bound, BoundNoise):
+            raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise)}")
+        if bound.kind != "scalar" or bound.state_dim != 1:
+            raise TypeError(
+                "SparseEMMoments needs scalar states (n = 1) and scalar intensities "
+                f"sigma_ji; found kind={bound.kind!r}, n={bound.state_dim} (use "
+                "consensus_env.moments.MomentEngine)"
+            )
+        if bound.num_channels != network.num_channels:
+            raise ValueError("noise was bound for another network")
+        if not (np.isfinite(h) and h > 0):
+            raise ValueError(f"h must be finite and > 0, found {h}")
+        self.network, self.noise, self.h = network, bound, float(h)
+        self.N = n_ag = network.num_agents
+        self.L = network.laplacian(sparse=True).tocsr().astype(np.float64)
+        rcv, snd = network.receivers, network.senders
+        amp = network.weights * bound.sigma  # a_e sigma_e
+        bidx = bound.brownian_index
+        order = np.argsort(bidx, kind="stable")
+        pe, pf = [], []
+        starts = np.flatnonzero(np.r_[True, np.diff(bidx[order]) != 0])
+        for lo, hi in zip(starts, [*starts[1:], len(order)], strict=True):
+            members = order[lo:hi]
+            for e in members:
+                for f in members:
+                    pe.append(e)
+                    pf.append(f)
+        pe_a, pf_a = np.asarray(pe, dtype=np.int64), np.asarray(pf, dtype=np.int64)
+        self._w = amp[pe_a] * amp[pf_a]
+        self._ri, self._rj = rcv[pe_a], rcv[pf_a]  # row / column of M's entry
+        self._si, self._sj = snd[pe_a], snd[pf_a]
+        self._eye = sp.eye(n_ag, format="csr")
+
+    # -------------------------------------------------------------- pieces
+    def initial_moment(self, x0: Any = None) -> np.ndarray:
+        """``Q_0``: ``(I - J)`` for i.i.d. standard normal states (``simulate``'s default),
+        or the centred moment of a given ``(N, 1)`` state or ``(B, N, 1)`` batch."""
+        n_ag = self.N
+        if x0 is None:
+            return np.eye(n_ag) - np.full((n_ag, n_ag), 1.0 / n_ag)
+        x = np.asarray(x0, dtype=np.float64)
+        if x.shape == (n_ag, 1):
+            x = x[None]
+        if x.ndim != 3 or x.shape[1:] != (n_ag, 1):
+            raise ValueError(
+                f"x0 must have shape (N, 1) = ({n_ag}, 1) or (B, N, 1), found {x.shape}"
+            )
+        xc = (x - x.mean(axis=1, keepdims=True))[:, :, 0]
+        return xc.T @ xc / x.shape[0]
+
+    def noise_matrix(self, q: np.ndarray) -> sp.csr_matrix:
+        """``M(Q)`` (sparse, symmetric): ``sum_c G_c Q G_c^T`` at unit gain."""
+        s = q[self._si, self._sj] - q[self._si, self._rj] - q[self._ri, self._sj]
+        s += q[self._ri, self._rj]
+        return sp.csr_matrix((self._w * s, (self._ri, self._rj)), shape=(self.N, self.N))
+
+    def noise_adjoint(self, y: np.ndarray) -> sp.csr_matrix:
+        """``M^*(Y)`` with ``<Y, M(Q)> = <M^*(Y), Q>`` (Frobenius)."""
+        c = self._w * y[self._ri, self._rj]
+        rows = np.concatenate([self._si, self._si, self._ri, self._ri])
+        cols = np.concatenate([self._sj, self._rj, self._sj, self._rj])
+        vals = np.concatenate([c, -c, -c, c])
+        return sp.csr_matrix((vals, (rows, cols)), shape=(self.N, self.N))
+
+    def _gains(self, gain: Any) -> np.ndarray:
+        k = np.asarray(gain, dtype=np.float64)
+        if k.ndim == 0:
+            k = np.full(self.N, float(k))
+        if k.shape != (self.N,) or not np.all(np.isfinite(k)):
+            raise ValueError(
+                f"gain must be finite, a scalar or shape ({self.N},); found {k.shape}"
+            )
+        return k
+
+    def _phi(self, k: np.ndarray) -> sp.csr_matrix:
+        return (self._eye - self.h * sp.diags(k) @ self.L).tocsr()
+
+    def step(self, q: np.ndarray, gain: Any) -> np.ndarray:
+        """One step of the recursion: ``Phi Q Phi^T + h D M(Q) D``."""
+        k = self._gains(gain)
+        phi = self._phi(k)
+        y = phi @ q
+        out = (phi @ y.T).T
+        m = self.noise_matrix(q)
+        out += self.h * (sp.diags(k) @ m @ sp.diags(k)).toarray()
+        return 0.5 * (out + out.T)
+
+    @staticmethod
+    def msd(q: np.ndarray) -> float:
+        """``E||delta||^2 = tr Q - 1^T Q 1 / N``."""
+        return float(np.trace(q) - q.sum() / q.shape[0])
+
+    @staticmethod
+    def drift(q: np.ndarray) -> float:
+        """``E||avg x - avg x(0)||^2 = 1^T Q 1 / N^2``."""
+        return float(q.sum() / q.shape[0] ** 2)
+
+    def moments(self, gain: Any, steps: int, x0: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """``E||delta_t||^2`` and ``E||avg_t - avg_0||^2`` for ``t = 0..steps``."""
+        q = self.initial_moment(x0)
+        msd, drift = [self.msd(q)], [self.drift(q)]
+        for _ in range(int(steps)):
+            q = self.step(q, gain)
+            msd.append(self.msd(q))
+            drift.append(self.drift(q))
+        return np.array(msd), np.array(drift)
+
+    # --------------------------------------------------------- cost + grad
+    def cost(
+        self,
+        gain: Any,
+        steps: int,
+        x0: Any = None,
+        *,
+        terminal_weight: float = 0.0,
+        consensus_weight: float = 0.0,
+        gain_penalty: float = 0.0,
+        gradient: bool = True,
+    ) -> tuple[float, np.ndarray | None]:
+        """Exact cost ``J`` of the module docstring and (optionally) ``dJ/dk_i``.
+
+        Returns ``(J, grad)`` with ``grad`` of shape (N,) (``None`` without
+        ``gradient``); ``J = inf`` if the chain overflows.
+        """
+        k = self._gains(gain)
+        h, n_ag, lap = self.h, self.N, self.L
+        steps = int(steps)
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, found {steps}")
+        phi = self._phi(k)
+        ri, rj, si, sj, w = self._ri, self._rj, self._si, self._sj, self._w
+        kk = w * k[ri] * k[rj]  # a_e sigma_e a_f sigma_f k_i k_i'
+        q = self.initial_moment(x0)
+        stored: list[tuple[np.ndarray, np.ndarray]] = []  # (Phi Q_t)^T, s(Q_t)
+        running = 0.0
+        with np.errstate(over="ignore", invalid="ignore"):
+            for _ in range(steps):
+                running += h * self.msd(q)
+                # Q symmetric: Phi Q Phi^T = Phi (Phi Q)^T, both products on C-ordered arrays
+                y_t = np.ascontiguousarray((phi @ q).T)
+                pair = q[si, sj] - q[si, rj] - q[ri, sj] + q[ri, rj]
+                if gradient:
+                    stored.append((y_t, pair))
+                q = phi @ y_t
+                np.add.at(q, (ri, rj), h * kk * pair)  # + h D M(Q) D
+                if not np.isfinite(q).all():
+                    return np.inf, (np.full(n_ag, np.nan) if gradient else None)
+        value = (
+            running
+            + terminal_weight * self.msd(q)
+            + consensus_weight * self.drift(q)
+            + gain_penalty * h * steps * float(np.mean(k**2))
+        )
+        if not gradient:
+            return float(value), None
+        # Adjoint sweep: Lambda_S = w_T (I - J) + w_c 11^T / N^2,
+        # Lambda_t = C_t + F^*(Lambda_{t+1}).
+        lam = terminal_weight * (np.eye(n_ag) - 1.0 / n_ag) + consensus_weight / n_ag**2
+        grad = np.zeros(n_ag)
+        phi_t = phi.T.tocsr()
+        diag = np.arange(n_ag)
+        for t in range(steps - 1, -1, -1):
+            y_t, pair = stored[t]
+            x = lap @ y_t  # L Q Phi^T
+            grad -= 2.0 * h * np.einsum("ij,ij->i", lam, x)
+            # sum_j Lambda_ij M_ij k_j over M's pattern
+            np.add.at(grad, ri, 2.0 * h * w * pair * lam[ri, rj] * k[rj])
+            if t == 0:
+                break
+            # Lambda_t = h (I - J) + Phi^T Lambda Phi + h M^*(D Lambda D)
+            z = np.ascontiguousarray((phi_t @ lam).T)
+            new = phi_t @ z
+            c = h * kk * lam[ri, rj]
+            np.add.at(new, (si, sj), c)
+            np.add.at(new, (si, rj), -c)
+            np.add.at(new, (ri, sj), -c)
+            np.add.at(new, (ri, rj), c)
+            new[diag, diag] += h
+            new -= h / n_ag
+            lam = new
+        grad += gain_penalty * h * steps * 2.0 * k / n_ag
+        return float(value), grad
+
+    # ---------------------------------------------------------- optimisers
+    def default_bounds(self) -> tuple[float, float]:
+        """``(1e-6, 1 / (h d_max))``: gains for which ``Phi = I - h D L`` is a contraction-
+        safe Euler step (``h k lambda_max(L) <= 2``, since ``lambda_max <= 2 d_max``)."""
+        d_max = float(self.L.diagonal().max())
+        return 1e-6, 1.0 / (self.h * max(d_max, 1e-12))
+
+    def optimal_constant_gain(
+        self,
+        steps: int,
+        x0: Any = None,
+        *,
+        bounds: tuple[float, float] | None = None,
+        **weights: float,
+    ) -> LargeGainOptimum:
+        """Exact-optimal common gain ``k``: L-BFGS-B on ``J(k 1)``, ``dJ/dk = sum_i dJ/dk_i``."""
+        lo, hi = bounds if bounds is not None else self.default_bounds()
+        t0, count = time.perf_counter(), [0]
+
+        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            val, g = self.cost(float(v[0]), steps, x0, **weights)
+            if not np.isfinite(val):
+                return 1e300, np.array([1e300])
+            return val, np.array([g.sum()])
+
+        # a coarse grid first (cost only), then the gradient method from its best point
+        grid = np.geomspace(max(lo, 1e-3 * hi), hi, 7)
+        vals = [self.cost(g, steps, x0, gradient=False, **weights)[0] for g in grid]
+        start = float(grid[int(np.nanargmin(np.where(np.isfinite(vals), vals, np.inf)))])
+        res = opt.minimize(f, [start], jac=True, method="L-BFGS-B", bounds=[(lo, hi)])
+        return LargeGainOptimum(
+            gain=float(res.x[0]),
+            value=float(res.fun),
+            success=bool(res.success),
+            evaluations=count[0] + len(grid),
+            seconds=time.perf_counter() - t0,
+        )
+
+    def optimal_agent_gains(
+        self,
+        steps: int,
+        x0: Any = None,
+        *,
+        bounds: tuple[float, float] | None = None,
+        start: Any = None,
+        maxiter: int = 200,
+        **weights: float,
+    ) -> LargeGainOptimum:
+        """Exact-optimal per-agent gains ``k_i`` (L-BFGS-B with the adjoint gradient).
+
+        ``start`` defaults to the best common gain (:meth:`optimal_constant_gain`);
+        the result is never worse than it.
+        """
+        lo, hi = bounds if bounds is not None else self.default_bounds()
+        t0, count = time.perf_counter(), [0]
+        if start is None:
+            const = self.optimal_constant_gain(steps, x0, bounds=(lo, hi), **weights)
+            k0, best0 = np.full(self.N, const.gain), const.value
+            count[0] += const.evaluations
+        else:
+            k0 = self._gains(start)
+            best0 = self.cost(k0, steps, x0, gradient=False, **weights)[0]
+
+        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            val, g = self.cost(v, steps, x0, **weights)
+            if not np.isfinite(val):
+                return 1e300, np.full(self.N, 0.0)
+            return val, g
+
+        res = opt.minimize(
+            f,
+            k0,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[(lo, hi)] * self.N,
+            options={"maxiter": int(maxiter)},
+        )
+        gain, value = (res.x, float(res.fun)) if res.fun <= best0 else (k0, float(best0))
+        return LargeGainOptimum(
+            gain=np.asarray(gain),
+            value=value,
+            success=bool(res.success),
+            evaluations=count[0],
+            seconds=time.perf_counter() - t0,
+        )
