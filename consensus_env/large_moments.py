@@ -303,27 +303,28 @@ class SparseEMMoments:
         bounds: tuple[float, float] | None = None,
         **weights: float,
     ) -> LargeGainOptimum:
-        """Exact-optimal common gain ``k``: L-BFGS-B on ``J(k 1)``, ``dJ/dk = sum_i dJ/dk_i``."""
+        """Exact-optimal common gain ``k``: a geometric grid on the cost, then bounded
+        Brent between the best point's neighbours (cost evaluations only: the
+        one-dimensional search needs no adjoint)."""
         lo, hi = bounds if bounds is not None else self.default_bounds()
         t0, count = time.perf_counter(), [0]
 
-        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
+        def f(v: float) -> float:
             count[0] += 1
-            val, g = self.cost(float(v[0]), steps, x0, **weights)
-            if not np.isfinite(val):
-                return 1e300, np.array([1e300])
-            return val, np.array([g.sum()])
+            val = self.cost(float(v), steps, x0, gradient=False, **weights)[0]
+            return val if np.isfinite(val) else 1e300
 
-        # a coarse grid first (cost only), then the gradient method from its best point
-        grid = np.geomspace(max(lo, 1e-3 * hi), hi, 7)
-        vals = [self.cost(g, steps, x0, gradient=False, **weights)[0] for g in grid]
-        start = float(grid[int(np.nanargmin(np.where(np.isfinite(vals), vals, np.inf)))])
-        res = opt.minimize(f, [start], jac=True, method="L-BFGS-B", bounds=[(lo, hi)])
+        grid = np.geomspace(max(lo, 1e-3 * hi), hi, 6)
+        vals = np.array([f(g) for g in grid])
+        i = int(np.argmin(vals))
+        a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+        res = opt.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-5})
+        gain, value = (float(res.x), float(res.fun)) if res.fun <= vals[i] else (grid[i], vals[i])
         return LargeGainOptimum(
-            gain=float(res.x[0]),
-            value=float(res.fun),
+            gain=float(gain),
+            value=float(value),
             success=bool(res.success),
-            evaluations=count[0] + len(grid),
+            evaluations=count[0],
             seconds=time.perf_counter() - t0,
         )
 
