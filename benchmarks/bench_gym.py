@@ -7,9 +7,15 @@
 * SB3 PPO training steps/s through :class:`ConsensusVecEnv` against
   ``make_vec_env`` (``DummyVecEnv``) of the single env.
 
-Targets (issue 4): native vector >= 20x SyncVectorEnv at 256 envs; single step
-<= 5x CartPole's.  Writes ``benchmarks/results/bench_gym.{json,md}`` and prints
-the ratios.  ``--quick`` shortens every measurement (a smoke run, noisier).
+* the single step and the native vector env at 1,024 envs on each integrator
+  back end (``numpy``; ``numba``, the compiled small-batch kernel; ``torch``,
+  float64 on the CPU), and the numba back end's import and first-step time
+  in fresh processes, with an empty compile cache (compiling) and a warm one.
+
+Targets: native vector >= 20x SyncVectorEnv at 256 envs; single step <= 5x
+CartPole's; native vector at 1,024 envs on torch >= on numpy.  Writes
+``benchmarks/results/bench_gym.{json,md}`` and prints the ratios.  ``--quick``
+shortens every measurement (a smoke run, noisier).
 
 Usage::
 
@@ -35,7 +41,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import consensus_env  # noqa: E402
-from consensus_env.envs.registration import ENV_ID  # noqa: E402
+from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID  # noqa: E402
 from consensus_env.envs.vector import GainTuningVectorEnv  # noqa: E402
 
 SCENARIO = "ring10"
@@ -67,6 +73,44 @@ def single_step_us(env_id: str, steps: int, repeats: int, **kwargs: Any) -> floa
 
     run()  # warm-up
     return _best_of(run, repeats) / steps * 1e6
+
+
+_FIRST_STEP = """
+import time
+t0 = time.perf_counter()
+import gymnasium as gym, numpy as np
+import consensus_env
+t1 = time.perf_counter()
+env = gym.make("consensus_env/GainTuning-v0", scenario="ring10", backend="numba")
+env.reset(seed=0)
+t2 = time.perf_counter()
+env.step(np.zeros(1, np.float32))
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def numba_first_step() -> dict[str, Any]:
+    """Import, make + reset, and first step (s) of the numba back end in fresh processes."""
+    import subprocess
+    import tempfile
+
+    try:
+        import numba  # noqa: F401
+    except ImportError as exc:
+        return {"status": "not installed", "error": str(exc)}
+    out: dict[str, Any] = {"status": "ok"}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT)}
+        for label in ("cold_cache", "warm_cache"):
+            res = subprocess.run(
+                [sys.executable, "-c", _FIRST_STEP], env=env, capture_output=True, text=True
+            )
+            if res.returncode:
+                return {"status": "error", "error": res.stderr[-2000:]}
+            imp, make, first = (float(v) for v in res.stdout.split()[-3:])
+            out[label] = {"import_s": imp, "make_and_reset_s": make, "first_step_s": first}
+    return out
 
 
 def vector_steps_per_s(make: Any, num_envs: int, steps: int, repeats: int) -> float:
@@ -126,13 +170,30 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     steps, reps = (500, 3) if q else (3000, 5)
     cart = single_step_us("CartPole-v1", steps * 10, reps)
     ours = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO)
+    per_backend = {"numpy": ours}
+    for be in ("numba", "torch"):
+        try:
+            per_backend[be] = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO, backend=be)
+        except ImportError as exc:
+            per_backend[be] = None
+            print(f"single step on {be}: not installed ({exc})")
+    fastest = min(v for v in per_backend.values() if v is not None)
     results["single"] = {
         "cartpole_us_per_step": cart,
         "gain_tuning_us_per_step": ours,
         "ratio_vs_cartpole": ours / cart,
+        "per_backend_us_per_step": per_backend,
+        "per_backend_ratio_vs_cartpole": {
+            k: (v / cart if v is not None else None) for k, v in per_backend.items()
+        },
+        "best_ratio_vs_cartpole": fastest / cart,
         "target_ratio_max": 5.0,
+        "numba_first_step": numba_first_step(),
     }
     print(f"single step: GainTuning {ours:.1f} us, CartPole {cart:.2f} us, {ours / cart:.1f}x")
+    for be, v in per_backend.items():
+        if v is not None:
+            print(f"  backend {be}: {v:.1f} us, {v / cart:.1f}x CartPole")
 
     # -------------------------------------------------------------- vector
     vec = []
@@ -159,6 +220,23 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     results["vector"] = vec
     results["vector_target_speedup_at_256"] = 20.0
+    n_native = 10 if q else 60
+    by_backend = {}
+    for be in ("numpy", "torch", "numba"):
+        try:
+            by_backend[be] = vector_steps_per_s(
+                lambda be=be: GainTuningVectorEnv(1024, SCENARIO, backend=be),
+                1024,
+                n_native,
+                2 if q else 3,
+            )
+        except ImportError:
+            by_backend[be] = None
+    results["vector_1024_by_backend"] = by_backend
+    results["vector_1024_torch_over_numpy"] = (
+        by_backend["torch"] / by_backend["numpy"] if by_backend["torch"] else None
+    )
+    print(f"vector 1024 envs by backend: {by_backend}")
 
     # ------------------------------------------------------------------ SB3
     from stable_baselines3.common.env_util import make_vec_env
@@ -168,7 +246,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     n_envs, n_steps = 64, 64
     total = n_envs * n_steps * (1 if q else 4)
-    adapter = ppo_steps_per_s(lambda: ConsensusVecEnv(n_envs, SCENARIO), total, n_steps)
+    adapter = ppo_steps_per_s(lambda: ConsensusVecEnv(SCENARIO, n_envs), total, n_steps)
     dummy = ppo_steps_per_s(
         lambda: make_vec_env(GainTuningEnv, n_envs=n_envs, env_kwargs={"scenario": SCENARIO}),
         total,
@@ -215,6 +293,45 @@ def to_markdown(r: dict[str, Any]) -> str:
         "",
         f"Ratio {s['ratio_vs_cartpole']:.1f}x CartPole (target <= {s['target_ratio_max']:.0f}x).",
         "",
+        "### By integrator back end",
+        "",
+        "| backend | us / step | x CartPole |",
+        "|---|---|---|",
+    ]
+    for be, v in s.get("per_backend_us_per_step", {}).items():
+        lines.append(
+            f"| {be} | {v:.1f} | {v / s['cartpole_us_per_step']:.1f}x |"
+            if v is not None
+            else f"| {be} | not installed | |"
+        )
+    best = s.get("best_ratio_vs_cartpole")
+    if best is not None:
+        ok = best <= s["target_ratio_max"]
+        lines += [
+            "",
+            f"Best: {best:.1f}x CartPole (target <= {s['target_ratio_max']:.0f}x): "
+            f"{'MET' if ok else 'NOT MET'}.",
+        ]
+    fs = s.get("numba_first_step", {})
+    if fs.get("status") == "ok":
+        lines += [
+            "",
+            "numba back end in a fresh process (seconds): import of consensus_env, "
+            "gym.make + reset (imports numba), first step (compiles, or loads the cache):",
+            "",
+            "| compile cache | import | make + reset | first step |",
+            "|---|---|---|---|",
+        ]
+        for label in ("cold_cache", "warm_cache"):
+            d = fs[label]
+            lines.append(
+                f"| {label.replace('_', ' ')} | {d['import_s']:.2f} | "
+                f"{d['make_and_reset_s']:.2f} | {d['first_step_s']:.2f} |"
+            )
+    elif fs:
+        lines += ["", f"numba first step: {fs.get('status')} {fs.get('error', '')}"]
+    lines += [
+        "",
         "## Vector env (env steps / s)",
         "",
         "| envs | native | SyncVectorEnv | speedup |",
@@ -225,6 +342,22 @@ def to_markdown(r: dict[str, Any]) -> str:
             f"| {row['num_envs']} | {row['native_steps_per_s']:.0f} | "
             f"{row['sync_steps_per_s']:.0f} | {row['speedup']:.1f}x |"
         )
+    vb = r.get("vector_1024_by_backend")
+    if vb:
+        lines += [
+            "",
+            "Native vector env at 1,024 envs by integrator back end (env steps / s): "
+            + ", ".join(
+                f"{k} {v:.0f}" if v is not None else f"{k} not installed" for k, v in vb.items()
+            )
+            + (
+                f"; torch / numpy = {r['vector_1024_torch_over_numpy']:.2f} (target >= 1): "
+                + ("MET" if r["vector_1024_torch_over_numpy"] >= 1 else "NOT MET")
+                if r.get("vector_1024_torch_over_numpy")
+                else ""
+            )
+            + ".",
+        ]
     at256 = next(row for row in r["vector"] if row["num_envs"] == 256)["speedup"]
     p = r["sb3_ppo"]
     lines += [
