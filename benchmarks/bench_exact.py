@@ -104,7 +104,8 @@ def render(r: dict[str, Any], machine: dict[str, Any], quick: bool) -> str:
         "",
         f"Command: `python benchmarks/bench_exact.py{' --quick' if quick else ''}`; "
         f"{machine['platform']}, {machine['cpu_count']} CPUs, Python {machine['python']}, "
-        f"numpy {machine['numpy']}.",
+        f"numpy {machine['numpy']}; load average at start "
+        f"{', '.join(f'{v:.1f}' for v in machine['load_average_1_5_15'])} (1/5/15 min).",
         "",
         f"Random 4-regular graph, N = {r['N']} ({r['channels']} channels), sigma_e ~ "
         f"U(0.2, 0.8) per channel (independent coupling), EM chain h = {r['h']}, "
@@ -145,6 +146,7 @@ def main(argv: list[str] | None = None) -> int:
         "python": platform.python_version(),
         "cpu_count": os.cpu_count(),
         "numpy": np.__version__,
+        "load_average_1_5_15": list(os.getloadavg()),
     }
     r = run(200 if args.quick else 1000, 30, 0.1)
     md = render(r, machine, args.quick)

@@ -161,6 +161,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "python": platform.python_version(),
             "cpu_count": os.cpu_count(),
             "numpy": np.__version__,
+            "load_average_1_5_15": list(os.getloadavg()),
             "gymnasium": gym.__version__,
             "consensus_env": consensus_env.__file__,
         },
@@ -282,7 +283,9 @@ def to_markdown(r: dict[str, Any]) -> str:
         f"Scenario `{r['scenario']}` (10 agents, 10 Euler-Maruyama substeps per env step)"
         + (" -- quick run" if r["quick"] else "")
         + f"; {m['platform']}, {m['cpu_count']} CPUs, Python {m['python']}, "
-        f"numpy {m['numpy']}, gymnasium {m['gymnasium']}.",
+        f"numpy {m['numpy']}, gymnasium {m['gymnasium']}; load average at start "
+        f"{', '.join(f'{v:.1f}' for v in m.get('load_average_1_5_15', []))} (1/5/15 min; "
+        "other jobs share the cores, so compare ratios, not absolute rates).",
         "",
         "## Single env step (gym.make, default wrappers)",
         "",

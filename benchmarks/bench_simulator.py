@@ -74,6 +74,28 @@ GPU_PATHS = (65_536, 1_048_576)
 
 
 # ------------------------------------------------------------------ helpers
+def timed_interleaved(fns: dict[str, Any], repeats: int) -> dict[str, dict[str, Any]]:
+    """Time several functions round-robin (one run of each per round), so that a
+    shared machine's changing load hits them alike; same fields as :func:`timed`."""
+    runs: dict[str, list[float]] = {k: [] for k in fns}
+    out: dict[str, Any] = {}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            gc.collect()
+            t0 = time.perf_counter()
+            out[name] = fn()
+            runs[name].append(time.perf_counter() - t0)
+    return {
+        k: {
+            "best_s": min(v),
+            "median_s": statistics.median(v),
+            "runs_s": v,
+            "result": out[k],
+        }
+        for k, v in runs.items()
+    }
+
+
 def timed(fn, repeats: int) -> dict[str, Any]:
     """Run ``fn`` ``repeats`` times; wall-clock seconds of each run."""
     times = []
@@ -174,6 +196,7 @@ def machine_info() -> dict[str, Any]:
         else None,
         "numpy": np.__version__,
         "scipy": scipy.__version__,
+        "load_average_1_5_15": list(os.getloadavg()),
         "blas": blas_info(),
     }
     try:
@@ -208,7 +231,15 @@ def torch_info(threads: int | None) -> dict[str, Any]:
 
 
 def torch_run(
-    net, k: float, x0: np.ndarray, steps: int, interval: int, h: float, repeats: int, device: str
+    net,
+    k: float,
+    x0: np.ndarray,
+    steps: int,
+    interval: int,
+    h: float,
+    repeats: int,
+    device: str,
+    reference: Any = None,
 ) -> dict[str, Any]:
     """``ConsensusSDE(backend="torch", dtype=float32)`` stepping, and torch's RNG floor.
 
@@ -243,8 +274,11 @@ def torch_run(
 
     run()
     floor()
-    t_run = timed(run, repeats)
-    t_floor = timed(floor, repeats)
+    fns = {"torch": run, "floor": floor}
+    if reference is not None:  # the numpy run, timed round-robin with the torch runs
+        fns["reference"] = reference
+    t_all = timed_interleaved(fns, repeats)
+    t_run, t_floor = t_all["torch"], t_all["floor"]
     x = t_run["result"].double().cpu().numpy()
     dis = (disagreement(x) ** 2).sum(axis=(1, 2))
     out = {"torch": strip(t_run), "torch_floor": strip(t_floor), "device": device}
@@ -252,6 +286,9 @@ def torch_run(
     out["torch_msd_T_se"] = float(dis.std(ddof=1) / np.sqrt(dis.size))
     out["torch_path_steps_per_s"] = paths * steps / t_run["best_s"]
     out["torch_over_torch_floor"] = t_run["best_s"] / t_floor["best_s"]
+    if reference is not None:
+        out["reference_interleaved"] = strip(t_all["reference"])
+        out["speedup_interleaved"] = t_all["reference"]["best_s"] / t_run["best_s"]
     return out
 
 
@@ -363,7 +400,9 @@ def ring_case(
 
     # torch back end, float32, CPU
     res["torch_backend"] = (
-        torch_run(net, k, x0, steps, interval, h, repeats, "cpu") if with_torch else None
+        torch_run(net, k, x0, steps, interval, h, repeats, "cpu", reference=ours)
+        if with_torch
+        else None
     )
     # (b) torchsde
     res["torchsde"] = torchsde_anchor(net, k, x0, steps, h, repeats)
@@ -379,7 +418,8 @@ def ring_case(
         res["torchsde"]["best_s"] / ours_best if "best_s" in res["torchsde"] else None
     )
     tb = res["torch_backend"]
-    ratios["torch_speedup"] = ours_best / tb["torch"]["best_s"] if tb else None
+    # numpy / torch from the round-robin timing (same load on both)
+    ratios["torch_speedup"] = tb["speedup_interleaved"] if tb else None
     ratios["torch_over_torch_floor"] = tb["torch_over_torch_floor"] if tb else None
     ratios["sdeint_over_ours"] = (
         res["sdeint"]["extrapolated_best_s"] / ours_best
@@ -549,9 +589,9 @@ def large_case(
     }
 
     if with_torch:
-        tr = torch_run(net, k, x0, steps, interval, h, repeats, "cpu")
+        tr = torch_run(net, k, x0, steps, interval, h, repeats, "cpu", reference=run)
         res["torch_backend"] = tr
-        res["torch_speedup"] = best / tr["torch"]["best_s"]
+        res["torch_speedup"] = tr["speedup_interleaved"]
     # Memory of one interval (draw + integrate), each in a fresh process so
     # that the tracemalloc peak and the ru_maxrss growth are its own.
     mem = [memory_child(paths, sub, h, seed) for sub in sorted({1, interval})]
@@ -637,7 +677,8 @@ def render(results: dict[str, Any]) -> str:
     b = m["blas"]
     lines.append(
         f"- CPU: {m.get('cpu_model', m['processor'])}, cpu_count={m['cpu_count']}, "
-        f"affinity={m['affinity_cpus']}"
+        f"affinity={m['affinity_cpus']}, load average at start (1/5/15 min) "
+        f"{', '.join(f'{v:.1f}' for v in m.get('load_average_1_5_15', []))}"
     )
     lines.append(
         f"- Python {m['python']}, numpy {m['numpy']}, scipy {m['scipy']}, "
@@ -726,7 +767,9 @@ def render(results: dict[str, Any]) -> str:
     lines.append("")
     lines.append(
         "Ratios are computed from the best times; the ratio column of the torch row is "
-        "numpy time / torch time, of the torch floor row torch time / torch floor. "
+        "numpy time / torch time, both timed round-robin in the same rounds (numpy best "
+        + (f"{tb['reference_interleaved']['best_s']:.3f} s there" if tb else "n/a")
+        + "), of the torch floor row torch time / torch floor. "
     )
     lines.append(
         f"Ours: {r['ours_path_steps_per_s']:.3g} path-steps/s. "
@@ -765,7 +808,8 @@ def render(results: dict[str, Any]) -> str:
         lines.append(
             f"- torch back end, float32, CPU: best {tt['best_s']:.3f} s, median "
             f"{tt['median_s']:.3f} s, {tbig['torch_path_steps_per_s']:.4g} path-steps/s; "
-            f"speedup {big['torch_speedup']:.2f}x over numpy float64 (target >= 2.5): "
+            f"speedup {big['torch_speedup']:.2f}x over numpy float64 (timed round-robin with "
+            f"it: numpy best {tbig['reference_interleaved']['best_s']:.3f} s; target >= 2.5): "
             f"{'MET' if ok else 'NOT MET'}; torch/torch floor "
             f"{tbig['torch_over_torch_floor']:.2f}"
         )

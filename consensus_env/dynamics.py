@@ -31,6 +31,18 @@ rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
 drawing ``(rows, C)`` substep by substep.  Hence a path's increments depend only
 on its generator, not on how intervals or batches are split, and the number of
 draws never depends on the gain (common random numbers).
+
+Back ends
+---------
+The operators (difference ``D``, scatter ``a_e``, Laplacian) are built once
+with numpy/scipy; the loop runs through an ops object of
+:mod:`consensus_env.backends` -- numpy (default) or torch (CPU/CUDA,
+float32/float64) -- that differs only in array calls.  ``backend="numba"``
+runs the same substep in the compiled kernel of
+:mod:`consensus_env.numba_kernel` (small batches, scalar intensities and
+gains).  torch ``Generator`` streams are drawn one ``(C, rows)`` block per
+substep and generator, so they too do not depend on how substeps are split
+into intervals; numpy generators give the same normals on every back end.
 """
 
 from __future__ import annotations
@@ -65,6 +77,9 @@ GainLike = float | np.ndarray
 class IntervalResult:
     """Result of one control interval.
 
+    Arrays are numpy, or torch tensors on the integrator's device when the
+    call passed tensors (``backend="torch"``).
+
     Attributes
     ----------
     state : ndarray, shape (batch, N, n)
@@ -78,9 +93,17 @@ class IntervalResult:
         Paths that became non-finite or exceeded the blow-up threshold.
     """
 
-    state: np.ndarray
-    measurements: np.ndarray | None
-    diverged: np.ndarray
+    state: Any
+    measurements: Any
+    diverged: Any
+
+    def numpy(self) -> IntervalResult:
+        """The same result with numpy arrays (copied from the device if needed)."""
+
+        def host(a: Any) -> Any:
+            return a.detach().cpu().numpy() if is_torch_tensor(a) else a
+
+        return IntervalResult(host(self.state), host(self.measurements), host(self.diverged))
 
 
 def disagreement(x: np.ndarray) -> np.ndarray:

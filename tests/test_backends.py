@@ -317,6 +317,11 @@ def test_numba_flags_divergence_and_rejects_what_it_does_not_cover() -> None:
     assert res.diverged.tolist() == [True, False]
     np.testing.assert_array_equal(res.state[0], x[0])
     assert np.all(res.measurements[0] == 0) and np.all(np.isfinite(res.state))
+    # common random numbers: the draws do not depend on the gain
+    r1, r2 = np.random.default_rng(3), np.random.default_rng(3)
+    fast.step(x, 0.1, 5, r1, gain=0.1, measure=True)
+    fast.step(x, 0.1, 5, r2, gain=np.array([5.0, 0.0]), measure=False)
+    assert r1.bit_generator.state == r2.bit_generator.state
     with pytest.raises(ValueError, match="scalar gains"):
         fast.step(x, 0.1, 2, np.random.default_rng(0), gain_matrix=np.eye(1))
     with pytest.raises(ValueError, match="scalar intensities"):
@@ -336,3 +341,13 @@ def test_gym_env_takes_the_numba_backend() -> None:
         rews = [env.step(np.array([0.1 * t], np.float32))[1] for t in range(5)]
         out[be] = (obs, rews)
     np.testing.assert_allclose(out["numba"][1], out["numpy"][1], rtol=1e-10)
+
+
+def test_interval_result_numpy_copies_tensors_to_the_host() -> None:
+    net = make_network("ring", num_agents=4)
+    sde = ConsensusSDE(net, HomogeneousNoise(0.2), backend="torch")
+    res = sde.step(torch.ones(2, 4, 1), 0.1, 2, sde.generators(0), gain=1.0, measure=True)
+    host = res.numpy()
+    assert isinstance(host.state, np.ndarray) and isinstance(host.measurements, np.ndarray)
+    np.testing.assert_array_equal(host.state, res.state.numpy())
+    assert host.diverged.dtype == bool
