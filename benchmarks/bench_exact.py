@@ -11,8 +11,9 @@ normal initial states; cost ``J = h sum_{t<S} E||delta_t||^2 + E||delta_S||^2``
 of the Euler-Maruyama chain with ``h = 0.1`` over ``S = 30`` steps, computed
 exactly by :class:`consensus_env.large_moments.SparseEMMoments` (sparse
 recursion, adjoint gradient).  Rows: one cost, one cost and gradient, the
-exact-optimal common gain and the exact-optimal per-agent gains (wall time,
-evaluations, cost), and the dense engine's limit for comparison.  Writes
+exact-optimal common gain, the exact-optimal per-agent gains and a 3-segment
+open-loop schedule (wall time, evaluations, cost), and the dense engine's
+limit for comparison.  Writes
 ``benchmarks/results/exact_large.{json,md}``.
 """
 
@@ -55,6 +56,7 @@ def run(n_agents: int, steps: int, h: float) -> dict[str, Any]:
     const = big.optimal_constant_gain(steps, **kw)
     agents = big.optimal_agent_gains(steps, start=np.full(n_agents, const.gain), **kw)
     total = const.seconds + agents.seconds
+    sched = big.optimal_schedule(steps, 3, **kw)
     msd_const, _ = big.moments(const.gain, steps)
     msd_agents, _ = big.moments(agents.gain, steps)
     return {
@@ -85,6 +87,13 @@ def run(n_agents: int, steps: int, h: float) -> dict[str, Any]:
                     np.bincount(net.receivers, sig**2, n_agents) / np.bincount(net.receivers),
                 )[0, 1]
             ),
+        },
+        "schedule": {
+            "segments": 3,
+            "gain": [float(v) for v in sched.gain],
+            "cost": sched.value,
+            "evaluations": sched.evaluations,
+            "seconds": sched.seconds,
         },
         "total_s": total,
         "target_s": TARGET_S,
@@ -121,6 +130,10 @@ def render(r: dict[str, Any], machine: dict[str, Any], quick: bool) -> str:
         f"{c['evaluations']} | {c['cost']:.4f} |",
         f"| exact-optimal per-agent gains (from k*) | {a['seconds']:.1f} | "
         f"{a['evaluations']} | {a['cost']:.4f} |",
+        f"| exact-optimal open-loop schedule, {r['schedule']['segments']} segments "
+        f"(k = {', '.join(f'{v:.3f}' for v in r['schedule']['gain'])}; includes its own "
+        f"common-gain search) | {r['schedule']['seconds']:.1f} | "
+        f"{r['schedule']['evaluations']} | {r['schedule']['cost']:.4f} |",
         "",
         f"Per-agent gains span [{a['gain_min']:.3f}, {a['gain_max']:.3f}]; correlation with "
         f"the agent's mean incoming sigma^2: {a['gain_corr_with_mean_incoming_sigma2']:.2f}. "

@@ -34,7 +34,9 @@ Its gradient in all ``k_i`` comes from one adjoint (backward) sweep,
 
 so a gradient costs about twice a cost evaluation, whatever ``N``.
 scipy's L-BFGS-B then finds exact-optimal per-agent gains; the best constant
-gain is the same problem on the line ``k_i = k``.
+gain is the same problem on the line ``k_i = k``; a piecewise-constant
+schedule (per segment ``s``: ``D_s``, ``Phi_s``) sums the same terms over its
+segment's steps, which gives the exact-optimal open-loop schedule.
 
 Scope: ``n = 1``, scalar (homogeneous or per-channel) intensities, either
 coupling; the chain's step ``h`` is that of the simulator being matched.
@@ -58,12 +60,13 @@ __all__ = ["LargeGainOptimum", "SparseEMMoments"]
 
 @dataclass(frozen=True)
 class LargeGainOptimum:
-    """Result of :meth:`SparseEMMoments.optimal_agent_gains` / ``optimal_constant_gain``.
+    """Result of the optimisers of :class:`SparseEMMoments`.
 
     Attributes
     ----------
-    gain : float or ndarray of shape (N,)
-        Optimal common gain ``k`` or per-agent gains ``k_i``.
+    gain : float or ndarray
+        Optimal common gain ``k``, per-agent gains ``k_i`` (N,) or schedule ``k_s``
+        (segments,).
     value : float
         Exact cost ``J`` at the optimum.
     success : bool
@@ -213,6 +216,20 @@ class SparseEMMoments:
         return np.array(msd), np.array(drift)
 
     # --------------------------------------------------------- cost + grad
+    def _schedule(self, gain: Any, steps: int) -> np.ndarray:
+        """Gains as a ``(segments, N)`` schedule of equal segments covering ``steps``."""
+        g = np.asarray(gain, dtype=np.float64)
+        if g.ndim == 2:
+            if g.shape[1] != self.N or g.shape[0] < 1 or steps % g.shape[0]:
+                raise ValueError(
+                    f"a gain schedule must have shape (segments, N) = (S, {self.N}) with "
+                    f"segments dividing steps = {steps}; found {g.shape}"
+                )
+            if not np.all(np.isfinite(g)):
+                raise ValueError("gain must be finite, found NaN or inf")
+            return g
+        return self._gains(g)[None, :]
+
     def cost(
         self,
         gain: Any,
@@ -224,24 +241,40 @@ class SparseEMMoments:
         gain_penalty: float = 0.0,
         gradient: bool = True,
     ) -> tuple[float, np.ndarray | None]:
-        """Exact cost ``J`` of the module docstring and (optionally) ``dJ/dk_i``.
+        """Exact cost ``J`` of the module docstring and (optionally) its gradient.
 
-        Returns ``(J, grad)`` with ``grad`` of shape (N,) (``None`` without
-        ``gradient``); ``J = inf`` if the chain overflows.
+        Parameters
+        ----------
+        gain : float, array (N,) or array (segments, N)
+            Common gain, per-agent gains, or a piecewise-constant schedule of
+            per-agent gains over equal segments (``segments`` divides ``steps``;
+            the gain penalty then sums ``h * steps/segments * mean_i k_{s,i}^2``).
+        steps : int
+            ``S``, steps of the chain.
+
+        Returns
+        -------
+        (J, grad)
+            ``grad`` has the shape of the per-agent gains, ``(N,)`` or
+            ``(segments, N)`` (``None`` without ``gradient``); ``J = inf`` if
+            the chain overflows.
         """
-        k = self._gains(gain)
-        h, n_ag, lap = self.h, self.N, self.L
         steps = int(steps)
         if steps < 1:
             raise ValueError(f"steps must be >= 1, found {steps}")
-        phi = self._phi(k)
+        sched = self._schedule(gain, steps)
+        n_seg = sched.shape[0]
+        per = steps // n_seg
+        h, n_ag, lap = self.h, self.N, self.L
         ri, rj, si, sj, w = self._ri, self._rj, self._si, self._sj, self._w
-        kk = w * k[ri] * k[rj]  # a_e sigma_e a_f sigma_f k_i k_i'
+        phis = [self._phi(k) for k in sched]
+        kks = [w * k[ri] * k[rj] for k in sched]  # a_e sigma_e a_f sigma_f k_i k_i'
         q = self.initial_moment(x0)
         stored: list[tuple[np.ndarray, np.ndarray]] = []  # (Phi Q_t)^T, s(Q_t)
         running = 0.0
         with np.errstate(over="ignore", invalid="ignore"):
-            for _ in range(steps):
+            for t in range(steps):
+                phi, kk = phis[t // per], kks[t // per]
                 running += h * self.msd(q)
                 # Q symmetric: Phi Q Phi^T = Phi (Phi Q)^T, both products on C-ordered arrays
                 y_t = np.ascontiguousarray((phi @ q).T)
@@ -251,30 +284,33 @@ class SparseEMMoments:
                 q = phi @ y_t
                 np.add.at(q, (ri, rj), h * kk * pair)  # + h D M(Q) D
                 if not np.isfinite(q).all():
-                    return np.inf, (np.full(n_ag, np.nan) if gradient else None)
+                    return np.inf, (np.full(sched.shape, np.nan) if gradient else None)
         value = (
             running
             + terminal_weight * self.msd(q)
             + consensus_weight * self.drift(q)
-            + gain_penalty * h * steps * float(np.mean(k**2))
+            + gain_penalty * h * per * float(np.sum(np.mean(sched**2, axis=1)))
         )
         if not gradient:
             return float(value), None
         # Adjoint sweep: Lambda_S = w_T (I - J) + w_c 11^T / N^2,
-        # Lambda_t = C_t + F^*(Lambda_{t+1}).
+        # Lambda_t = C_t + F_t^*(Lambda_{t+1}).
         lam = terminal_weight * (np.eye(n_ag) - 1.0 / n_ag) + consensus_weight / n_ag**2
-        grad = np.zeros(n_ag)
-        phi_t = phi.T.tocsr()
+        grad = np.zeros(sched.shape)
+        phis_t = [phi.T.tocsr() for phi in phis]
         diag = np.arange(n_ag)
         for t in range(steps - 1, -1, -1):
+            seg = t // per
+            k, kk, g = sched[seg], kks[seg], grad[seg]
             y_t, pair = stored[t]
             x = lap @ y_t  # L Q Phi^T
-            grad -= 2.0 * h * np.einsum("ij,ij->i", lam, x)
+            g -= 2.0 * h * np.einsum("ij,ij->i", lam, x)
             # sum_j Lambda_ij M_ij k_j over M's pattern
-            np.add.at(grad, ri, 2.0 * h * w * pair * lam[ri, rj] * k[rj])
+            np.add.at(g, ri, 2.0 * h * w * pair * lam[ri, rj] * k[rj])
             if t == 0:
                 break
-            # Lambda_t = h (I - J) + Phi^T Lambda Phi + h M^*(D Lambda D)
+            # Lambda_t = h (I - J) + Phi^T Lambda Phi + h M^*(D Lambda D), Phi, D of step t
+            phi_t = phis_t[seg]
             z = np.ascontiguousarray((phi_t @ lam).T)
             new = phi_t @ z
             c = h * kk * lam[ri, rj]
@@ -285,8 +321,8 @@ class SparseEMMoments:
             new[diag, diag] += h
             new -= h / n_ag
             lam = new
-        grad += gain_penalty * h * steps * 2.0 * k / n_ag
-        return float(value), grad
+        grad += gain_penalty * h * per * 2.0 * sched / n_ag
+        return float(value), (grad if np.ndim(gain) == 2 else grad[0])
 
     # ---------------------------------------------------------- optimisers
     def default_bounds(self) -> tuple[float, float]:
@@ -371,6 +407,58 @@ class SparseEMMoments:
         gain, value = (res.x, float(res.fun)) if res.fun <= best0 else (k0, float(best0))
         return LargeGainOptimum(
             gain=np.asarray(gain),
+            value=value,
+            success=bool(res.success),
+            evaluations=count[0],
+            seconds=time.perf_counter() - t0,
+        )
+
+    def optimal_schedule(
+        self,
+        steps: int,
+        segments: int,
+        x0: Any = None,
+        *,
+        bounds: tuple[float, float] | None = None,
+        maxiter: int = 200,
+        **weights: float,
+    ) -> LargeGainOptimum:
+        """Exact-optimal open-loop schedule of common gains ``k_1..k_segments``.
+
+        Equal segments of ``steps / segments`` steps; L-BFGS-B with the adjoint
+        gradient (``dJ/dk_s = sum_i dJ/dk_{s,i}``) from the best common gain;
+        never worse than it.
+        """
+        if isinstance(segments, bool) or not isinstance(segments, int) or segments < 1:
+            raise ValueError(f"segments must be a positive integer, found {segments!r}")
+        if steps % segments:
+            raise ValueError(f"segments = {segments} must divide steps = {steps}")
+        lo, hi = bounds if bounds is not None else self.default_bounds()
+        t0 = time.perf_counter()
+        const = self.optimal_constant_gain(steps, x0, bounds=(lo, hi), **weights)
+        count = [const.evaluations]
+
+        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            val, g = self.cost(np.repeat(v[:, None], self.N, axis=1), steps, x0, **weights)
+            if not np.isfinite(val):
+                return 1e300, np.zeros(segments)
+            return val, g.sum(axis=1)
+
+        res = opt.minimize(
+            f,
+            np.full(segments, const.gain),
+            jac=True,
+            method="L-BFGS-B",
+            bounds=[(lo, hi)] * segments,
+            options={"maxiter": int(maxiter)},
+        )
+        if res.fun <= const.value:
+            gain, value = np.asarray(res.x), float(res.fun)
+        else:
+            gain, value = np.full(segments, const.gain), const.value
+        return LargeGainOptimum(
+            gain=gain,
             value=value,
             success=bool(res.success),
             evaluations=count[0],

@@ -91,3 +91,42 @@ def test_bad_inputs_rejected() -> None:
         big.cost(np.ones(3), 5)
     with pytest.raises(ValueError, match="steps must be"):
         big.cost(1.0, 0)
+
+
+def test_schedule_cost_and_gradient_match_the_dense_engine_and_finite_differences() -> None:
+    net = make_network("random_regular", num_agents=8, degree=3, seed=2)
+    noise = _hetero(net, "independent", 3)
+    h, steps = 0.05, 12
+    sched = np.random.default_rng(6).uniform(0.3, 1.4, (3, net.num_agents))
+    eng = MomentEngine(net, noise, 1)
+    q = eng.initial_moment(None)
+    msd = []
+    for k in sched:
+        mom, q = eng.em_propagate(eng.gains(k), q, h, steps // 3)
+        msd.extend(mom.msd[:-1])
+    big = SparseEMMoments(net, noise, h)
+    val, grad = big.cost(sched, steps, terminal_weight=1.5, gain_penalty=0.2)
+    expect = h * np.sum(msd) + 1.5 * mom.msd[-1] + 0.2 * h * 4 * np.sum(np.mean(sched**2, 1))
+    assert val == pytest.approx(expect, rel=1e-12)
+    assert grad.shape == sched.shape
+    eps = 1e-6
+    for s, i in [(0, 0), (1, 3), (2, 7), (2, 1)]:
+        up, dn = sched.copy(), sched.copy()
+        up[s, i] += eps
+        dn[s, i] -= eps
+        kw = dict(terminal_weight=1.5, gain_penalty=0.2, gradient=False)
+        fd = (big.cost(up, steps, **kw)[0] - big.cost(dn, steps, **kw)[0]) / (2 * eps)
+        assert grad[s, i] == pytest.approx(fd, rel=1e-6, abs=1e-8)
+    with pytest.raises(ValueError, match="segments dividing steps"):
+        big.cost(sched, 13)
+
+
+def test_optimal_schedule_is_no_worse_than_the_best_constant_gain() -> None:
+    net = make_network("ring", num_agents=6)
+    big = SparseEMMoments(net, HomogeneousNoise(0.4), 0.05)
+    const = big.optimal_constant_gain(40, terminal_weight=5.0)
+    sched = big.optimal_schedule(40, 4, terminal_weight=5.0)
+    assert sched.gain.shape == (4,)
+    assert sched.value <= const.value + 1e-12
+    # a time-varying schedule does strictly better on a finite horizon with a terminal weight
+    assert sched.value < const.value * (1 - 1e-6)
