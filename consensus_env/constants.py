@@ -10,12 +10,16 @@ __all__ = [
     "DENSE_MOMENT_LIMIT",
     "DENSE_SPECTRUM_LIMIT",
     "FEATURE_LOG_CLIP",
+    "FLOAT32_REWARD_BOUND",
     "GAIN_TUNING_ACTION_MODES",
     "GAIN_TUNING_MEASUREMENT_CLIP",
     "MATRIX_FREE_MOMENT_LIMIT",
     "NOISY_CONSENSUS_ACTION_MODES",
     "NOISY_CONSENSUS_MEASUREMENT_CLIP",
     "NOISY_CONSENSUS_REWARD_SCOPES",
+    "SPECTRUM_LU_FILL",
+    "SPECTRUM_MAXITER",
+    "SPECTRUM_TOL",
     "TINY",
 ]
 
@@ -23,6 +27,13 @@ __all__ = [
 #: Largest number of agents ``N`` for which :class:`~consensus_env.network.Network`
 #: builds dense ``A``/``L`` by default and computes the full spectrum (``eigh``).
 DENSE_SPECTRUM_LIMIT = 2000
+#: Restarts of each capped Lanczos run of the sparse spectrum (bounded work).
+SPECTRUM_MAXITER = 10
+#: Residual ``||L v - l v|| / (2 max_i d_i)`` a sparse eigenpair must reach to be reported.
+SPECTRUM_TOL = 1e-8
+#: Largest ``N x bandwidth`` (reverse Cuthill-McKee) for which the sparse spectrum
+#: factorises ``L`` for shift-invert.
+SPECTRUM_LU_FILL = 5 * 10**7
 #: Largest ``(N n)^2`` for which :class:`~consensus_env.moments.MomentEngine`
 #: builds dense second-moment generators (``N n <= 50``).
 DENSE_MOMENT_LIMIT = 2500
@@ -32,6 +43,9 @@ MATRIX_FREE_MOMENT_LIMIT = 4_000_000
 TINY = 1e-300
 
 # ------------------------------------------------------- both environments
+#: Bound on the magnitude of rewards the SB3 adapters hand to torch (float32):
+#: their squares and discounted sums over 10^4 steps stay below float32's 3.4e38.
+FLOAT32_REWARD_BOUND = 1e15
 #: Bound on the log-scale observation features (finite observation spaces).
 FEATURE_LOG_CLIP = 50.0
 

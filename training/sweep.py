@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from training.rundir import path_component
 from training.sweep_jobs import RunOutcome, execute_run
 from training.sweep_spec import Run, SweepSpec, load_sweep
 
@@ -232,10 +233,7 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
     The x axis lists the runs by their varying parameters; runs of other
     kinds or that lack the metric are left out of that plot.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.figure import Figure
 
     plots = out / "plots"
     plots.mkdir(parents=True, exist_ok=True)
@@ -252,7 +250,8 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
             ys.append(float(m[name]))
             ci = m.get(f"{name}_ci", m.get(f"{name.removesuffix('_mean_return')}_return_ci"))
             errs.append(float(ci) if isinstance(ci, int | float) and math.isfinite(ci) else 0.0)
-        fig, ax = plt.subplots(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        fig = Figure(figsize=(max(6.4, 0.5 * len(xs) + 2), 4.0), dpi=100)
+        ax = fig.subplots()
         ax.errorbar(range(len(xs)), ys, yerr=errs, fmt="o", capsize=3)
         ax.set_xticks(range(len(xs)))
         ax.set_xticklabels(xs, rotation=45, ha="right", fontsize=7)
@@ -261,7 +260,6 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.grid(alpha=0.3)
         path = plots / f"{''.join(c if c.isalnum() or c in '._-' else '_' for c in name)}.png"
         fig.savefig(path, bbox_inches="tight")
-        plt.close(fig)
         paths.append(path)
     return paths
 
@@ -339,7 +337,8 @@ def run_sweep(
     spec : SweepSpec or path
         Parsed sweep or a YAML sweep file.
     out_dir : path, optional
-        Results folder (default ``results/sweeps/<name>``).
+        Results folder (default ``results/sweeps/<name>``, the name made one
+        path component by :func:`~training.rundir.path_component`).
     resume : bool
         Skip runs whose ``metrics.json`` is complete with ``status: ok``;
         failed runs are retried.
@@ -368,7 +367,10 @@ def run_sweep(
         require_ray()
     if not isinstance(spec, SweepSpec):
         spec = load_sweep(spec)
-    out = Path(out_dir) if out_dir is not None else Path("results/sweeps") / spec.name
+    if out_dir is not None:
+        out = Path(out_dir)
+    else:  # the name comes from a file: one path component, never a path
+        out = Path("results/sweeps") / path_component(spec.name, what="sweep name")
     previous = {run.run_id: load_metrics(out / run.run_id) for run in spec.runs}
     if not resume and any(rec is not None for rec in previous.values()):
         raise FileExistsError(
