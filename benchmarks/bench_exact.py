@@ -54,8 +54,8 @@ def run(n_agents: int, steps: int, h: float) -> dict[str, Any]:
     big.cost(1.0, steps, **kw)
     t_grad = time.perf_counter() - t0
     const = big.optimal_constant_gain(steps, **kw)
-    agents = big.optimal_agent_gains(steps, start=np.full(n_agents, const.gain), **kw)
-    total = const.seconds + agents.seconds
+    agents = big.optimal_agent_gains(steps, **kw)  # its own common-gain search first
+    total = agents.seconds
     sched = big.optimal_schedule(steps, 3, **kw)
     msd_const, _ = big.moments(const.gain, steps)
     msd_agents, _ = big.moments(agents.gain, steps)
@@ -128,7 +128,8 @@ def render(r: dict[str, Any], machine: dict[str, Any], quick: bool) -> str:
         f"| one cost and gradient (k = 1) | {r['cost_and_gradient_s']:.2f} | 1 | |",
         f"| exact-optimal common gain k* = {c['gain']:.4f} | {c['seconds']:.1f} | "
         f"{c['evaluations']} | {c['cost']:.4f} |",
-        f"| exact-optimal per-agent gains (from k*) | {a['seconds']:.1f} | "
+        f"| exact-optimal per-agent gains (common-gain search, then L-BFGS-B from it) | "
+        f"{a['seconds']:.1f} | "
         f"{a['evaluations']} | {a['cost']:.4f} |",
         f"| exact-optimal open-loop schedule, {r['schedule']['segments']} segments "
         f"(k = {', '.join(f'{v:.3f}' for v in r['schedule']['gain'])}; includes its own "
@@ -141,7 +142,7 @@ def render(r: dict[str, Any], machine: dict[str, Any], quick: bool) -> str:
         f"{100 * (1 - a['cost'] / c['cost']):.2f}%; E||delta_S||^2 "
         f"{r['msd_final_constant']:.4f} -> {r['msd_final_agents']:.4f}.",
         "",
-        f"Common + per-agent optimisation: {r['total_s']:.1f} s (target < "
+        f"Per-agent optimisation, common-gain search included: {r['total_s']:.1f} s (target < "
         f"{r['target_s']:.0f} s at N = 1,000): "
         + ("MET" if ok and r["N"] >= 1000 else ("NOT MET" if r["N"] >= 1000 else "quick run")),
         "",

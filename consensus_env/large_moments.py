@@ -49,7 +49,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize as opt
 import scipy.sparse as sp
 
 from consensus_env.network import Network
@@ -331,6 +330,60 @@ class SparseEMMoments:
         d_max = float(self.L.diagonal().max())
         return 1e-6, 1.0 / (self.h * max(d_max, 1e-12))
 
+    def _minimise(
+        self,
+        steps: int,
+        x0: Any,
+        bounds: tuple[float, float] | None,
+        weights: dict[str, float],
+        *,
+        size: int = 0,
+        expand: Any = None,
+        reduce: Any = None,
+        maxiter: int | None = None,
+    ) -> LargeGainOptimum:
+        """:func:`consensus_env.moments.minimise_gains` on this exact cost.
+
+        Step 1 (best common gain) uses cost evaluations only, on a 6-point grid
+        and bounded Brent; step 2 (``size`` gains, ``expand`` maps them to the
+        cost's gain argument and ``reduce`` the cost's gradient back) uses the
+        adjoint gradient.
+        """
+        from consensus_env.moments import minimise_gains
+
+        lo, hi = bounds if bounds is not None else self.default_bounds()
+        t0, count = time.perf_counter(), [0]
+
+        def constant(v: float) -> float:
+            count[0] += 1
+            val = self.cost(float(v), steps, x0, gradient=False, **weights)[0]
+            return val if np.isfinite(val) else np.inf
+
+        def vector(v: np.ndarray) -> tuple[float, np.ndarray]:
+            count[0] += 1
+            val, g = self.cost(expand(v), steps, x0, **weights)
+            if not np.isfinite(val):
+                return 1e300, np.zeros(size)
+            return val, reduce(g)
+
+        res = minimise_gains(
+            constant,
+            (lo, hi),
+            grid=6,
+            xatol=1e-5,
+            vector_cost=vector if size else None,
+            size=size,
+            maxiter=maxiter,
+            vector_jac=True,
+        )
+        return LargeGainOptimum(
+            gain=res.gain,
+            value=float(res.value),
+            success=bool(res.success),
+            evaluations=count[0],
+            seconds=time.perf_counter() - t0,
+        )
+
     def optimal_constant_gain(
         self,
         steps: int,
@@ -339,30 +392,8 @@ class SparseEMMoments:
         bounds: tuple[float, float] | None = None,
         **weights: float,
     ) -> LargeGainOptimum:
-        """Exact-optimal common gain ``k``: a geometric grid on the cost, then bounded
-        Brent between the best point's neighbours (cost evaluations only: the
-        one-dimensional search needs no adjoint)."""
-        lo, hi = bounds if bounds is not None else self.default_bounds()
-        t0, count = time.perf_counter(), [0]
-
-        def f(v: float) -> float:
-            count[0] += 1
-            val = self.cost(float(v), steps, x0, gradient=False, **weights)[0]
-            return val if np.isfinite(val) else 1e300
-
-        grid = np.geomspace(max(lo, 1e-3 * hi), hi, 6)
-        vals = np.array([f(g) for g in grid])
-        i = int(np.argmin(vals))
-        a, b = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
-        res = opt.minimize_scalar(f, bounds=(a, b), method="bounded", options={"xatol": 1e-5})
-        gain, value = (float(res.x), float(res.fun)) if res.fun <= vals[i] else (grid[i], vals[i])
-        return LargeGainOptimum(
-            gain=float(gain),
-            value=float(value),
-            success=bool(res.success),
-            evaluations=count[0],
-            seconds=time.perf_counter() - t0,
-        )
+        """Exact-optimal common gain ``k`` (grid and bounded Brent on the exact cost)."""
+        return self._minimise(steps, x0, bounds, weights)
 
     def optimal_agent_gains(
         self,
@@ -370,47 +401,20 @@ class SparseEMMoments:
         x0: Any = None,
         *,
         bounds: tuple[float, float] | None = None,
-        start: Any = None,
         maxiter: int = 200,
         **weights: float,
     ) -> LargeGainOptimum:
-        """Exact-optimal per-agent gains ``k_i`` (L-BFGS-B with the adjoint gradient).
-
-        ``start`` defaults to the best common gain (:meth:`optimal_constant_gain`);
-        the result is never worse than it.
-        """
-        lo, hi = bounds if bounds is not None else self.default_bounds()
-        t0, count = time.perf_counter(), [0]
-        if start is None:
-            const = self.optimal_constant_gain(steps, x0, bounds=(lo, hi), **weights)
-            k0, best0 = np.full(self.N, const.gain), const.value
-            count[0] += const.evaluations
-        else:
-            k0 = self._gains(start)
-            best0 = self.cost(k0, steps, x0, gradient=False, **weights)[0]
-
-        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
-            count[0] += 1
-            val, g = self.cost(v, steps, x0, **weights)
-            if not np.isfinite(val):
-                return 1e300, np.full(self.N, 0.0)
-            return val, g
-
-        res = opt.minimize(
-            f,
-            k0,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=[(lo, hi)] * self.N,
-            options={"maxiter": int(maxiter)},
-        )
-        gain, value = (res.x, float(res.fun)) if res.fun <= best0 else (k0, float(best0))
-        return LargeGainOptimum(
-            gain=np.asarray(gain),
-            value=value,
-            success=bool(res.success),
-            evaluations=count[0],
-            seconds=time.perf_counter() - t0,
+        """Exact-optimal per-agent gains ``k_i``: the best common gain, then L-BFGS-B
+        with the adjoint gradient from it; never worse than the common gain."""
+        return self._minimise(
+            steps,
+            x0,
+            bounds,
+            weights,
+            size=self.N,
+            expand=lambda v: v,
+            reduce=lambda g: g,
+            maxiter=maxiter,
         )
 
     def optimal_schedule(
@@ -425,42 +429,22 @@ class SparseEMMoments:
     ) -> LargeGainOptimum:
         """Exact-optimal open-loop schedule of common gains ``k_1..k_segments``.
 
-        Equal segments of ``steps / segments`` steps; L-BFGS-B with the adjoint
-        gradient (``dJ/dk_s = sum_i dJ/dk_{s,i}``) from the best common gain;
-        never worse than it.
+        Equal segments of ``steps / segments`` steps; the best common gain, then
+        L-BFGS-B with the adjoint gradient ``dJ/dk_s = sum_i dJ/dk_{s,i}``;
+        never worse than the common gain.
         """
         if isinstance(segments, bool) or not isinstance(segments, int) or segments < 1:
             raise ValueError(f"segments must be a positive integer, found {segments!r}")
         if steps % segments:
             raise ValueError(f"segments = {segments} must divide steps = {steps}")
-        lo, hi = bounds if bounds is not None else self.default_bounds()
-        t0 = time.perf_counter()
-        const = self.optimal_constant_gain(steps, x0, bounds=(lo, hi), **weights)
-        count = [const.evaluations]
-
-        def f(v: np.ndarray) -> tuple[float, np.ndarray]:
-            count[0] += 1
-            val, g = self.cost(np.repeat(v[:, None], self.N, axis=1), steps, x0, **weights)
-            if not np.isfinite(val):
-                return 1e300, np.zeros(segments)
-            return val, g.sum(axis=1)
-
-        res = opt.minimize(
-            f,
-            np.full(segments, const.gain),
-            jac=True,
-            method="L-BFGS-B",
-            bounds=[(lo, hi)] * segments,
-            options={"maxiter": int(maxiter)},
-        )
-        if res.fun <= const.value:
-            gain, value = np.asarray(res.x), float(res.fun)
-        else:
-            gain, value = np.full(segments, const.gain), const.value
-        return LargeGainOptimum(
-            gain=gain,
-            value=value,
-            success=bool(res.success),
-            evaluations=count[0],
-            seconds=time.perf_counter() - t0,
+        n_ag = self.N
+        return self._minimise(
+            steps,
+            x0,
+            bounds,
+            weights,
+            size=segments,
+            expand=lambda v: np.repeat(np.asarray(v)[:, None], n_ag, axis=1),
+            reduce=lambda g: g.sum(axis=1),
+            maxiter=maxiter,
         )

@@ -790,6 +790,7 @@ def minimise_gains(
     maxiter: int | None = None,
     fallback: bool = True,
     objective: str = "cost",
+    vector_jac: bool = False,
 ) -> GainOptimum:
     """The one gain optimiser: best constant gain, then (optionally) a vector of gains.
 
@@ -800,7 +801,9 @@ def minimise_gains(
     2. With ``vector_cost`` (a schedule, per-agent gains): L-BFGS-B over
        ``size`` gains in ``[lo, hi]`` (``maxiter`` iterations at most) from the
        best constant; its result is kept unless it is worse than the constant
-       and ``fallback`` is set.
+       and ``fallback`` is set.  With ``vector_jac``, ``vector_cost`` returns
+       ``(cost, gradient)`` (an exact adjoint gradient, as in
+       :mod:`consensus_env.large_moments`) instead of L-BFGS-B's finite differences.
 
     Every exact optimiser of the package -- :func:`optimal_constant_gain`,
     :func:`optimal_schedule`, :func:`optimal_agent_gains` and the
@@ -834,6 +837,7 @@ def minimise_gains(
         vector_cost,
         np.full(size, k),
         method="L-BFGS-B",
+        jac=vector_jac,
         bounds=[(lo, hi)] * size,
         options=options,
     )
