@@ -1232,7 +1232,7 @@ def simulate(
     dtype : {float64, float32}
         Working precision (float64 by default).
     block_paths : int, optional
-        Rows per random stream (default 256 on numpy; on torch, ``paths``:
+        Rows per random stream (default 256 on numpy and numba; on torch, ``paths``:
         one stream, since every torch stream costs one draw call per substep).
     backend, device :
         As in :class:`ConsensusSDE`.  On torch the paths stay on the device;
@@ -1251,7 +1251,7 @@ def simulate(
     SimulationResult
     """
     if block_paths is None:
-        block_paths = 256 if backend == "numpy" else paths
+        block_paths = paths if backend == "torch" else 256
     for name, val in (("paths", paths), ("block_paths", block_paths)):
         if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
             raise ValueError(f"{name} must be a positive integer, found {val!r}")

@@ -351,3 +351,12 @@ def test_interval_result_numpy_copies_tensors_to_the_host() -> None:
     assert isinstance(host.state, np.ndarray) and isinstance(host.measurements, np.ndarray)
     np.testing.assert_array_equal(host.state, res.state.numpy())
     assert host.diverged.dtype == bool
+
+
+def test_simulate_on_numba_reproduces_numpy_over_several_streams() -> None:
+    pytest.importorskip("numba")
+    net = make_network("ring", num_agents=6)
+    kw = dict(paths=600, horizon=0.5, dt=0.05, seed=1, record_every=2)
+    a = simulate(net, HomogeneousNoise(0.3), 0.8, **kw)
+    b = simulate(net, HomogeneousNoise(0.3), 0.8, backend="numba", **kw)
+    np.testing.assert_allclose(b.disagreement, a.disagreement, rtol=1e-10)
