@@ -129,6 +129,36 @@ def vector_steps_per_s(make: Any, num_envs: int, steps: int, repeats: int) -> fl
     return num_envs * steps / t
 
 
+def vector_by_backend(num_envs: int, steps: int, rounds: int) -> dict[str, float | None]:
+    """Native vector env steps/s on each back end, timed round-robin (one block of
+    ``steps`` per back end per round, best round kept) so load changes hit all alike."""
+    envs: dict[str, Any] = {}
+    for be in ("numpy", "torch", "numba"):
+        try:
+            envs[be] = GainTuningVectorEnv(num_envs, SCENARIO, backend=be)
+        except ImportError:
+            envs[be] = None
+    actions = np.zeros((num_envs, 1), dtype=np.float32)
+    best = {be: float("inf") for be in envs}
+    for env in envs.values():
+        if env is not None:
+            env.reset(seed=0)
+            for _ in range(3):
+                env.step(actions)
+    for _ in range(rounds):
+        for be, env in envs.items():
+            if env is None:
+                continue
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                env.step(actions)
+            best[be] = min(best[be], time.perf_counter() - t0)
+    for env in envs.values():
+        if env is not None:
+            env.close()
+    return {be: (num_envs * steps / best[be] if envs[be] is not None else None) for be in envs}
+
+
 def ppo_steps_per_s(make_venv: Any, total: int, n_steps: int) -> float:
     """SB3 PPO ``learn`` throughput (env steps per second, rollout + update)."""
     from stable_baselines3 import PPO
@@ -221,18 +251,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         )
     results["vector"] = vec
     results["vector_target_speedup_at_256"] = 20.0
-    n_native = 10 if q else 60
-    by_backend = {}
-    for be in ("numpy", "torch", "numba"):
-        try:
-            by_backend[be] = vector_steps_per_s(
-                lambda be=be: GainTuningVectorEnv(1024, SCENARIO, backend=be),
-                1024,
-                n_native,
-                2 if q else 3,
-            )
-        except ImportError:
-            by_backend[be] = None
+    by_backend = vector_by_backend(1024, 10 if q else 60, 2 if q else 5)
     results["vector_1024_by_backend"] = by_backend
     results["vector_1024_torch_over_numpy"] = (
         by_backend["torch"] / by_backend["numpy"] if by_backend["torch"] else None
@@ -349,7 +368,8 @@ def to_markdown(r: dict[str, Any]) -> str:
     if vb:
         lines += [
             "",
-            "Native vector env at 1,024 envs by integrator back end (env steps / s): "
+            "Native vector env at 1,024 envs by integrator back end (env steps / s, the "
+            "three timed round-robin): "
             + ", ".join(
                 f"{k} {v:.0f}" if v is not None else f"{k} not installed" for k, v in vb.items()
             )
