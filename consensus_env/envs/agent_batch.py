@@ -13,6 +13,8 @@ specification of every observation entry, action and reward.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from consensus_env.constants import (
@@ -74,6 +76,9 @@ class AgentBatch:
         Shared team reward or each agent's own measured-disagreement reward.
     measurement_clip : float
         Bound ``c`` on the normalised measurements.
+    backend, device :
+        Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
+        and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
 
     Notes
     -----
@@ -91,6 +96,8 @@ class AgentBatch:
         action_mode: str = "gain",
         reward_scope: str = "team",
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
+        backend: str = "numpy",
+        device: Any = None,
     ) -> None:
         if action_mode not in NOISY_CONSENSUS_ACTION_MODES:
             raise ValueError(
@@ -111,7 +118,7 @@ class AgentBatch:
                 f"measurement_clip must be a finite number > 0, found {measurement_clip!r}"
             )
         self.scenario = sc = scenario
-        self.engine = eng = EpisodeBatch(sc, num_envs)
+        self.engine = eng = EpisodeBatch(sc, num_envs, backend=backend, device=device)
         self.num_envs = b = num_envs
         self.num_agents = n_agents = sc.num_agents
         self.state_dim = n = sc.state_dim
