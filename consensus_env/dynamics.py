@@ -233,6 +233,7 @@ class ConsensusSDE:
         noise_scale: np.ndarray | None = None,
         drive: np.ndarray | None = None,
         measure: bool = False,
+        channel_weight: np.ndarray | None = None,
     ) -> IntervalResult:
         """Advance one control interval of length ``dt`` with given normals.
 
@@ -258,6 +259,11 @@ class ConsensusSDE:
             (agents that set their control input directly; use ``gain=0``).
         measure : bool
             Also return the interval-averaged measurements of every channel.
+        channel_weight : ndarray, shape (batch, E), optional
+            Per-path factor ``w_be >= 0`` on channel ``e``'s measurement
+            increment ``m_e`` (drift and noise alike), held over the interval:
+            ``0`` is a link that is down (random link failures), whose
+            measurement is then ``0`` too.
 
         Returns
         -------
@@ -298,6 +304,15 @@ class ConsensusSDE:
                 raise ValueError(
                     f"drive must be finite with the state's shape {x.shape}, found {drive.shape}"
                 )
+        cw = None
+        if channel_weight is not None:
+            cw = np.asarray(channel_weight, dtype=self.dtype)
+            if cw.shape != (batch, net.num_channels) or not np.all(cw >= 0):
+                raise ValueError(
+                    f"channel_weight must be >= 0 with shape (batch, E) = ({batch}, "
+                    f"{net.num_channels}), found {cw.shape}"
+                )
+            cw = cw if self._layout.path_axis == 0 else np.ascontiguousarray(cw.T)
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
         dtype = self.dtype
@@ -321,7 +336,7 @@ class ConsensusSDE:
         # Without measurements, scalar noise uses the split form of the same step,
         #   sum_e a_e r_e (h + sigma_e dW_e) = -h (L x)_i + sum_e a_e sigma_e r_e dW_e,
         # with h, sigma_e sqrt(h) and a common k folded into two fixed operators.
-        split = noise_kind == "scalar" and acc is None and scale is None
+        split = noise_kind == "scalar" and acc is None and scale is None and cw is None
         if split:
             noise_op = lay.scatter_operator(kf * sqrt_h, self.noise.sigma)
             flow_op = lay.flow_operator(kf * h)
@@ -349,6 +364,8 @@ class ConsensusSDE:
                             if scale is not None:
                                 coef *= scale
                             coef += h
+                            if cw is not None:
+                                coef *= cw
                             rel *= lay.expand(coef)
                             incr = rel
                         else:
@@ -360,6 +377,8 @@ class ConsensusSDE:
                             incr = rel
                             incr *= h
                             incr += f
+                            if cw is not None:
+                                incr *= lay.expand(cw)
                         if acc is not None:
                             acc += incr
                         lay.scatter(incr, v, scat)  # sum_e a_e m_e into receivers (k)
