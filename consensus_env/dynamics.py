@@ -483,13 +483,15 @@ class ConsensusSDE:
                 )
         cw = None
         if channel_weight is not None:
-            cw = np.asarray(channel_weight, dtype=self.dtype)
+            cw = np.asarray(self._host(channel_weight), dtype=self.dtype)
             if cw.shape != (batch, net.num_channels) or not np.all(cw >= 0):
                 raise ValueError(
                     f"channel_weight must be >= 0 with shape (batch, E) = ({batch}, "
                     f"{net.num_channels}), found {cw.shape}"
                 )
-            cw = cw if self._layout.path_axis == 0 else np.ascontiguousarray(cw.T)
+            if self._kernel is not None:
+                raise ValueError("channel_weight is not supported by the numba backend")
+            cw = ops.from_numpy(cw if self._layout.path_axis == 0 else np.ascontiguousarray(cw.T))
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
         if self._kernel is not None:

@@ -110,3 +110,15 @@ def test_bad_markov_and_size_limits():
     big = LinkFailures(make_network("complete", num_agents=7), NOISE, 0.5)
     with pytest.raises(ValueError, match="MAX_LINKS"):
         big.second_moment(1.0, 2)
+
+
+def test_channel_weight_on_the_torch_backend_matches_numpy():
+    pytest.importorskip("torch")
+    w = (np.random.default_rng(2).random((4, RING.num_channels)) < 0.5).astype(float)
+    x0 = np.random.default_rng(0).standard_normal((4, 4, 1))
+    z = ConsensusSDE(RING, NOISE).draw_normals(np.random.default_rng(1), 4, 6)
+    ref = ConsensusSDE(RING, NOISE).integrate(x0, 0.1, z, gain=1.1, channel_weight=w)
+    tor = ConsensusSDE(RING, NOISE, backend="torch").integrate(
+        x0, 0.1, z, gain=1.1, channel_weight=w
+    )
+    assert np.allclose(np.asarray(tor.state), ref.state, rtol=1e-10, atol=1e-12)
