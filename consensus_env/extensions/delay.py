@@ -49,7 +49,7 @@ import scipy.optimize as opt
 import scipy.sparse.linalg as spla
 
 from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.operators import unit_operators
+from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -217,12 +217,9 @@ class DelayedConsensus:
         def mv(v: np.ndarray) -> np.ndarray:
             return self._apply(k, v.reshape(self.dim, self.dim)).ravel()
 
-        if size <= 256:
-            dense = np.column_stack([mv(e) for e in np.eye(size)])
-            return float(np.max(np.abs(np.linalg.eigvals(dense))))
-        op = spla.LinearOperator((size, size), matvec=mv, dtype=np.float64)
-        vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, tol=1e-9, ncv=40)
-        return float(np.max(np.abs(vals)))
+        if size <= 128:
+            return spectral_radius(np.column_stack([mv(e) for e in np.eye(size)]))
+        return spectral_radius(spla.LinearOperator((size, size), matvec=mv, dtype=np.float64))
 
     def rate(self, k: float) -> float:
         """Exact m.s. decay rate per unit time ``-ln rho / h``."""

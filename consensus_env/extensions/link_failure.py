@@ -57,7 +57,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.operators import unit_operators
+from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
@@ -324,23 +324,19 @@ class LinkFailures:
         """Spectral radius of the moment map per interval (stable iff ``< 1``)."""
         tm = self.interval_operators(k, exact)
         if self.is_iid:
-            tbar = np.einsum("m,mpq->pq", self.stationary(), tm)
-            return float(np.max(np.abs(np.linalg.eigvals(tbar))))
+            return spectral_radius(np.einsum("m,mpq->pq", self.stationary(), tm))
         size = tm.shape[0] * tm.shape[1]
+        if size <= 4096:
+            pi = np.ones((1, 1))
+            for _ in range(self.M):
+                pi = np.kron(pi, self.link_transition)
+            return spectral_radius(np.einsum("ab,apq->bpaq", pi, tm).reshape(size, size))
 
         def mv(v: np.ndarray) -> np.ndarray:
             q = v.reshape(tm.shape[0], tm.shape[1])
             return self._mix(np.einsum("mpq,mq->mp", tm, q)).ravel()
 
-        if size <= 4096:
-            pi = np.ones((1, 1))
-            for _ in range(self.M):
-                pi = np.kron(pi, self.link_transition)
-            dense = np.einsum("ab,apq->bpaq", pi, tm).reshape(size, size)
-            return float(np.max(np.abs(np.linalg.eigvals(dense))))
-        op = spla.LinearOperator((size, size), matvec=mv, dtype=np.float64)
-        vals = spla.eigs(op, k=1, which="LM", return_eigenvectors=False, tol=1e-10)
-        return float(np.max(np.abs(vals)))
+        return spectral_radius(spla.LinearOperator((size, size), matvec=mv, dtype=np.float64))
 
     def rate(self, k: float, exact: bool = False) -> float:
         """Exact m.s. decay rate per unit time, ``-ln rho / D``."""

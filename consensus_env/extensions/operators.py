@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
+import scipy.sparse.linalg as spla
 
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise
@@ -132,5 +133,17 @@ def unit_matrices(
 
 
 def spectral_radius(m: Any) -> float:
-    """Largest ``|eigenvalue|`` of a dense square matrix."""
+    """Largest ``|eigenvalue|`` of a square matrix or ``LinearOperator``.
+
+    Small dense matrices use LAPACK's full eigenvalue solver; larger ones (and
+    operators) ARPACK for the one eigenvalue of largest modulus (the moment
+    maps are positive, so it is their real Perron root), which is far cheaper.
+    """
+    if isinstance(m, spla.LinearOperator) or np.shape(m)[0] > 128:
+        try:
+            vals = spla.eigs(m, k=1, which="LM", return_eigenvectors=False, tol=1e-12, ncv=24)
+            return float(np.max(np.abs(vals)))
+        except spla.ArpackNoConvergence:
+            if isinstance(m, spla.LinearOperator):
+                m = m @ np.eye(m.shape[1])
     return float(np.max(np.abs(np.linalg.eigvals(np.asarray(m)))))

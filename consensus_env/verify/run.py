@@ -17,6 +17,11 @@ from consensus_env.verify.mean_square import (
     check_nonlinear_ms_bound,
     check_rates_and_errors,
 )
+from consensus_env.verify.open_problems import (
+    check_open_problems,
+    write_open_problem_curves,
+    write_open_problem_plots,
+)
 from consensus_env.verify.oracles import benchmark_moment_engine, check_engine
 from consensus_env.verify.report import VerificationReport, write_plots, write_reports
 
@@ -86,6 +91,8 @@ def run_verification(out_dir: Path, quick: bool, seed: int = 0) -> VerificationR
             s2 = float(bound.sigma @ bound.sigma)
             gains.append((-4.4 / s2, "k=-4.4/s^2 (two-agent a.s. region)"))
         check_almost_sure(case, gains, add, quick, seed)
+    # The open problems: discrete time, link failures, leader tracking, delay.
+    curves = check_open_problems(add, quick, seed)
     # Simulator and engine oracles.
     sims = {}
     for name in ENGINE_CASES[quick]:
@@ -98,6 +105,7 @@ def run_verification(out_dir: Path, quick: bool, seed: int = 0) -> VerificationR
         )
         sims[case.name] = (case, 0.5 * kc, check_engine(case, 0.5 * kc, add, quick, seed))
     files = write_plots(out_dir, ms_cases, sims, seed)
+    files += write_open_problem_plots(out_dir, curves)
     nets = cat.networks
     benches = [benchmark_moment_engine(nets["ring(10)"], HomogeneousNoise(SIGMA), 0.5, seed=seed)]
     if not quick:
@@ -111,4 +119,5 @@ def run_verification(out_dir: Path, quick: bool, seed: int = 0) -> VerificationR
         list(checks), out_dir, files, time.perf_counter() - t0, quick, seed, benches
     )
     write_reports(report)
+    report.files.append(write_open_problem_curves(out_dir, curves))
     return report

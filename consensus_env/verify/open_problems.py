@@ -1,0 +1,430 @@
+"""Checks of the open-problem models (:mod:`consensus_env.extensions`).
+
+One recipe per model, each judged by :func:`~consensus_env.verify.judge.judge`:
+
+* discrete time (Bernoulli fading, dithered log quantiser): the exact moment
+  recursion against Monte Carlo of the integrator, the threshold against the
+  two-agent and circulant closed forms, the ``h -> 0`` limit against
+  Corollary 4.1 and the continuous-time rate optimum; curve ``eps_c`` against
+  ``p`` and ``rho``;
+* random link failures (i.i.d., Gilbert-Elliott): exact moments against Monte
+  Carlo, the SDE threshold against Corollary 4.1 for every ``p`` (a theorem of
+  :mod:`~consensus_env.extensions.link_failure`); curve rate and threshold
+  against ``p``;
+* leader tracking: exact tracking error against Monte Carlo, the star closed
+  form, the ramp's steady state;
+* measurement delay: augmented moments against Monte Carlo, the noise-free
+  Levin-May limit, the Wang-Elia trade-off (gain limit and best rate fall
+  with ``tau``); curve against ``tau``.
+
+:func:`check_open_problems` returns the curves; :func:`write_open_problem_plots`
+draws them and :func:`write_open_problem_curves` stores them as JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from consensus_env import moments as mom
+from consensus_env import theory as th
+from consensus_env.extensions.delay import DelayedConsensus, delay_tradeoff, noise_free_limit
+from consensus_env.extensions.discrete import (
+    DiscreteConsensus,
+    circulant_threshold,
+    continuous_limit,
+    two_agent_threshold,
+)
+from consensus_env.extensions.laws import BernoulliFading, DitheredLogQuantizer
+from consensus_env.extensions.leader import LeaderTracking
+from consensus_env.extensions.link_failure import LinkFailures
+from consensus_env.network import make_network
+from consensus_env.noise import HomogeneousNoise
+
+__all__ = [
+    "check_delay",
+    "check_discrete",
+    "check_leader",
+    "check_link_failures",
+    "check_open_problems",
+    "write_open_problem_curves",
+    "write_open_problem_plots",
+]
+
+Adder = Callable[..., None]
+SIGMA = 0.5
+
+
+def _mc(add: Adder, claim: str, case: str, exact: float, mc: float, se: float, paths: int) -> None:
+    add(claim, "open problem", case, "equal", exact, mc, se, f"Monte Carlo, {paths} paths")
+
+
+def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
+    """Discrete-time martingale-difference noise (fading, quantisation)."""
+    paths = 3000 if quick else 20000
+    ring6 = make_network("ring", num_agents=6)
+    for law in (BernoulliFading(0.6), DitheredLogQuantizer(0.4)):
+        dc = DiscreteConsensus(ring6, law)
+        eps = 0.7 * dc.threshold()
+        run = dc.simulate(eps, 20, paths=paths, record_every=20, seed=seed)
+        exact = dc.second_moment(eps, 20)[-1]
+        _mc(
+            add,
+            "discrete time: exact moment recursion = Monte Carlo of the integrator",
+            f"ring(6), {law!r}, eps = 0.7 eps_c, t = 20",
+            exact,
+            run.msd[-1],
+            run.msd_se[-1],
+            paths,
+        )
+    two = make_network("complete", num_agents=2)
+    for p in (0.3, 0.8):
+        for coupling in ("independent", "symmetric"):
+            law = BernoulliFading(p)
+            add(
+                "discrete time: two-agent fading eps_c = 2/(1+p) (indep.), 1 (symmetric)",
+                "closed form",
+                f"two agents, p = {p}, {coupling}",
+                "equal",
+                two_agent_threshold(law, coupling),
+                DiscreteConsensus(two, law, coupling=coupling).threshold(),
+                0.0,
+                "spectral radius of the moment map",
+            )
+    ring10 = make_network("ring", num_agents=10)
+    grid_p = (0.2, 0.5, 0.8, 1.0) if quick else tuple(np.round(np.linspace(0.1, 1.0, 10), 3))
+    grid_rho = (0.2, 0.5, 0.8) if quick else tuple(np.round(np.linspace(0.1, 0.9, 9), 3))
+    curve_p, curve_pu, curve_rho = [], [], []
+    for p in grid_p:
+        for variant, curve in (("received", curve_p), ("unbiased", curve_pu)):
+            law = BernoulliFading(float(p), variant)
+            dc = DiscreteConsensus(ring10, law)
+            ec = dc.threshold()
+            eo, ro = dc.optimal_step()
+            curve.append({"p": float(p), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro})
+            if variant == "received" and p in (0.5, 1.0):
+                add(
+                    "discrete time: circulant closed form of eps_c",
+                    "closed form",
+                    f"ring(10), {law!r}",
+                    "equal",
+                    circulant_threshold(ring10, law),
+                    ec,
+                    0.0,
+                    "spectral radius of the moment map",
+                )
+    for rho in grid_rho:
+        law = DitheredLogQuantizer(float(rho))
+        dc = DiscreteConsensus(ring10, law)
+        ec = dc.threshold()
+        eo, ro = dc.optimal_step()
+        curve_rho.append({"rho": float(rho), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro})
+        if rho == grid_rho[1]:
+            add(
+                "discrete time: circulant closed form of eps_c",
+                "closed form",
+                f"ring(10), {law!r}",
+                "equal",
+                circulant_threshold(ring10, law),
+                ec,
+                0.0,
+                "spectral radius of the moment map",
+            )
+    ring5 = make_network("ring", num_agents=5)
+    hs = (1e-1, 1e-2, 1e-3)
+    lim = continuous_limit(ring5, SIGMA, hs)
+    noise = HomogeneousNoise(SIGMA)
+    kc_ct = 5 / (4 * SIGMA**2)
+    k_rate = mom.optimal_constant_gain(ring5, noise, objective="rate").gain
+    k_star = th.k_star(ring5, noise)
+    add(
+        "discrete time -> continuous: k_c(h) -> N/((N-1) sigma^2) (gap < 1% at h = 1e-3)",
+        "Cor. 4.1",
+        "ring(5), sigma = 0.5",
+        "equal",
+        kc_ct,
+        lim[-1]["k_threshold"],
+        0.0,
+        "EM chain, h = 1e-3",
+        rtol=1e-2,
+    )
+    add(
+        "discrete time -> continuous: rate-optimal k(h) -> continuous rate optimum (gap < 2%)",
+        "moments",
+        "ring(5), sigma = 0.5",
+        "equal",
+        float(k_rate),
+        lim[-1]["k_rate_optimal"],
+        0.0,
+        "EM chain, h = 1e-3",
+        rtol=2e-2,
+    )
+    for row in lim:
+        row.update({"k_c_continuous": kc_ct, "k_rate_continuous": float(k_rate), "k_star": k_star})
+    return {
+        "fading_received": curve_p,
+        "fading_unbiased": curve_pu,
+        "quantizer": curve_rho,
+        "continuous_limit": lim,
+    }
+
+
+def check_link_failures(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
+    """Random link failures, i.i.d. and Gilbert-Elliott."""
+    paths = 3000 if quick else 20000
+    ring = make_network("ring", num_agents=5)
+    noise = HomogeneousNoise(SIGMA)
+    for recover, label in ((None, "i.i.d."), (0.25, "Gilbert-Elliott, recover 0.25")):
+        lf = LinkFailures(ring, noise, 0.6, recover=recover, dt=0.2, substeps=10)
+        run = lf.simulate(2.0, 10, paths=paths, seed=seed)
+        exact = lf.second_moment(2.0, 10)[-1]
+        _mc(
+            add,
+            "link failures: exact moments = Monte Carlo of the integrator",
+            f"ring(5), p = 0.6, {label}, k = 2, t = 2",
+            exact,
+            run.msd[-1],
+            run.msd_se[-1],
+            paths,
+        )
+    kc = 5 / (4 * SIGMA**2)
+    for p in (0.3, 0.8):
+        for recover in (None, 0.2):
+            lf = LinkFailures(ring, noise, p, recover=recover)
+            add(
+                "link failures: SDE gain threshold = N/((N-1) sigma^2) for every p",
+                "proved in link_failure",
+                f"ring(5), p = {p}, {'i.i.d.' if recover is None else 'Markov r = 0.2'}",
+                "equal",
+                kc,
+                lf.threshold(exact=True, rtol=1e-6),
+                0.0,
+                "spectral radius, exact interval operators",
+                rtol=1e-5,
+            )
+    grid = (0.2, 0.5, 0.8, 1.0) if quick else tuple(np.round(np.linspace(0.1, 1.0, 10), 3))
+    k_star = th.k_star(ring, noise)
+    curve = []
+    for p in grid:
+        iid = LinkFailures(ring, noise, float(p))
+        row = {
+            "p": float(p),
+            "rate_iid": iid.rate(k_star, exact=True),
+            "k_c_em": iid.threshold(rtol=1e-5),
+            "k_c_sde": kc,
+        }
+        if p < 1.0:
+            markov = LinkFailures(ring, noise, float(p), recover=0.5 * min(1.0, p / (1 - p)))
+            row["rate_markov"] = markov.rate(k_star, exact=True)
+        curve.append(row)
+    rates = [r["rate_iid"] for r in curve]
+    add(
+        "link failures: the m.s. rate at k* increases with p",
+        "open problem",
+        "ring(5), i.i.d.",
+        "bool",
+        True,
+        bool(np.all(np.diff(rates) > 0)),
+        0.0,
+        "exact rates on the p grid",
+    )
+    return {"link_failure": curve}
+
+
+def check_leader(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
+    """Leader tracking with a constant and a ramp leader."""
+    paths = 3000 if quick else 20000
+    ring = make_network("ring", num_agents=6)
+    for v in (0.0, 0.8):
+        lt = LeaderTracking(ring, HomogeneousNoise(SIGMA), leader=2, velocity=v)
+        run = lt.simulate(1.5, horizon=3.0, dt=0.02, paths=paths, record_every=150, seed=seed)
+        exact = lt.em_error(1.5, 0.02, 150)[-1]
+        _mc(
+            add,
+            "leader tracking: exact tracking-error moments = Monte Carlo of the integrator",
+            f"ring(6), leader 2, v = {v}, k = 1.5, t = 3",
+            exact,
+            run.mse[-1],
+            run.mse_se[-1],
+            paths,
+        )
+    star = make_network("star", num_agents=6)
+    for coupling in ("independent", "symmetric"):
+        add(
+            "leader tracking: star led by its centre has k_c = 2/sigma^2",
+            "closed form",
+            f"star(6), {coupling}",
+            "equal",
+            2 / SIGMA**2,
+            LeaderTracking(star, HomogeneousNoise(SIGMA, coupling), 0).threshold(),
+            0.0,
+            "spectral abscissa",
+        )
+    lt = LeaderTracking(ring, HomogeneousNoise(SIGMA), leader=0, velocity=0.5)
+    add(
+        "leader tracking: ramp steady state = long-run exact moment",
+        "open problem",
+        "ring(6), v = 0.5, k = 1",
+        "equal",
+        lt.steady_state_error(1.0),
+        float(lt.error(1.0, [300.0])[0]),
+        0.0,
+        "stationary solution vs matrix exponential",
+        rtol=1e-5,
+    )
+    return {
+        "leader": [
+            {"graph": "ring(6)", "k_c": lt.threshold(), "k_c_consensus": 6 / (5 * SIGMA**2)}
+        ]
+    }
+
+
+def check_delay(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
+    """Measurement delay of ``tau`` integrator steps."""
+    paths = 3000 if quick else 20000
+    ring = make_network("ring", num_agents=5)
+    noise = HomogeneousNoise(SIGMA)
+    dc = DelayedConsensus(ring, noise, 3, h=0.05)
+    run = dc.simulate(1.0, 60, paths=paths, record_every=60, seed=seed)
+    _mc(
+        add,
+        "delay: exact augmented-state moments = Monte Carlo of the integrator",
+        "ring(5), tau = 3, h = 0.05, k = 1, t = 60 steps",
+        dc.second_moment(1.0, 60)[-1],
+        run.msd[-1],
+        run.msd_se[-1],
+        paths,
+    )
+    for tau in (1, 3):
+        add(
+            "delay: noise-free gain limit = Levin-May 2 cos(tau pi/(2 tau+1)) / (h lambda_N)",
+            "Levin & May 1976",
+            f"ring(5), tau = {tau}, h = 0.05, sigma = 0",
+            "equal",
+            noise_free_limit(ring, tau, 0.05),
+            DelayedConsensus(ring, HomogeneousNoise(0.0), tau, h=0.05).threshold(),
+            0.0,
+            "spectral radius of the augmented moment map",
+            rtol=1e-5,
+        )
+    taus = (0, 2, 4, 8) if quick else (0, 1, 2, 3, 4, 6, 8, 10, 12)
+    rows = delay_tradeoff(ring, noise, taus, h=0.05)
+    kc = [r["k_threshold"] for r in rows]
+    rate = [r["rate"] for r in rows]
+    add(
+        "delay (Wang-Elia trade-off): the m.s. gain limit falls as tau grows",
+        "Wang & Elia",
+        "ring(5), h = 0.05",
+        "bool",
+        True,
+        bool(np.all(np.diff(kc) < 0)),
+        0.0,
+        "exact thresholds on the tau grid",
+    )
+    add(
+        "delay (Wang-Elia trade-off): the best m.s. rate falls as tau grows",
+        "Wang & Elia",
+        "ring(5), h = 0.05",
+        "bool",
+        True,
+        bool(np.all(np.diff(rate) < 0)),
+        0.0,
+        "exact optimal rates on the tau grid",
+    )
+    return {"delay": rows}
+
+
+def check_open_problems(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
+    """Every open-problem recipe; returns the curves by name."""
+    curves: dict[str, Any] = {}
+    for recipe in (check_discrete, check_link_failures, check_leader, check_delay):
+        curves.update(recipe(add, quick, seed))
+    return curves
+
+
+def write_open_problem_curves(out_dir: Path, curves: dict[str, Any]) -> Path:
+    """``open_problems.json``: the threshold and rate curves."""
+
+    def clean(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return str(v)
+        return v
+
+    data = {k: [{a: clean(b) for a, b in r.items()} for r in rows] for k, rows in curves.items()}
+    path = Path(out_dir) / "open_problems.json"
+    path.write_text(json.dumps(data, indent=1))
+    return path
+
+
+def write_open_problem_plots(out_dir: Path, curves: dict[str, Any]) -> list[Path]:
+    """Threshold curves against ``p``, ``rho`` and ``tau`` (own figures, Agg canvas)."""
+    from matplotlib.figure import Figure
+
+    out_dir = Path(out_dir)
+    files = []
+    fig = Figure(figsize=(9, 3.6))
+    ax1, ax2 = fig.subplots(1, 2)
+    for key, label in (("fading_received", "c = theta"), ("fading_unbiased", "c = theta / p")):
+        rows = curves[key]
+        ax1.plot([r["p"] for r in rows], [r["eps_c"] for r in rows], "o-", label=f"eps_c, {label}")
+        ax1.plot(
+            [r["p"] for r in rows], [r["eps_opt"] for r in rows], "x--", label=f"eps_opt, {label}"
+        )
+    ax1.set_xlabel("reception probability p")
+    ax1.set_ylabel("step size eps")
+    ax1.set_title("ring(10), Bernoulli fading: exact m.s. threshold", fontsize=8)
+    ax1.legend(fontsize=7)
+    rows = curves["quantizer"]
+    ax2.plot([r["rho"] for r in rows], [r["eps_c"] for r in rows], "o-", label="eps_c")
+    ax2.plot([r["rho"] for r in rows], [r["eps_opt"] for r in rows], "x--", label="eps_opt")
+    ax2.set_xlabel("quantiser density rho")
+    ax2.set_title("ring(10), dithered log quantiser", fontsize=8)
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out_dir / "open_discrete_threshold.png")
+    fig.savefig(files[-1], dpi=110)
+
+    fig = Figure(figsize=(9, 3.6))
+    ax1, ax2 = fig.subplots(1, 2)
+    rows = curves["link_failure"]
+    ps = [r["p"] for r in rows]
+    ax1.plot(ps, [r["rate_iid"] for r in rows], "o-", label="i.i.d.")
+    mk = [r for r in rows if "rate_markov" in r]
+    ax1.plot([r["p"] for r in mk], [r["rate_markov"] for r in mk], "s--", label="Gilbert-Elliott")
+    ax1.set_xlabel("link-up probability p")
+    ax1.set_ylabel("exact m.s. rate at k*")
+    ax1.set_title("ring(5), sigma = 0.5: random link failures", fontsize=8)
+    ax1.legend(fontsize=7)
+    ax2.plot(ps, [r["k_c_em"] for r in rows], "o-", label="EM chain (h = 0.01)")
+    ax2.plot(ps, [r["k_c_sde"] for r in rows], "k:", label="SDE: N/((N-1) sigma^2)")
+    ax2.set_xlabel("link-up probability p")
+    ax2.set_ylabel("m.s. gain threshold")
+    ax2.legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out_dir / "open_link_failure.png")
+    fig.savefig(files[-1], dpi=110)
+
+    fig = Figure(figsize=(9, 3.6))
+    ax1, ax2 = fig.subplots(1, 2)
+    rows = curves["delay"]
+    taus = [r["tau"] for r in rows]
+    ax1.plot(taus, [r["k_threshold"] for r in rows], "o-", label="k_c (noise sigma = 0.5)")
+    ax1.plot(taus, [r["k_noise_free"] for r in rows], "k:", label="noise-free (Levin-May)")
+    ax1.plot(taus, [r["k_rate_optimal"] for r in rows], "x--", label="rate-optimal k")
+    ax1.set_xlabel("delay tau (steps of h = 0.05)")
+    ax1.set_ylabel("gain")
+    ax1.set_title("ring(5): gain limit against delay", fontsize=8)
+    ax1.legend(fontsize=7)
+    ax2.plot(taus, [r["rate"] for r in rows], "o-")
+    ax2.set_xlabel("delay tau")
+    ax2.set_ylabel("best exact m.s. rate")
+    ax2.set_title("Wang-Elia: robustness against speed", fontsize=8)
+    fig.tight_layout()
+    files.append(out_dir / "open_delay_tradeoff.png")
+    fig.savefig(files[-1], dpi=110)
+    return files
