@@ -27,6 +27,14 @@ Presets (:data:`PRESETS`):
     Ring of 10 with ``sigma`` redrawn each episode from ``U[0.2, 1.0]``
     (nominal 0.5; k* ranges from 1.1 to 13.9): the gain must adapt to noise
     it does not know.  Log gain mapping on ``[0.1, 16]``, ``log`` reward.
+``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``, ``leader_ring10``
+    The paper's open problems on the ring of 10 (:mod:`consensus_env.extensions`):
+    discrete-time Bernoulli fading (reception probability 0.7, one protocol
+    step per env step, gain ``k = eps p`` on ``[0, 0.6]``); links up with
+    probability 0.7 per control interval (i.i.d.); a measurement delay of 4
+    integrator steps (``h = 0.05``, gains on ``[0, 3]``: the delay makes
+    ``k* = 2.22`` m.s. unstable, the exact limit is 1.43); agent 0 a leader
+    moving at 0.2 that the others track.
 ``speed_vs_error``
     Ring of 10, ``sigma = 0.5``, reward weighting disagreement against the
     drift of the network average (the consensus-value error).  The exact
@@ -186,6 +194,10 @@ class Scenario:
     divergence_threshold : float
         A path with ``||delta|| > threshold * ||delta(0)||`` (or any
         non-finite value) is terminated as diverged.
+    channel_law, link_failure, leader, delay_steps :
+        The open problems of the paper (discrete-time channel factors, random
+        link failures, a leader to track, measurement delay); see
+        :mod:`consensus_env.extensions.fields`.  Off by default.
     """
 
     name: str = "custom"
@@ -217,6 +229,10 @@ class Scenario:
     drift_weight: float = 0.0
     effort_weight: float = 0.0
     divergence_threshold: float = 1e6
+    channel_law: dict[str, Any] | None = None
+    link_failure: dict[str, Any] | None = None
+    leader: dict[str, Any] | None = None
+    delay_steps: int = 0
 
     # ------------------------------------------------------------ validate
     def __post_init__(self) -> None:
@@ -300,6 +316,9 @@ class Scenario:
         _number("drift_weight", self.drift_weight, low=0.0)
         _number("effort_weight", self.effort_weight, low=0.0)
         _number("divergence_threshold", self.divergence_threshold, low=1.0, strict=True)
+        from consensus_env.extensions.fields import check_open_problem_fields
+
+        check_open_problem_fields(self)
 
     # ------------------------------------------------------------- loading
     @classmethod
@@ -511,6 +530,18 @@ _PRESETS: dict[str, Scenario] = {
         gain_mapping="log",
     ),
     "speed_vs_error": Scenario(name="speed_vs_error", sigma=0.5, drift_weight=10.0),
+    "fading_ring10": Scenario(
+        name="fading_ring10",
+        channel_law={"kind": "bernoulli", "p": 0.7},
+        sigma=math.sqrt(0.7 * 0.3) / 0.7,  # sqrt(v) / mu of the law
+        control_interval=1.0,
+        substeps=1,
+        horizon=50.0,
+        gain_high=0.6,
+    ),
+    "link_failure_ring10": Scenario(name="link_failure_ring10", link_failure={"p": 0.7}),
+    "delay_ring10": Scenario(name="delay_ring10", substeps=2, delay_steps=4, gain_high=3.0),
+    "leader_ring10": Scenario(name="leader_ring10", leader={"agent": 0, "velocity": 0.2}),
 }
 
 

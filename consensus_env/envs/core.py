@@ -35,6 +35,7 @@ from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
 from consensus_env.dynamics import ConsensusSDE, IntervalResult
 from consensus_env.envs.rewards import step_reward
+from consensus_env.extensions.episodes import OpenProblemIntervals, has_open_problem_fields
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 
@@ -121,6 +122,8 @@ class EpisodeBatch:
         self._per_env_sde: list[ConsensusSDE] | None = (
             [self._sde] * b if sc.resample_graph else None
         )
+        # Link failures, a leader, delay, discrete-time channel factors (off by default).
+        self._open = OpenProblemIntervals(sc, template, b) if has_open_problem_fields(sc) else None
         e = template.num_channels
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(b)]
         self.state = np.zeros((b, n_agents, n))
@@ -182,8 +185,12 @@ class EpisodeBatch:
         self.drift_sq[envs] = 0.0
         self.steps[envs] = 0
         self.diverged[envs] = False
+        if self._open is not None:
+            self._open.reset(envs, x)
         # Sensing interval: zero gain, the state does not move.
         res = self._advance(envs, gain=np.zeros(envs.size), gain_matrix=None, drive=None)
+        if self._open is not None:
+            self._open.reset(envs, x)  # the sensing interval is not part of the history
         self.measurements[envs] = res.measurements
         q = self._measured_q(res.measurements)
         self.q0[envs] = np.maximum(q, TINY)
@@ -205,6 +212,17 @@ class EpisodeBatch:
         x = self.state[envs]
         if self._per_env_sde is None:
             sde = self._sde
+            if self._open is not None:
+                return self._open.advance(
+                    sde,
+                    x,
+                    envs,
+                    [self.rngs[b] for b in envs],
+                    gain=gain,
+                    gain_matrix=gain_matrix,
+                    noise_scale=self.noise_scale[envs],
+                    drive=drive,
+                )
             normals = sde.draw_normals([self.rngs[b] for b in envs], envs.size, sc.substeps)
             return sde.integrate(
                 x,

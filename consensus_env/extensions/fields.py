@@ -1,0 +1,105 @@
+"""Validation of the open-problem scenario fields (called by ``Scenario``).
+
+Fields (all optional; see :mod:`consensus_env.extensions.episodes` for what
+they do in the environments):
+
+``channel_law`` : mapping
+    A law for :func:`~consensus_env.extensions.laws.make_law`, e.g.
+    ``{"kind": "bernoulli", "p": 0.7}``; needs ``noise="homogeneous"`` with
+    ``sigma`` equal to the law's ``sqrt(v) / mu`` (so that every consumer of
+    the scenario, theory included, sees the same linear noise) and
+    ``control_interval / substeps == 1`` (the discrete-time protocol).
+``link_failure`` : mapping
+    ``{"p": p in (0, 1], "recover": r in (0, 1] or None}``.
+``leader`` : mapping
+    ``{"agent": index of an agent of the graph, "velocity": float or list of n}``.
+``delay_steps`` : int
+    ``tau >= 0`` integrator steps.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from consensus_env.extensions.delay import check_delay
+from consensus_env.extensions.laws import make_law
+
+__all__ = ["OPEN_PROBLEM_FIELDS", "check_open_problem_fields"]
+
+OPEN_PROBLEM_FIELDS = ("channel_law", "link_failure", "leader", "delay_steps")
+
+
+def _fail(key: str, expected: str, found: Any) -> None:
+    raise ValueError(f"scenario field {key!r}: expected {expected}, found {found!r}")
+
+
+def _prob(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        _fail(key, "a probability in (0, 1]", value)
+    v = float(value)
+    if not (math.isfinite(v) and 0.0 < v <= 1.0):
+        _fail(key, "a probability in (0, 1]", value)
+    return v
+
+
+def check_open_problem_fields(sc: Any) -> None:
+    """Raise ``ValueError`` naming the field for any bad open-problem value."""
+    if sc.channel_law is not None:
+        if not isinstance(sc.channel_law, dict):
+            _fail(
+                "channel_law", "a mapping such as {'kind': 'bernoulli', 'p': 0.7}", sc.channel_law
+            )
+        try:
+            law = make_law(dict(sc.channel_law))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"scenario field 'channel_law': {exc}") from None
+        if sc.noise != "homogeneous" or sc.sigma_range is not None:
+            _fail("noise", "'homogeneous' (fixed sigma) with channel_law", sc.noise)
+        if not math.isclose(sc.sigma, law.relative_std, rel_tol=1e-9, abs_tol=1e-12):
+            _fail("sigma", f"sqrt(v)/mu = {law.relative_std!r} of {law!r}", sc.sigma)
+        if not math.isclose(sc.control_interval / sc.substeps, 1.0, rel_tol=1e-12):
+            _fail(
+                "substeps",
+                f"control_interval / substeps = 1 with channel_law (one protocol step per "
+                f"substep); control_interval = {sc.control_interval}",
+                sc.substeps,
+            )
+    if sc.link_failure is not None:
+        lf = sc.link_failure
+        if not isinstance(lf, dict) or "p" not in lf or set(lf) - {"p", "recover"}:
+            _fail("link_failure", "a mapping {'p': p, 'recover': r or None}", lf)
+        p = _prob("link_failure.p", lf["p"])
+        if lf.get("recover") is not None:
+            r = _prob("link_failure.recover", lf["recover"])
+            if r * (1 - p) / p > 1 + 1e-12:
+                _fail("link_failure.recover", f"<= p / (1 - p) = {p / (1 - p):g}", r)
+    if sc.leader is not None:
+        ld = sc.leader
+        if not isinstance(ld, dict) or "agent" not in ld or set(ld) - {"agent", "velocity"}:
+            _fail("leader", "a mapping {'agent': index, 'velocity': v}", ld)
+        a = ld["agent"]
+        n_agents = sc.num_agents
+        if isinstance(a, bool) or not isinstance(a, int | np.integer) or not 0 <= a < n_agents:
+            _fail("leader.agent", f"an agent of the graph, an integer in [0, {n_agents})", a)
+        v = np.asarray(ld.get("velocity", 0.0), dtype=float)
+        if (
+            v.ndim > 1
+            or (v.ndim == 1 and v.shape[0] != sc.state_dim)
+            or not np.all(np.isfinite(v))
+        ):
+            _fail(
+                "leader.velocity",
+                f"a finite number or a list of {sc.state_dim}",
+                ld.get("velocity"),
+            )
+    try:
+        check_delay(sc.delay_steps)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"scenario field 'delay_steps': {exc}") from None
+    if isinstance(sc.delay_steps, float):
+        _fail("delay_steps", "an integer", sc.delay_steps)
+    if (sc.channel_law or sc.link_failure or sc.leader or sc.delay_steps) and sc.resample_graph:
+        _fail("resample_graph", "False with the open-problem fields", True)
