@@ -44,6 +44,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.returns import open_problem_expected_return
 from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
@@ -165,6 +167,8 @@ def exact_expected_return(
     """
     if scenario.reward != "ms" or scenario.reward_clip is not None:
         return None
+    if has_open_problem_fields(scenario):  # their own exact recursions (or None)
+        return open_problem_expected_return(scenario, schedule)
     ks = np.asarray(schedule, dtype=np.float64)
     if ks.shape[0] != scenario.max_steps:
         raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")

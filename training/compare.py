@@ -45,6 +45,8 @@ from agents.baselines import (
     policy_expected_return,
     small_gain_policy,
 )
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.returns import supports_exact_return
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
@@ -87,6 +89,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
         out.append(oracle_k_star_policy(sc, multi_agent=multi))
     elif not multi:
         out.append(small_gain_policy(sc))
+    if has_open_problem_fields(sc):  # exact returns of common gains only
+        if supports_exact_return(sc):
+            out.append(exact_optimal_constant(sc, multi_agent=multi))
+        return out
     if exact and sc.sigma_range is None:
         out.append(exact_optimal_constant(sc, multi_agent=multi))
         if multi:

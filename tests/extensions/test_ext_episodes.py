@@ -131,3 +131,60 @@ def test_bad_open_problem_fields():
 
 def test_presets_are_listed():
     assert set(OPEN_PRESETS) <= set(PRESETS)
+
+
+@pytest.mark.parametrize(
+    ("name", "overrides", "gain"),
+    [
+        ("fading_ring10", {"graph_params": {"num_agents": 5}, "horizon": 8.0}, 0.3),
+        ("link_failure_ring10", {"graph_params": {"num_agents": 5}, "horizon": 1.0}, 2.0),
+        (
+            "link_failure_ring10",
+            {
+                "graph_params": {"num_agents": 4},
+                "horizon": 1.0,
+                "link_failure": {"p": 0.6, "recover": 0.3},
+            },
+            2.0,
+        ),
+        ("delay_ring10", {"graph_params": {"num_agents": 5}, "horizon": 0.6}, 1.0),
+        ("leader_ring10", {"graph_params": {"num_agents": 5}, "horizon": 1.0}, 1.5),
+        (
+            "leader_ring10",
+            {
+                "graph_params": {"num_agents": 5},
+                "horizon": 1.0,
+                "init_scale": 0.5,
+                "leader": {"agent": 2, "velocity": 1.0},
+            },
+            1.5,
+        ),
+    ],
+)
+def test_exact_expected_return_matches_episode_returns(name, overrides, gain):
+    from agents.baselines import exact_expected_return
+
+    sc = resolve_scenario(name, **overrides)
+    exact = exact_expected_return(sc, np.full(sc.max_steps, gain))
+    envs = 4000
+    batch = EpisodeBatch(sc, envs)
+    batch.reset(np.arange(envs), [np.random.default_rng([9, i]) for i in range(envs)])
+    total = np.zeros(envs)
+    for _ in range(sc.max_steps):
+        total += batch.step(gain=np.full(envs, gain)).reward
+    assert abs(_z(total, exact)) < 4, (total.mean(), exact)
+
+
+def test_exact_optimal_constant_baseline_for_an_open_problem():
+    from agents.baselines import exact_expected_return, exact_optimal_constant
+    from training.compare import baselines
+
+    sc = resolve_scenario("delay_ring10", graph_params={"num_agents": 4}, horizon=1.0)
+    pol = exact_optimal_constant(sc)
+    best = exact_expected_return(sc, np.full(sc.max_steps, pol.gain))
+    for k in np.linspace(*sc.gain_range, 9)[1:]:
+        assert exact_expected_return(sc, np.full(sc.max_steps, k)) <= best + 1e-9
+    names = [p.name for p in baselines(sc)]
+    assert "exact-optimal constant" in names and "exact-optimal schedule" not in names
+    combo = resolve_scenario("delay_ring10", link_failure={"p": 0.5})
+    assert exact_expected_return(combo, np.full(combo.max_steps, 1.0)) is None
