@@ -9,6 +9,8 @@ from typing import Any
 import numpy as np
 
 from consensus_env.dynamics import SimulationResult, simulate
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.montecarlo import simulate_scenario
 from consensus_env.scenarios import Scenario
 from consensus_env.theory import k_star_sigma_bar, small_gain_bound
 
@@ -58,9 +60,20 @@ def monte_carlo_summary(
         gain = small_gain_policy(sc).gain
     gain = float(gain)
     t0 = time.perf_counter()
-    res = simulate(
-        net, noise, gain, state_dim=sc.state_dim, paths=paths, horizon=horizon, dt=dt, seed=seed
-    )
+    if has_open_problem_fields(sc):  # the scenario's own chain and time step
+        res = simulate_scenario(sc, gain, paths=paths, horizon=horizon, seed=seed)
+        dt = sc.dt
+    else:
+        res = simulate(
+            net,
+            noise,
+            gain,
+            state_dim=sc.state_dim,
+            paths=paths,
+            horizon=horizon,
+            dt=dt,
+            seed=seed,
+        )
     wall = time.perf_counter() - t0
     rel = res.msd / res.msd[0]
     ok = np.isfinite(rel) & (rel > 0)

@@ -188,3 +188,17 @@ def test_exact_optimal_constant_baseline_for_an_open_problem():
     assert "exact-optimal constant" in names and "exact-optimal schedule" not in names
     combo = resolve_scenario("delay_ring10", link_failure={"p": 0.5})
     assert exact_expected_return(combo, np.full(combo.max_steps, 1.0)) is None
+
+
+def test_simulate_cli_summary_runs_the_open_problem_chain():
+    from consensus_env.extensions.montecarlo import simulate_scenario
+    from training.montecarlo import monte_carlo_summary
+
+    sc = resolve_scenario("link_failure_ring10", graph_params={"num_agents": 5})
+    res = simulate_scenario(sc, 2.0, paths=3000, horizon=1.0, seed=1)
+    lf = LinkFailures(sc.build_network(), sc.build_noise(), 0.7)
+    exact = lf.second_moment(2.0, 10)[-1]
+    assert abs((res.msd[-1] - exact) / res.msd_se[-1]) < 4
+    # k* = 2.22 is m.s. unstable under delay_ring10's delay (exact limit 1.43)
+    summary, _ = monte_carlo_summary(PRESETS["delay_ring10"], paths=300, horizon=3.0)
+    assert summary["dt"] == PRESETS["delay_ring10"].dt and summary["msd_log_slope"] > 0
