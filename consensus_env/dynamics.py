@@ -15,16 +15,18 @@ with increments ``dW_c ~ N(0, h)`` (one per Brownian motion ``c``; channel
 
 ``m_e`` is the increment of ``int (y_ji - x_i) dt`` over the substep, so the
 interval-averaged noisy relative measurement that agent ``i`` can observe over
-a control interval of length ``D`` (DESIGN.md) is ``(1/D) sum m_e``, built from
+a control interval of length ``D`` is ``(1/D) sum m_e``, built from
 the very increments that drive the state.  This is the only integrator of the
 project; environments, Monte Carlo and verification all call it.
 
 Layout and randomness
 ---------------------
 States are ``(batch, N, n)`` at the interface.  Internally an interval runs on
-an agent-major copy ``(N, n, batch)`` so the gather is a row copy and the
-scatter one sparse-times-dense product; nothing of size ``batch x N x E`` is
-ever built.  Standard normals for an interval are drawn up front with
+one of two layouts: up to ``DENSE_AGENTS`` (32) agents -- every preset -- a
+batch-major copy whose gather and scatter are dense matrix products (BLAS);
+above it an agent-major copy ``(N, n, batch)`` whose gather is a row copy and
+whose scatter is one sparse-times-dense product.  Nothing of size
+``batch x N x E`` is ever built.  Standard normals for an interval are drawn up front with
 :meth:`ConsensusSDE.draw_normals` from one or several
 :class:`numpy.random.Generator`: each generator owns a contiguous block of
 rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
@@ -50,6 +52,7 @@ from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
 __all__ = [
+    "MAX_SIMULATION_STEPS",
     "ConsensusSDE",
     "IntervalResult",
     "SimulationResult",
@@ -59,6 +62,9 @@ __all__ = [
 ]
 
 GainLike = float | np.ndarray
+
+#: Default bound on Euler-Maruyama steps per path in :func:`simulate`.
+MAX_SIMULATION_STEPS = 10**7
 
 
 @dataclass(frozen=True)
@@ -1191,6 +1197,7 @@ def simulate(
     max_normals: int = 1 << 22,
     backend: str = "numpy",
     device: Any = None,
+    max_steps: int = MAX_SIMULATION_STEPS,
 ) -> SimulationResult:
     """Monte Carlo of the closed loop with memory bounded by what is recorded.
 
@@ -1210,8 +1217,8 @@ def simulate(
     paths : int
         Number of paths.
     horizon, dt : float
-        Final time and Euler-Maruyama step (``horizon / dt`` is rounded to
-        an integer number of steps).
+        Final time and Euler-Maruyama step, ``0 < dt <= horizon``
+        (``horizon / dt`` is rounded to an integer number of steps).
     record_every : int, optional
         Record every this many steps (default: about 100 records).
     seed : int or None
@@ -1233,6 +1240,9 @@ def simulate(
         default: all).  Bounds memory with ``max_normals``.
     max_normals : int
         Largest noise buffer (``substeps x C x chunk``) drawn at once.
+    max_steps : int
+        Refuse runs of more than this many steps per path (default
+        :data:`MAX_SIMULATION_STEPS`; the CLI's ``--max-steps``).
 
     Returns
     -------
@@ -1245,6 +1255,16 @@ def simulate(
             raise ValueError(f"{name} must be a positive integer, found {val!r}")
     if not (np.isfinite(horizon) and horizon > 0 and np.isfinite(dt) and dt > 0):
         raise ValueError(f"horizon and dt must be finite and > 0, found {horizon}, {dt}")
+    if dt > horizon:
+        raise ValueError(
+            f"dt must be <= horizon (one step would overshoot it), found dt={dt}, "
+            f"horizon={horizon}"
+        )
+    if horizon / dt > max_steps:
+        raise ValueError(
+            f"horizon / dt = {horizon / dt:.3g} steps per path exceeds max_steps={max_steps}; "
+            "pass a larger max_steps (CLI: --max-steps) to run it anyway"
+        )
     sde = ConsensusSDE(network, noise, state_dim, dtype=dtype, backend=backend, device=device)
     ops = sde.ops
     on_torch = sde.backend != "numpy"

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import SimulationResult, simulate
+from consensus_env.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
 from consensus_env.extensions.episodes import has_open_problem_fields
 from consensus_env.extensions.montecarlo import simulate_scenario
 from consensus_env.scenarios import Scenario
@@ -25,6 +25,7 @@ def monte_carlo_summary(
     horizon: float = 10.0,
     dt: float = 1e-2,
     seed: int = 0,
+    max_steps: int = MAX_SIMULATION_STEPS,
 ) -> tuple[dict[str, Any], SimulationResult]:
     """Simulate a scenario at a constant gain and summarise the run.
 
@@ -36,7 +37,7 @@ def monte_carlo_summary(
     gain : float, "k_star", "small_gain" or None
         Constant gain; ``None`` and ``"k_star"`` mean the paper's ``k*`` at
         ``sigma_bar``; ``"small_gain"`` the baseline ``1/(2 sigma_bar^2)``.
-    paths, horizon, dt, seed :
+    paths, horizon, dt, seed, max_steps :
         As for :func:`~consensus_env.dynamics.simulate`.
 
     Returns
@@ -73,6 +74,7 @@ def monte_carlo_summary(
             horizon=horizon,
             dt=dt,
             seed=seed,
+            max_steps=max_steps,
         )
     wall = time.perf_counter() - t0
     rel = res.msd / res.msd[0]
@@ -104,12 +106,10 @@ def monte_carlo_summary(
 
 def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path) -> None:
     """``||delta(t)||^2`` of 20 paths and the Monte Carlo mean with its 95% band."""
-    import matplotlib
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+    fig = Figure(figsize=(6.4, 4.0), dpi=100)
+    ax = fig.subplots()
     t = res.times
     for i in range(min(20, res.paths)):
         ax.semilogy(t, res.disagreement[i], color="0.75", lw=0.6)
@@ -126,4 +126,3 @@ def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
-    plt.close(fig)

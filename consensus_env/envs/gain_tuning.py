@@ -105,18 +105,39 @@ def gain_matrix_from_action(scenario: Scenario, action: np.ndarray) -> np.ndarra
 
 
 def check_actions(actions: Any, batch: int, dim: int, what: str) -> np.ndarray:
-    """Validate actions: shape ``(batch, dim)`` (or reshapable), finite; return clipped float64.
+    """Validate actions and return them clipped to ``[-1, 1]``, float64, shape ``(batch, dim)``.
+
+    Accepted shapes: ``(batch, dim)``; ``(batch,)`` when ``dim == 1``; for one
+    env also ``(dim,)`` and, when ``dim == 1``, a scalar.  Any other shape is
+    refused even if it has the right size (a transposed array would otherwise
+    be reshaped into scrambled gains).
 
     Raises
     ------
+    TypeError
+        Non-numeric (``None``, strings) or complex actions.
     ValueError
-        Wrong size or a NaN/inf entry.
+        Wrong shape or a NaN/inf entry.
     """
-    a = np.asarray(actions, dtype=np.float64)
-    if a.size != batch * dim:
+    raw = np.asarray(actions)
+    if np.iscomplexobj(raw):
+        raise TypeError(f"{what} must be real, found complex dtype {raw.dtype}")
+    if raw.dtype.kind not in "biuf":
+        raise TypeError(
+            f"{what} must be a real number array, found {type(actions).__name__} "
+            f"(dtype {raw.dtype})"
+        )
+    ok = {(batch, dim)}
+    if dim == 1:
+        ok.add((batch,))
+    if batch == 1:
+        ok.add((dim,))
+        if dim == 1:
+            ok.add(())
+    if raw.shape not in ok:
         expected = f"({dim},)" if batch == 1 and what == "action" else f"({batch}, {dim})"
-        raise ValueError(f"{what} must have shape {expected}, found shape {a.shape}")
-    a = a.reshape(batch, dim)
+        raise ValueError(f"{what} must have shape {expected}, found shape {raw.shape}")
+    a = raw.astype(np.float64).reshape(batch, dim)
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0].tolist()
         raise ValueError(
@@ -208,8 +229,6 @@ def info_row(info: dict[str, np.ndarray], i: int) -> dict[str, Any]:
 class GainTuningEnv(gym.Env):
     r"""Tune the consensus gain of a noisy multi-agent network (Li, Wu and Zhang).
 
-    ## Description
-
     ``N`` agents with states ``x_i`` in ``R^n`` run the consensus protocol
     ``u_i = K sum_j a_ij (y_ji - x_i)`` on an undirected graph, where every
     measurement ``y_ji = x_j + f_ji(x_j - x_i) xi_ji`` carries white noise whose
@@ -230,8 +249,8 @@ class GainTuningEnv(gym.Env):
     independent channels, ``D = 0.1``, horizon 5 (50 steps), gain range
     ``[0, 2 N / ((N - 1) sigma^2)] = [0, 8.89]`` (linear), reward ``ms``.
 
-    ## Action Space
-
+    Action space
+    ------------
     ``Box(-1, 1, (d,), float32)``.  Components outside ``[-1, 1]`` are
     **clipped** to it (so the gain always lies in the range; the clipped action
     is what the observation reports); NaN or inf raises ``ValueError``.
@@ -249,8 +268,8 @@ class GainTuningEnv(gym.Env):
     (:meth:`Scenario.gain_from_action`; :func:`gain_matrix_from_action`).
     ``"control"`` (direct control inputs) belongs to the PettingZoo env.
 
-    ## Observation Space
-
+    Observation space
+    -----------------
     ``Box(float32)`` with finite bounds, built **only from measurements**:
     the interval averages ``m_e = (1/D) int (y_ji - x_i) dt`` of every channel,
     which the integrator forms from the same Brownian increments that drive
@@ -273,8 +292,8 @@ class GainTuningEnv(gym.Env):
     components inner), clipped to ``[-1000, 1000]``; then the time fraction;
     then the last action.
 
-    ## Rewards
-
+    Reward
+    ------
     Per step (:meth:`EpisodeBatch.reward`), with ``delta`` the disagreement
     vector ``x - 1 (x) avg(x)``:
 
@@ -287,6 +306,19 @@ class GainTuningEnv(gym.Env):
       (the consensus-value error) and ``effort_weight`` times the squared gain
       (mean of ``k^2``, or ``sum K_ij^2``);
     * clipped to ``[-reward_clip, reward_clip]`` when ``reward_clip`` is set.
+    * **Divergence is the worst outcome.**  The diverging step's reward is
+      the terminal penalty of :func:`~consensus_env.envs.rewards.divergence_penalty`:
+      what that step and all ``T - k`` steps left would get with the
+      disagreement held at the divergence threshold ``theta``
+      (``ms``: ``-theta^2`` each, i.e. ``-(T - k + 1) theta^2``; ``log``: the
+      return to the threshold plus ``-log(theta)`` per step left; with
+      ``reward_clip = c``: ``-c`` per step left, not clipped), times
+      ``1 + h`` with ``h`` in ``[0, 1]`` growing with how far past the
+      threshold the interval ended (``h = 1`` for a non-finite path).  So it
+      is strictly worse the earlier and the harder the loop blows up, and a
+      diverging policy never out-scores one that stays below the threshold.
+      The value is finite in float64; the SB3 adapters clip rewards to
+      ``+-1e15`` for float32 (``info["reward_clipped"]``).
 
     **The ``ms`` reward is heavy-tailed.**  For two agents with ``f = sigma x``
     the disagreement ``delta = x_2 - x_1`` is a geometric Brownian motion,
@@ -303,8 +335,8 @@ class GainTuningEnv(gym.Env):
     ``reward_clip``; both change the objective, which is
     stated here rather than hidden.
 
-    ## Starting State
-
+    Starting state
+    --------------
     Initial states from the scenario (``init="normal"``: i.i.d.
     ``N(0, init_scale^2)`` per component; ``uniform``; or a fixed state);
     ``sigma`` redrawn from ``sigma_range`` and the graph redrawn when the
@@ -314,46 +346,63 @@ class GainTuningEnv(gym.Env):
     ``self.np_random``, in a fixed order, and the number of draws per step does
     not depend on the action (common random numbers across policies).
 
-    ## Episode End
-
+    Episode end
+    -----------
     * Termination: divergence, i.e. ``||delta|| > divergence_threshold *
       ||delta(0)||`` or a non-finite path (a gain outside the stable range).
-      ``info["diverged"]`` is then ``True``; the observation and reward stay
-      finite (the state is frozen at the start of the blown interval).
+      ``info["diverged"]`` is then ``True``; the observation stays finite
+      (the state is frozen at the start of the blown interval) and the
+      reward is the divergence penalty above.
     * Truncation: the time limit, ``horizon / control_interval`` steps.
 
-    ## Info
-
+    Info
+    ----
     ``gain`` (float, or array for ``matrix``/``gain``), ``delta_sq``
     (``||delta||^2``), ``drift_sq``, ``sigma`` (this episode's true noise
     level), ``diverged``, ``time``.  These are the true quantities, for
     evaluation and logging only; they are not in the observation.
 
-    ## Arguments
+    Arguments
+    ---------
+    scenario : str, Path, Scenario or mapping, default ``"ring10"``
+        A preset name (``ring10``, ``hetero_ring10``, ``hetero_star8``,
+        ``unknown_sigma``, ``speed_vs_error``, and the open problems
+        ``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``,
+        ``leader_ring10``), a :class:`Scenario`, a mapping,
+        or a path to a YAML/JSON scenario file
+        (:func:`~consensus_env.scenarios.resolve_scenario`).
+    render_mode : {None, "rgb_array"}
+        ``rgb_array``: agent states over time, the graph, the gains
+        (matplotlib, headless).
+    **overrides
+        Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
+        ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
+        ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
+        raise ``ValueError``.
+    backend, device :
+        The integrator's array back end (``"numpy"``, ``"torch"``, or
+        ``"numba"``: the compiled small-batch kernel, the fastest single env)
+        and device; the random streams are the numpy generators' on all.
 
-    ```python
-    import consensus_env, gymnasium as gym
-    env = gym.make("consensus_env/GainTuning-v0", scenario="ring10", render_mode=None,
-                   **overrides)
-    envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
-    ```
+    ``reset(options=...)`` takes no options (``None`` or ``{}``).  ``step``
+    before the first ``reset``, or after the episode ended (terminated or
+    truncated), raises :class:`gymnasium.error.ResetNeeded` (also on the
+    unwrapped env; ``gym.make``'s ``OrderEnforcing`` covers only the first
+    case).  Made with::
 
-    * ``scenario``: a preset name (``ring10``, ``hetero_ring10``,
-      ``hetero_star8``, ``unknown_sigma``, ``speed_vs_error``), a
-      :class:`Scenario`, a dict, or a path to a YAML/JSON scenario file.
-    * ``**overrides``: any :class:`Scenario` field (``sigma``, ``horizon``,
-      ``action_mode``, ``observation``, ``reward``, ``reward_clip``,
-      ``gain_low``, ``gain_high``, ``gain_mapping``, ...).  Unknown keys and
-      bad values raise ``ValueError``.
-    * ``render_mode``: ``None`` or ``"rgb_array"`` (matplotlib Agg; agent
-      states over time, the graph, the gains).
-    * ``reset(options=...)`` takes no options (``None`` or ``{}``).
-    * ``backend``, ``device``: the integrator's array back end (``"numpy"``,
-      ``"torch"``, or ``"numba"``: the compiled small-batch kernel, the fastest
-      single env) and device; the random streams are the numpy generators' on all.
+        import consensus_env, gymnasium as gym
+        env = gym.make("consensus_env/GainTuning-v0", scenario="ring10")
+        envs = gym.make_vec("consensus_env/GainTuning-v0", num_envs=256, scenario="ring10")
 
-    ## Version History
-
+    Version history
+    ---------------
+    * v0 (this release): a diverging step pays the terminal divergence
+      penalty.  Earlier builds of v0 scored it from the restored state with
+      no penalty, so that blowing the network up could earn the best
+      return; returns of episodes that diverged are not comparable with
+      theirs (episodes that do not diverge score exactly as before).  The id
+      stays ``v0`` so that hyperparameter files, RL Zoo keys and saved runs
+      keep working.
     * v0: initial version.
     """
 
@@ -382,6 +431,7 @@ class GainTuningEnv(gym.Env):
         )
         self._last_action = np.zeros((1, self._dim))
         self._history: tuple[list[float], list[np.ndarray], list[np.ndarray]] | None = None
+        self._ended: str | None = "call reset() before step()"
 
     @property
     def engine(self) -> EpisodeBatch:
@@ -397,12 +447,15 @@ class GainTuningEnv(gym.Env):
         eng = self._engine
         eng.reset(np.zeros(1, dtype=np.int64), [self.np_random])
         self._last_action = np.zeros((1, self._dim))
+        self._ended = None
         if self.render_mode is not None:
             self._history = ([0.0], [eng.state[0].copy()], [])
         obs = observe(eng, self._last_action)[0]
         return obs, info_row(batch_info(eng, zero_gains(self.scenario, 1)), 0)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._ended is not None:
+            raise gym.error.ResetNeeded(self._ended)
         a = check_actions(action, 1, self._dim, "action")
         kwargs, gains = engine_gains(self.scenario, a)
         eng = self._engine
@@ -416,6 +469,9 @@ class GainTuningEnv(gym.Env):
             gain_hist.append(np.asarray(gains[0], dtype=np.float64).reshape(-1))
         obs = observe(eng, a)[0]
         info = info_row(batch_info(eng, gains), 0)
+        if out.terminated[0] or out.truncated[0]:
+            how = "terminated (diverged)" if out.terminated[0] else "truncated (time limit)"
+            self._ended = f"the episode has {how}; call reset() before step()"
         return (
             obs,
             float(out.reward[0]),
