@@ -219,7 +219,8 @@ def check_link_failures(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
             "k_c_sde": kc,
         }
         if p < 1.0:
-            markov = LinkFailures(ring, noise, float(p), recover=0.5 * min(1.0, p / (1 - p)))
+            # Gilbert-Elliott links with lag-one correlation 1 - f - r = 0.5
+            markov = LinkFailures(ring, noise, float(p), recover=0.5 * float(p))
             row["rate_markov"] = markov.rate(k_star, exact=True)
         curve.append(row)
     rates = [r["rate_iid"] for r in curve]
@@ -395,7 +396,12 @@ def write_open_problem_plots(out_dir: Path, curves: dict[str, Any]) -> list[Path
     ps = [r["p"] for r in rows]
     ax1.plot(ps, [r["rate_iid"] for r in rows], "o-", label="i.i.d.")
     mk = [r for r in rows if "rate_markov" in r]
-    ax1.plot([r["p"] for r in mk], [r["rate_markov"] for r in mk], "s--", label="Gilbert-Elliott")
+    ax1.plot(
+        [r["p"] for r in mk],
+        [r["rate_markov"] for r in mk],
+        "s--",
+        label="Gilbert-Elliott (correlation 0.5)",
+    )
     ax1.set_xlabel("link-up probability p")
     ax1.set_ylabel("exact m.s. rate at k*")
     ax1.set_title("ring(5), sigma = 0.5: random link failures", fontsize=8)
