@@ -417,6 +417,7 @@ class ConsensusSDE:
         noise_scale: Any = None,
         drive: Any = None,
         measure: bool = False,
+        channel_weight: np.ndarray | None = None,
     ) -> IntervalResult:
         """Advance one control interval of length ``dt`` with given normals.
 
@@ -442,6 +443,11 @@ class ConsensusSDE:
             (agents that set their control input directly; use ``gain=0``).
         measure : bool
             Also return the interval-averaged measurements of every channel.
+        channel_weight : ndarray, shape (batch, E), optional
+            Per-path factor ``w_be >= 0`` on channel ``e``'s measurement
+            increment ``m_e`` (drift and noise alike), held over the interval:
+            ``0`` is a link that is down (random link failures), whose
+            measurement is then ``0`` too.
 
         Returns
         -------
@@ -504,6 +510,17 @@ class ConsensusSDE:
                     f"drive must be finite with the state's shape {tuple(x.shape)}, found "
                     f"{tuple(np.shape(drive))}"
                 )
+        cw = None
+        if channel_weight is not None:
+            cw = np.asarray(self._host(channel_weight), dtype=self.dtype)
+            if cw.shape != (batch, net.num_channels) or not np.all(cw >= 0):
+                raise ValueError(
+                    f"channel_weight must be >= 0 with shape (batch, E) = ({batch}, "
+                    f"{net.num_channels}), found {cw.shape}"
+                )
+            if self._kernel is not None:
+                raise ValueError("channel_weight is not supported by the numba backend")
+            cw = ops.from_numpy(cw if self._layout.path_axis == 0 else np.ascontiguousarray(cw.T))
         h = float(dt) / substeps
         sqrt_h = np.sqrt(h)
         if self._kernel is not None:
@@ -538,7 +555,7 @@ class ConsensusSDE:
         # Without measurements, scalar noise uses the split form of the same step,
         #   sum_e a_e r_e (h + sigma_e dW_e) = -h (L x)_i + sum_e a_e sigma_e r_e dW_e,
         # with h, sigma_e sqrt(h) and a common k folded into two fixed operators.
-        split = noise_kind == "scalar" and acc is None and scale is None
+        split = noise_kind == "scalar" and acc is None and scale is None and cw is None
         if split:
             noise_op = lay.scatter_operator(kf * sqrt_h, self.noise.sigma)
             flow_op = lay.flow_operator(kf * h)
@@ -578,6 +595,8 @@ class ConsensusSDE:
                             if scale is not None:
                                 coef *= scale
                             coef += h
+                            if cw is not None:
+                                coef *= cw
                             rel *= lay.expand(coef)
                             incr = rel
                         else:
@@ -589,6 +608,8 @@ class ConsensusSDE:
                             incr = rel
                             incr *= h
                             incr += f
+                            if cw is not None:
+                                incr *= lay.expand(cw)
                         if acc is not None:
                             acc += incr
                         lay.scatter(incr, v, scat)  # sum_e a_e m_e into receivers (k)

@@ -369,7 +369,9 @@ class GainTuningEnv(gym.Env):
     ---------
     scenario : str, Path, Scenario or mapping, default ``"ring10"``
         A preset name (``ring10``, ``hetero_ring10``, ``hetero_star8``,
-        ``unknown_sigma``, ``speed_vs_error``), a :class:`Scenario`, a mapping,
+        ``unknown_sigma``, ``speed_vs_error``, and the open problems
+        ``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``,
+        ``leader_ring10``), a :class:`Scenario`, a mapping,
         or a path to a YAML/JSON scenario file
         (:func:`~consensus_env.scenarios.resolve_scenario`).
     render_mode : {None, "rgb_array"}
@@ -384,6 +386,10 @@ class GainTuningEnv(gym.Env):
         ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
         ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
         raise ``ValueError``.
+    backend, device :
+        The integrator's array back end (``"numpy"``, ``"torch"``, or
+        ``"numba"``: the compiled small-batch kernel, the fastest single env)
+        and device; the random streams are the numpy generators' on all.
 
     ``reset(options=...)`` takes no options (``None`` or ``{}``).  ``step``
     before the first ``reset``, or after the episode ended (terminated or
