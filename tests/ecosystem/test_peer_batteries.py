@@ -33,7 +33,11 @@ from consensus_env.scenarios import PRESETS
 PRESET_NAMES = sorted(PRESETS)
 #: Short episodes keep the battery to seconds per preset (the checks are of
 #: the API, not of long-run behaviour).
-SHORT = {"horizon": 0.5}
+
+
+def short(preset: str, steps: int = 5) -> dict[str, float]:
+    """A horizon of ``steps`` control intervals of ``preset`` (whatever its interval)."""
+    return {"horizon": steps * PRESETS[preset].control_interval}
 
 
 @pytest.fixture(params=PRESET_NAMES)
@@ -45,7 +49,7 @@ def preset(request: pytest.FixtureRequest) -> str:
 def test_gymnasium_check_env_with_render(preset: str) -> None:
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make(ENV_ID, scenario=preset, render_mode="rgb_array", **SHORT)
+    env = gym.make(ENV_ID, scenario=preset, render_mode="rgb_array", **short(preset))
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         check_env(env.unwrapped, skip_render_check=False)
@@ -60,13 +64,13 @@ def test_sb3_check_env_and_vec_check_nan(preset: str) -> None:
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        check_env(GainTuningEnv(preset, **SHORT), warn=True)
-    venv = VecCheckNan(ConsensusVecEnv(preset, 3, **SHORT), raise_exception=True)
+        check_env(GainTuningEnv(preset, **short(preset)), warn=True)
+    venv = VecCheckNan(ConsensusVecEnv(preset, 3, **short(preset)), raise_exception=True)
     venv.seed(0)
     venv.reset()
     rng = np.random.default_rng(0)
     low, high = venv.action_space.low, venv.action_space.high
-    steps = 2 * PRESETS[preset].replace(**SHORT).max_steps + 1  # crosses autoresets
+    steps = 2 * PRESETS[preset].replace(**short(preset)).max_steps + 1  # crosses autoresets
     for _ in range(steps):
         venv.step(rng.uniform(low, high, (3, *venv.action_space.shape)).astype(np.float32))
     venv.close()
@@ -78,27 +82,29 @@ def test_parallel_api_test(preset: str) -> None:
         warnings.simplefilter("error")  # parallel_api_test reports key problems as warnings
         # ... and passes a dummy reset option, which the env names and ignores.
         warnings.filterwarnings("ignore", message="NoisyConsensus-v0 reset takes no options")
-        parallel_api_test(noisy_consensus_v0.parallel_env(scenario=preset, **SHORT), 40)
+        parallel_api_test(noisy_consensus_v0.parallel_env(scenario=preset, **short(preset)), 40)
 
 
 def test_parallel_seed_test(preset: str) -> None:
     parallel_seed_test(
-        functools.partial(noisy_consensus_v0.parallel_env, scenario=preset, **SHORT), 20
+        functools.partial(noisy_consensus_v0.parallel_env, scenario=preset, **short(preset)), 20
     )
 
 
 def test_aec_api_test(preset: str) -> None:
-    aec = parallel_to_aec(noisy_consensus_v0.parallel_env(scenario=preset, **SHORT))
+    aec = parallel_to_aec(noisy_consensus_v0.parallel_env(scenario=preset, **short(preset)))
     api_test(aec, num_cycles=20)
 
 
 def test_render_test(preset: str) -> None:
     # render_test drives the AEC form in every declared mode ("rgb_array", "human").
-    render_test(functools.partial(noisy_consensus_v0.env, scenario=preset, horizon=0.3))
+    render_test(functools.partial(noisy_consensus_v0.env, scenario=preset, **short(preset, 3)))
 
 
 def test_rgb_frames_keep_one_size(preset: str) -> None:
-    env = noisy_consensus_v0.parallel_env(scenario=preset, render_mode="rgb_array", **SHORT)
+    env = noisy_consensus_v0.parallel_env(
+        scenario=preset, render_mode="rgb_array", **short(preset)
+    )
     env.reset(seed=0)
     shapes = {env.render().shape}
     while env.agents:
@@ -141,7 +147,7 @@ def test_max_cycles_sets_the_episode_length() -> None:
 def test_state_test(preset: str) -> None:
     from pettingzoo.test import state_test
 
-    par = noisy_consensus_v0.parallel_env(scenario=preset, **SHORT)
+    par = noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
     par.reset(seed=0)
     try:
         par.state()
@@ -152,4 +158,6 @@ def test_state_test(preset: str) -> None:
         )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        state_test(parallel_to_aec(par), noisy_consensus_v0.parallel_env(scenario=preset, **SHORT))
+        state_test(
+            parallel_to_aec(par), noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
+        )

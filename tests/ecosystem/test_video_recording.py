@@ -30,7 +30,8 @@ def _frames(path: Path) -> list[np.ndarray]:
 def test_record_video_writes_one_file_per_episode(preset: str, tmp_path: Path) -> None:
     from gymnasium.wrappers import RecordVideo
 
-    env = gym.make(ENV_ID, scenario=preset, render_mode="rgb_array", horizon=0.5)
+    horizon = 5 * PRESETS[preset].control_interval
+    env = gym.make(ENV_ID, scenario=preset, render_mode="rgb_array", horizon=horizon)
     env = RecordVideo(
         env, str(tmp_path / "videos"), episode_trigger=lambda ep: True, disable_logger=True
     )
@@ -43,7 +44,7 @@ def test_record_video_writes_one_file_per_episode(preset: str, tmp_path: Path) -
     env.close()
     videos = sorted((tmp_path / "videos").glob("*.mp4"))
     assert len(videos) == 2, videos
-    steps = PRESETS[preset].replace(horizon=0.5).max_steps
+    steps = PRESETS[preset].replace(horizon=horizon).max_steps
     frames = _frames(videos[0])
     # One frame at reset and one per step, all of one size.
     assert len(frames) == steps + 1
