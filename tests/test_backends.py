@@ -234,10 +234,13 @@ def test_bad_backend_device_dtype_and_mixing_rejected() -> None:
         tor.draw_normals([np.random.default_rng(0), *tor.generators(0)], 2, 3)
 
 
-def test_import_does_not_import_torch() -> None:
-    code = "import sys, consensus_env, consensus_env.dynamics; print('torch' in sys.modules)"
+def test_import_does_not_import_torch_or_numba() -> None:
+    code = (
+        "import sys, consensus_env, consensus_env.dynamics, consensus_env.large_moments; "
+        "print('torch' in sys.modules, 'numba' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "False", out.stdout + out.stderr
+    assert out.stdout.strip() == "False False", out.stdout + out.stderr
 
 
 def test_vector_and_shared_policy_envs_take_the_torch_backend() -> None:
