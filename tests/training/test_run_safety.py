@@ -81,7 +81,9 @@ def test_failed_resume_changes_nothing(tmp_path: Path) -> None:
         train(_cfg(out), callbacks=[_interrupt_at(250)])
     before = _snapshot(out)
     other = {"preset": "ring10", **FAST, "sigma": 0.3}
-    with pytest.raises(RunFolderError, match=r"scenario\.sigma: folder has 0\.5, this run has 0\.3"):
+    with pytest.raises(
+        RunFolderError, match=r"scenario\.sigma: folder has 0\.5, this run has 0\.3"
+    ):
         train(_cfg(out, scenario=other), resume=True)
     with pytest.raises(RunFolderError, match="n_envs: folder has 4, this run has 2"):
         train(_cfg(out, n_envs=2), resume=True)
