@@ -48,6 +48,7 @@ from agents.baselines import (
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.stats import bootstrap_ci
 from training.train import TrainConfig, load_checkpoint_model, train
 
 __all__ = ["ALIASES", "CompareResult", "baselines", "compare", "is_multi_agent", "load_rl_policy"]
@@ -222,6 +223,7 @@ def compare(
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
     ra, rb = report.rollouts[a].returns, report.rollouts[b].returns
     diff, ci = mean_ci(ra - rb)
+    blo, bhi = bootstrap_ci(ra, rb)
     ref = float(np.mean(rb))
     return {
         "policy": a,
@@ -231,6 +233,10 @@ def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
         "relative_gap": diff / abs(ref) if ref else float("nan"),
         "relative_ci95": ci / abs(ref) if ref else float("nan"),
         "excludes_zero": bool(abs(diff) > ci),
+        "boot_low": blo,
+        "boot_high": bhi,
+        "boot_excludes_zero": bool(blo > 0 or bhi < 0),
+        "significant": bool(abs(diff) > ci and (blo > 0 or bhi < 0)),
     }
 
 
@@ -256,10 +262,15 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines = []
     for c in summary["comparisons"]:
         verdict = "better" if c["mean_diff"] > 0 else "worse"
-        sig = "significant" if c["excludes_zero"] else "not significant"
+        sig = "significant" if c.get("significant", c["excludes_zero"]) else "not significant"
+        boot = (
+            f"; paired bootstrap [{c['boot_low']:+.4f}, {c['boot_high']:+.4f}]"
+            if "boot_low" in c
+            else ""
+        )
         lines.append(
             f"{c['policy']} vs {c['against']}: {c['mean_diff']:+.4f} ± {c['ci95']:.4f} "
-            f"({100 * c['relative_gap']:+.2f}% ± {100 * c['relative_ci95']:.2f}%; "
+            f"({100 * c['relative_gap']:+.2f}% ± {100 * c['relative_ci95']:.2f}%{boot}; "
             f"{verdict}, {sig})"
         )
     return "\n".join(lines)

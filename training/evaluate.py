@@ -17,6 +17,13 @@ a reference policy (the paper's ``k*``) with its 95% CI; ``E ||delta(t)||^2 /
 epsilon``; the consensus-value error ``E ||avg x(T) - avg x(0)||^2`` at the
 horizon; the divergence rate; and, for open-loop policies with the ``ms``
 reward, the exact expected return from the moment engine.
+
+Heavy tails (:mod:`training.stats`): beside the normal intervals every row
+carries the bootstrap (BCa) interval of the mean return and the paired
+bootstrap interval of the difference against the reference, the median, the
+10 % and 1 % return quantiles (the 90 % / 99 % cost quantiles), ``CVaR_95``
+of the return (mean of the worst 5 % of episodes) and the fraction of
+episodes whose ``||delta||^2`` ever rose above its start.
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ import numpy as np
 
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario
+from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 
 __all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout"]
 
@@ -269,13 +277,33 @@ class EvaluationReport:
             )
         return head + "\n".join(lines) + "\n"
 
+    def tail_table(self) -> str:
+        """A markdown table of the heavy-tail metrics (see :mod:`training.stats`)."""
+        head = (
+            "| policy | mean return, bootstrap 95% CI | paired diff vs "
+            f"{self.reference}, paired bootstrap 95% CI | median | q10 | q01 | CVaR95 | "
+            "P(‖δ‖² ever > start) |\n|---|---|---|---|---|---|---|---|\n"
+        )
+        lines = [
+            f"| {r['policy']} | [{r['return_boot_low']:.4f}, {r['return_boot_high']:.4f}] | "
+            f"[{r['paired_boot_low']:+.4f}, {r['paired_boot_high']:+.4f}] | "
+            f"{r['return_median']:.4f} | {r['return_q10']:.4f} | {r['return_q01']:.4f} | "
+            f"{r['return_cvar95']:.4f} | {100 * r['exceed_start_fraction']:.1f}% |"
+            for r in self.rows
+        ]
+        return head + "\n".join(lines) + "\n"
+
     def write(self, out_dir: Path) -> list[Path]:
         """Write ``table.md``, ``results.csv``, ``results.json`` and PNG plots."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         (out / "table.md").write_text(
             f"Scenario `{self.scenario}`, {self.episodes} common-random-number episodes "
-            f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n" + self.table()
+            f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n"
+            + self.table()
+            + "\nTails (returns are rewards: q10/q01 are the 90 %/99 % cost quantiles, "
+            "CVaR95 the mean of the worst 5 % of episodes).\n\n"
+            + self.tail_table()
         )
         with open(out / "results.csv", "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
@@ -369,6 +397,8 @@ def evaluate(
         dmean, dci = mean_ci(ro.returns - ref)
         tte = _time_to_eps(ro, epsilon)
         cerr, cci = mean_ci(ro.drift_sq[:, -1])
+        boot = bootstrap_ci(ro.returns)
+        pboot = (0.0, 0.0) if name == reference else bootstrap_ci(ro.returns, ref)
         report.rows.append(
             {
                 "policy": name,
@@ -386,6 +416,12 @@ def evaluate(
                 "consensus_error_ci": cci,
                 "final_rel_disagreement": float(ro.rel_disagreement[:, -1].mean()),
                 "mean_gain": float(ro.gains.mean()),
+                "return_boot_low": boot[0],
+                "return_boot_high": boot[1],
+                "paired_boot_low": pboot[0],
+                "paired_boot_high": pboot[1],
+                **tail_summary(ro.returns),
+                "exceed_start_fraction": exceed_fraction(ro.rel_disagreement),
             }
         )
     return report

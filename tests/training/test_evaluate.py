@@ -103,3 +103,24 @@ def test_compare_end_to_end_tiny(tmp_path: Path, scenario: str) -> None:
     names = [r["policy"] for r in res.report.rows]
     assert "PPO" in names and "k* (paper)" in names
     assert any(c["against"].startswith("exact-optimal") for c in res.summary["comparisons"])
+
+
+def test_rows_carry_tail_metrics_consistent_with_rollouts(tmp_path: Path) -> None:
+    from training.stats import cvar
+
+    sc = get_scenario("ring10", **FAST)
+    rep = evaluate(
+        [ConstantGain(sc, 2.0, name="a"), ConstantGain(sc, 6.0, name="b")], sc, episodes=64, seed=0
+    )
+    rows = {r["policy"]: r for r in rep.rows}
+    rb = rep.rollouts["b"].returns
+    assert rows["b"]["return_median"] == pytest.approx(np.median(rb))
+    assert rows["b"]["return_cvar95"] == pytest.approx(cvar(rb))
+    assert rows["b"]["return_boot_low"] < rows["b"]["mean_return"] < rows["b"]["return_boot_high"]
+    d = rb - rep.rollouts["a"].returns
+    assert rows["b"]["paired_boot_low"] < d.mean() < rows["b"]["paired_boot_high"]
+    assert rows["a"]["paired_boot_low"] == rows["a"]["paired_boot_high"] == 0.0
+    rel = rep.rollouts["b"].rel_disagreement
+    assert rows["b"]["exceed_start_fraction"] == pytest.approx((rel[:, 1:] > 1).any(1).mean())
+    rep.write(tmp_path)
+    assert "CVaR95" in (tmp_path / "table.md").read_text()
