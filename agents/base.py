@@ -48,10 +48,17 @@ class StepContext:
     privileged : mapping
         Oracle-only information (e.g. ``"sigma"``: the true noise level of
         each episode, shape (B,)); learned policies must not read it.
+    measurements : ndarray, shape (B, E, n), optional
+        The interval-averaged measurements ``(1/D) int (y_ji - x_i) dt`` of
+        every channel over the last interval (the sensing interval at step
+        0), in the network's channel order.  Not privileged (agents measure
+        them), but more than one agent's own channels: a per-agent policy
+        that reads another agent's channels models communication.
     """
 
     step: np.ndarray
     privileged: Mapping[str, np.ndarray] = field(default_factory=dict)
+    measurements: np.ndarray | None = None
 
 
 class Policy(ABC):

@@ -160,6 +160,7 @@ class _Runner:
         self,
         steps: int,
         first: Callable[[], tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]],
+        measurements: Callable[[], np.ndarray],
         advance: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray, Any]],
         policy: Policy,
         gain_shape: tuple[int, ...],
@@ -174,7 +175,7 @@ class _Runner:
         diverged = np.zeros(b, dtype=bool)
         policy.reset(b)
         for t in range(steps):
-            ctx = StepContext(step=np.full(b, t), privileged=priv)
+            ctx = StepContext(step=np.full(b, t), privileged=priv, measurements=measurements())
             action = policy.act(obs, ctx)
             obs, reward, done, (delta_sq, drift_sq, gain, div) = advance(action)
             rets[alive] += reward[alive]
@@ -209,7 +210,14 @@ class _CentralRunner(_Runner):
             return obs, np.asarray(reward, dtype=np.float64), done, extra
 
         try:
-            return self._record(steps, first, advance, policy, _gain_shape(self.scenario))
+            return self._record(
+                steps,
+                first,
+                lambda: env.engine.measurements.copy(),
+                advance,
+                policy,
+                _gain_shape(self.scenario),
+            )
         finally:
             env.close()
 
@@ -240,7 +248,14 @@ class _MultiAgentRunner(_Runner):
             extra = (out.delta_sq, out.drift_sq, ab.gains.copy(), out.terminated)
             return ab.observe(), out.reward, done, extra
 
-        return self._record(steps, first, advance, policy, (self.scenario.num_agents,))
+        return self._record(
+            steps,
+            first,
+            lambda: eng.measurements.copy(),
+            advance,
+            policy,
+            (self.scenario.num_agents,),
+        )
 
 
 @dataclass
@@ -302,8 +317,7 @@ class EvaluationReport:
             f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n"
             + self.table()
             + "\nTails (returns are rewards: q10/q01 are the 90 %/99 % cost quantiles, "
-            "CVaR95 the mean of the worst 5 % of episodes).\n\n"
-            + self.tail_table()
+            "CVaR95 the mean of the worst 5 % of episodes).\n\n" + self.tail_table()
         )
         with open(out / "results.csv", "w", newline="") as fh:
             writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))

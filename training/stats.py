@@ -98,7 +98,9 @@ def bootstrap_ci(
     if y is not None:
         b = _sample(y, "y")
         if b.shape != a.shape:
-            raise ValueError(f"paired samples must have the same length, found {a.size} and {b.size}")
+            raise ValueError(
+                f"paired samples must have the same length, found {a.size} and {b.size}"
+            )
     if a.size < 2:
         return float("nan"), float("nan")
     d = a if y is None else a - b
