@@ -94,7 +94,35 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
             out.append(exact_optimal_agent_gains(sc))
         else:
             out.append(exact_optimal_schedule(sc, segments=segments))
+    out.extend(adaptive_baselines(sc))
     return out
+
+
+def adaptive_baselines(sc: Scenario) -> list[Policy]:
+    """The adaptive baselines (estimate sigma online) that apply to ``sc``.
+
+    Heterogeneous per-agent scenarios get ``adaptive k*`` at each agent's local
+    estimate and the adaptive exact-optimal per-agent gains; scenarios with an
+    unknown ``sigma`` get ``adaptive k*`` and the adaptive exact-optimal gain at
+    the pooled estimate.  None where the estimator does not apply (symmetric
+    coupling, nonlinear or matrix noise, redrawn graphs).
+    """
+    from agents.adaptive import AdaptiveExact, AdaptiveKStar
+
+    multi = is_multi_agent(sc)
+    hetero = multi and sc.noise == "channel"
+    if not (hetero or sc.sigma_range is not None):
+        return []
+    try:
+        if multi:
+            scope = "local" if hetero else "central"
+            return [
+                AdaptiveKStar(sc, multi_agent=True, scope=scope),
+                AdaptiveExact(sc, multi_agent=True),
+            ]
+        return [AdaptiveKStar(sc), AdaptiveExact(sc)]
+    except ValueError:
+        return []
 
 
 def load_rl_policy(
@@ -114,9 +142,10 @@ def load_rl_policy(
             vn = pickle.load(fh)
         obs_rms = vn.obs_rms if vn.norm_obs else None
         clip, eps = vn.clip_obs, vn.epsilon
-    meta = Path(model_path).parent / "policy.json"
-    frame_stack = json.loads(meta.read_text()).get("frame_stack", 1) if meta.exists() else 1
-    return SB3Policy(
+    meta_file = Path(model_path).parent / "policy.json"
+    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+    frame_stack = meta.get("frame_stack", 1)
+    policy = SB3Policy(
         model,
         obs_rms=obs_rms,
         clip_obs=clip,
@@ -125,6 +154,9 @@ def load_rl_policy(
         frame_stack=frame_stack,
         name=name,
     )
+    # The observation options it was trained with (NoisyConsensus-v0 env_kwargs).
+    policy.observation_options = dict(meta.get("env_kwargs") or {})
+    return policy
 
 
 def compare(
@@ -249,7 +281,14 @@ def _summary(report: EvaluationReport, sc: Scenario, res: Any, rl: str) -> dict[
         "reference": ref,
         "comparisons": [_paired(report, rl, ref)],
     }
-    for target in ("exact-optimal constant", "exact-optimal schedule", "exact-optimal per-agent"):
+    for target in (
+        "exact-optimal constant",
+        "exact-optimal schedule",
+        "exact-optimal per-agent",
+        "adaptive k* (σ̂)",
+        "adaptive k* (local σ̂_i)",
+        "adaptive exact-optimal (σ̂)",
+    ):
         if target in names:
             out["comparisons"].append(_paired(report, rl, target))
     if "oracle k*(true σ)" in names:

@@ -234,7 +234,10 @@ class _MultiAgentRunner(_Runner):
     def run(self, policy: Policy, seeds: list[int], steps: int) -> tuple[np.ndarray, ...]:
         from consensus_env.envs.agent_batch import AgentBatch
 
-        ab = AgentBatch(self.scenario, self.batch)
+        # A learned policy sees the observation options it was trained with.
+        ab = AgentBatch(
+            self.scenario, self.batch, observation=getattr(policy, "observation_options", None)
+        )
         eng = ab.engine
 
         def first():

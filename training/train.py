@@ -238,10 +238,20 @@ def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
         raise ValueError(f"model file {path} is corrupt or not a {algo} model: {exc}") from None
 
 
+def env_kwargs(hp: dict[str, Any]) -> dict[str, Any]:
+    """The hyperparameters' ``env_kwargs`` (RL Zoo's key) as a dict (``{}`` if absent)."""
+    from training.hyperparams import parse_policy_kwargs
+
+    value = hp.get("env_kwargs") or {}
+    return dict(parse_policy_kwargs(value) if isinstance(value, str) else value)
+
+
 def _build_env(cfg: TrainConfig, hp: dict[str, Any], n_envs: int, seed: int, training: bool):
     from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-    venv = make_sb3_env(cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed)
+    venv = make_sb3_env(
+        cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs(hp)
+    )
     if hp.get("normalize", False):
         norm = hp["normalize"] if isinstance(hp["normalize"], dict) else {}
         gamma = hp.get("gamma", 0.99)
@@ -403,7 +413,10 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
         norm.save(str(vn))
     # What a player of the saved model needs besides the model and statistics.
     (out / "policy.json").write_text(
-        json.dumps({"frame_stack": int(hp.get("frame_stack", 1) or 1)}, indent=2)
+        json.dumps(
+            {"frame_stack": int(hp.get("frame_stack", 1) or 1), "env_kwargs": env_kwargs(hp)},
+            indent=2,
+        )
     )
     return TrainResult(
         out_dir=out,

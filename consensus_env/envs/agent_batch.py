@@ -23,6 +23,7 @@ from consensus_env.constants import (
     TINY,
 )
 from consensus_env.envs.core import EpisodeBatch, StepOutcome
+from consensus_env.envs.observations import LinkFeatures, ObservationOptions
 from consensus_env.envs.rewards import step_reward
 from consensus_env.scenarios import Scenario
 
@@ -74,6 +75,9 @@ class AgentBatch:
         Shared team reward or each agent's own measured-disagreement reward.
     measurement_clip : float
         Bound ``c`` on the normalised measurements.
+    observation : ObservationOptions or mapping, optional
+        Optional extra features (:mod:`consensus_env.envs.observations`),
+        appended after the default entries; default: none (the v0 observation).
 
     Notes
     -----
@@ -91,7 +95,9 @@ class AgentBatch:
         action_mode: str = "gain",
         reward_scope: str = "team",
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
+        observation: ObservationOptions | dict | None = None,
     ) -> None:
+        self.observation_options = ObservationOptions.from_any(observation)
         if action_mode not in NOISY_CONSENSUS_ACTION_MODES:
             raise ValueError(
                 f"action_mode must be one of {NOISY_CONSENSUS_ACTION_MODES}, found {action_mode!r}"
@@ -137,6 +143,9 @@ class AgentBatch:
         self.controls = np.zeros((b, n_agents, n))
         self._gathered = np.zeros((b, n_agents, d, n))
         self.obs_dim = d * n + d + 1 + self.action_dim + 1
+        opts = self.observation_options
+        self.link_features = None if opts.is_default else LinkFeatures(self, opts)
+        self.obs_dim += opts.extra_dim(d, n_agents)
 
     # ---------------------------------------------------------- structure
     def _fill_tables(self, envs: np.ndarray) -> None:
@@ -186,6 +195,9 @@ class AgentBatch:
         high = np.concatenate(
             [np.full(d * n, c), np.ones(d), [FEATURE_LOG_CLIP], np.ones(self.action_dim), [1.0]]
         )
+        if self.link_features is not None:
+            lo_x, hi_x = self.link_features.bounds()
+            low, high = np.concatenate([low, lo_x]), np.concatenate([high, hi_x])
         return low.astype(np.float32), high.astype(np.float32)
 
     # -------------------------------------------------------- measurements
@@ -213,6 +225,8 @@ class AgentBatch:
         g = self._gather(envs)
         q = self._own_q(g, self.degree[envs])
         self._gathered[envs] = g
+        if self.link_features is not None:
+            self.link_features.reset(envs, g)
         self.q[envs] = q
         self._q_prev[envs] = np.maximum(q, TINY)
         self.last_action[envs] = self._reset_action
@@ -252,6 +266,8 @@ class AgentBatch:
         self.last_action = a
         g = self._gather()
         self._gathered = g
+        if self.link_features is not None:
+            self.link_features.step(g)
         q = self._own_q(g, self.degree)
         self.q = q
         if self.reward_scope == "team":
@@ -291,5 +307,7 @@ class AgentBatch:
         )[:, :, None]
         frac = (self.engine.steps[sel] / self.engine.max_steps)[:, None, None]
         frac = np.broadcast_to(frac, (b, self.num_agents, 1))
-        obs = np.concatenate([meas, mask, log_q, self.last_action[sel], frac], axis=-1)
-        return obs.astype(np.float32)
+        parts = [meas, mask, log_q, self.last_action[sel], frac]
+        if self.link_features is not None:
+            parts.append(self.link_features.features(sel))
+        return np.concatenate(parts, axis=-1).astype(np.float32)

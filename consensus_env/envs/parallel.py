@@ -45,6 +45,7 @@ from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
 from consensus_env.envs.core import EpisodeBatch, StepOutcome
+from consensus_env.envs.observations import ObservationOptions, global_state, state_bounds
 from consensus_env.envs.registration import NOISY_CONSENSUS_ID, PARALLEL_ENVS
 from consensus_env.scenarios import Scenario, resolve_scenario
 
@@ -124,7 +125,42 @@ class NoisyConsensusParallelEnv(ParallelEnv):
        normalised input, 0 at reset).
     5. the elapsed time fraction ``t / T`` in ``[0, 1]``.
 
-    Nothing else: no true state, no neighbour's gains, no noise level.
+    By default nothing else: no true state, no neighbour's gains, no noise
+    level.  Optional features (all off by default; the default observation is
+    the v0 one) follow entry 5, in this order
+    (:mod:`consensus_env.envs.observations` states the statistics):
+
+    6. ``share_reciprocal=True`` (``d`` entries): per slot,
+       ``log(||m_ji + m_ij||^2 / ||m_ji - m_ij||^2)`` of the last interval,
+       clipped to ``[-50, 50]``, 0 for padding.  Communication model: every
+       neighbour ``j`` sends agent ``i`` its own measurement ``m_ij`` of the
+       link once per interval (one message per link and direction).  Under
+       independent channels ``m_ji + m_ij`` is noise only, so the entry is a
+       per-link noise-to-signal estimate (under symmetric coupling the two
+       noises cancel and it carries no noise information).
+    7. ``link_stats=True`` (``2 d`` entries): per slot, the log of the ratio of
+       the noise and signal statistics summed over all past intervals of the
+       episode, then the same ratio of their exponential averages
+       (``stats_decay``, default 0.8).  With ``share_reciprocal`` the
+       statistics are those of entry 6; without it they come from the agent's
+       own channel over consecutive intervals, ``||m_ji(t) - m_ji(t-1)||^2``
+       over ``||m_ji(t) + m_ji(t-1)||^2`` (no communication).
+    8. ``agent_id=True`` (``N`` entries): the one-hot index of the agent.
+    9. ``degree_feature=True`` (1 entry): its number of neighbours over ``d``.
+
+    Global state
+    ------------
+    ``state()`` and ``state_space`` (a float32 ``Box`` with finite bounds) for
+    centralised critics; ``state_mode`` chooses what it holds:
+
+    * ``"measurements"`` (default): every agent's entry 1 and 2 (``N d n +
+      N d``) and ``t / T`` -- all the measurements of the last interval,
+      nothing an agent could not be sent;
+    * ``"privileged"``: the *true* disagreement ``(x_i - avg x) / s``
+      (``N n``, clipped to ``[-c, c]``), ``log(||delta||^2 /
+      ||delta(0)||^2)`` (clipped), every agent's last action (``N a``) and
+      ``t / T`` -- privileged information for a critic in centralised
+      training with decentralised execution, never for a policy.
 
     Action space
     ------------
@@ -197,6 +233,12 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         Gymnasium-only modes ``scalar``/``matrix`` mean ``"gain"`` here).
     reward_scope : {"team", "local"}, default ``"team"``
     measurement_clip : float, default 100
+    share_reciprocal, link_stats, agent_id, degree_feature : bool, default False
+        Optional observation entries 6-9.
+    stats_decay : float, default 0.8
+        Factor of the exponential averages of entry 7, in ``(0, 1)``.
+    state_mode : {"measurements", "privileged"}, default ``"measurements"``
+        What ``state()`` returns.
     render_mode : {None, "rgb_array"}
         ``rgb_array``: states over time, the graph, the per-agent gains
         (matplotlib Agg, headless).
@@ -205,7 +247,9 @@ class NoisyConsensusParallelEnv(ParallelEnv):
 
     Version history
     ---------------
-    * v0: initial release.
+    * v0: initial release.  The optional observation entries 6-9,
+      ``state()`` and ``state_space`` were added later as keyword options;
+      with every option at its default the observation is unchanged.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -222,9 +266,23 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         action_mode: str | None = None,
         reward_scope: str = "team",
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
+        share_reciprocal: bool = False,
+        link_stats: bool = False,
+        stats_decay: float = 0.8,
+        agent_id: bool = False,
+        degree_feature: bool = False,
+        state_mode: str = "measurements",
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
+        options = ObservationOptions(
+            share_reciprocal=share_reciprocal,
+            link_stats=link_stats,
+            stats_decay=stats_decay,
+            agent_id=agent_id,
+            degree_feature=degree_feature,
+            state_mode=state_mode,
+        )
         sc = resolve_scenario(scenario, **overrides)
         if action_mode is None:
             action_mode = "control" if sc.action_mode == "control" else "gain"
@@ -241,9 +299,13 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             action_mode=action_mode,
             reward_scope=reward_scope,
             measurement_clip=measurement_clip,
+            observation=options,
         )
+        self.observation_options = options
         self.action_mode = action_mode
         self.reward_scope = reward_scope
+        s_low, s_high = state_bounds(self._batch, options.state_mode)
+        self.state_space = spaces.Box(s_low, s_high, dtype=np.float32)
         self.possible_agents = [f"agent_{i}" for i in range(sc.num_agents)]
         self.agents: list[str] = []
         low, high = self._batch.observation_bounds()
@@ -259,6 +321,12 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         self._history: list[tuple[float, np.ndarray, np.ndarray]] = []
 
     # -------------------------------------------------------------- spaces
+    def state(self) -> np.ndarray:
+        """The global state for centralised critics (see *Global state*), float32."""
+        if self.np_random is None:
+            raise RuntimeError("call reset() before state()")
+        return global_state(self._batch, self.observation_options.state_mode)[0]
+
     def observation_space(self, agent: str) -> spaces.Box:
         """The (cached) observation space of ``agent``."""
         return self.observation_spaces[agent]

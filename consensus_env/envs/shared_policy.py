@@ -44,6 +44,11 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvS
 
 from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch
+from consensus_env.envs.observations import (
+    OBSERVATION_OPTION_NAMES,
+    ObservationOptions,
+    global_state,
+)
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "main", "play"]
@@ -66,7 +71,10 @@ class SharedPolicyVecEnv(VecEnv):
         episodes (autoreset) continue each episode's generator, as repeated
         ``reset()`` calls of the ParallelEnv do.
     action_mode, reward_scope, measurement_clip, **overrides
-        As for the ParallelEnv.
+        As for the ParallelEnv.  ``overrides`` may also hold the ParallelEnv's
+        observation options (``share_reciprocal``, ``link_stats``,
+        ``stats_decay``, ``agent_id``, ``degree_feature``, ``state_mode``):
+        every row then carries the same optional entries.
 
     Notes
     -----
@@ -89,6 +97,9 @@ class SharedPolicyVecEnv(VecEnv):
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
         **overrides: Any,
     ) -> None:
+        options = ObservationOptions.from_any(
+            {k: overrides.pop(k) for k in OBSERVATION_OPTION_NAMES if k in overrides}
+        )
         sc = resolve_scenario(scenario, **overrides)
         if action_mode is None:
             action_mode = "control" if sc.action_mode == "control" else "gain"
@@ -104,7 +115,9 @@ class SharedPolicyVecEnv(VecEnv):
             action_mode=action_mode,
             reward_scope=reward_scope,
             measurement_clip=measurement_clip,
+            observation=options,
         )
+        self.observation_options = options
         self.num_parallel = num_envs
         self.num_agents = sc.num_agents
         low, high = self.batch.observation_bounds()
@@ -178,6 +191,10 @@ class SharedPolicyVecEnv(VecEnv):
 
     def close(self) -> None:
         """Nothing to release."""
+
+    def global_states(self) -> np.ndarray:
+        """The ParallelEnv's ``state()`` of every episode, shape (B, state_dim)."""
+        return global_state(self.batch, self.observation_options.state_mode)
 
     # ---------------------------------------- attribute plumbing (one engine)
     def _indices(self, indices: VecEnvIndices) -> list[int]:
