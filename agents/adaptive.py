@@ -523,14 +523,15 @@ class ExactAgentReturn:
     def __call__(self, gains: np.ndarray, sigma2: np.ndarray) -> float:
         """Exact expected return of constant gains ``k_i`` (shape (N,) or scalar)."""
         sc = self.scenario
-        op = self.interval_operator(gains, sigma2)
-        vec = self.q0
-        total = 0.0
-        for _ in range(sc.max_steps):
-            vec = op @ vec
-            total -= float(self.weight @ vec)
-            if not np.isfinite(total):
-                return -np.inf
+        with np.errstate(over="ignore", invalid="ignore"):
+            op = self.interval_operator(gains, sigma2)
+            vec = self.q0
+            total = 0.0
+            for _ in range(sc.max_steps):
+                vec = op @ vec
+                total -= float(self.weight @ vec)
+                if not np.isfinite(total):
+                    return -np.inf
         k = np.broadcast_to(np.asarray(gains, dtype=np.float64), (self.N,))
         return total - sc.effort_weight * sc.max_steps * float(np.mean(k**2))
 
