@@ -347,9 +347,18 @@ class _Adaptive(GainPolicy):
     """Shared plumbing: one estimator over the batch, updated once per step."""
 
     def __init__(
-        self, scenario: Scenario, *, multi_agent: bool, name: str, confidence_z: float
+        self,
+        scenario: Scenario,
+        *,
+        multi_agent: bool,
+        name: str,
+        confidence_z: float,
+        max_rise: float | None = 1.5,
     ) -> None:
         super().__init__(scenario, multi_agent=multi_agent, name=name)
+        if max_rise is not None and not (isinstance(max_rise, int | float) and max_rise > 1):
+            raise ValueError(f"max_rise must be a number > 1 or None, found {max_rise!r}")
+        self.max_rise = None if max_rise is None else float(max_rise)
         if not (isinstance(confidence_z, int | float) and np.isfinite(confidence_z)) or (
             confidence_z < 0
         ):
@@ -382,6 +391,19 @@ class _Adaptive(GainPolicy):
         applied = np.where((np.asarray(ctx.step) == 0)[:, None], 0.0, self._applied)
         self.estimator.update(meas, applied, fresh)
         self._last_step = np.asarray(ctx.step).copy()
+
+    def _limit(self, k: np.ndarray, ctx: StepContext) -> np.ndarray:
+        """Gains may fall at once but rise by at most ``max_rise`` per step."""
+        if self.max_rise is None or self._applied is None:
+            return k
+        b = ctx.step.shape[0]
+        prev = self._applied if self.multi_agent else self._applied[:, :1]
+        k = np.asarray(k, dtype=np.float64).reshape(b, -1)
+        lo = self.scenario.gain_range[0]
+        cap = np.maximum(prev, lo) * self.max_rise
+        fresh = (np.asarray(ctx.step) == 0)[:, None]
+        out = np.where(fresh, k, np.minimum(k, cap))
+        return out if self.multi_agent else out[:, 0]
 
     def act(self, obs: np.ndarray, ctx: StepContext) -> np.ndarray:
         action = super().act(obs, ctx)
@@ -443,7 +465,7 @@ class AdaptiveKStar(_Adaptive):
             if self.scope == "local"
             else est.pooled_sigma2(z)
         )
-        return self._clip(self._kstar_factor / np.maximum(s2, _TINY))
+        return self._limit(self._clip(self._kstar_factor / np.maximum(s2, _TINY)), ctx)
 
 
 class ExactAgentReturn:
@@ -589,8 +611,12 @@ class AdaptiveExact(_Adaptive):
     x``, all channels alike), interpolated in ``log k`` over ``log sigma``,
     applied at the pooled estimate every step.  Per-agent env: the
     exact-optimal per-agent gains at the per-channel estimates, recomputed at
-    each of ``refresh_steps`` (warm-started from the previous gains); before the
-    first refresh the gains are :class:`AdaptiveKStar`'s local ones.
+    each of ``refresh_steps`` (warm-started from the previous gains) and capped at
+    the per-agent small-gain bound ``N / ((N-1) sigma_hat_i^2)`` at the upper
+    confidence value; before the first refresh the gains are
+    :class:`AdaptiveKStar`'s local ones.  Gains rise by at most ``max_rise``
+    per step (both policies): a gain that jumps on a lucky low estimate is
+    what makes rare episodes explode.
 
     The objective is the exact expected ``ms`` return over the scenario's
     horizon from an isotropic start (:class:`ExactAgentReturn`).  For a
@@ -647,7 +673,7 @@ class AdaptiveExact(_Adaptive):
         if not self.multi_agent:
             s = np.sqrt(np.maximum(est.pooled_sigma2(self.confidence_z), _TINY))
             logk = np.interp(np.log(s), np.log(self.table_sigma), np.log(self.table_gain))
-            return self._clip(np.exp(logk))
+            return self._limit(self._clip(np.exp(logk)), ctx)
         b = ctx.step.shape[0]
         if self._gains is None or self._gains.shape[0] != b:
             self._gains = np.zeros((b, self.scenario.num_agents))
@@ -663,7 +689,9 @@ class AdaptiveExact(_Adaptive):
         if due.any():
             s2 = est.channel_sigma2(z)
             for row in np.flatnonzero(due).tolist():
-                self._gains[row] = self._clip(
-                    self.exact.optimal_gains(s2[row], self._gains[row], maxiter=self.maxiter)[0]
-                )
-        return self._gains.copy()
+                g = self.exact.optimal_gains(s2[row], self._gains[row], maxiter=self.maxiter)[0]
+                # Never above the per-agent small-gain bound N/((N-1) sigma_hat_i^2) at the
+                # upper confidence value: an estimate too low on a noisy link must not
+                # send that agent's gain past its m.s. limit.
+                self._gains[row] = self._clip(np.minimum(g, 2.0 * local[row]))
+        return self._limit(self._gains.copy(), ctx)

@@ -45,9 +45,11 @@ from agents.baselines import (
     policy_expected_return,
     small_gain_policy,
 )
+from agents.safety import SafetyLayer
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.stats import bootstrap_ci
 from training.train import TrainConfig, load_checkpoint_model, train
 
@@ -210,8 +212,10 @@ def compare(
         total_timesteps=timesteps or 10**9,
         budget_seconds=budget,
         seed=seed,
-        eval_every=50_000,
-        eval_episodes=256,
+        # Per-agent envs count agent-steps and one row per agent: evaluate every
+        # 200,000 agent-steps on 128 whole episodes (N rows each).
+        eval_every=20_000 if multi else 50_000,
+        eval_episodes=128 * sc.num_agents if multi else 256,
         checkpoint_every=10**12,
         progress_bar=progress_bar,
         hyperparams=hyperparams,
@@ -221,7 +225,17 @@ def compare(
     t_train = time.perf_counter() - t1
     model_path = res.best_model_path or res.model_path
     rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="PPO")
-    policies = [*base, rl]
+    learned = [rl]
+    tail_path = Path(res.out_dir) / TAIL_MODEL
+    if tail_path.exists():
+        learned.append(
+            load_rl_policy(tail_path, res.vecnormalize_path, sc, name="PPO (CVaR-selected)")
+        )
+    try:
+        learned.append(SafetyLayer(rl, sc, multi_agent=multi, name="PPO + safety layer"))
+    except ValueError:
+        pass  # matrix or control actions, redrawn graphs: no scalar gains to project
+    policies = [*base, *learned]
 
     t2 = time.perf_counter()
     report = evaluate(
@@ -235,7 +249,8 @@ def compare(
     )
     t_eval = time.perf_counter() - t2
     files = report.write(out)
-    summary = _summary(report, sc, res, rl.name)
+    files += _extra_plots(report, sc, Path(res.out_dir), out, base)
+    summary = _summary(report, sc, res, [p.name for p in learned])
     summary.update(
         {
             "timings_seconds": {
@@ -244,8 +259,8 @@ def compare(
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
@@ -272,15 +287,31 @@ def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
     }
 
 
-def _summary(report: EvaluationReport, sc: Scenario, res: Any, rl: str) -> dict[str, Any]:
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (results folders are moved and committed)."""
+    import os
+
+    return os.path.relpath(Path(path), Path(root))
+
+
+def _summary(
+    report: EvaluationReport, sc: Scenario, res: Any, learned: list[str]
+) -> dict[str, Any]:
     names = list(report.rollouts)
     ref = report.reference
     out: dict[str, Any] = {
         "scenario": sc.name,
         "episodes": report.episodes,
         "reference": ref,
-        "comparisons": [_paired(report, rl, ref)],
+        "comparisons": [],
     }
+    for rl in learned:
+        out["comparisons"].extend(_targets(report, names, rl, ref))
+    return out
+
+
+def _targets(report: EvaluationReport, names: list[str], rl: str, ref: str) -> list[dict]:
+    found = [_paired(report, rl, ref)]
     for target in (
         "exact-optimal constant",
         "exact-optimal schedule",
@@ -290,10 +321,64 @@ def _summary(report: EvaluationReport, sc: Scenario, res: Any, rl: str) -> dict[
         "adaptive exact-optimal (σ̂)",
     ):
         if target in names:
-            out["comparisons"].append(_paired(report, rl, target))
+            found.append(_paired(report, rl, target))
     if "oracle k*(true σ)" in names:
-        out["comparisons"].append(_paired(report, rl, "oracle k*(true σ)"))
-    return out
+        found.append(_paired(report, rl, "oracle k*(true σ)"))
+    return found
+
+
+def _extra_plots(
+    report: EvaluationReport, sc: Scenario, run_dir: Path, out: Path, base: list[Policy]
+) -> list[Path]:
+    """``learning_curve.png`` (evaluation return against env steps and wall time) and,
+    for per-agent scenarios, ``agent_gains.png`` (each policy's time-averaged gain of
+    every agent against the exact-optimal per-agent gains)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    curve = run_dir / CURVE_FILE
+    rows = read_learning_curve(curve) if curve.exists() else {"timesteps": []}
+    if len(rows["timesteps"]):
+        fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=100)
+        for ax, key, label in (
+            (axes[0], "timesteps", "environment steps"),
+            (axes[1], "wall_seconds", "wall time (s)"),
+        ):
+            ax.plot(rows[key], rows["mean"], marker="o", label="mean")
+            ax.plot(rows[key], rows["median"], marker=".", label="median")
+            ax.plot(rows[key], rows["cvar95"], marker="x", label="CVaR95")
+            ax.set_xlabel(label)
+            ax.set_ylabel("evaluation return (CRN episodes)")
+            ax.legend(fontsize=7)
+        fig.suptitle(f"{sc.name}: PPO learning curve", fontsize=9)
+        fig.tight_layout()
+        fig.savefig(out / "learning_curve.png")
+        plt.close(fig)
+        files.append(out / "learning_curve.png")
+    if is_multi_agent(sc):
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+        agents = np.arange(sc.num_agents)
+        for name, ro in report.rollouts.items():
+            g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1)
+            if g.shape[-1] != sc.num_agents:
+                continue
+            style = "-o" if name.startswith("exact-optimal per-agent") else "--."
+            if ro.open_loop and not name.startswith("exact-optimal per-agent"):
+                continue
+            ax.plot(agents, g.mean(axis=(0, 1)), style, label=name)
+        ax.set_yscale("log")
+        ax.set_xlabel("agent")
+        ax.set_ylabel("gain, mean over steps and episodes")
+        ax.set_title(f"{sc.name}: per-agent gains", fontsize=9)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "agent_gains.png")
+        plt.close(fig)
+        files.append(out / "agent_gains.png")
+    return files
 
 
 def format_summary(summary: dict[str, Any]) -> str:

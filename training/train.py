@@ -301,20 +301,28 @@ class _Budget:
         return Budget(*args, **kwargs)
 
 
-def _crn_eval_callback(eval_env: Any, seed: int, **kwargs: Any) -> Any:
+def _crn_eval_callback(eval_env: Any, seed: int, out_dir: Path, **kwargs: Any) -> Any:
     """An EvalCallback that evaluates on the *same* episodes every time.
 
     The evaluation env is re-seeded before each evaluation, so successive
     evaluations differ only through the policy (common random numbers) and the
-    best model is chosen on a fixed set of episodes, not on lucky noise.
+    best model is chosen on a fixed set of episodes, not on lucky noise.  After
+    each evaluation :class:`training.selection.TailTracker` keeps the best
+    model by ``CVaR_95`` too and appends to the learning curve.
     """
     from stable_baselines3.common.callbacks import EvalCallback
+
+    from training.selection import TailTracker
+
+    tracker = TailTracker(out_dir)
 
     class CRNEvalCallback(EvalCallback):
         def _on_step(self) -> bool:
             if self.eval_freq > 0 and self.n_calls % self.eval_freq == 0:
                 self.eval_env.seed(seed)
-            return super()._on_step()
+            go_on = super()._on_step()
+            tracker.after(self)
+            return go_on
 
     return CRNEvalCallback(eval_env, **kwargs)
 
@@ -385,6 +393,7 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
             _crn_eval_callback(
                 eval_env,
                 cfg.seed + 10_000,
+                out,
                 n_eval_episodes=cfg.eval_episodes,
                 eval_freq=max(1, cfg.eval_every // n_envs),
                 best_model_save_path=str(out),

@@ -17,4 +17,4 @@ consensus_env/NoisyConsensus-v0:
   gae_lambda: 0.95
   learning_rate: !!float 1e-3
   ent_coef: 0.0
-  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-1.0)"
+  policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh, log_std_init=-1.5)"

@@ -1,0 +1,86 @@
+"""Model selection that sees the tail, and the learning curve it records.
+
+SB3's ``EvalCallback`` keeps the model with the best *mean* evaluation return.
+Mean-square returns are heavy-tailed (:mod:`training.stats`), so a model can
+win on the mean of a few hundred episodes and still carry rare explosive
+episodes.  :class:`TailTracker` runs after every evaluation of the
+(common-random-number) evaluation callback and
+
+* keeps ``best_tail_model.zip``: the model with the best ``CVaR_95`` of the
+  evaluation returns (the mean of the worst 5 % of episodes), beside SB3's
+  ``best_model.zip`` (best mean);
+* appends one line per evaluation to ``learning_curve.csv``: environment
+  steps, wall seconds since training started, mean, median and ``CVaR_95``
+  of the evaluation returns -- the learning curve against steps and wall time.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from training.stats import cvar
+
+__all__ = ["CURVE_FILE", "TAIL_MODEL", "TailTracker", "read_learning_curve"]
+
+TAIL_MODEL = "best_tail_model.zip"
+CURVE_FILE = "learning_curve.csv"
+_FIELDS = ("timesteps", "wall_seconds", "mean", "median", "cvar95")
+
+
+class TailTracker:
+    """Called by the evaluation callback after each evaluation (module docstring).
+
+    Parameters
+    ----------
+    out_dir : path
+        Run folder (``best_tail_model.zip`` and ``learning_curve.csv`` go there).
+    """
+
+    def __init__(self, out_dir: Path) -> None:
+        self.out_dir = Path(out_dir)
+        self.start = time.perf_counter()
+        self.best = -np.inf
+        self._seen = 0
+        path = self.out_dir / CURVE_FILE
+        if path.exists():  # a resumed run keeps its curve
+            rows = read_learning_curve(path)
+            self._offset = rows["wall_seconds"][-1] if len(rows["wall_seconds"]) else 0.0
+            self.best = float(np.max(rows["cvar95"])) if len(rows["cvar95"]) else -np.inf
+        else:
+            self._offset = 0.0
+            with open(path, "w", newline="") as fh:
+                csv.writer(fh).writerow(_FIELDS)
+
+    def after(self, callback: Any) -> None:
+        """Record the latest evaluation of ``callback`` (an SB3 ``EvalCallback``)."""
+        results = getattr(callback, "evaluations_results", [])
+        if len(results) <= self._seen:
+            return
+        self._seen = len(results)
+        returns = np.asarray(results[-1], dtype=np.float64)
+        tail = cvar(returns, 0.95)
+        wall = self._offset + time.perf_counter() - self.start
+        row = (
+            int(callback.num_timesteps),
+            wall,
+            float(returns.mean()),
+            float(np.median(returns)),
+            tail,
+        )
+        with open(self.out_dir / CURVE_FILE, "a", newline="") as fh:
+            csv.writer(fh).writerow(row)
+        if tail > self.best:
+            self.best = tail
+            callback.model.save(self.out_dir / TAIL_MODEL)
+
+
+def read_learning_curve(path: Path) -> dict[str, np.ndarray]:
+    """Columns of a ``learning_curve.csv`` as arrays."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    return {f: np.array([float(r[f]) for r in rows]) for f in _FIELDS}
