@@ -222,6 +222,9 @@ class SB3Policy(Policy):
         Stack the last ``frame_stack`` normalised observations along the last
         axis, oldest first and zero-filled at reset, as SB3's ``VecFrameStack``
         does in training.
+    recurrent : bool
+        The model is recurrent (``RecurrentPPO``): its LSTM state is carried
+        from step to step and reset at :meth:`reset`.
     """
 
     def __init__(
@@ -234,8 +237,12 @@ class SB3Policy(Policy):
         multi_agent: bool = False,
         frame_stack: int = 1,
         name: str = "RL",
+        recurrent: bool = False,
     ) -> None:
         self.model = model
+        self.recurrent = bool(recurrent)
+        self._hidden: Any = None
+        self._starts: np.ndarray | None = None
         self.obs_rms = obs_rms
         self.clip_obs = clip_obs
         self.epsilon = epsilon
@@ -246,6 +253,24 @@ class SB3Policy(Policy):
 
     def reset(self, num_envs: int) -> None:
         self._stack = None
+        self._hidden = None
+        self._starts = None
+
+    def _predict(self, o: np.ndarray) -> np.ndarray:
+        """The model's deterministic action; recurrent models (sb3-contrib's
+        ``RecurrentPPO``) keep their hidden state per row between calls, reset
+        with the episodes (:meth:`reset`)."""
+        if not getattr(self, "recurrent", False):
+            action, _ = self.model.predict(o, deterministic=True)
+            return action
+        if getattr(self, "_starts", None) is None or self._starts.shape[0] != o.shape[0]:
+            self._hidden = None
+            self._starts = np.ones(o.shape[0], dtype=bool)
+        action, self._hidden = self.model.predict(
+            o, state=self._hidden, episode_start=self._starts, deterministic=True
+        )
+        self._starts = np.zeros(o.shape[0], dtype=bool)
+        return action
 
     def act(self, obs: np.ndarray, ctx: StepContext) -> np.ndarray:
         o = np.asarray(obs, dtype=np.float64)
@@ -265,8 +290,7 @@ class SB3Policy(Policy):
             self._stack[:, :-d] = self._stack[:, d:].copy()
             self._stack[:, -d:] = o
             o = self._stack
-        action, _ = self.model.predict(o.astype(np.float32), deterministic=True)
-        action = np.asarray(action, dtype=np.float32)
+        action = np.asarray(self._predict(o.astype(np.float32)), dtype=np.float32)
         if self.multi_agent:
             action = action.reshape(*shape[:-1], -1)
         return action

@@ -251,6 +251,9 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format PPO file")
+    p.add_argument(
+        "--algo", default="ppo", choices=("ppo", "recurrent_ppo", "sac", "td3"), help="learner"
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
 
@@ -267,6 +270,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         timesteps=args.timesteps,
         progress_bar=not args.no_progress,
         hyperparams=args.hyperparams,
+        algo=args.algo,
     )
     print(res.report.table())
     print(format_summary(res.summary))

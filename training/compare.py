@@ -136,16 +136,19 @@ def load_rl_policy(
     """
     import pickle
 
+    from training.learners import is_recurrent
+
     multi = is_multi_agent(sc)
-    model = load_checkpoint_model("ppo", Path(model_path))
+    meta_file = Path(model_path).parent / "policy.json"
+    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+    algo = meta.get("algo", "ppo")
+    model = load_checkpoint_model(algo, Path(model_path))
     obs_rms, clip, eps = None, 10.0, 1e-8
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
         with open(vecnormalize_path, "rb") as fh:
             vn = pickle.load(fh)
         obs_rms = vn.obs_rms if vn.norm_obs else None
         clip, eps = vn.clip_obs, vn.epsilon
-    meta_file = Path(model_path).parent / "policy.json"
-    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
     frame_stack = meta.get("frame_stack", 1)
     policy = SB3Policy(
         model,
@@ -155,6 +158,7 @@ def load_rl_policy(
         multi_agent=multi,
         frame_stack=frame_stack,
         name=name,
+        recurrent=is_recurrent(algo),
     )
     # The observation options it was trained with (NoisyConsensus-v0 env_kwargs).
     policy.observation_options = dict(meta.get("env_kwargs") or {})
@@ -172,6 +176,7 @@ def compare(
     progress_bar: bool = True,
     segments: int = 10,
     hyperparams: Path | None = None,
+    algo: str = "ppo",
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -190,7 +195,10 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+        RL Zoo-format file (default: the bundled ``training/hyperparams/<algo>.yml``).
+    algo : str
+        Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
+        or, on the central env, ``sac``/``td3``.
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -203,8 +211,9 @@ def compare(
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
     t_base = time.perf_counter() - t0
+    label = {"ppo": "PPO", "recurrent_ppo": "RecurrentPPO"}.get(algo, algo.upper())
     cfg = TrainConfig(
-        algo="ppo",
+        algo=algo,
         env_id=NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID,
         scenario=sc.to_dict(),
         out_dir=out / "train",
@@ -224,15 +233,15 @@ def compare(
     res = train(cfg)
     t_train = time.perf_counter() - t1
     model_path = res.best_model_path or res.model_path
-    rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="PPO")
+    rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name=label)
     learned = [rl]
     tail_path = Path(res.out_dir) / TAIL_MODEL
     if tail_path.exists():
         learned.append(
-            load_rl_policy(tail_path, res.vecnormalize_path, sc, name="PPO (CVaR-selected)")
+            load_rl_policy(tail_path, res.vecnormalize_path, sc, name=f"{label} (CVaR-selected)")
         )
     try:
-        learned.append(SafetyLayer(rl, sc, multi_agent=multi, name="PPO + safety layer"))
+        learned.append(SafetyLayer(rl, sc, multi_agent=multi, name=f"{label} + safety layer"))
     except ValueError:
         pass  # matrix or control actions, redrawn graphs: no scalar gains to project
     policies = [*base, *learned]

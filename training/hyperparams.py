@@ -28,8 +28,8 @@ import yaml
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
 
-#: Algorithms ``consensus-env train`` knows.
-ALGORITHMS = ("ppo", "sac", "td3")
+#: Algorithms ``consensus-env train`` knows (see :mod:`training.learners`).
+ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
 
 #: Keys of a settings block that are not algorithm constructor arguments.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "frame_stack")

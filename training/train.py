@@ -102,8 +102,13 @@ class TrainConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; expected one of {ALGORITHMS}")
         if self.env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
-        if self.algo != "ppo" and self.env_id.endswith("NoisyConsensus-v0"):
-            raise ValueError("shared-parameter training on the ParallelEnv supports ppo only")
+        from training.learners import SHARED_POLICY_LEARNERS
+
+        if self.algo not in SHARED_POLICY_LEARNERS and self.env_id.endswith("NoisyConsensus-v0"):
+            raise ValueError(
+                "shared-parameter training on the ParallelEnv supports "
+                f"{SHARED_POLICY_LEARNERS} only, found {self.algo!r}"
+            )
         if self.total_timesteps is not None and self.total_timesteps < 1:
             raise ValueError(f"total_timesteps must be >= 1, found {self.total_timesteps}")
         if self.budget_seconds is not None and not self.budget_seconds > 0:
@@ -123,9 +128,9 @@ class TrainResult:
 
 
 def _algo_class(algo: str) -> type:
-    from stable_baselines3 import PPO, SAC, TD3
+    from training.learners import learner_class
 
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+    return learner_class(algo)
 
 
 def _rng_state() -> dict[str, Any]:
@@ -209,6 +214,8 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         "last_episode_starts": model._last_episode_starts,
         "ep_info_buffer": list(model.ep_info_buffer or []),
         "ep_success_buffer": list(model.ep_success_buffer or []),
+        # RecurrentPPO: the LSTM states of the rollout in progress.
+        "last_lstm_states": getattr(model, "_last_lstm_states", None),
         "rng": _rng_state(),
         # Off-policy warm-up samples actions from the action space's own generator.
         "action_space_rng": model.action_space.np_random.bit_generator.state,
@@ -423,7 +430,11 @@ def train(cfg: TrainConfig, *, resume: bool = False) -> TrainResult:
     # What a player of the saved model needs besides the model and statistics.
     (out / "policy.json").write_text(
         json.dumps(
-            {"frame_stack": int(hp.get("frame_stack", 1) or 1), "env_kwargs": env_kwargs(hp)},
+            {
+                "algo": cfg.algo,
+                "frame_stack": int(hp.get("frame_stack", 1) or 1),
+                "env_kwargs": env_kwargs(hp),
+            },
             indent=2,
         )
     )
@@ -467,6 +478,8 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
     if state["last_original_obs"] is not None:
         model._last_original_obs = state["last_original_obs"]
     model._last_episode_starts = state["last_episode_starts"]
+    if state.get("last_lstm_states") is not None:
+        model._last_lstm_states = state["last_lstm_states"]
     from collections import deque
 
     model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=100)
