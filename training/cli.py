@@ -254,6 +254,9 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--algo", default="ppo", choices=("ppo", "recurrent_ppo", "sac", "td3"), help="learner"
     )
+    p.add_argument(
+        "--also", nargs="*", default=[], choices=("cmaes",), help="further learners (cmaes)"
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
 
@@ -271,6 +274,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         progress_bar=not args.no_progress,
         hyperparams=args.hyperparams,
         algo=args.algo,
+        also=tuple(args.also),
     )
     print(res.report.table())
     print(format_summary(res.summary))

@@ -177,6 +177,7 @@ def compare(
     segments: int = 10,
     hyperparams: Path | None = None,
     algo: str = "ppo",
+    also: tuple[str, ...] = (),
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -199,6 +200,10 @@ def compare(
     algo : str
         Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
         or, on the central env, ``sac``/``td3``.
+    also : tuple of str
+        Further learners with their own ``budget``: ``"cmaes"`` -- per-agent
+        gains by CMA-ES from simulated returns (:mod:`training.policy_search`;
+        per-agent scenarios).
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -244,6 +249,23 @@ def compare(
         learned.append(SafetyLayer(rl, sc, multi_agent=multi, name=f"{label} + safety layer"))
     except ValueError:
         pass  # matrix or control actions, redrawn graphs: no scalar gains to project
+    t_search = 0.0
+    search_info: dict[str, Any] = {}
+    for extra in also:
+        if extra != "cmaes":
+            raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
+        from training.policy_search import search_agent_gains
+
+        t3 = time.perf_counter()
+        found = search_agent_gains(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")
+        t_search += time.perf_counter() - t3
+        learned.append(found.policy)
+        search_info = {
+            "generations": found.generations,
+            "episodes": found.episodes,
+            "agent_steps": found.agent_steps,
+            "gains": found.policy.values.tolist(),
+        }
     policies = [*base, *learned]
 
     t2 = time.perf_counter()
@@ -265,9 +287,11 @@ def compare(
             "timings_seconds": {
                 "baselines": t_base,
                 "training": t_train,
+                "search": t_search,
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
+            "cmaes": search_info or None,
             "model": _relative(model_path, out),
             "files": [_relative(f, out) for f in files],
         }
@@ -348,21 +372,25 @@ def _extra_plots(
     import matplotlib.pyplot as plt
 
     files = []
-    curve = run_dir / CURVE_FILE
-    rows = read_learning_curve(curve) if curve.exists() else {"timesteps": []}
-    if len(rows["timesteps"]):
+    curves = {}
+    for label, path in (("RL", run_dir / CURVE_FILE), ("CMA-ES", out / "cmaes" / CURVE_FILE)):
+        rows = read_learning_curve(path) if path.exists() else {"timesteps": []}
+        if len(rows["timesteps"]):
+            curves[label] = rows
+    if curves:
         fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=100)
-        for ax, key, label in (
-            (axes[0], "timesteps", "environment steps"),
+        for ax, key, xlabel in (
+            (axes[0], "timesteps", "environment steps (agent-steps for per-agent envs)"),
             (axes[1], "wall_seconds", "wall time (s)"),
         ):
-            ax.plot(rows[key], rows["mean"], marker="o", label="mean")
-            ax.plot(rows[key], rows["median"], marker=".", label="median")
-            ax.plot(rows[key], rows["cvar95"], marker="x", label="CVaR95")
-            ax.set_xlabel(label)
-            ax.set_ylabel("evaluation return (CRN episodes)")
+            for label, rows in curves.items():
+                ax.plot(rows[key], rows["mean"], marker="o", ms=3, label=f"{label} mean")
+                ax.plot(rows[key], rows["cvar95"], marker="x", ms=3, label=f"{label} CVaR95")
+            ax.set_xlabel(xlabel, fontsize=8)
+            ax.set_ylabel("evaluation return")
+            ax.set_xscale("log")
             ax.legend(fontsize=7)
-        fig.suptitle(f"{sc.name}: PPO learning curve", fontsize=9)
+        fig.suptitle(f"{sc.name}: learning curves", fontsize=9)
         fig.tight_layout()
         fig.savefig(out / "learning_curve.png")
         plt.close(fig)

@@ -1,0 +1,36 @@
+"""CMA-ES gain search: reproducible, inside the gain range, learns from returns only."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from consensus_env.scenarios import get_scenario
+from training.policy_search import search_agent_gains
+from training.selection import read_learning_curve
+
+pytest.importorskip("cmaes")
+
+FAST = dict(horizon=1.0, control_interval=0.1, substeps=5)
+
+
+def test_search_is_reproducible_and_writes_its_curve(tmp_path):
+    sc = get_scenario("hetero_ring10", **FAST)
+    kw = dict(budget_seconds=1e9, max_generations=3, episodes_per_generation=8, seed=2)
+    a = search_agent_gains(sc, out_dir=tmp_path, **kw)
+    b = search_agent_gains(sc, **kw)
+    np.testing.assert_array_equal(a.policy.values, b.policy.values)
+    lo, hi = sc.gain_range
+    assert a.policy.values.shape == (10,)
+    assert np.all((a.policy.values >= lo * (1 - 1e-9)) & (a.policy.values <= hi * (1 + 1e-9)))
+    assert a.generations == 3 and a.agent_steps == a.episodes * sc.max_steps * 10
+    rows = read_learning_curve(a.curve_path)
+    assert len(rows["timesteps"]) == 3 and np.all(np.diff(rows["timesteps"]) > 0)
+    assert a.policy.open_loop  # its exact return is computable
+
+
+def test_search_rejects_central_scenarios():
+    with pytest.raises(ValueError, match="action_mode"):
+        search_agent_gains(get_scenario("ring10", **FAST), max_generations=1)
+    with pytest.raises(ValueError, match="episodes_per_generation"):
+        search_agent_gains(get_scenario("hetero_ring10", **FAST), episodes_per_generation=1)

@@ -1,0 +1,180 @@
+"""Derivative-free policy search: per-agent gains learned by CMA-ES from simulated returns.
+
+A learner that needs no gradient and no model: it draws candidate per-agent
+gain vectors from the CMA-ES of the ``cmaes`` library (Hansen's covariance
+matrix adaptation, ``pip install -e ".[search]"``), plays each on a batch of
+simulated episodes of the per-agent env (the same simulator the RL learners
+train on), and feeds the mean returns back.  It never reads the moment
+engine or ``sigma``: like PPO it learns from returns alone, so the exact
+per-agent optimum is an independent check of it.
+
+Variance reduction: all candidates of a generation play the *same*
+episodes (common random numbers), so their ranking is a paired comparison;
+each generation draws fresh episodes (seeded ``seed * 10^6 + g *
+episodes``, far from the evaluation seeds of ``compare``) so the search does
+not overfit a fixed set.  The search runs in ``log k`` within the scenario's
+gain range; the result is the CMA-ES mean at the end (not the luckiest
+sample), an open-loop :class:`~agents.base.AgentGains` policy whose exact
+expected return the moment engine can compute.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from agents.base import AgentGains
+from consensus_env.scenarios import Scenario
+from training.evaluate import rollout
+
+__all__ = ["SearchResult", "search_agent_gains"]
+
+
+@dataclass(frozen=True)
+class SearchResult:
+    """What :func:`search_agent_gains` found."""
+
+    policy: AgentGains
+    generations: int
+    episodes: int
+    agent_steps: int
+    wall_seconds: float
+    curve_path: Path | None
+
+
+def search_agent_gains(
+    scenario: Scenario,
+    *,
+    budget_seconds: float = 300.0,
+    episodes_per_generation: int = 64,
+    population: int | None = None,
+    sigma0: float = 0.5,
+    seed: int = 0,
+    max_generations: int | None = None,
+    out_dir: Path | None = None,
+    name: str = "CMA-ES per-agent gains",
+) -> SearchResult:
+    """Per-agent constant gains maximising the simulated mean return (module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A per-agent scenario (``action_mode`` ``"gain"``).
+    budget_seconds : float
+        Wall-time budget (checked after each generation).
+    episodes_per_generation : int
+        Common-random-number episodes every candidate of a generation plays.
+    population : int, optional
+        CMA-ES population (default ``4 + 3 ln N``).
+    sigma0 : float
+        Initial step size in ``log k``.
+    seed : int
+        Seeds CMA-ES and the episodes.
+    max_generations : int, optional
+        Stop after this many generations (exact, reproducible runs).
+    out_dir : path, optional
+        Where to write ``learning_curve.csv`` (columns as
+        :mod:`training.selection`: agent-steps, wall seconds, mean, median and
+        ``CVaR_95`` of the CMA-ES mean's returns on the generation's episodes).
+
+    Raises
+    ------
+    ValueError
+        A scenario without per-agent gains, bad budgets, or ``cmaes`` missing
+        (the message names the extra).
+    """
+    try:
+        from cmaes import CMA
+    except ImportError:
+        raise ValueError(
+            'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
+        ) from None
+    from training.stats import cvar
+
+    if scenario.action_mode != "gain":
+        raise ValueError(
+            f"per-agent gain search needs action_mode='gain', found {scenario.action_mode!r}"
+        )
+    if not budget_seconds > 0:
+        raise ValueError(f"budget_seconds must be > 0, found {budget_seconds!r}")
+    if isinstance(episodes_per_generation, bool) or episodes_per_generation < 2:
+        raise ValueError(
+            f"episodes_per_generation must be an int >= 2, found {episodes_per_generation!r}"
+        )
+    n_agents = scenario.num_agents
+    lo, hi = scenario.gain_range
+    lo = max(lo, 1e-6)
+    bounds = np.tile([np.log(lo), np.log(hi)], (n_agents, 1))
+    start = np.full(n_agents, 0.5 * (np.log(lo) + np.log(hi)))
+    opt = CMA(
+        mean=start,
+        sigma=float(sigma0),
+        bounds=bounds,
+        seed=int(seed),
+        population_size=population,
+    )
+    curve = None
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        curve = Path(out_dir) / "learning_curve.csv"
+        with open(curve, "w", newline="") as fh:
+            csv.writer(fh).writerow(("timesteps", "wall_seconds", "mean", "median", "cvar95"))
+    t0 = time.perf_counter()
+    gen = episodes = 0
+    steps_per_episode = scenario.max_steps * n_agents
+    while True:
+        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
+        sols = []
+        for _ in range(opt.population_size):
+            z = opt.ask()
+            pol = AgentGains(scenario, np.exp(z), name="candidate")
+            ret = rollout(
+                pol,
+                scenario,
+                episodes=episodes_per_generation,
+                seed=ep_seed,
+                num_envs=episodes_per_generation,
+                multi_agent=True,
+            ).returns
+            # CMA-ES minimises; a non-finite mean (overflow) ranks last.
+            value = -float(np.mean(ret))
+            sols.append((z, value if np.isfinite(value) else 1e300))
+        # The CMA-ES mean on the same episodes: the learning curve of the result.
+        mean_ret = rollout(
+            AgentGains(scenario, np.exp(opt.mean), name="mean"),
+            scenario,
+            episodes=episodes_per_generation,
+            seed=ep_seed,
+            num_envs=episodes_per_generation,
+            multi_agent=True,
+        ).returns
+        opt.tell(sols)
+        gen += 1
+        episodes += episodes_per_generation * (opt.population_size + 1)
+        wall = time.perf_counter() - t0
+        if curve is not None:
+            with open(curve, "a", newline="") as fh:
+                csv.writer(fh).writerow(
+                    (
+                        episodes * steps_per_episode,
+                        wall,
+                        float(np.mean(mean_ret)),
+                        float(np.median(mean_ret)),
+                        cvar(mean_ret, 0.95),
+                    )
+                )
+        if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
+            break
+    policy = AgentGains(scenario, np.exp(opt.mean), name=name)
+    return SearchResult(
+        policy=policy,
+        generations=gen,
+        episodes=episodes,
+        agent_steps=episodes * steps_per_episode,
+        wall_seconds=time.perf_counter() - t0,
+        curve_path=curve,
+    )
