@@ -127,7 +127,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
         "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
     )
-    p.add_argument("--algo", default="ppo", choices=ALGORITHMS)
+    p.add_argument(
+        "--algo",
+        default="ppo",
+        choices=(*ALGORITHMS, "mappo"),
+        help="learner; mappo: TorchRL MAPPO on NoisyConsensus-v0 (training/mappo.py)",
+    )
     p.add_argument("--env", default=GAIN_TUNING_ID, help="env id")
     p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format YAML file")
@@ -145,6 +150,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.train import TrainConfig, train
+
+    if args.algo == "mappo":
+        from training.mappo import run_mappo_cli
+
+        return run_mappo_cli(args)
 
     cfg = TrainConfig(
         algo=args.algo,
@@ -195,6 +205,10 @@ def _policy_from_spec(spec: str, sc):
         except ValueError:
             raise ValueError(f"bad policy {spec!r}: expected fixed:<number>") from None
         return b.fixed_gain_policy(sc, k, multi_agent=multi)
+    if spec.startswith("model:") and spec.endswith(".pt"):
+        from training.mappo import load_mappo_policy
+
+        return load_mappo_policy(Path(spec.split(":", 1)[1]))
     if spec.startswith("model:"):
         path = Path(spec.split(":", 1)[1])
         return load_rl_policy(path, path.parent / "vecnormalize.pkl", sc, name=path.stem)
@@ -252,7 +266,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format PPO file")
     p.add_argument(
-        "--algo", default="ppo", choices=("ppo", "recurrent_ppo", "sac", "td3"), help="learner"
+        "--algo",
+        default="ppo",
+        choices=("ppo", "recurrent_ppo", "sac", "td3", "mappo"),
+        help="learner",
     )
     p.add_argument(
         "--also", nargs="*", default=[], choices=("cmaes",), help="further learners (cmaes)"

@@ -51,7 +51,7 @@ from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
 from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.stats import bootstrap_ci
-from training.train import TrainConfig, load_checkpoint_model, train
+from training.train import TrainConfig, TrainResult, load_checkpoint_model, train
 
 __all__ = ["ALIASES", "CompareResult", "baselines", "compare", "is_multi_agent", "load_rl_policy"]
 
@@ -218,7 +218,7 @@ def compare(
     t_base = time.perf_counter() - t0
     label = {"ppo": "PPO", "recurrent_ppo": "RecurrentPPO"}.get(algo, algo.upper())
     cfg = TrainConfig(
-        algo=algo,
+        algo="ppo" if algo == "mappo" else algo,
         env_id=NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID,
         scenario=sc.to_dict(),
         out_dir=out / "train",
@@ -235,16 +235,39 @@ def compare(
         hyperparams=hyperparams,
     )
     t1 = time.perf_counter()
-    res = train(cfg)
-    t_train = time.perf_counter() - t1
-    model_path = res.best_model_path or res.model_path
-    rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name=label)
-    learned = [rl]
-    tail_path = Path(res.out_dir) / TAIL_MODEL
-    if tail_path.exists():
-        learned.append(
-            load_rl_policy(tail_path, res.vecnormalize_path, sc, name=f"{label} (CVaR-selected)")
+    if algo == "mappo":
+        from training.mappo import load_mappo_policy, mappo_config, train_mappo
+
+        if not multi:
+            raise ValueError("algo='mappo' needs a per-agent scenario (NoisyConsensus-v0)")
+        over: dict[str, Any] = {"scenario": sc, "out_dir": out / "train", "seed": seed}
+        over["budget_seconds"] = budget
+        over["total_frames"] = -(-timesteps // sc.num_agents) if timesteps else 10**9
+        mres = train_mappo(mappo_config(hyperparams, **over))
+        res = TrainResult(
+            out_dir=mres.out_dir,
+            model_path=mres.model_path,
+            vecnormalize_path=None,
+            best_model_path=None,
+            timesteps=mres.agent_steps,
+            wall_seconds=mres.wall_seconds,
         )
+        model_path = mres.model_path
+        rl = load_mappo_policy(model_path, name="MAPPO")
+        learned = [rl]
+    else:
+        res = train(cfg)
+        model_path = res.best_model_path or res.model_path
+        rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name=label)
+        learned = [rl]
+        tail_path = Path(res.out_dir) / TAIL_MODEL
+        if tail_path.exists():
+            learned.append(
+                load_rl_policy(
+                    tail_path, res.vecnormalize_path, sc, name=f"{label} (CVaR-selected)"
+                )
+            )
+    t_train = time.perf_counter() - t1
     try:
         learned.append(SafetyLayer(rl, sc, multi_agent=multi, name=f"{label} + safety layer"))
     except ValueError:
