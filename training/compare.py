@@ -88,6 +88,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
     exact = sc.reward == "ms" and sc.reward_clip is None and not sc.resample_graph
     if sc.sigma_range is not None:
         out.append(oracle_k_star_policy(sc, multi_agent=multi))
+        if sc.reward == "ms" and sc.reward_clip is None and not multi:
+            from agents.robust import exact_optimal_averaged_schedule
+
+            out.extend(exact_optimal_averaged_schedule(sc, segments=segments))
     elif not multi:
         out.append(small_gain_policy(sc))
     if exact and sc.sigma_range is None:
@@ -299,7 +303,7 @@ def compare(
         seed=EVAL_SEED,
         reference=base[0].name,
         multi_agent=multi,
-        exact_return=lambda p: policy_expected_return(sc, p),
+        exact_return=lambda p: _exact_return(sc, p),
     )
     t_eval = time.perf_counter() - t2
     files = report.write(out)
@@ -321,6 +325,14 @@ def compare(
     )
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _exact_return(sc: Scenario, policy: Policy) -> float | None:
+    """Exact expected return of an open-loop policy; with a redrawn ``sigma`` only the
+    ``sigma``-averaged optimisers know theirs (``exact_value``)."""
+    if sc.sigma_range is not None:
+        return policy.exact_value if policy.open_loop else None
+    return policy_expected_return(sc, policy)
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
@@ -375,6 +387,8 @@ def _targets(report: EvaluationReport, names: list[str], rl: str, ref: str) -> l
         "adaptive k* (σ̂)",
         "adaptive k* (local σ̂_i)",
         "adaptive exact-optimal (σ̂)",
+        "exact-optimal constant (σ-avg)",
+        "exact-optimal schedule (σ-avg)",
     ):
         if target in names:
             found.append(_paired(report, rl, target))

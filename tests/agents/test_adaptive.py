@@ -128,3 +128,19 @@ def test_policies_read_measurements_and_reject_bad_input():
         AdaptiveKStar(sc, scope="local")
     with pytest.raises(ValueError, match="confidence_z"):
         AdaptiveKStar(sc, multi_agent=True, confidence_z=-1)
+
+
+def test_sigma_averaged_return_is_the_quadrature_of_exact_returns():
+    from agents.robust import averaged_return, exact_optimal_averaged_schedule
+
+    sc = get_scenario("unknown_sigma", reward="ms", horizon=1.0, sigma_range=[0.5, 0.5 + 1e-9])
+    ex = ExactAgentReturn(sc)
+    ks = np.linspace(1.0, 3.0, sc.max_steps)
+    sig, w = np.array([0.5]), np.array([1.0])
+    ring = get_scenario("ring10", sigma=0.5, horizon=1.0)
+    assert averaged_return(ex, ks, sig, w) == pytest.approx(exact_expected_return(ring, ks))
+    wide = get_scenario("unknown_sigma", reward="ms", horizon=1.0)
+    const, sched = exact_optimal_averaged_schedule(wide, segments=2, nodes=4)
+    assert sched.exact_value >= const.exact_value - 1e-9
+    with pytest.raises(ValueError, match="ms"):
+        exact_optimal_averaged_schedule(get_scenario("unknown_sigma"))
