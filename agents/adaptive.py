@@ -52,7 +52,11 @@ The statistic is the ratio of the sums over the past intervals ``t``,
 (``(||d||^2 - ||s||^2) / 4 = -<m_ji, m_ij>``): numerator and denominator are
 unbiased for ``sigma^2 sum_t ||r_t||^2`` and ``sum_t ||r_t||^2``, so the
 ratio is consistent as intervals accumulate (a ratio estimator: bias
-``O(1/T)``).  Intervals are weighted by their ``||r_t||^2``.  With frozen
+``O(1/T)``).  The state decays, so plain sums would be dominated by the
+first intervals; each interval's terms are therefore divided by the pooled
+mean ``||m||^2`` of the *previous* interval (a weight known before the
+interval's noise is drawn, so both sums stay unbiased up to the common
+weight), which gives every interval about the same weight.  With frozen
 state, per interval, ``(D/2)||s||^2 / ||r||^2 = sigma^2 Z^2`` (mean
 ``sigma^2``, variance ``2 sigma^4``), and ``-<m_ji, m_ij> / ||r||^2 =
 1 + a (Z_1 - Z_2) - a^2 Z_1 Z_2`` with ``a = sigma / sqrt(D)`` (mean 1,
@@ -91,6 +95,7 @@ from consensus_env.scenarios import Scenario
 __all__ = [
     "AdaptiveExact",
     "AdaptiveKStar",
+    "EstimateFeedback",
     "ExactAgentReturn",
     "NoiseEstimator",
     "estimator_moments",
@@ -216,6 +221,7 @@ class NoiseEstimator:
         self._rev = rev[first]
         self.num_links = int(network.num_links)
         self.sums = {f: np.zeros((0, self.num_links)) for f in self._FIELDS}
+        self._scale = np.ones(0)
         # Links of each agent, for local estimates: (N, L) 0/1.
         inc = np.zeros((network.num_agents, self.num_links))
         inc[network.receivers, network.channel_link] = 1.0
@@ -229,6 +235,7 @@ class NoiseEstimator:
     def reset(self, batch: int) -> None:
         """Forget everything; ``batch`` episodes."""
         self.sums = {f: np.zeros((batch, self.num_links)) for f in self._FIELDS}
+        self._scale = np.ones(batch)
 
     def statistics(self, measurements: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-link ``(n, d) = ((D/2)||m_ji + m_ij||^2, -<m_ji, m_ij>)``, each (B, L)."""
@@ -277,6 +284,14 @@ class NoiseEstimator:
             )
         upd = np.ones(noise.shape[0], dtype=bool) if mask is None else np.asarray(mask, bool)
         good = upd & np.isfinite(noise).all(axis=1) & np.isfinite(signal).all(axis=1)
+        # Equal weight for every interval: divide by the previous interval's pooled
+        # measurement scale (known before this interval's noise; 1 at the first).
+        w = 1.0 / np.maximum(self._scale, _TINY)
+        noise, signal = noise * w[:, None], signal * w[:, None]
+        m = np.asarray(measurements, dtype=np.float64)
+        scale = (m**2).sum(axis=-1).mean(axis=-1)
+        ok = good & np.isfinite(scale) & (scale > 0)
+        self._scale = np.where(ok & upd, scale, self._scale)
         lam = self.forgetting
         new = {
             "n": noise,
@@ -695,3 +710,37 @@ class AdaptiveExact(_Adaptive):
                 # send that agent's gain past its m.s. limit.
                 self._gains[row] = self._clip(np.minimum(g, 2.0 * local[row]))
         return self._limit(self._gains.copy(), ctx)
+
+
+class EstimateFeedback(_Adaptive):
+    """A parametric feedback law on the online estimate, for policy search.
+
+    ``k_t = exp(theta_0 - theta_1 log sigma_hat_t^2 + theta_2 t / T)`` clipped to
+    the gain range, with ``sigma_hat_t^2`` the pooled point estimate
+    (:class:`NoiseEstimator`, ``z = 0``) and gains rising at most ``max_rise``
+    per step.  ``theta = (log(N / (2 (N-1))), 1, 0)`` is :class:`AdaptiveKStar`
+    at the point estimate; a policy search (``training.policy_search``) tunes
+    ``theta`` from simulated returns.  Closed loop: the gain depends on the
+    measurements through ``sigma_hat``.
+    """
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        theta: np.ndarray,
+        *,
+        multi_agent: bool = False,
+        name: str = "feedback on σ̂",
+    ) -> None:
+        super().__init__(scenario, multi_agent=multi_agent, name=name, confidence_z=0.0)
+        self.theta = np.asarray(theta, dtype=np.float64).reshape(-1)
+        if self.theta.shape != (3,) or not np.all(np.isfinite(self.theta)):
+            raise ValueError(f"theta must be 3 finite numbers, found {theta!r}")
+
+    def gains(self, ctx: StepContext) -> np.ndarray:
+        self._observe(ctx)
+        s2 = np.maximum(self.estimator.pooled_sigma2(0.0, cap=1e6), 1e-12)
+        frac = np.asarray(ctx.step, dtype=np.float64) / self.scenario.max_steps
+        a, b, c = self.theta
+        k = np.exp(np.clip(a - b * np.log(s2) + c * frac, -50.0, 50.0))
+        return self._limit(self._clip(k), ctx)

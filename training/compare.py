@@ -205,9 +205,10 @@ def compare(
         Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
         or, on the central env, ``sac``/``td3``.
     also : tuple of str
-        Further learners with their own ``budget``: ``"cmaes"`` -- per-agent
-        gains by CMA-ES from simulated returns (:mod:`training.policy_search`;
-        per-agent scenarios).
+        Further learners with their own ``budget``: ``"cmaes"`` -- CMA-ES from
+        simulated returns (:mod:`training.policy_search`): per-agent gains on
+        per-agent scenarios, a feedback law on the online sigma estimate on
+        central ones.
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -281,17 +282,19 @@ def compare(
     for extra in also:
         if extra != "cmaes":
             raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
-        from training.policy_search import search_agent_gains
+        from training.policy_search import search
 
         t3 = time.perf_counter()
-        found = search_agent_gains(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")
+        found = search(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")
         t_search += time.perf_counter() - t3
         learned.append(found.policy)
         search_info = {
             "generations": found.generations,
             "episodes": found.episodes,
             "agent_steps": found.agent_steps,
-            "gains": found.policy.values.tolist(),
+            "parameters": np.asarray(
+                getattr(found.policy, "values", getattr(found.policy, "theta", []))
+            ).tolist(),
         }
     policies = [*base, *learned]
 

@@ -27,18 +27,19 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.base import AgentGains
+from agents.adaptive import EstimateFeedback
+from agents.base import AgentGains, Policy
 from consensus_env.scenarios import Scenario
 from training.evaluate import rollout
 
-__all__ = ["SearchResult", "search_agent_gains"]
+__all__ = ["SearchResult", "search", "search_agent_gains", "search_feedback"]
 
 
 @dataclass(frozen=True)
 class SearchResult:
     """What :func:`search_agent_gains` found."""
 
-    policy: AgentGains
+    policy: Policy
     generations: int
     episodes: int
     agent_steps: int
@@ -178,3 +179,108 @@ def search_agent_gains(
         wall_seconds=time.perf_counter() - t0,
         curve_path=curve,
     )
+
+
+def search_feedback(
+    scenario: Scenario,
+    *,
+    budget_seconds: float = 300.0,
+    episodes_per_generation: int = 64,
+    sigma0: float = 0.3,
+    seed: int = 0,
+    max_generations: int | None = None,
+    out_dir: Path | None = None,
+    name: str = "CMA-ES feedback on σ̂",
+) -> SearchResult:
+    """Tune the closed-loop law :class:`~agents.adaptive.EstimateFeedback` by CMA-ES.
+
+    Central scenarios (one gain).  The search starts from ``theta`` of k* at the
+    point estimate and plays each candidate on the generation's common
+    episodes of the central env, exactly as :func:`search_agent_gains` does for
+    per-agent gains (same curve file, same seeding).
+    """
+    try:
+        from cmaes import CMA
+    except ImportError:
+        raise ValueError(
+            'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
+        ) from None
+    from training.stats import cvar
+
+    if scenario.action_mode != "scalar":
+        raise ValueError(
+            "feedback search needs a central scalar gain, found action_mode="
+            f"{scenario.action_mode!r}"
+        )
+    n = scenario.num_agents
+    start = np.array([np.log(n / (2.0 * (n - 1))), 1.0, 0.0])
+    bounds = np.array([[-10.0, 10.0], [0.0, 3.0], [-5.0, 5.0]])
+    opt = CMA(mean=start, sigma=float(sigma0), bounds=bounds, seed=int(seed))
+    curve = _curve_file(out_dir)
+    t0 = time.perf_counter()
+    gen = episodes = 0
+    while True:
+        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
+        sols = []
+        for _ in range(opt.population_size):
+            th = opt.ask()
+            ret = rollout(
+                EstimateFeedback(scenario, th, name="candidate"),
+                scenario,
+                episodes=episodes_per_generation,
+                seed=ep_seed,
+                num_envs=episodes_per_generation,
+            ).returns
+            value = -float(np.mean(ret))
+            sols.append((th, value if np.isfinite(value) else 1e300))
+        mean_ret = rollout(
+            EstimateFeedback(scenario, opt.mean, name="mean"),
+            scenario,
+            episodes=episodes_per_generation,
+            seed=ep_seed,
+            num_envs=episodes_per_generation,
+        ).returns
+        opt.tell(sols)
+        gen += 1
+        episodes += episodes_per_generation * (opt.population_size + 1)
+        wall = time.perf_counter() - t0
+        if curve is not None:
+            with open(curve, "a", newline="") as fh:
+                csv.writer(fh).writerow(
+                    (
+                        episodes * scenario.max_steps,
+                        wall,
+                        float(np.mean(mean_ret)),
+                        float(np.median(mean_ret)),
+                        cvar(mean_ret, 0.95),
+                    )
+                )
+        if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
+            break
+    policy = EstimateFeedback(scenario, opt.mean, name=name)
+    return SearchResult(
+        policy=policy,
+        generations=gen,
+        episodes=episodes,
+        agent_steps=episodes * scenario.max_steps,
+        wall_seconds=time.perf_counter() - t0,
+        curve_path=curve,
+    )
+
+
+def _curve_file(out_dir: Path | None) -> Path | None:
+    if out_dir is None:
+        return None
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    curve = Path(out_dir) / "learning_curve.csv"
+    with open(curve, "w", newline="") as fh:
+        csv.writer(fh).writerow(("timesteps", "wall_seconds", "mean", "median", "cvar95"))
+    return curve
+
+
+def search(scenario: Scenario, **kwargs) -> SearchResult:
+    """:func:`search_agent_gains` for per-agent scenarios, :func:`search_feedback` for
+    central ones."""
+    if scenario.action_mode == "gain":
+        return search_agent_gains(scenario, **kwargs)
+    return search_feedback(scenario, **kwargs)
