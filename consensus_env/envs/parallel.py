@@ -458,8 +458,10 @@ def parallel_env(**config: Any) -> NoisyConsensusParallelEnv:
     """Create ``NoisyConsensus-v0`` as a PettingZoo ``ParallelEnv``.
 
     ``config`` are the keyword arguments of :class:`NoisyConsensusParallelEnv`
-    (``scenario``, ``action_mode``, ``reward_scope``, ``measurement_clip``,
-    ``render_mode``) and scenario field overrides.
+    (``scenario``, ``action_mode``, ``reward_scope``, ``measurement_clip``, the
+    observation options ``share_reciprocal``, ``link_stats``, ``stats_decay``,
+    ``agent_id``, ``degree_feature``, ``state_mode``, and ``render_mode``) and
+    scenario field overrides.
     """
     return NoisyConsensusParallelEnv(**config)
 

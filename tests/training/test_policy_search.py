@@ -34,3 +34,15 @@ def test_search_rejects_central_scenarios():
         search_agent_gains(get_scenario("ring10", **FAST), max_generations=1)
     with pytest.raises(ValueError, match="episodes_per_generation"):
         search_agent_gains(get_scenario("hetero_ring10", **FAST), episodes_per_generation=1)
+
+
+def test_feedback_search_on_a_central_scenario(tmp_path):
+    from training.policy_search import search
+
+    sc = get_scenario("unknown_sigma", reward="ms", **FAST)
+    kw = dict(budget_seconds=1e9, max_generations=2, episodes_per_generation=8, seed=1)
+    a = search(sc, out_dir=tmp_path, **kw)
+    b = search(sc, **kw)
+    np.testing.assert_array_equal(a.policy.theta, b.policy.theta)
+    assert not a.policy.open_loop and a.policy.theta.shape == (3,)
+    assert len(read_learning_curve(a.curve_path)["timesteps"]) == 2
