@@ -241,7 +241,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         What ``state()`` returns.
     render_mode : {None, "rgb_array"}
         ``rgb_array``: states over time, the graph, the per-agent gains
-        (matplotlib Agg, headless).
+        (matplotlib, headless).
     **overrides
         Scenario fields (e.g. ``horizon=2.0``, ``reward="log"``).
 
