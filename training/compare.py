@@ -442,10 +442,11 @@ def _extra_plots(
             g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1)
             if g.shape[-1] != sc.num_agents:
                 continue
+            per_agent = g.mean(axis=(0, 1))
+            if np.allclose(per_agent, per_agent[0]):
+                continue  # a common gain (k*, the exact-optimal constant)
             style = "-o" if name.startswith("exact-optimal per-agent") else "--."
-            if ro.open_loop and not name.startswith("exact-optimal per-agent"):
-                continue
-            ax.plot(agents, g.mean(axis=(0, 1)), style, label=name)
+            ax.plot(agents, per_agent, style, label=name)
         ax.set_yscale("log")
         ax.set_xlabel("agent")
         ax.set_ylabel("gain, mean over steps and episodes")
