@@ -594,7 +594,7 @@ class ExactAgentReturn:
         )
         f0 = neg(z0, sigma2)
         z = res.x if res.fun <= f0 else z0
-        return np.exp(z), -float(np.exp(min(res.fun, f0)))
+        return np.exp(z), -_exp_cost(min(res.fun, f0))
 
     def optimal_common_gain(self, sigma2: np.ndarray) -> tuple[float, float]:
         """The common gain maximising the exact return at ``sigma2`` (grid, then bounded)."""
@@ -610,12 +610,17 @@ class ExactAgentReturn:
         a, b = zs[max(i - 1, 0)], zs[min(i + 1, zs.size - 1)]
         res = optimize.minimize_scalar(neg, bounds=(a, b), method="bounded")
         z = float(res.x) if res.fun <= vals[i] else float(zs[i])
-        return float(np.exp(z)), -float(np.exp(min(res.fun, vals[i])))
+        return float(np.exp(z)), -_exp_cost(min(res.fun, vals[i]))
 
     def _log_cost(self, z: np.ndarray, sigma2: np.ndarray) -> float:
         """``log(-return)`` at gains ``exp(z)`` (``1e3`` past float range)."""
         r = self(np.exp(z), sigma2)
         return float(np.log(-r)) if np.isfinite(r) and r < 0 else 1e3
+
+
+def _exp_cost(log_cost: float) -> float:
+    """The cost from its log; ``inf`` for the past-float-range marker ``1e3``."""
+    return float(np.exp(log_cost)) if log_cost < 700 else float("inf")
 
 
 class AdaptiveExact(_Adaptive):
