@@ -400,6 +400,43 @@ def _targets(report: EvaluationReport, names: list[str], rl: str, ref: str) -> l
     return found
 
 
+def plot_learning_curves(sources: dict[str, Path], png: Path, title: str) -> Path | None:
+    """Mean and CVaR95 of the evaluation return against environment steps and wall
+    time, one line pair per ``learning_curve.csv`` in ``sources`` (missing or empty
+    files are skipped; ``None`` if none is left).  A symmetric-log y axis: returns
+    of exploding episodes span many decades."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = {}
+    for label, path in sources.items():
+        rows = read_learning_curve(path) if Path(path).exists() else {"timesteps": []}
+        if len(rows["timesteps"]):
+            curves[label] = rows
+    if not curves:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=100)
+    for ax, key, xlabel in (
+        (axes[0], "timesteps", "environment steps (agent-steps for per-agent envs)"),
+        (axes[1], "wall_seconds", "wall time (s)"),
+    ):
+        for label, rows in curves.items():
+            ax.plot(rows[key], rows["mean"], marker="o", ms=3, label=f"{label} mean")
+            ax.plot(rows[key], rows["cvar95"], marker="x", ms=3, label=f"{label} CVaR95")
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel("evaluation return (symlog)")
+        ax.set_xscale("log")
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
 def _extra_plots(
     report: EvaluationReport, sc: Scenario, run_dir: Path, out: Path, base: list[Policy]
 ) -> list[Path]:
@@ -412,29 +449,10 @@ def _extra_plots(
     import matplotlib.pyplot as plt
 
     files = []
-    curves = {}
-    for label, path in (("RL", run_dir / CURVE_FILE), ("CMA-ES", out / "cmaes" / CURVE_FILE)):
-        rows = read_learning_curve(path) if path.exists() else {"timesteps": []}
-        if len(rows["timesteps"]):
-            curves[label] = rows
-    if curves:
-        fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=100)
-        for ax, key, xlabel in (
-            (axes[0], "timesteps", "environment steps (agent-steps for per-agent envs)"),
-            (axes[1], "wall_seconds", "wall time (s)"),
-        ):
-            for label, rows in curves.items():
-                ax.plot(rows[key], rows["mean"], marker="o", ms=3, label=f"{label} mean")
-                ax.plot(rows[key], rows["cvar95"], marker="x", ms=3, label=f"{label} CVaR95")
-            ax.set_xlabel(xlabel, fontsize=8)
-            ax.set_ylabel("evaluation return")
-            ax.set_xscale("log")
-            ax.legend(fontsize=7)
-        fig.suptitle(f"{sc.name}: learning curves", fontsize=9)
-        fig.tight_layout()
-        fig.savefig(out / "learning_curve.png")
-        plt.close(fig)
-        files.append(out / "learning_curve.png")
+    sources = {"RL": run_dir / CURVE_FILE, "CMA-ES": out / "cmaes" / CURVE_FILE}
+    png = plot_learning_curves(sources, out / "learning_curve.png", f"{sc.name}: learning curves")
+    if png is not None:
+        files.append(png)
     if is_multi_agent(sc):
         fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
         agents = np.arange(sc.num_agents)
