@@ -52,11 +52,14 @@ The statistic is the ratio of the sums over the past intervals ``t``,
 (``(||d||^2 - ||s||^2) / 4 = -<m_ji, m_ij>``): numerator and denominator are
 unbiased for ``sigma^2 sum_t ||r_t||^2`` and ``sum_t ||r_t||^2``, so the
 ratio is consistent as intervals accumulate (a ratio estimator: bias
-``O(1/T)``).  The state decays, so plain sums would be dominated by the
-first intervals; each interval's terms are therefore divided by the pooled
-mean ``||m||^2`` of the *previous* interval (a weight known before the
-interval's noise is drawn, so both sums stay unbiased up to the common
-weight), which gives every interval about the same weight.  With frozen
+``O(1/T)``).  The state decays, so plain sums are dominated by the first
+intervals; the option ``weighting="previous_scale"`` divides each interval's
+terms by the pooled mean ``||m||^2`` of the *previous* interval (a weight
+known before the interval's noise is drawn, so both sums stay unbiased up to
+the common weight), which gives every interval about the same weight.  It did
+not make the estimate tighter in our checks (the per-interval noise, not the
+weighting, limits it), so the adaptive baselines use plain sums;
+:class:`EstimateFeedback` was tuned with it.  With frozen
 state, per interval, ``(D/2)||s||^2 / ||r||^2 = sigma^2 Z^2`` (mean
 ``sigma^2``, variance ``2 sigma^4``), and ``-<m_ji, m_ij> / ||r||^2 =
 1 + a (Z_1 - Z_2) - a^2 Z_1 Z_2`` with ``a = sigma / sqrt(D)`` (mean 1,
@@ -174,6 +177,10 @@ class NoiseEstimator:
         Largest relative standard error of an estimate that is used (with
         ``z > 0``); beyond it the estimate is ``cap`` (so the gain is the
         smallest allowed).
+    weighting : {"none", "previous_scale"}
+        ``none``: plain sums (intervals weighted by their ``||r_t||^2``, so the
+        first intervals dominate); ``previous_scale``: each interval divided by
+        the previous interval's pooled ``mean ||m||^2`` (module docstring).
 
     Notes
     -----
@@ -200,6 +207,7 @@ class NoiseEstimator:
         control_interval: float,
         forgetting: float = 1.0,
         max_rel_se: float = 1.0,
+        weighting: str = "none",
     ) -> None:
         if not isinstance(network, Network):
             raise TypeError(f"network must be a Network, found {type(network).__name__}")
@@ -209,6 +217,9 @@ class NoiseEstimator:
             raise ValueError(f"forgetting must be in (0, 1], found {forgetting!r}")
         if not max_rel_se > 0:
             raise ValueError(f"max_rel_se must be > 0, found {max_rel_se!r}")
+        if weighting not in ("none", "previous_scale"):
+            raise ValueError(f"weighting must be 'none' or 'previous_scale', found {weighting!r}")
+        self.weighting = weighting
         self.network = network
         self.control_interval = float(control_interval)
         self.forgetting = float(forgetting)
@@ -284,14 +295,15 @@ class NoiseEstimator:
             )
         upd = np.ones(noise.shape[0], dtype=bool) if mask is None else np.asarray(mask, bool)
         good = upd & np.isfinite(noise).all(axis=1) & np.isfinite(signal).all(axis=1)
-        # Equal weight for every interval: divide by the previous interval's pooled
-        # measurement scale (known before this interval's noise; 1 at the first).
-        w = 1.0 / np.maximum(self._scale, _TINY)
-        noise, signal = noise * w[:, None], signal * w[:, None]
-        m = np.asarray(measurements, dtype=np.float64)
-        scale = (m**2).sum(axis=-1).mean(axis=-1)
-        ok = good & np.isfinite(scale) & (scale > 0)
-        self._scale = np.where(ok & upd, scale, self._scale)
+        if self.weighting == "previous_scale":
+            # Equal weight for every interval: divide by the previous interval's pooled
+            # measurement scale (known before this interval's noise; 1 at the first).
+            w = 1.0 / np.maximum(self._scale, _TINY)
+            noise, signal = noise * w[:, None], signal * w[:, None]
+            m = np.asarray(measurements, dtype=np.float64)
+            scale = (m**2).sum(axis=-1).mean(axis=-1)
+            ok = good & np.isfinite(scale) & (scale > 0)
+            self._scale = np.where(ok & upd, scale, self._scale)
         lam = self.forgetting
         new = {
             "n": noise,
@@ -369,6 +381,7 @@ class _Adaptive(GainPolicy):
         name: str,
         confidence_z: float,
         max_rise: float | None = 1.5,
+        weighting: str = "none",
     ) -> None:
         super().__init__(scenario, multi_agent=multi_agent, name=name)
         if max_rise is not None and not (isinstance(max_rise, int | float) and max_rise > 1):
@@ -380,7 +393,9 @@ class _Adaptive(GainPolicy):
             raise ValueError(f"confidence_z must be a finite number >= 0, found {confidence_z!r}")
         self.confidence_z = float(confidence_z)
         self.network = _check_scenario(scenario)
-        self.estimator = NoiseEstimator(self.network, scenario.control_interval)
+        self.estimator = NoiseEstimator(
+            self.network, scenario.control_interval, weighting=weighting
+        )
         self._last_step: np.ndarray | None = None
         self._applied: np.ndarray | None = None
         n = scenario.num_agents
@@ -722,9 +737,10 @@ class EstimateFeedback(_Adaptive):
 
     ``k_t = exp(theta_0 - theta_1 log sigma_hat_t^2 + theta_2 t / T)`` clipped to
     the gain range, with ``sigma_hat_t^2`` the pooled point estimate
-    (:class:`NoiseEstimator`, ``z = 0``) and gains rising at most ``max_rise``
-    per step.  ``theta = (log(N / (2 (N-1))), 1, 0)`` is :class:`AdaptiveKStar`
-    at the point estimate; a policy search (``training.policy_search``) tunes
+    (:class:`NoiseEstimator`, ``z = 0``, ``weighting="previous_scale"`` by
+    default) and gains rising at most ``max_rise`` per step.
+    ``theta = (log(N / (2 (N-1))), 1, 0)`` is :class:`AdaptiveKStar` at the
+    point estimate; a policy search (``training.policy_search``) tunes
     ``theta`` from simulated returns.  Closed loop: the gain depends on the
     measurements through ``sigma_hat``.
     """
@@ -735,9 +751,16 @@ class EstimateFeedback(_Adaptive):
         theta: np.ndarray,
         *,
         multi_agent: bool = False,
+        weighting: str = "previous_scale",
         name: str = "feedback on σ̂",
     ) -> None:
-        super().__init__(scenario, multi_agent=multi_agent, name=name, confidence_z=0.0)
+        super().__init__(
+            scenario,
+            multi_agent=multi_agent,
+            name=name,
+            confidence_z=0.0,
+            weighting=weighting,
+        )
         self.theta = np.asarray(theta, dtype=np.float64).reshape(-1)
         if self.theta.shape != (3,) or not np.all(np.isfinite(self.theta)):
             raise ValueError(f"theta must be 3 finite numbers, found {theta!r}")
