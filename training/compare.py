@@ -49,6 +49,7 @@ from agents.safety import SafetyLayer
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.rundir import claim_run_folder, path_component, strict_json_dumps
 from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.stats import bootstrap_ci
 from training.train import TrainConfig, TrainResult, load_checkpoint_model, train
@@ -148,11 +149,24 @@ def load_rl_policy(
     algo = meta.get("algo", "ppo")
     model = load_checkpoint_model(algo, Path(model_path))
     obs_rms, clip, eps = None, 10.0, 1e-8
+    meta_path = Path(model_path).parent / "policy.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
-        with open(vecnormalize_path, "rb") as fh:
-            vn = pickle.load(fh)
-        obs_rms = vn.obs_rms if vn.norm_obs else None
-        clip, eps = vn.clip_obs, vn.epsilon
+        try:
+            with open(vecnormalize_path, "rb") as fh:
+                vn = pickle.load(fh)
+            obs_rms = vn.obs_rms if vn.norm_obs else None
+            clip, eps = vn.clip_obs, vn.epsilon
+        except (pickle.UnpicklingError, EOFError, AttributeError, ImportError) as exc:
+            raise ValueError(
+                f"normalisation statistics {vecnormalize_path} are corrupt or not a "
+                f"VecNormalize file: {exc}"
+            ) from None
+    elif meta.get("normalize"):
+        raise ValueError(
+            f"model {model_path} was trained with normalised observations but its "
+            f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
+        )
     frame_stack = meta.get("frame_stack", 1)
     policy = SB3Policy(
         model,
@@ -182,6 +196,7 @@ def compare(
     hyperparams: Path | None = None,
     algo: str = "ppo",
     also: tuple[str, ...] = (),
+    overwrite: bool = False,
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -209,14 +224,50 @@ def compare(
         simulated returns (:mod:`training.policy_search`): per-agent gains on
         per-agent scenarios, a feedback law on the online sigma estimate on
         central ones.
+    overwrite : bool
+        Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
+        first, trained model included); without it a non-empty folder is
+        refused (:func:`~training.rundir.claim_run_folder`). The scenario's
+        name becomes one path component (:func:`~training.rundir.path_component`).
     """
     sc = _scenario(scenario)
     if budget <= 0:
         raise ValueError(f"budget must be > 0 seconds, found {budget}")
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {episodes}")
-    out = Path(out_dir) / sc.name
-    out.mkdir(parents=True, exist_ok=True)
+    out = Path(out_dir) / path_component(sc.name, what="scenario name")
+    ident = {"scenario": sc.to_dict(), "budget": budget, "episodes": episodes, "seed": seed}
+    if algo != "ppo" or also:
+        ident.update(algo=algo, also=list(also))
+    with claim_run_folder(out, kind="compare", identity=ident, overwrite=overwrite):
+        return _compare_in(
+            sc,
+            out,
+            budget,
+            episodes,
+            seed,
+            timesteps,
+            progress_bar,
+            segments,
+            hyperparams,
+            algo,
+            tuple(also),
+        )
+
+
+def _compare_in(
+    sc: Scenario,
+    out: Path,
+    budget: float,
+    episodes: int,
+    seed: int,
+    timesteps: int | None,
+    progress_bar: bool,
+    segments: int,
+    hyperparams: Path | None,
+    algo: str = "ppo",
+    also: tuple[str, ...] = (),
+) -> CompareResult:
     multi = is_multi_agent(sc)
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
@@ -322,11 +373,16 @@ def compare(
             },
             "train_timesteps": res.timesteps,
             "cmaes": search_info or None,
-            "model": _relative(model_path, out),
-            "files": [_relative(f, out) for f in files],
+            "model": str(model_path),
+            "files": [str(f) for f in files],
         }
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2, default=float))
+    # The file holds paths relative to its own folder: results folders are moved
+    # and committed (the returned summary keeps the paths as written).
+    on_disk = dict(
+        summary, model=_relative(model_path, out), files=[_relative(f, out) for f in files]
+    )
+    (out / "summary.json").write_text(strict_json_dumps(on_disk, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 

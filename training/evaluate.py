@@ -29,7 +29,6 @@ episodes whose ``||delta||^2`` ever rose above its start.
 from __future__ import annotations
 
 import csv
-import json
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -39,6 +38,7 @@ import numpy as np
 
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario
+from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 
 __all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout"]
@@ -327,7 +327,7 @@ class EvaluationReport:
             writer.writeheader()
             writer.writerows(self.rows)
         (out / "results.json").write_text(
-            json.dumps(
+            strict_json_dumps(
                 {
                     "scenario": self.scenario,
                     "episodes": self.episodes,

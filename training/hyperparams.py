@@ -24,6 +24,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
@@ -101,6 +102,23 @@ def _literal_or_activation(node: ast.AST, text: str) -> Any:
         ) from None
 
 
+def _check_env_kwargs(path: Path, env_id: str, value: Any) -> None:
+    """``env_kwargs`` are applied only as the observation options of NoisyConsensus-v0;
+    anything else is refused (scenario fields belong in a scenario file)."""
+    from consensus_env.envs.observations import OBSERVATION_OPTION_NAMES
+    from consensus_env.envs.registration import NOISY_CONSENSUS_ID
+
+    kwargs = parse_policy_kwargs(value) if isinstance(value, str) else value
+    known = set(OBSERVATION_OPTION_NAMES)
+    unknown = sorted(set(kwargs) - known) if isinstance(kwargs, dict) else []
+    if env_id != NOISY_CONSENSUS_ID or not isinstance(kwargs, dict) or unknown:
+        raise ValueError(
+            f"{path}: env_kwargs of {env_id!r} are not applied by this harness except the "
+            f"observation options {list(OBSERVATION_OPTION_NAMES)} of {NOISY_CONSENSUS_ID}; "
+            f"put scenario fields in a scenario file (--scenario) instead, found {value!r}"
+        )
+
+
 def default_file(algo: str) -> Path:
     """The bundled hyperparameter file of ``algo``."""
     return Path(str(resources.files("training") / "hyperparams" / f"{algo}.yml"))
@@ -142,8 +160,17 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     if not isinstance(block, dict):
         raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
     out = dict(block)
+    if out.get("env_kwargs"):
+        _check_env_kwargs(p, env_id, out["env_kwargs"])
     if "n_timesteps" in out:
-        out["n_timesteps"] = int(float(out["n_timesteps"]))
+        raw = out["n_timesteps"]
+        try:
+            total = float(raw)
+        except (TypeError, ValueError):
+            raise ValueError(f"{p}: n_timesteps must be a number, found {raw!r}") from None
+        if not (np.isfinite(total) and 1 <= total <= 2**62):
+            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {raw!r}")
+        out["n_timesteps"] = int(total)
     if "n_envs" in out and (not isinstance(out["n_envs"], int) or out["n_envs"] < 1):
         raise ValueError(f"n_envs must be a positive integer, found {out['n_envs']!r}")
     out["policy_kwargs"] = parse_policy_kwargs(out.get("policy_kwargs"))

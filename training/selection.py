@@ -25,7 +25,7 @@ import numpy as np
 
 from training.stats import cvar
 
-__all__ = ["CURVE_FILE", "TAIL_MODEL", "TailTracker", "read_learning_curve"]
+__all__ = ["CURVE_FILE", "TAIL_MODEL", "TailTracker", "read_learning_curve", "tail_callback"]
 
 TAIL_MODEL = "best_tail_model.zip"
 CURVE_FILE = "learning_curve.csv"
@@ -39,15 +39,19 @@ class TailTracker:
     ----------
     out_dir : path
         Run folder (``best_tail_model.zip`` and ``learning_curve.csv`` go there).
+    resume : bool
+        A resumed run: the evaluations the callback restored are not recorded
+        again, and the curve and the best CVaR95 so far are kept.
     """
 
-    def __init__(self, out_dir: Path) -> None:
+    def __init__(self, out_dir: Path, resume: bool = False) -> None:
         self.out_dir = Path(out_dir)
         self.start = time.perf_counter()
         self.best = -np.inf
-        self._seen = 0
+        self.resume = bool(resume)
+        self._seen: int | None = None
         path = self.out_dir / CURVE_FILE
-        if path.exists():  # a resumed run keeps its curve
+        if resume and path.exists():  # a resumed run keeps its curve
             rows = read_learning_curve(path)
             self._offset = rows["wall_seconds"][-1] if len(rows["wall_seconds"]) else 0.0
             self.best = float(np.max(rows["cvar95"])) if len(rows["cvar95"]) else -np.inf
@@ -59,6 +63,8 @@ class TailTracker:
     def after(self, callback: Any) -> None:
         """Record the latest evaluation of ``callback`` (an SB3 ``EvalCallback``)."""
         results = getattr(callback, "evaluations_results", [])
+        if self._seen is None:
+            self._seen = len(results) if self.resume else 0
         if len(results) <= self._seen:
             return
         self._seen = len(results)
@@ -84,3 +90,18 @@ def read_learning_curve(path: Path) -> dict[str, np.ndarray]:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     return {f: np.array([float(r[f]) for r in rows]) for f in _FIELDS}
+
+
+def tail_callback(eval_callback: Any, out_dir: Path, *, resume: bool = False) -> Any:
+    """An SB3 callback that runs :class:`TailTracker` after ``eval_callback`` (place it
+    after the evaluation callback in the ``CallbackList``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    tracker = TailTracker(out_dir, resume=resume)
+
+    class TailCallback(BaseCallback):
+        def _on_step(self) -> bool:
+            tracker.after(eval_callback)
+            return True
+
+    return TailCallback()

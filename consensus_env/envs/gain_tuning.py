@@ -105,18 +105,39 @@ def gain_matrix_from_action(scenario: Scenario, action: np.ndarray) -> np.ndarra
 
 
 def check_actions(actions: Any, batch: int, dim: int, what: str) -> np.ndarray:
-    """Validate actions: shape ``(batch, dim)`` (or reshapable), finite; return clipped float64.
+    """Validate actions and return them clipped to ``[-1, 1]``, float64, shape ``(batch, dim)``.
+
+    Accepted shapes: ``(batch, dim)``; ``(batch,)`` when ``dim == 1``; for one
+    env also ``(dim,)`` and, when ``dim == 1``, a scalar.  Any other shape is
+    refused even if it has the right size (a transposed array would otherwise
+    be reshaped into scrambled gains).
 
     Raises
     ------
+    TypeError
+        Non-numeric (``None``, strings) or complex actions.
     ValueError
-        Wrong size or a NaN/inf entry.
+        Wrong shape or a NaN/inf entry.
     """
-    a = np.asarray(actions, dtype=np.float64)
-    if a.size != batch * dim:
+    raw = np.asarray(actions)
+    if np.iscomplexobj(raw):
+        raise TypeError(f"{what} must be real, found complex dtype {raw.dtype}")
+    if raw.dtype.kind not in "biuf":
+        raise TypeError(
+            f"{what} must be a real number array, found {type(actions).__name__} "
+            f"(dtype {raw.dtype})"
+        )
+    ok = {(batch, dim)}
+    if dim == 1:
+        ok.add((batch,))
+    if batch == 1:
+        ok.add((dim,))
+        if dim == 1:
+            ok.add(())
+    if raw.shape not in ok:
         expected = f"({dim},)" if batch == 1 and what == "action" else f"({batch}, {dim})"
-        raise ValueError(f"{what} must have shape {expected}, found shape {a.shape}")
-    a = a.reshape(batch, dim)
+        raise ValueError(f"{what} must have shape {expected}, found shape {raw.shape}")
+    a = raw.astype(np.float64).reshape(batch, dim)
     if not np.all(np.isfinite(a)):
         bad = np.argwhere(~np.isfinite(a))[0].tolist()
         raise ValueError(
@@ -285,6 +306,19 @@ class GainTuningEnv(gym.Env):
       (the consensus-value error) and ``effort_weight`` times the squared gain
       (mean of ``k^2``, or ``sum K_ij^2``);
     * clipped to ``[-reward_clip, reward_clip]`` when ``reward_clip`` is set.
+    * **Divergence is the worst outcome.**  The diverging step's reward is
+      the terminal penalty of :func:`~consensus_env.envs.rewards.divergence_penalty`:
+      what that step and all ``T - k`` steps left would get with the
+      disagreement held at the divergence threshold ``theta``
+      (``ms``: ``-theta^2`` each, i.e. ``-(T - k + 1) theta^2``; ``log``: the
+      return to the threshold plus ``-log(theta)`` per step left; with
+      ``reward_clip = c``: ``-c`` per step left, not clipped), times
+      ``1 + h`` with ``h`` in ``[0, 1]`` growing with how far past the
+      threshold the interval ended (``h = 1`` for a non-finite path).  So it
+      is strictly worse the earlier and the harder the loop blows up, and a
+      diverging policy never out-scores one that stays below the threshold.
+      The value is finite in float64; the SB3 adapters clip rewards to
+      ``+-1e15`` for float32 (``info["reward_clipped"]``).
 
     **The ``ms`` reward is heavy-tailed.**  For two agents with ``f = sigma x``
     the disagreement ``delta = x_2 - x_1`` is a geometric Brownian motion,
@@ -316,8 +350,9 @@ class GainTuningEnv(gym.Env):
     -----------
     * Termination: divergence, i.e. ``||delta|| > divergence_threshold *
       ||delta(0)||`` or a non-finite path (a gain outside the stable range).
-      ``info["diverged"]`` is then ``True``; the observation and reward stay
-      finite (the state is frozen at the start of the blown interval).
+      ``info["diverged"]`` is then ``True``; the observation stays finite
+      (the state is frozen at the start of the blown interval) and the
+      reward is the divergence penalty above.
     * Truncation: the time limit, ``horizon / control_interval`` steps.
 
     Info
@@ -343,7 +378,11 @@ class GainTuningEnv(gym.Env):
         ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
         raise ``ValueError``.
 
-    ``reset(options=...)`` takes no options (``None`` or ``{}``).  Made with::
+    ``reset(options=...)`` takes no options (``None`` or ``{}``).  ``step``
+    before the first ``reset``, or after the episode ended (terminated or
+    truncated), raises :class:`gymnasium.error.ResetNeeded` (also on the
+    unwrapped env; ``gym.make``'s ``OrderEnforcing`` covers only the first
+    case).  Made with::
 
         import consensus_env, gymnasium as gym
         env = gym.make("consensus_env/GainTuning-v0", scenario="ring10")
@@ -351,6 +390,13 @@ class GainTuningEnv(gym.Env):
 
     Version history
     ---------------
+    * v0 (this release): a diverging step pays the terminal divergence
+      penalty.  Earlier builds of v0 scored it from the restored state with
+      no penalty, so that blowing the network up could earn the best
+      return; returns of episodes that diverged are not comparable with
+      theirs (episodes that do not diverge score exactly as before).  The id
+      stays ``v0`` so that hyperparameter files, RL Zoo keys and saved runs
+      keep working.
     * v0: initial version.
     """
 
@@ -373,6 +419,7 @@ class GainTuningEnv(gym.Env):
         )
         self._last_action = np.zeros((1, self._dim))
         self._history: tuple[list[float], list[np.ndarray], list[np.ndarray]] | None = None
+        self._ended: str | None = "call reset() before step()"
 
     @property
     def engine(self) -> EpisodeBatch:
@@ -388,12 +435,15 @@ class GainTuningEnv(gym.Env):
         eng = self._engine
         eng.reset(np.zeros(1, dtype=np.int64), [self.np_random])
         self._last_action = np.zeros((1, self._dim))
+        self._ended = None
         if self.render_mode is not None:
             self._history = ([0.0], [eng.state[0].copy()], [])
         obs = observe(eng, self._last_action)[0]
         return obs, info_row(batch_info(eng, zero_gains(self.scenario, 1)), 0)
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._ended is not None:
+            raise gym.error.ResetNeeded(self._ended)
         a = check_actions(action, 1, self._dim, "action")
         kwargs, gains = engine_gains(self.scenario, a)
         eng = self._engine
@@ -407,6 +457,9 @@ class GainTuningEnv(gym.Env):
             gain_hist.append(np.asarray(gains[0], dtype=np.float64).reshape(-1))
         obs = observe(eng, a)[0]
         info = info_row(batch_info(eng, gains), 0)
+        if out.terminated[0] or out.truncated[0]:
+            how = "terminated (diverged)" if out.terminated[0] else "truncated (time limit)"
+            self._ended = f"the episode has {how}; call reset() before step()"
         return (
             obs,
             float(out.reward[0]),
