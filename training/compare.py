@@ -28,6 +28,7 @@ Scenarios (presets, also named by the letters a-d):
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +47,8 @@ from agents.baselines import (
     small_gain_policy,
 )
 from agents.safety import SafetyLayer
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.returns import supports_exact_return
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
@@ -95,6 +98,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
             out.extend(exact_optimal_averaged_schedule(sc, segments=segments))
     elif not multi:
         out.append(small_gain_policy(sc))
+    if has_open_problem_fields(sc):  # exact returns of common gains only
+        if supports_exact_return(sc):
+            out.append(exact_optimal_constant(sc, multi_agent=multi))
+        return out
     if exact and sc.sigma_range is None:
         out.append(exact_optimal_constant(sc, multi_agent=multi))
         if multi:
@@ -168,6 +175,8 @@ def load_rl_policy(
             f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
         )
     frame_stack = meta.get("frame_stack", 1)
+    options = dict(meta.get("env_kwargs") or {})
+    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path), options)
     policy = SB3Policy(
         model,
         obs_rms=obs_rms,
@@ -179,8 +188,40 @@ def load_rl_policy(
         recurrent=is_recurrent(algo),
     )
     # The observation options it was trained with (NoisyConsensus-v0 env_kwargs).
-    policy.observation_options = dict(meta.get("env_kwargs") or {})
+    policy.observation_options = options
     return policy
+
+
+def _check_model_fits(
+    model: Any,
+    sc: Scenario,
+    multi: bool,
+    stack: int,
+    path: Path,
+    options: dict[str, Any] | None = None,
+) -> None:
+    """Refuse a model whose spaces do not match the scenario's env (a clear error,
+    not a broadcast error deep inside the rollout); ``options`` are the observation
+    options it was trained with (``policy.json``'s ``env_kwargs``)."""
+    if multi:
+        from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+
+        env = NoisyConsensusParallelEnv(sc, **(options or {}))
+        obs_space = env.observation_space(env.possible_agents[0])
+        act_space = env.action_space(env.possible_agents[0])
+    else:
+        from consensus_env.envs.gain_tuning import GainTuningEnv
+
+        env = GainTuningEnv(sc)
+        obs_space, act_space = env.observation_space, env.action_space
+    want_obs = (obs_space.shape[0] * stack, *obs_space.shape[1:])
+    got_obs, got_act = model.observation_space.shape, model.action_space.shape
+    if tuple(got_obs) != want_obs or tuple(got_act) != tuple(act_space.shape):
+        raise ValueError(
+            f"model {path} was trained for observations {tuple(got_obs)} and actions "
+            f"{tuple(got_act)}; scenario {sc.name!r} gives {want_obs} and "
+            f"{tuple(act_space.shape)} -- evaluate it on the scenario it was trained on"
+        )
 
 
 def compare(
@@ -215,7 +256,7 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format file (default: the bundled ``training/hyperparams/<algo>.yml``).
+        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     algo : str
         Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
         or, on the central env, ``sac``/``td3``.
@@ -373,16 +414,13 @@ def _compare_in(
             },
             "train_timesteps": res.timesteps,
             "cmaes": search_info or None,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            # Relative to the results folder, so the folder can move (and be
+            # committed) without naming the machine that wrote it.
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
-    # The file holds paths relative to its own folder: results folders are moved
-    # and committed (the returned summary keeps the paths as written).
-    on_disk = dict(
-        summary, model=_relative(model_path, out), files=[_relative(f, out) for f in files]
-    )
-    (out / "summary.json").write_text(strict_json_dumps(on_disk, indent=2))
+    (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 
@@ -392,6 +430,11 @@ def _exact_return(sc: Scenario, policy: Policy) -> float | None:
     if sc.sigma_range is not None:
         return policy.exact_value if policy.open_loop else None
     return policy_expected_return(sc, policy)
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (POSIX separators)."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
@@ -412,13 +455,6 @@ def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
         "boot_excludes_zero": bool(blo > 0 or bhi < 0),
         "significant": bool(abs(diff) > ci and (blo > 0 or bhi < 0)),
     }
-
-
-def _relative(path: Path, root: Path) -> str:
-    """``path`` relative to ``root`` (results folders are moved and committed)."""
-    import os
-
-    return os.path.relpath(Path(path), Path(root))
 
 
 def _summary(

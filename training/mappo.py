@@ -103,7 +103,7 @@ class MAPPOResult:
 
 def mappo_config(path: Path | None = None, **overrides: Any) -> MAPPOConfig:
     """A :class:`MAPPOConfig` from a YAML file keyed by env id (default: the bundled
-    ``training/hyperparams/mappo.yml``) and keyword overrides.
+    ``training/hyperparams/shared_policy/mappo.yml``) and keyword overrides.
 
     Raises
     ------
@@ -112,9 +112,10 @@ def mappo_config(path: Path | None = None, **overrides: Any) -> MAPPOConfig:
     """
     import yaml
 
+    from consensus_env.envs.registration import NOISY_CONSENSUS_ID
     from training.hyperparams import default_file
 
-    p = Path(path) if path is not None else default_file("mappo")
+    p = Path(path) if path is not None else default_file("mappo", NOISY_CONSENSUS_ID)
     if not p.is_file():
         raise FileNotFoundError(f"hyperparameter file not found: {p}")
     try:

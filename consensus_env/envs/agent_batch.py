@@ -13,6 +13,8 @@ specification of every observation entry, action and reward.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from consensus_env.constants import (
@@ -78,6 +80,9 @@ class AgentBatch:
     observation : ObservationOptions or mapping, optional
         Optional extra features (:mod:`consensus_env.envs.observations`),
         appended after the default entries; default: none (the v0 observation).
+    backend, device :
+        Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
+        and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
 
     Notes
     -----
@@ -96,6 +101,8 @@ class AgentBatch:
         reward_scope: str = "team",
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
         observation: ObservationOptions | dict | None = None,
+        backend: str = "numpy",
+        device: Any = None,
     ) -> None:
         self.observation_options = ObservationOptions.from_any(observation)
         if action_mode not in NOISY_CONSENSUS_ACTION_MODES:
@@ -117,7 +124,7 @@ class AgentBatch:
                 f"measurement_clip must be a finite number > 0, found {measurement_clip!r}"
             )
         self.scenario = sc = scenario
-        self.engine = eng = EpisodeBatch(sc, num_envs)
+        self.engine = eng = EpisodeBatch(sc, num_envs, backend=backend, device=device)
         self.num_envs = b = num_envs
         self.num_agents = n_agents = sc.num_agents
         self.state_dim = n = sc.state_dim

@@ -71,6 +71,9 @@ class SharedPolicyVecEnv(VecEnv):
         observation options (``share_reciprocal``, ``link_stats``,
         ``stats_decay``, ``agent_id``, ``degree_feature``, ``state_mode``):
         every row then carries the same optional entries.
+    backend, device :
+        Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
+        and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
 
     Notes
     -----
@@ -91,6 +94,8 @@ class SharedPolicyVecEnv(VecEnv):
         action_mode: str | None = None,
         reward_scope: str = "team",
         measurement_clip: float = NOISY_CONSENSUS_MEASUREMENT_CLIP,
+        backend: str = "numpy",
+        device: Any = None,
         **overrides: Any,
     ) -> None:
         options = ObservationOptions.from_any(
@@ -112,6 +117,8 @@ class SharedPolicyVecEnv(VecEnv):
             reward_scope=reward_scope,
             measurement_clip=measurement_clip,
             observation=options,
+            backend=backend,
+            device=device,
         )
         self.observation_options = options
         self.num_parallel = num_envs
