@@ -200,7 +200,12 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
         "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
     )
-    p.add_argument("--algo", default="ppo", choices=ALGORITHMS)
+    p.add_argument(
+        "--algo",
+        default="ppo",
+        choices=(*ALGORITHMS, "mappo"),
+        help="learner; mappo: TorchRL MAPPO on NoisyConsensus-v0 (training/mappo.py)",
+    )
     p.add_argument("--env", default=GAIN_TUNING_ID, help="env id")
     p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format YAML file")
@@ -226,6 +231,11 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 def _cmd_train(args: argparse.Namespace) -> int:
     from training.train import TrainConfig, train
 
+    if args.algo == "mappo":
+        from training.mappo import run_mappo_cli
+
+        return run_mappo_cli(args)
+
     cfg = TrainConfig(
         algo=args.algo,
         env_id=args.env,
@@ -250,16 +260,28 @@ def _cmd_train(args: argparse.Namespace) -> int:
 
 POLICY_HELP = (
     "policies: k_star, small_gain, exact_constant, exact_schedule, exact_agents, oracle, "
-    "fixed:<k>, model:<path to .zip> (its vecnormalize.pkl is read from the same folder)"
+    "adaptive_k_star (k* at the online sigma estimate: pooled, or each agent's own links in "
+    "per-agent scenarios), adaptive_k_star_pooled, adaptive_exact (exact-optimal gains at the "
+    "estimate), fixed:<k>, model:<path to .zip> (its vecnormalize.pkl is read from the same "
+    "folder) or model:<path to mappo.pt>, safe:<any of these> (behind the safety layer)"
 )
 
 
 def _policy_from_spec(spec: str, sc):
     from agents import baselines as b
+    from agents.adaptive import AdaptiveExact, AdaptiveKStar
     from training.compare import is_multi_agent, load_rl_policy
 
     multi = is_multi_agent(sc)
+    if spec.startswith("safe:"):
+        from agents.safety import SafetyLayer
+
+        return SafetyLayer(_policy_from_spec(spec[5:], sc), sc, multi_agent=multi)
+    local = "local" if multi and sc.noise == "channel" else "central"
     named = {
+        "adaptive_k_star": lambda: AdaptiveKStar(sc, multi_agent=multi, scope=local),
+        "adaptive_k_star_pooled": lambda: AdaptiveKStar(sc, multi_agent=multi),
+        "adaptive_exact": lambda: AdaptiveExact(sc, multi_agent=multi),
         "k_star": lambda: b.k_star_policy(sc, multi_agent=multi),
         "small_gain": lambda: b.small_gain_policy(sc, multi_agent=multi),
         "exact_constant": lambda: b.exact_optimal_constant(sc, multi_agent=multi),
@@ -275,6 +297,10 @@ def _policy_from_spec(spec: str, sc):
         except ValueError:
             raise ValueError(f"bad policy {spec!r}: expected fixed:<number>") from None
         return b.fixed_gain_policy(sc, k, multi_agent=multi)
+    if spec.startswith("model:") and spec.endswith(".pt"):
+        from training.mappo import load_mappo_policy
+
+        return load_mappo_policy(Path(spec.split(":", 1)[1]))
     if spec.startswith("model:"):
         path = Path(spec.split(":", 1)[1])
         return load_rl_policy(path, path.parent / "vecnormalize.pkl", sc, name=path.stem)
@@ -340,6 +366,15 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/compare"))
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format PPO file")
+    p.add_argument(
+        "--algo",
+        default="ppo",
+        choices=("ppo", "recurrent_ppo", "sac", "td3", "mappo"),
+        help="learner",
+    )
+    p.add_argument(
+        "--also", nargs="*", default=[], choices=("cmaes",), help="further learners (cmaes)"
+    )
     _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
@@ -357,6 +392,8 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         timesteps=args.timesteps,
         progress_bar=not args.no_progress,
         hyperparams=args.hyperparams,
+        algo=args.algo,
+        also=tuple(args.also),
         overwrite=args.overwrite,
     )
     print(res.report.table())

@@ -46,13 +46,16 @@ from agents.baselines import (
     policy_expected_return,
     small_gain_policy,
 )
+from agents.safety import SafetyLayer
 from consensus_env.extensions.episodes import has_open_problem_fields
 from consensus_env.extensions.returns import supports_exact_return
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
-from training.train import TrainConfig, load_checkpoint_model, train
+from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
+from training.stats import bootstrap_ci
+from training.train import TrainConfig, TrainResult, load_checkpoint_model, train
 
 __all__ = ["ALIASES", "CompareResult", "baselines", "compare", "is_multi_agent", "load_rl_policy"]
 
@@ -89,6 +92,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
     exact = sc.reward == "ms" and sc.reward_clip is None and not sc.resample_graph
     if sc.sigma_range is not None:
         out.append(oracle_k_star_policy(sc, multi_agent=multi))
+        if sc.reward == "ms" and sc.reward_clip is None and not multi:
+            from agents.robust import exact_optimal_averaged_schedule
+
+            out.extend(exact_optimal_averaged_schedule(sc, segments=segments))
     elif not multi:
         out.append(small_gain_policy(sc))
     if has_open_problem_fields(sc):  # exact returns of common gains only
@@ -101,7 +108,35 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
             out.append(exact_optimal_agent_gains(sc))
         else:
             out.append(exact_optimal_schedule(sc, segments=segments))
+    out.extend(adaptive_baselines(sc))
     return out
+
+
+def adaptive_baselines(sc: Scenario) -> list[Policy]:
+    """The adaptive baselines (estimate sigma online) that apply to ``sc``.
+
+    Heterogeneous per-agent scenarios get ``adaptive k*`` at each agent's local
+    estimate and the adaptive exact-optimal per-agent gains; scenarios with an
+    unknown ``sigma`` get ``adaptive k*`` and the adaptive exact-optimal gain at
+    the pooled estimate.  None where the estimator does not apply (symmetric
+    coupling, nonlinear or matrix noise, redrawn graphs).
+    """
+    from agents.adaptive import AdaptiveExact, AdaptiveKStar
+
+    multi = is_multi_agent(sc)
+    hetero = multi and sc.noise == "channel"
+    if not (hetero or sc.sigma_range is not None):
+        return []
+    try:
+        if multi:
+            scope = "local" if hetero else "central"
+            return [
+                AdaptiveKStar(sc, multi_agent=True, scope=scope),
+                AdaptiveExact(sc, multi_agent=True),
+            ]
+        return [AdaptiveKStar(sc), AdaptiveExact(sc)]
+    except ValueError:
+        return []
 
 
 def load_rl_policy(
@@ -113,8 +148,13 @@ def load_rl_policy(
     """
     import pickle
 
+    from training.learners import is_recurrent
+
     multi = is_multi_agent(sc)
-    model = load_checkpoint_model("ppo", Path(model_path))
+    meta_file = Path(model_path).parent / "policy.json"
+    meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
+    algo = meta.get("algo", "ppo")
+    model = load_checkpoint_model(algo, Path(model_path))
     obs_rms, clip, eps = None, 10.0, 1e-8
     meta_path = Path(model_path).parent / "policy.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
@@ -135,8 +175,9 @@ def load_rl_policy(
             f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
         )
     frame_stack = meta.get("frame_stack", 1)
-    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path))
-    return SB3Policy(
+    options = dict(meta.get("env_kwargs") or {})
+    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path), options)
+    policy = SB3Policy(
         model,
         obs_rms=obs_rms,
         clip_obs=clip,
@@ -144,16 +185,28 @@ def load_rl_policy(
         multi_agent=multi,
         frame_stack=frame_stack,
         name=name,
+        recurrent=is_recurrent(algo),
     )
+    # The observation options it was trained with (NoisyConsensus-v0 env_kwargs).
+    policy.observation_options = options
+    return policy
 
 
-def _check_model_fits(model: Any, sc: Scenario, multi: bool, stack: int, path: Path) -> None:
+def _check_model_fits(
+    model: Any,
+    sc: Scenario,
+    multi: bool,
+    stack: int,
+    path: Path,
+    options: dict[str, Any] | None = None,
+) -> None:
     """Refuse a model whose spaces do not match the scenario's env (a clear error,
-    not a broadcast error deep inside the rollout)."""
+    not a broadcast error deep inside the rollout); ``options`` are the observation
+    options it was trained with (``policy.json``'s ``env_kwargs``)."""
     if multi:
         from consensus_env.envs.parallel import NoisyConsensusParallelEnv
 
-        env = NoisyConsensusParallelEnv(sc)
+        env = NoisyConsensusParallelEnv(sc, **(options or {}))
         obs_space = env.observation_space(env.possible_agents[0])
         act_space = env.action_space(env.possible_agents[0])
     else:
@@ -182,6 +235,8 @@ def compare(
     progress_bar: bool = True,
     segments: int = 10,
     hyperparams: Path | None = None,
+    algo: str = "ppo",
+    also: tuple[str, ...] = (),
     overwrite: bool = False,
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
@@ -202,6 +257,14 @@ def compare(
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
         RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
+    algo : str
+        Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
+        or, on the central env, ``sac``/``td3``.
+    also : tuple of str
+        Further learners with their own ``budget``: ``"cmaes"`` -- CMA-ES from
+        simulated returns (:mod:`training.policy_search`): per-agent gains on
+        per-agent scenarios, a feedback law on the online sigma estimate on
+        central ones.
     overwrite : bool
         Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
         first, trained model included); without it a non-empty folder is
@@ -215,9 +278,21 @@ def compare(
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {episodes}")
     out = Path(out_dir) / path_component(sc.name, what="scenario name")
     ident = {"scenario": sc.to_dict(), "budget": budget, "episodes": episodes, "seed": seed}
+    if algo != "ppo" or also:
+        ident.update(algo=algo, also=list(also))
     with claim_run_folder(out, kind="compare", identity=ident, overwrite=overwrite):
         return _compare_in(
-            sc, out, budget, episodes, seed, timesteps, progress_bar, segments, hyperparams
+            sc,
+            out,
+            budget,
+            episodes,
+            seed,
+            timesteps,
+            progress_bar,
+            segments,
+            hyperparams,
+            algo,
+            tuple(also),
         )
 
 
@@ -231,13 +306,16 @@ def _compare_in(
     progress_bar: bool,
     segments: int,
     hyperparams: Path | None,
+    algo: str = "ppo",
+    also: tuple[str, ...] = (),
 ) -> CompareResult:
     multi = is_multi_agent(sc)
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
     t_base = time.perf_counter() - t0
+    label = {"ppo": "PPO", "recurrent_ppo": "RecurrentPPO"}.get(algo, algo.upper())
     cfg = TrainConfig(
-        algo="ppo",
+        algo="ppo" if algo == "mappo" else algo,
         env_id=NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID,
         scenario=sc.to_dict(),
         out_dir=out / "train",
@@ -245,18 +323,72 @@ def _compare_in(
         total_timesteps=timesteps or 10**9,
         budget_seconds=budget,
         seed=seed,
-        eval_every=50_000,
-        eval_episodes=256,
+        # Per-agent envs count agent-steps and one row per agent: evaluate every
+        # 200,000 agent-steps on 128 whole episodes (N rows each).
+        eval_every=20_000 if multi else 50_000,
+        eval_episodes=128 * sc.num_agents if multi else 256,
         checkpoint_every=10**12,
         progress_bar=progress_bar,
         hyperparams=hyperparams,
     )
     t1 = time.perf_counter()
-    res = train(cfg)
+    if algo == "mappo":
+        from training.mappo import load_mappo_policy, mappo_config, train_mappo
+
+        if not multi:
+            raise ValueError("algo='mappo' needs a per-agent scenario (NoisyConsensus-v0)")
+        over: dict[str, Any] = {"scenario": sc, "out_dir": out / "train", "seed": seed}
+        over["budget_seconds"] = budget
+        over["total_frames"] = -(-timesteps // sc.num_agents) if timesteps else 10**9
+        mres = train_mappo(mappo_config(hyperparams, **over))
+        res = TrainResult(
+            out_dir=mres.out_dir,
+            model_path=mres.model_path,
+            vecnormalize_path=None,
+            best_model_path=None,
+            timesteps=mres.agent_steps,
+            wall_seconds=mres.wall_seconds,
+        )
+        model_path = mres.model_path
+        rl = load_mappo_policy(model_path, name="MAPPO")
+        learned = [rl]
+    else:
+        res = train(cfg)
+        model_path = res.best_model_path or res.model_path
+        rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name=label)
+        learned = [rl]
+        tail_path = Path(res.out_dir) / TAIL_MODEL
+        if tail_path.exists():
+            learned.append(
+                load_rl_policy(
+                    tail_path, res.vecnormalize_path, sc, name=f"{label} (CVaR-selected)"
+                )
+            )
     t_train = time.perf_counter() - t1
-    model_path = res.best_model_path or res.model_path
-    rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="PPO")
-    policies = [*base, rl]
+    try:
+        learned.append(SafetyLayer(rl, sc, multi_agent=multi, name=f"{label} + safety layer"))
+    except ValueError:
+        pass  # matrix or control actions, redrawn graphs: no scalar gains to project
+    t_search = 0.0
+    search_info: dict[str, Any] = {}
+    for extra in also:
+        if extra != "cmaes":
+            raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
+        from training.policy_search import search
+
+        t3 = time.perf_counter()
+        found = search(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")
+        t_search += time.perf_counter() - t3
+        learned.append(found.policy)
+        search_info = {
+            "generations": found.generations,
+            "episodes": found.episodes,
+            "agent_steps": found.agent_steps,
+            "parameters": np.asarray(
+                getattr(found.policy, "values", getattr(found.policy, "theta", []))
+            ).tolist(),
+        }
+    policies = [*base, *learned]
 
     t2 = time.perf_counter()
     report = evaluate(
@@ -266,19 +398,22 @@ def _compare_in(
         seed=EVAL_SEED,
         reference=base[0].name,
         multi_agent=multi,
-        exact_return=lambda p: policy_expected_return(sc, p),
+        exact_return=lambda p: _exact_return(sc, p),
     )
     t_eval = time.perf_counter() - t2
     files = report.write(out)
-    summary = _summary(report, sc, res, rl.name)
+    files += _extra_plots(report, sc, Path(res.out_dir), out, base)
+    summary = _summary(report, sc, res, [p.name for p in learned])
     summary.update(
         {
             "timings_seconds": {
                 "baselines": t_base,
                 "training": t_train,
+                "search": t_search,
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
+            "cmaes": search_info or None,
             # Relative to the results folder, so the folder can move (and be
             # committed) without naming the machine that wrote it.
             "model": _relative(model_path, out),
@@ -289,6 +424,14 @@ def _compare_in(
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 
+def _exact_return(sc: Scenario, policy: Policy) -> float | None:
+    """Exact expected return of an open-loop policy; with a redrawn ``sigma`` only the
+    ``sigma``-averaged optimisers know theirs (``exact_value``)."""
+    if sc.sigma_range is not None:
+        return policy.exact_value if policy.open_loop else None
+    return policy_expected_return(sc, policy)
+
+
 def _relative(path: Path, root: Path) -> str:
     """``path`` relative to ``root`` (POSIX separators)."""
     return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
@@ -297,6 +440,7 @@ def _relative(path: Path, root: Path) -> str:
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
     ra, rb = report.rollouts[a].returns, report.rollouts[b].returns
     diff, ci = mean_ci(ra - rb)
+    blo, bhi = bootstrap_ci(ra, rb)
     ref = float(np.mean(rb))
     return {
         "policy": a,
@@ -306,24 +450,123 @@ def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
         "relative_gap": diff / abs(ref) if ref else float("nan"),
         "relative_ci95": ci / abs(ref) if ref else float("nan"),
         "excludes_zero": bool(abs(diff) > ci),
+        "boot_low": blo,
+        "boot_high": bhi,
+        "boot_excludes_zero": bool(blo > 0 or bhi < 0),
+        "significant": bool(abs(diff) > ci and (blo > 0 or bhi < 0)),
     }
 
 
-def _summary(report: EvaluationReport, sc: Scenario, res: Any, rl: str) -> dict[str, Any]:
+def _summary(
+    report: EvaluationReport, sc: Scenario, res: Any, learned: list[str]
+) -> dict[str, Any]:
     names = list(report.rollouts)
     ref = report.reference
     out: dict[str, Any] = {
         "scenario": sc.name,
         "episodes": report.episodes,
         "reference": ref,
-        "comparisons": [_paired(report, rl, ref)],
+        "comparisons": [],
     }
-    for target in ("exact-optimal constant", "exact-optimal schedule", "exact-optimal per-agent"):
-        if target in names:
-            out["comparisons"].append(_paired(report, rl, target))
-    if "oracle k*(true σ)" in names:
-        out["comparisons"].append(_paired(report, rl, "oracle k*(true σ)"))
+    for rl in learned:
+        out["comparisons"].extend(_targets(report, names, rl, ref))
     return out
+
+
+def _targets(report: EvaluationReport, names: list[str], rl: str, ref: str) -> list[dict]:
+    found = [_paired(report, rl, ref)]
+    for target in (
+        "exact-optimal constant",
+        "exact-optimal schedule",
+        "exact-optimal per-agent",
+        "adaptive k* (σ̂)",
+        "adaptive k* (local σ̂_i)",
+        "adaptive exact-optimal (σ̂)",
+        "exact-optimal constant (σ-avg)",
+        "exact-optimal schedule (σ-avg)",
+    ):
+        if target in names:
+            found.append(_paired(report, rl, target))
+    if "oracle k*(true σ)" in names:
+        found.append(_paired(report, rl, "oracle k*(true σ)"))
+    return found
+
+
+def plot_learning_curves(sources: dict[str, Path], png: Path, title: str) -> Path | None:
+    """Mean and CVaR95 of the evaluation return against environment steps and wall
+    time, one line pair per ``learning_curve.csv`` in ``sources`` (missing or empty
+    files are skipped; ``None`` if none is left).  A symmetric-log y axis: returns
+    of exploding episodes span many decades."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    curves = {}
+    for label, path in sources.items():
+        rows = read_learning_curve(path) if Path(path).exists() else {"timesteps": []}
+        if len(rows["timesteps"]):
+            curves[label] = rows
+    if not curves:
+        return None
+    fig, axes = plt.subplots(1, 2, figsize=(9.6, 3.6), dpi=100)
+    for ax, key, xlabel in (
+        (axes[0], "timesteps", "environment steps (agent-steps for per-agent envs)"),
+        (axes[1], "wall_seconds", "wall time (s)"),
+    ):
+        for label, rows in curves.items():
+            ax.plot(rows[key], rows["mean"], marker="o", ms=3, label=f"{label} mean")
+            ax.plot(rows[key], rows["cvar95"], marker="x", ms=3, label=f"{label} CVaR95")
+        ax.set_xlabel(xlabel, fontsize=8)
+        ax.set_ylabel("evaluation return (symlog)")
+        ax.set_xscale("log")
+        ax.set_yscale("symlog", linthresh=10.0)
+        ax.legend(fontsize=7)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(png)
+    plt.close(fig)
+    return Path(png)
+
+
+def _extra_plots(
+    report: EvaluationReport, sc: Scenario, run_dir: Path, out: Path, base: list[Policy]
+) -> list[Path]:
+    """``learning_curve.png`` (evaluation return against env steps and wall time) and,
+    for per-agent scenarios, ``agent_gains.png`` (each policy's time-averaged gain of
+    every agent against the exact-optimal per-agent gains)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    sources = {"RL": run_dir / CURVE_FILE, "CMA-ES": out / "cmaes" / CURVE_FILE}
+    png = plot_learning_curves(sources, out / "learning_curve.png", f"{sc.name}: learning curves")
+    if png is not None:
+        files.append(png)
+    if is_multi_agent(sc):
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=100)
+        agents = np.arange(sc.num_agents)
+        for name, ro in report.rollouts.items():
+            g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1)
+            if g.shape[-1] != sc.num_agents:
+                continue
+            per_agent = g.mean(axis=(0, 1))
+            if np.allclose(per_agent, per_agent[0]):
+                continue  # a common gain (k*, the exact-optimal constant)
+            style = "-o" if name.startswith("exact-optimal per-agent") else "--."
+            ax.plot(agents, per_agent, style, label=name)
+        ax.set_yscale("log")
+        ax.set_xlabel("agent")
+        ax.set_ylabel("gain, mean over steps and episodes")
+        ax.set_title(f"{sc.name}: per-agent gains", fontsize=9)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "agent_gains.png")
+        plt.close(fig)
+        files.append(out / "agent_gains.png")
+    return files
 
 
 def format_summary(summary: dict[str, Any]) -> str:
@@ -331,10 +574,15 @@ def format_summary(summary: dict[str, Any]) -> str:
     lines = []
     for c in summary["comparisons"]:
         verdict = "better" if c["mean_diff"] > 0 else "worse"
-        sig = "significant" if c["excludes_zero"] else "not significant"
+        sig = "significant" if c.get("significant", c["excludes_zero"]) else "not significant"
+        boot = (
+            f"; paired bootstrap [{c['boot_low']:+.4f}, {c['boot_high']:+.4f}]"
+            if "boot_low" in c
+            else ""
+        )
         lines.append(
             f"{c['policy']} vs {c['against']}: {c['mean_diff']:+.4f} ± {c['ci95']:.4f} "
-            f"({100 * c['relative_gap']:+.2f}% ± {100 * c['relative_ci95']:.2f}%; "
+            f"({100 * c['relative_gap']:+.2f}% ± {100 * c['relative_ci95']:.2f}%{boot}; "
             f"{verdict}, {sig})"
         )
     return "\n".join(lines)

@@ -29,8 +29,8 @@ import yaml
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
 
-#: Algorithms ``consensus-env train`` knows.
-ALGORITHMS = ("ppo", "sac", "td3")
+#: Algorithms ``consensus-env train`` knows (see :mod:`training.learners`).
+ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
 
 #: Keys of a settings block that are not algorithm constructor arguments.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "frame_stack")
@@ -102,6 +102,23 @@ def _literal_or_activation(node: ast.AST, text: str) -> Any:
         ) from None
 
 
+def _check_env_kwargs(path: Path, env_id: str, value: Any) -> None:
+    """``env_kwargs`` are applied only as the observation options of NoisyConsensus-v0;
+    anything else is refused (scenario fields belong in a scenario file)."""
+    from consensus_env.envs.observations import OBSERVATION_OPTION_NAMES
+    from consensus_env.envs.registration import NOISY_CONSENSUS_ID
+
+    kwargs = parse_policy_kwargs(value) if isinstance(value, str) else value
+    known = set(OBSERVATION_OPTION_NAMES)
+    unknown = sorted(set(kwargs) - known) if isinstance(kwargs, dict) else []
+    if env_id != NOISY_CONSENSUS_ID or not isinstance(kwargs, dict) or unknown:
+        raise ValueError(
+            f"{path}: env_kwargs of {env_id!r} are not applied by this harness except the "
+            f"observation options {list(OBSERVATION_OPTION_NAMES)} of {NOISY_CONSENSUS_ID}; "
+            f"put scenario fields in a scenario file (--scenario) instead, found {value!r}"
+        )
+
+
 #: Env ids whose settings are not RL Zoo input: the shared policy on the
 #: PettingZoo env (one VecEnv row per agent), kept out of the files RL Zoo reads.
 SHARED_POLICY_IDS = ("consensus_env/NoisyConsensus-v0",)
@@ -157,10 +174,7 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
         raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
     out = dict(block)
     if out.get("env_kwargs"):
-        raise ValueError(
-            f"{p}: env_kwargs of {env_id!r} are not applied by this harness; put scenario "
-            f"fields in a scenario file (--scenario) instead, found {out['env_kwargs']!r}"
-        )
+        _check_env_kwargs(p, env_id, out["env_kwargs"])
     if "n_timesteps" in out:
         raw = out["n_timesteps"]
         try:

@@ -45,6 +45,7 @@ from training.eval_history import make_eval_callback
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
 from training.progress import training_progress
 from training.rundir import claim_run_folder
+from training.selection import tail_callback
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
 
@@ -110,8 +111,13 @@ class TrainConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; expected one of {ALGORITHMS}")
         if self.env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
-        if self.algo != "ppo" and self.env_id.endswith("NoisyConsensus-v0"):
-            raise ValueError("shared-parameter training on the ParallelEnv supports ppo only")
+        from training.learners import SHARED_POLICY_LEARNERS
+
+        if self.algo not in SHARED_POLICY_LEARNERS and self.env_id.endswith("NoisyConsensus-v0"):
+            raise ValueError(
+                "shared-parameter training on the ParallelEnv supports "
+                f"{SHARED_POLICY_LEARNERS} only, found {self.algo!r}"
+            )
         if self.total_timesteps is not None and self.total_timesteps < 1:
             raise ValueError(f"total_timesteps must be >= 1, found {self.total_timesteps}")
         if self.budget_seconds is not None and not self.budget_seconds > 0:
@@ -135,9 +141,9 @@ class TrainResult:
 
 
 def _algo_class(algo: str) -> type:
-    from stable_baselines3 import PPO, SAC, TD3
+    from training.learners import learner_class
 
-    return {"ppo": PPO, "sac": SAC, "td3": TD3}[algo]
+    return learner_class(algo)
 
 
 def _rng_state() -> dict[str, Any]:
@@ -221,6 +227,8 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         "last_episode_starts": model._last_episode_starts,
         "ep_info_buffer": list(model.ep_info_buffer or []),
         "ep_success_buffer": list(model.ep_success_buffer or []),
+        # RecurrentPPO: the LSTM states of the rollout in progress.
+        "last_lstm_states": getattr(model, "_last_lstm_states", None),
         "rng": _rng_state(),
         # Off-policy warm-up samples actions from the action space's own generator.
         "action_space_rng": model.action_space.np_random.bit_generator.state,
@@ -250,10 +258,20 @@ def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
         raise ValueError(f"model file {path} is corrupt or not a {algo} model: {exc}") from None
 
 
+def env_kwargs(hp: dict[str, Any]) -> dict[str, Any]:
+    """The hyperparameters' ``env_kwargs`` (RL Zoo's key) as a dict (``{}`` if absent)."""
+    from training.hyperparams import parse_policy_kwargs
+
+    value = hp.get("env_kwargs") or {}
+    return dict(parse_policy_kwargs(value) if isinstance(value, str) else value)
+
+
 def _build_env(cfg: TrainConfig, hp: dict[str, Any], n_envs: int, seed: int, training: bool):
     from stable_baselines3.common.vec_env import VecFrameStack, VecNormalize
 
-    venv = make_sb3_env(cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed)
+    venv = make_sb3_env(
+        cfg.env_id, cfg.scenario, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs(hp)
+    )
     if hp.get("normalize", False):
         norm = hp["normalize"] if isinstance(hp["normalize"], dict) else {}
         gamma = hp.get("gamma", 0.99)
@@ -451,6 +469,8 @@ def _train_in(
                 verbose=0,
             )
         )
+        # Beside the best mean: the best CVaR95 model and the learning curve.
+        callbacks.append(tail_callback(callbacks[-1], out, resume=resume))
         best = out / "best_model.zip"
     remaining = max(0, total - model.num_timesteps)
     if cfg.progress_bar:
@@ -479,8 +499,10 @@ def _train_in(
     (out / "policy.json").write_text(
         json.dumps(
             {
+                "algo": cfg.algo,
                 "frame_stack": int(hp.get("frame_stack", 1) or 1),
                 "normalize": bool(norm is not None and norm.norm_obs),
+                "env_kwargs": env_kwargs(hp),
             },
             indent=2,
         )
@@ -525,6 +547,8 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
     if state["last_original_obs"] is not None:
         model._last_original_obs = state["last_original_obs"]
     model._last_episode_starts = state["last_episode_starts"]
+    if state.get("last_lstm_states") is not None:
+        model._last_lstm_states = state["last_lstm_states"]
     from collections import deque
 
     model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=100)
