@@ -45,6 +45,8 @@ import numpy as np
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
 from consensus_env.constants import TINY
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.returns import open_problem_expected_return
 from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
@@ -92,9 +94,22 @@ def small_gain_policy(scenario: Scenario, *, multi_agent: bool = False) -> Const
 def fixed_gain_policy(
     scenario: Scenario, gain: float, *, multi_agent: bool = False
 ) -> ConstantGain:
-    """A user-chosen constant gain."""
+    """A user-chosen constant gain, inside the scenario's gain range.
+
+    Raises
+    ------
+    ValueError
+        ``gain`` not finite or outside ``scenario.gain_range`` (the env would
+        clip it, so the policy would run another gain than its label says).
+    """
     if not np.isfinite(gain):
         raise ValueError(f"gain must be finite, found {gain}")
+    lo, hi = scenario.gain_range
+    if not lo <= gain <= hi:
+        raise ValueError(
+            f"gain must lie in the scenario's gain range [{lo:g}, {hi:g}] (gain_low, "
+            f"gain_high), found {gain:g}"
+        )
     return ConstantGain(scenario, float(gain), multi_agent=multi_agent, name=f"fixed k={gain:g}")
 
 
@@ -166,6 +181,8 @@ def exact_expected_return(
     """
     if scenario.reward != "ms" or scenario.reward_clip is not None:
         return None
+    if has_open_problem_fields(scenario):  # their own exact recursions (or None)
+        return open_problem_expected_return(scenario, schedule)
     ks = np.asarray(schedule, dtype=np.float64)
     if ks.shape[0] != scenario.max_steps:
         raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")

@@ -28,6 +28,7 @@ Scenarios (presets, also named by the letters a-d):
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,6 +46,8 @@ from agents.baselines import (
     policy_expected_return,
     small_gain_policy,
 )
+from consensus_env.extensions.episodes import has_open_problem_fields
+from consensus_env.extensions.returns import supports_exact_return
 from consensus_env.scenarios import Scenario
 from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
@@ -88,6 +91,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
         out.append(oracle_k_star_policy(sc, multi_agent=multi))
     elif not multi:
         out.append(small_gain_policy(sc))
+    if has_open_problem_fields(sc):  # exact returns of common gains only
+        if supports_exact_return(sc):
+            out.append(exact_optimal_constant(sc, multi_agent=multi))
+        return out
     if exact and sc.sigma_range is None:
         out.append(exact_optimal_constant(sc, multi_agent=multi))
         if multi:
@@ -128,6 +135,7 @@ def load_rl_policy(
             f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
         )
     frame_stack = meta.get("frame_stack", 1)
+    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path))
     return SB3Policy(
         model,
         obs_rms=obs_rms,
@@ -137,6 +145,30 @@ def load_rl_policy(
         frame_stack=frame_stack,
         name=name,
     )
+
+
+def _check_model_fits(model: Any, sc: Scenario, multi: bool, stack: int, path: Path) -> None:
+    """Refuse a model whose spaces do not match the scenario's env (a clear error,
+    not a broadcast error deep inside the rollout)."""
+    if multi:
+        from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+
+        env = NoisyConsensusParallelEnv(sc)
+        obs_space = env.observation_space(env.possible_agents[0])
+        act_space = env.action_space(env.possible_agents[0])
+    else:
+        from consensus_env.envs.gain_tuning import GainTuningEnv
+
+        env = GainTuningEnv(sc)
+        obs_space, act_space = env.observation_space, env.action_space
+    want_obs = (obs_space.shape[0] * stack, *obs_space.shape[1:])
+    got_obs, got_act = model.observation_space.shape, model.action_space.shape
+    if tuple(got_obs) != want_obs or tuple(got_act) != tuple(act_space.shape):
+        raise ValueError(
+            f"model {path} was trained for observations {tuple(got_obs)} and actions "
+            f"{tuple(got_act)}; scenario {sc.name!r} gives {want_obs} and "
+            f"{tuple(act_space.shape)} -- evaluate it on the scenario it was trained on"
+        )
 
 
 def compare(
@@ -169,7 +201,7 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     overwrite : bool
         Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
         first, trained model included); without it a non-empty folder is
@@ -247,12 +279,19 @@ def _compare_in(
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            # Relative to the results folder, so the folder can move (and be
+            # committed) without naming the machine that wrote it.
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
     (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (POSIX separators)."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:

@@ -27,6 +27,7 @@ features.  No dynamics time elapses.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -34,6 +35,7 @@ from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
 from consensus_env.dynamics import ConsensusSDE, IntervalResult
 from consensus_env.envs.rewards import divergence_penalty, step_reward
+from consensus_env.extensions.episodes import OpenProblemIntervals, has_open_problem_fields
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
 
@@ -81,6 +83,11 @@ class EpisodeBatch:
         Number of parallel episodes.
     dtype : numpy dtype
         Integrator precision.
+    backend, device :
+        Array back end of the integrator and its device (see
+        :class:`~consensus_env.dynamics.ConsensusSDE`).  Episode bookkeeping
+        stays in numpy and the normals come from the episodes' numpy
+        generators on either back end (the same streams).
 
     Notes
     -----
@@ -89,7 +96,15 @@ class EpisodeBatch:
     advances all episodes together.
     """
 
-    def __init__(self, scenario: Scenario, num_envs: int = 1, dtype: type = np.float64) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        num_envs: int = 1,
+        dtype: type = np.float64,
+        *,
+        backend: str = "numpy",
+        device: Any = None,
+    ) -> None:
         if not isinstance(scenario, Scenario):
             raise TypeError(f"scenario must be a Scenario, found {type(scenario).__name__}")
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -97,6 +112,7 @@ class EpisodeBatch:
         self.scenario = sc = scenario
         self.num_envs = b = num_envs
         self.dtype = np.dtype(dtype)
+        self.backend, self.device = backend, device
         self.num_agents = n_agents = sc.num_agents
         self.state_dim = n = sc.state_dim
         self.max_steps = sc.max_steps
@@ -106,6 +122,8 @@ class EpisodeBatch:
         self._per_env_sde: list[ConsensusSDE] | None = (
             [self._sde] * b if sc.resample_graph else None
         )
+        # Link failures, a leader, delay, discrete-time channel factors (off by default).
+        self._open = OpenProblemIntervals(sc, template, b) if has_open_problem_fields(sc) else None
         e = template.num_channels
         self.rngs: list[np.random.Generator] = [np.random.default_rng() for _ in range(b)]
         self.state = np.zeros((b, n_agents, n))
@@ -127,7 +145,14 @@ class EpisodeBatch:
     # ------------------------------------------------------------- plumbing
     def _make_sde(self, network: Network) -> ConsensusSDE:
         noise = self.scenario.build_noise(network)
-        return ConsensusSDE(network, noise, self.scenario.state_dim, dtype=self.dtype)
+        return ConsensusSDE(
+            network,
+            noise,
+            self.scenario.state_dim,
+            dtype=self.dtype,
+            backend=self.backend,
+            device=self.device,
+        )
 
     def network_of(self, env: int) -> Network:
         """The graph of episode ``env``."""
@@ -160,8 +185,12 @@ class EpisodeBatch:
         self.drift_sq[envs] = 0.0
         self.steps[envs] = 0
         self.diverged[envs] = False
+        if self._open is not None:
+            self._open.reset(envs, x)
         # Sensing interval: zero gain, the state does not move.
         res = self._advance(envs, gain=np.zeros(envs.size), gain_matrix=None, drive=None)
+        if self._open is not None:
+            self._open.reset(envs, x)  # the sensing interval is not part of the history
         self.measurements[envs] = res.measurements
         q = self._measured_q(res.measurements)
         self.q0[envs] = np.maximum(q, TINY)
@@ -183,6 +212,17 @@ class EpisodeBatch:
         x = self.state[envs]
         if self._per_env_sde is None:
             sde = self._sde
+            if self._open is not None:
+                return self._open.advance(
+                    sde,
+                    x,
+                    envs,
+                    [self.rngs[b] for b in envs],
+                    gain=gain,
+                    gain_matrix=gain_matrix,
+                    noise_scale=self.noise_scale[envs],
+                    drive=drive,
+                )
             normals = sde.draw_normals([self.rngs[b] for b in envs], envs.size, sc.substeps)
             return sde.integrate(
                 x,

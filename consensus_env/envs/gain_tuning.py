@@ -119,7 +119,10 @@ def check_actions(actions: Any, batch: int, dim: int, what: str) -> np.ndarray:
     ValueError
         Wrong shape or a NaN/inf entry.
     """
-    raw = np.asarray(actions)
+    try:
+        raw = np.asarray(actions)
+    except ValueError:  # ragged nested lists
+        raise ValueError(f"{what} must be a rectangular array, found {actions!r}") from None
     if np.iscomplexobj(raw):
         raise TypeError(f"{what} must be real, found complex dtype {raw.dtype}")
     if raw.dtype.kind not in "biuf":
@@ -366,17 +369,27 @@ class GainTuningEnv(gym.Env):
     ---------
     scenario : str, Path, Scenario or mapping, default ``"ring10"``
         A preset name (``ring10``, ``hetero_ring10``, ``hetero_star8``,
-        ``unknown_sigma``, ``speed_vs_error``), a :class:`Scenario`, a mapping,
+        ``unknown_sigma``, ``speed_vs_error``, and the open problems
+        ``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``,
+        ``leader_ring10``), a :class:`Scenario`, a mapping,
         or a path to a YAML/JSON scenario file
         (:func:`~consensus_env.scenarios.resolve_scenario`).
     render_mode : {None, "rgb_array"}
         ``rgb_array``: agent states over time, the graph, the gains
         (matplotlib, headless).
+    backend, device
+        The integrator's array back end (``"numpy"``, ``"torch"``, or
+        ``"numba"``: the compiled small-batch kernel, the fastest single env)
+        and device; the random streams are the numpy generators' on all.
     **overrides
         Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
         ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
         ``gain_high``, ``gain_mapping``, ...).  Unknown keys and bad values
         raise ``ValueError``.
+    backend, device :
+        The integrator's array back end (``"numpy"``, ``"torch"``, or
+        ``"numba"``: the compiled small-batch kernel, the fastest single env)
+        and device; the random streams are the numpy generators' on all.
 
     ``reset(options=...)`` takes no options (``None`` or ``{}``).  ``step``
     before the first ``reset``, or after the episode ended (terminated or
@@ -403,7 +416,13 @@ class GainTuningEnv(gym.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(
-        self, scenario: Any = "ring10", render_mode: str | None = None, **overrides: Any
+        self,
+        scenario: Any = "ring10",
+        render_mode: str | None = None,
+        *,
+        backend: str = "numpy",
+        device: Any = None,
+        **overrides: Any,
     ) -> None:
         self.scenario = sc = make_scenario(scenario, **overrides)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -413,7 +432,7 @@ class GainTuningEnv(gym.Env):
             )
         self.render_mode = render_mode
         self._dim = action_dim(sc)
-        self._engine = EpisodeBatch(sc, 1)
+        self._engine = EpisodeBatch(sc, 1, backend=backend, device=device)
         self.observation_space, self.action_space = build_spaces(
             sc, self._engine.network.num_channels
         )
