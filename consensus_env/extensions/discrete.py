@@ -79,6 +79,7 @@ import scipy.optimize as opt
 
 from consensus_env.dynamics import ConsensusSDE
 from consensus_env.extensions.laws import ChannelLaw, make_law
+from consensus_env.extensions.montecarlo import path_mean, path_se
 from consensus_env.extensions.operators import UnitOperators, spectral_radius, unit_operators
 from consensus_env.moments import MomentEngine
 from consensus_env.network import Network
@@ -115,12 +116,12 @@ class DiscreteRun:
     @property
     def msd(self) -> np.ndarray:
         """Monte Carlo ``E||delta(t)||^2``."""
-        return self.disagreement.mean(axis=0)
+        return path_mean(self.disagreement)
 
     @property
     def msd_se(self) -> np.ndarray:
         """Its standard error."""
-        return self.disagreement.std(axis=0, ddof=1) / math.sqrt(self.disagreement.shape[0])
+        return path_se(self.disagreement)
 
 
 class DiscreteConsensus:

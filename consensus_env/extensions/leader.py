@@ -45,6 +45,7 @@ import numpy as np
 import scipy.linalg as sla
 
 from consensus_env.dynamics import ConsensusSDE
+from consensus_env.extensions.montecarlo import path_mean, path_se
 from consensus_env.extensions.operators import UnitOperators, unit_matrices
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
@@ -62,12 +63,12 @@ class LeaderRun:
     @property
     def mse(self) -> np.ndarray:
         """Monte Carlo ``E||e(t)||^2``."""
-        return self.error.mean(axis=0)
+        return path_mean(self.error)
 
     @property
     def mse_se(self) -> np.ndarray:
         """Its standard error."""
-        return self.error.std(axis=0, ddof=1) / math.sqrt(self.error.shape[0])
+        return path_se(self.error)
 
 
 def _check_leader(leader: Any, num_agents: int) -> int:

@@ -57,6 +57,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from consensus_env.dynamics import ConsensusSDE
+from consensus_env.extensions.montecarlo import path_mean, path_se
 from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
@@ -92,12 +93,12 @@ class LinkFailureRun:
     @property
     def msd(self) -> np.ndarray:
         """Monte Carlo ``E||delta||^2``."""
-        return self.disagreement.mean(axis=0)
+        return path_mean(self.disagreement)
 
     @property
     def msd_se(self) -> np.ndarray:
         """Its standard error."""
-        return self.disagreement.std(axis=0, ddof=1) / math.sqrt(self.disagreement.shape[0])
+        return path_se(self.disagreement)
 
 
 class LinkFailures:

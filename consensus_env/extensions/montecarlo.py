@@ -15,7 +15,17 @@ import numpy as np
 from consensus_env.dynamics import SimulationResult
 from consensus_env.scenarios import Scenario
 
-__all__ = ["simulate_scenario"]
+__all__ = ["path_mean", "path_se", "simulate_scenario"]
+
+
+def path_mean(samples: np.ndarray) -> np.ndarray:
+    """Monte Carlo mean over the paths (axis 0) of ``samples`` (paths, T)."""
+    return samples.mean(axis=0)
+
+
+def path_se(samples: np.ndarray) -> np.ndarray:
+    """Standard error of :func:`path_mean`: sample s.d. (``ddof=1``) over ``sqrt(paths)``."""
+    return samples.std(axis=0, ddof=1) / np.sqrt(samples.shape[0])
 
 
 def simulate_scenario(
