@@ -49,7 +49,7 @@ import scipy.optimize as opt
 import scipy.sparse.linalg as spla
 
 from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.montecarlo import path_mean, path_se
+from consensus_env.extensions.montecarlo import DisagreementPaths
 from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
@@ -72,21 +72,11 @@ def check_delay(tau: Any) -> int:
 
 
 @dataclass(frozen=True)
-class DelayRun:
+class DelayRun(DisagreementPaths):
     """Monte Carlo result: ``steps`` (T,) and ``disagreement`` (paths, T)."""
 
     steps: np.ndarray
     disagreement: np.ndarray
-
-    @property
-    def msd(self) -> np.ndarray:
-        """Monte Carlo ``E||delta||^2``."""
-        return path_mean(self.disagreement)
-
-    @property
-    def msd_se(self) -> np.ndarray:
-        """Its standard error."""
-        return path_se(self.disagreement)
 
 
 class DelayedConsensus:

@@ -79,7 +79,7 @@ import scipy.optimize as opt
 
 from consensus_env.dynamics import ConsensusSDE
 from consensus_env.extensions.laws import ChannelLaw, make_law
-from consensus_env.extensions.montecarlo import path_mean, path_se
+from consensus_env.extensions.montecarlo import DisagreementPaths
 from consensus_env.extensions.operators import UnitOperators, spectral_radius, unit_operators
 from consensus_env.moments import MomentEngine
 from consensus_env.network import Network
@@ -99,7 +99,7 @@ DISCRETE_DENSE_LIMIT = 4096
 
 
 @dataclass(frozen=True)
-class DiscreteRun:
+class DiscreteRun(DisagreementPaths):
     """Monte Carlo of the discrete chain.
 
     Attributes
@@ -112,16 +112,6 @@ class DiscreteRun:
 
     steps: np.ndarray
     disagreement: np.ndarray
-
-    @property
-    def msd(self) -> np.ndarray:
-        """Monte Carlo ``E||delta(t)||^2``."""
-        return path_mean(self.disagreement)
-
-    @property
-    def msd_se(self) -> np.ndarray:
-        """Its standard error."""
-        return path_se(self.disagreement)
 
 
 class DiscreteConsensus:

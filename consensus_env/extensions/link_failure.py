@@ -57,7 +57,7 @@ import numpy as np
 import scipy.sparse.linalg as spla
 
 from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.montecarlo import path_mean, path_se
+from consensus_env.extensions.montecarlo import DisagreementPaths
 from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
@@ -82,23 +82,13 @@ def _probability(name: str, value: Any, *, open_low: bool = True) -> float:
 
 
 @dataclass(frozen=True)
-class LinkFailureRun:
+class LinkFailureRun(DisagreementPaths):
     """Monte Carlo result: ``times`` (T,), ``disagreement`` (paths, T) and the
     fraction of links up in each interval ``up_fraction`` (paths, T - 1)."""
 
     times: np.ndarray
     disagreement: np.ndarray
     up_fraction: np.ndarray
-
-    @property
-    def msd(self) -> np.ndarray:
-        """Monte Carlo ``E||delta||^2``."""
-        return path_mean(self.disagreement)
-
-    @property
-    def msd_se(self) -> np.ndarray:
-        """Its standard error."""
-        return path_se(self.disagreement)
 
 
 class LinkFailures:

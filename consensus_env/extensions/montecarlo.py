@@ -15,7 +15,7 @@ import numpy as np
 from consensus_env.dynamics import SimulationResult
 from consensus_env.scenarios import Scenario
 
-__all__ = ["path_mean", "path_se", "simulate_scenario"]
+__all__ = ["DisagreementPaths", "path_mean", "path_se", "simulate_scenario"]
 
 
 def path_mean(samples: np.ndarray) -> np.ndarray:
@@ -26,6 +26,22 @@ def path_mean(samples: np.ndarray) -> np.ndarray:
 def path_se(samples: np.ndarray) -> np.ndarray:
     """Standard error of :func:`path_mean`: sample s.d. (``ddof=1``) over ``sqrt(paths)``."""
     return samples.std(axis=0, ddof=1) / np.sqrt(samples.shape[0])
+
+
+class DisagreementPaths:
+    """``msd`` and ``msd_se`` of a Monte Carlo result with ``disagreement`` (paths, T)."""
+
+    disagreement: np.ndarray
+
+    @property
+    def msd(self) -> np.ndarray:
+        """Monte Carlo ``E||delta||^2``."""
+        return path_mean(self.disagreement)
+
+    @property
+    def msd_se(self) -> np.ndarray:
+        """Its standard error."""
+        return path_se(self.disagreement)
 
 
 def simulate_scenario(
