@@ -33,6 +33,18 @@ rows and draws ``(substeps, rows, C)`` in one call, which is the same stream as
 drawing ``(rows, C)`` substep by substep.  Hence a path's increments depend only
 on its generator, not on how intervals or batches are split, and the number of
 draws never depends on the gain (common random numbers).
+
+Back ends
+---------
+The operators (difference ``D``, scatter ``a_e``, Laplacian) are built once
+with numpy/scipy; the loop runs through an ops object of
+:mod:`consensus_env.backends` -- numpy (default) or torch (CPU/CUDA,
+float32/float64) -- that differs only in array calls.  ``backend="numba"``
+runs the same substep in the compiled kernel of
+:mod:`consensus_env.numba_kernel` (small batches, scalar intensities and
+gains).  torch ``Generator`` streams are drawn one ``(C, rows)`` block per
+substep and generator, so they too do not depend on how substeps are split
+into intervals; numpy generators give the same normals on every back end.
 """
 
 from __future__ import annotations
@@ -71,6 +83,9 @@ MAX_SIMULATION_STEPS = 10**7
 class IntervalResult:
     """Result of one control interval.
 
+    Arrays are numpy, or torch tensors on the integrator's device when the
+    call passed tensors (``backend="torch"``).
+
     Attributes
     ----------
     state : ndarray, shape (batch, N, n)
@@ -84,9 +99,17 @@ class IntervalResult:
         Paths that became non-finite or exceeded the blow-up threshold.
     """
 
-    state: np.ndarray
-    measurements: np.ndarray | None
-    diverged: np.ndarray
+    state: Any
+    measurements: Any
+    diverged: Any
+
+    def numpy(self) -> IntervalResult:
+        """The same result with numpy arrays (copied from the device if needed)."""
+
+        def host(a: Any) -> Any:
+            return a.detach().cpu().numpy() if is_torch_tensor(a) else a
+
+        return IntervalResult(host(self.state), host(self.measurements), host(self.diverged))
 
 
 def disagreement(x: np.ndarray) -> np.ndarray:
@@ -1195,9 +1218,9 @@ def simulate(
     block_paths: int | None = None,
     chunk_paths: int | None = None,
     max_normals: int = 1 << 22,
+    max_steps: int = MAX_SIMULATION_STEPS,
     backend: str = "numpy",
     device: Any = None,
-    max_steps: int = MAX_SIMULATION_STEPS,
 ) -> SimulationResult:
     """Monte Carlo of the closed loop with memory bounded by what is recorded.
 
@@ -1230,7 +1253,7 @@ def simulate(
     dtype : {float64, float32}
         Working precision (float64 by default).
     block_paths : int, optional
-        Rows per random stream (default 256 on numpy; on torch, ``paths``:
+        Rows per random stream (default 256 on numpy and numba; on torch, ``paths``:
         one stream, since every torch stream costs one draw call per substep).
     backend, device :
         As in :class:`ConsensusSDE`.  On torch the paths stay on the device;
@@ -1249,7 +1272,7 @@ def simulate(
     SimulationResult
     """
     if block_paths is None:
-        block_paths = 256 if backend == "numpy" else paths
+        block_paths = paths if backend == "torch" else 256
     for name, val in (("paths", paths), ("block_paths", block_paths)):
         if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
             raise ValueError(f"{name} must be a positive integer, found {val!r}")
@@ -1267,7 +1290,7 @@ def simulate(
         )
     sde = ConsensusSDE(network, noise, state_dim, dtype=dtype, backend=backend, device=device)
     ops = sde.ops
-    on_torch = sde.backend != "numpy"
+    on_torch = sde.backend == "torch"
     n_agents, n = network.num_agents, state_dim
     steps = max(1, round(horizon / dt))
     if record_every is None:

@@ -374,6 +374,10 @@ class GainTuningEnv(gym.Env):
     render_mode : {None, "rgb_array"}
         ``rgb_array``: agent states over time, the graph, the gains
         (matplotlib, headless).
+    backend, device
+        The integrator's array back end (``"numpy"``, ``"torch"``, or
+        ``"numba"``: the compiled small-batch kernel, the fastest single env)
+        and device; the random streams are the numpy generators' on all.
     **overrides
         Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
         ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
