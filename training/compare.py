@@ -93,6 +93,10 @@ def baselines(sc: Scenario, *, segments: int = 10) -> list[Policy]:
     if has_open_problem_fields(sc):  # exact returns of common gains only
         if supports_exact_return(sc):
             out.append(exact_optimal_constant(sc, multi_agent=multi))
+            # schedules need one interval operator per distinct gain: not for link
+            # failures, whose operators average over all 2^M link states
+            if not multi and not sc.link_failure:
+                out.append(exact_optimal_schedule(sc, segments=segments))
         return out
     if exact and sc.sigma_range is None:
         out.append(exact_optimal_constant(sc, multi_agent=multi))

@@ -185,7 +185,11 @@ def test_exact_optimal_constant_baseline_for_an_open_problem():
     for k in np.linspace(*sc.gain_range, 9)[1:]:
         assert exact_expected_return(sc, np.full(sc.max_steps, k)) <= best + 1e-9
     names = [p.name for p in baselines(sc)]
-    assert "exact-optimal constant" in names and "exact-optimal schedule" not in names
+    assert "exact-optimal constant" in names and "exact-optimal schedule" in names
+    sched = next(p for p in baselines(sc) if p.name == "exact-optimal schedule")
+    assert sched.exact_value >= best - 1e-9  # the schedule is at least as good as the constant
+    lf = resolve_scenario("link_failure_ring10", graph_params={"num_agents": 4}, horizon=0.5)
+    assert "exact-optimal schedule" not in [p.name for p in baselines(lf)]
     combo = resolve_scenario("delay_ring10", link_failure={"p": 0.5})
     assert exact_expected_return(combo, np.full(combo.max_steps, 1.0)) is None
 
