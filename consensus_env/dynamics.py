@@ -494,8 +494,8 @@ class ConsensusSDE:
             substeps, chunks = normals.shape[0], iter((normals,))
         if not native and self.backend != "numpy":
             chunks = (ops.from_numpy(c) for c in chunks)
-        if not dt > 0:
-            raise ValueError(f"dt must be > 0, found {dt}")
+        if not (dt > 0 and np.isfinite(dt)):
+            raise ValueError(f"dt must be > 0 and finite, found {dt}")
         kind, k = self._gain(self._host(gain), self._host(gain_matrix), batch)
         if noise_scale is not None:
             noise_scale = np.asarray(self._host(noise_scale), dtype=self.dtype)
@@ -1231,7 +1231,9 @@ def simulate(
     gain, gain_matrix :
         As in :meth:`ConsensusSDE.integrate` (per-path forms need shape
         ``(paths, ...)``), or a callable ``t -> gain`` giving a schedule that
-        is piecewise constant between recorded times.
+        is piecewise constant between recorded times.  A gain of shape
+        ``(N,)`` with ``paths == N`` is refused as ambiguous (per path here,
+        per agent in :mod:`consensus_env.lyapunov`): use ``(paths, N)``.
     state_dim : int
         ``n``.
     x0 : ndarray, optional
@@ -1338,6 +1340,12 @@ def simulate(
         if arr.shape[0] != paths:
             raise ValueError(
                 f"a per-path gain needs leading dimension paths = {paths}, found {arr.shape}"
+            )
+        if not is_matrix and arr.shape == (n_agents,) and paths == n_agents:
+            # (paths,) per path or (N,) per agent (as lyapunov reads it)? Refuse to guess.
+            raise ValueError(
+                f"gain of shape ({paths},) is ambiguous with paths = N = {paths}: give per-agent "
+                f"gains as shape (paths, N), or per-path gains with another number of paths"
             )
         part = arr[lo:hi]
         if rows > hi - lo:

@@ -28,6 +28,7 @@ Scenarios (presets, also named by the letters a-d):
 from __future__ import annotations
 
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -138,6 +139,7 @@ def load_rl_policy(
             f"statistics {vecnormalize_path} are missing; copy vecnormalize.pkl beside it"
         )
     frame_stack = meta.get("frame_stack", 1)
+    _check_model_fits(model, sc, multi, int(frame_stack), Path(model_path))
     return SB3Policy(
         model,
         obs_rms=obs_rms,
@@ -147,6 +149,30 @@ def load_rl_policy(
         frame_stack=frame_stack,
         name=name,
     )
+
+
+def _check_model_fits(model: Any, sc: Scenario, multi: bool, stack: int, path: Path) -> None:
+    """Refuse a model whose spaces do not match the scenario's env (a clear error,
+    not a broadcast error deep inside the rollout)."""
+    if multi:
+        from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+
+        env = NoisyConsensusParallelEnv(sc)
+        obs_space = env.observation_space(env.possible_agents[0])
+        act_space = env.action_space(env.possible_agents[0])
+    else:
+        from consensus_env.envs.gain_tuning import GainTuningEnv
+
+        env = GainTuningEnv(sc)
+        obs_space, act_space = env.observation_space, env.action_space
+    want_obs = (obs_space.shape[0] * stack, *obs_space.shape[1:])
+    got_obs, got_act = model.observation_space.shape, model.action_space.shape
+    if tuple(got_obs) != want_obs or tuple(got_act) != tuple(act_space.shape):
+        raise ValueError(
+            f"model {path} was trained for observations {tuple(got_obs)} and actions "
+            f"{tuple(got_act)}; scenario {sc.name!r} gives {want_obs} and "
+            f"{tuple(act_space.shape)} -- evaluate it on the scenario it was trained on"
+        )
 
 
 def compare(
@@ -179,7 +205,7 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled ``training/hyperparams/ppo.yml``).
+        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     overwrite : bool
         Replace an earlier comparison in ``out_dir/<scenario name>`` (deleted
         first, trained model included); without it a non-empty folder is
@@ -257,12 +283,19 @@ def _compare_in(
                 "evaluation": t_eval,
             },
             "train_timesteps": res.timesteps,
-            "model": str(model_path),
-            "files": [str(f) for f in files],
+            # Relative to the results folder, so the folder can move (and be
+            # committed) without naming the machine that wrote it.
+            "model": _relative(model_path, out),
+            "files": [_relative(f, out) for f in files],
         }
     )
     (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (POSIX separators)."""
+    return Path(os.path.relpath(Path(path).resolve(), Path(root).resolve())).as_posix()
 
 
 def _paired(report: EvaluationReport, a: str, b: str) -> dict[str, float]:
