@@ -193,7 +193,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "numpy": np.__version__,
             "load_average_1_5_15": list(os.getloadavg()),
             "gymnasium": gym.__version__,
-            "consensus_env": consensus_env.__file__,
+            "consensus_env": consensus_env.__version__,
         },
     }
 
