@@ -214,10 +214,17 @@ def exact_expected_return(
 
 
 def policy_expected_return(scenario: Scenario, policy: object) -> float | None:
-    """:func:`exact_expected_return` of an open-loop policy; ``None`` for closed-loop ones."""
+    """:func:`exact_expected_return` of an open-loop policy; ``None`` for closed-loop ones.
+
+    The schedule is clipped to ``scenario.gain_range`` first: the env clips
+    every action to its range, so the exact return is that of the gains the
+    episodes actually apply (k* outside the range is played at the bound).
+    """
     if not getattr(policy, "open_loop", False) or not hasattr(policy, "schedule"):
         return None
-    return exact_expected_return(scenario, policy.schedule(scenario.max_steps))
+    lo, hi = scenario.gain_range
+    schedule = np.clip(np.asarray(policy.schedule(scenario.max_steps), dtype=np.float64), lo, hi)
+    return exact_expected_return(scenario, schedule)
 
 
 def _exact_cost(scenario: Scenario, schedule: np.ndarray) -> float:

@@ -102,3 +102,20 @@ def test_exact_return_not_defined_for_log_or_clip() -> None:
     assert exact_expected_return(clipped, np.ones(clipped.max_steps)) is None
     with pytest.raises(ValueError, match="schedule needs"):
         exact_expected_return(get_scenario("ring10"), np.ones(3))
+
+
+def test_policy_exact_return_is_that_of_the_gains_the_env_applies() -> None:
+    """k* above the gain range is played at the bound: its exact return is the bound's,
+    and it agrees with the env's Monte Carlo (z-test)."""
+    from agents.baselines import policy_expected_return
+
+    sc = get_scenario("ring10", **FAST, gain_high=1.5)
+    pol = k_star_policy(sc)
+    assert pol.gain > sc.gain_range[1]
+    exact = policy_expected_return(sc, pol)
+    at_bound = exact_expected_return(sc, np.full(sc.max_steps, sc.gain_range[1]))
+    assert exact == at_bound
+    assert exact != exact_expected_return(sc, pol.schedule(sc.max_steps))
+    rep = evaluate([pol], sc, episodes=2000, seed=0)
+    ret = rep.rollouts[pol.name].returns
+    assert abs((ret.mean() - exact) / (ret.std(ddof=1) / np.sqrt(ret.size))) < 4.0
