@@ -66,6 +66,7 @@ from consensus_env.noise import (
     NoiseModel,
     log_quantizer,
 )
+from consensus_env.safe_yaml import load_yaml_unique
 
 __all__ = [
     "PRESETS",
@@ -130,29 +131,6 @@ def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
             raise ValueError(f"scenario file: key {key!r} appears twice")
         out[key] = value
     return out
-
-
-def _load_yaml_unique(text: str) -> Any:
-    """``yaml.safe_load`` that refuses repeated keys in a mapping."""
-    import yaml
-
-    class UniqueKeyLoader(yaml.SafeLoader):
-        pass
-
-    def construct(loader: yaml.SafeLoader, node: yaml.MappingNode) -> dict[Any, Any]:
-        seen = set()
-        for key_node, _ in node.value:
-            key = loader.construct_object(key_node, deep=True)
-            if key in seen:
-                raise ValueError(
-                    f"scenario file: key {key!r} appears twice "
-                    f"(line {key_node.start_mark.line + 1})"
-                )
-            seen.add(key)
-        return loader.construct_mapping(node, deep=True)
-
-    UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, construct)
-    return yaml.load(text, Loader=UniqueKeyLoader)  # a SafeLoader subclass: no tags run code
 
 
 def _sigma(key: str, value: Any) -> float:
@@ -434,7 +412,7 @@ class Scenario:
         text = p.read_text()
         try:
             if p.suffix.lower() in (".yaml", ".yml"):
-                data = _load_yaml_unique(text)
+                data = load_yaml_unique(text, "scenario file")
             elif p.suffix.lower() == ".json":
                 data = json.loads(text, object_pairs_hook=_unique_pairs)
             else:

@@ -10,7 +10,8 @@ A file maps env ids to settings, as in ``rl-baselines3-zoo/hyperparams/ppo.yml``
       n_steps: 32
       policy_kwargs: "dict(net_arch=[64, 64], activation_fn=nn.Tanh)"
 
-Files are read with :func:`yaml.safe_load` (never an unsafe loader).  RL Zoo
+Files are read with :func:`consensus_env.safe_yaml.load_yaml_unique` (``yaml.safe_load``
+with repeated keys refused; never an unsafe loader).  RL Zoo
 writes ``policy_kwargs`` as a Python expression string; here it may be a YAML
 mapping or such a string, which is parsed with :mod:`ast` -- only
 ``dict(...)`` of literals and a whitelist of ``nn.<Activation>`` names are
@@ -26,6 +27,8 @@ from typing import Any
 
 import numpy as np
 import yaml
+
+from consensus_env.safe_yaml import load_yaml_unique
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
 
@@ -162,7 +165,7 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     if not p.is_file():
         raise FileNotFoundError(f"hyperparameter file not found: {p}")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
     except yaml.YAMLError as exc:
         raise ValueError(f"malformed YAML in {p}: {exc}") from None
     if not isinstance(data, dict):

@@ -113,13 +113,14 @@ def mappo_config(path: Path | None = None, **overrides: Any) -> MAPPOConfig:
     import yaml
 
     from consensus_env.envs.registration import NOISY_CONSENSUS_ID
+    from consensus_env.safe_yaml import load_yaml_unique
     from training.hyperparams import default_file
 
     p = Path(path) if path is not None else default_file("mappo", NOISY_CONSENSUS_ID)
     if not p.is_file():
         raise FileNotFoundError(f"hyperparameter file not found: {p}")
     try:
-        data = yaml.safe_load(p.read_text())
+        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
     except yaml.YAMLError as exc:
         raise ValueError(f"malformed YAML in {p}: {exc}") from None
     key = "consensus_env/NoisyConsensus-v0"

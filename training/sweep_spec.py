@@ -1,6 +1,7 @@
 """Sweep files: parsing, validation, expansion into runs, deterministic run ids.
 
-A sweep file is YAML (read with ``yaml.safe_load``) with the top-level keys
+A sweep file is YAML (read with ``consensus_env.safe_yaml.load_yaml_unique``: safe,
+repeated keys refused) with the top-level keys
 
 ``name`` (str, optional)
     Label of the sweep; the default results folder is ``results/sweeps/<name>``.
@@ -57,6 +58,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+from consensus_env.safe_yaml import load_yaml_unique
 
 __all__ = ["KINDS", "Run", "SweepSpec", "load_sweep", "parse_sweep"]
 
@@ -433,7 +436,7 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
-    """Read and parse a sweep YAML file (``yaml.safe_load``).
+    """Read and parse a sweep YAML file (``load_yaml_unique``: safe, repeated keys refused).
 
     Raises
     ------
@@ -448,7 +451,7 @@ def load_sweep(path: str | Path) -> SweepSpec:
     if not path.is_file():
         raise FileNotFoundError(f"sweep file not found: {path}")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = load_yaml_unique(path.read_text(), f"sweep file {path}")
     except yaml.YAMLError as exc:
         raise ValueError(f"sweep file {path} is not valid YAML: {exc}") from None
     return parse_sweep(data, default_name=path.stem)
