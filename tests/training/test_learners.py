@@ -33,19 +33,6 @@ def _cfg(tmp: Path, env_id: str, scenario: str, **kw) -> TrainConfig:
     )
 
 
-def _interrupt_at(step: int):
-    """An SB3 callback that kills the run (KeyboardInterrupt) at ``step``."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.model.num_timesteps >= step:
-                raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
-            return True
-
-    return Interrupt()
-
-
 @pytest.mark.parametrize(
     "env_id, scenario, multi",
     [
@@ -68,14 +55,14 @@ def test_recurrent_ppo_trains_saves_and_plays_back(tmp_path, env_id, scenario, m
     assert r1.gains.shape == shape and np.all(np.isfinite(r1.returns))
 
 
-def test_recurrent_ppo_resume_equals_uninterrupted(tmp_path):
+def test_recurrent_ppo_resume_equals_uninterrupted(tmp_path, interrupt_at):
     env_id = "consensus_env/GainTuning-v0"
     full = train(_cfg(tmp_path / "full", env_id, "ring10", total_timesteps=800, n_envs=4))
     cfg = _cfg(
         tmp_path / "cut", env_id, "ring10", total_timesteps=800, n_envs=4, checkpoint_every=400
     )
     with pytest.raises(KeyboardInterrupt):
-        train(cfg, callbacks=[_interrupt_at(600)])
+        train(cfg, callbacks=[interrupt_at(600)])
     resumed = train(cfg, resume=True)
     assert resumed.timesteps == full.timesteps
     import torch

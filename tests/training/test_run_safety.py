@@ -44,19 +44,6 @@ def _cfg(out: Path, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
-def _interrupt_at(step: int):
-    """An SB3 callback that kills the run (KeyboardInterrupt) at ``step``."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.model.num_timesteps >= step:
-                raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
-            return True
-
-    return Interrupt()
-
-
 def _snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
 
@@ -75,10 +62,10 @@ def test_train_refuses_a_used_folder_and_overwrite_removes_the_old_run(tmp_path:
     assert json.loads((out / "config.json").read_text())["seed"] == 4
 
 
-def test_failed_resume_changes_nothing(tmp_path: Path) -> None:
+def test_failed_resume_changes_nothing(tmp_path: Path, interrupt_at) -> None:
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(out), callbacks=[_interrupt_at(250)])
+        train(_cfg(out), callbacks=[interrupt_at(250)])
     before = _snapshot(out)
     other = {"preset": "ring10", **FAST, "sigma": 0.3}
     with pytest.raises(
@@ -92,11 +79,13 @@ def test_failed_resume_changes_nothing(tmp_path: Path) -> None:
     assert _snapshot(out) == before
 
 
-def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(tmp_path: Path) -> None:
+def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(
+    tmp_path: Path, interrupt_at
+) -> None:
     full = train(_cfg(tmp_path / "full"))
     out = tmp_path / "cut"
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(out), callbacks=[_interrupt_at(250)])
+        train(_cfg(out), callbacks=[interrupt_at(250)])
     with np.load(out / "eval" / "evaluations.npz") as d:
         cut_steps = d["timesteps"].tolist()
     assert cut_steps  # evaluated before the interruption

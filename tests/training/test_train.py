@@ -41,29 +41,16 @@ def _cfg(out: Path, **kw) -> TrainConfig:
     return TrainConfig(**base)
 
 
-def _interrupt_at(step: int):
-    """An SB3 callback that kills the run (KeyboardInterrupt) at ``step``."""
-    from stable_baselines3.common.callbacks import BaseCallback
-
-    class Interrupt(BaseCallback):
-        def _on_step(self) -> bool:
-            if self.model.num_timesteps >= step:
-                raise KeyboardInterrupt(f"interrupted at step {self.model.num_timesteps}")
-            return True
-
-    return Interrupt()
-
-
 def _params(path: Path) -> list[torch.Tensor]:
     model = load_checkpoint_model("ppo", path)
     return [p.detach().clone() for p in model.policy.parameters()]
 
 
-def test_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+def test_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at) -> None:
     full = train(_cfg(tmp_path / "full"))
     assert full.timesteps == 800
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut"), callbacks=[_interrupt_at(500)])
+        train(_cfg(tmp_path / "cut"), callbacks=[interrupt_at(500)])
     ckpts = sorted((tmp_path / "cut" / "checkpoints").iterdir())
     assert ckpts, "a checkpoint was written before the interruption"
     resumed = train(_cfg(tmp_path / "cut"), resume=True)
@@ -90,13 +77,13 @@ consensus_env/GainTuning-v0:
 """
 
 
-def test_sac_resume_equals_uninterrupted_run(tmp_path: Path) -> None:
+def test_sac_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at) -> None:
     hp = tmp_path / "sac.yml"
     hp.write_text(SAC_HP)
     kw = dict(algo="sac", hyperparams=hp, total_timesteps=200, n_envs=2, checkpoint_every=40)
     full = train(_cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", **kw), callbacks=[_interrupt_at(130)])
+        train(_cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(130)])
     resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
     assert resumed.timesteps == full.timesteps
     a = load_checkpoint_model("sac", full.model_path).policy.parameters()
@@ -140,7 +127,7 @@ def test_policy_kwargs_parsed_not_evaluated() -> None:
     assert np.isfinite(hp["learning_rate"])
 
 
-def test_frame_stack_training_resume_and_playback(tmp_path: Path) -> None:
+def test_frame_stack_training_resume_and_playback(tmp_path: Path, interrupt_at) -> None:
     """RL Zoo's frame_stack: training stacks normalised observations; resume stays
     exact; the evaluation policy reproduces the training env's stacked inputs."""
     from stable_baselines3.common.vec_env import VecFrameStack
@@ -155,7 +142,7 @@ def test_frame_stack_training_resume_and_playback(tmp_path: Path) -> None:
     kw = dict(hyperparams=hp)
     full = train(_cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", **kw), callbacks=[_interrupt_at(500)])
+        train(_cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(500)])
     resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
     for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
