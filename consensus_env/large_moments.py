@@ -52,7 +52,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = ["LargeGainOptimum", "SparseEMMoments"]
 
@@ -104,11 +104,7 @@ class SparseEMMoments:
     """
 
     def __init__(self, network: Network, noise: NoiseModel | BoundNoise, h: float) -> None:
-        if not isinstance(network, Network):
-            raise TypeError(f"network must be a Network, found {type(network).__name__}")
-        bound = noise.bind(network, 1) if isinstance(noise, NoiseModel) else noise
-        if not isinstance(bound, BoundNoise):
-            raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise)}")
+        bound = bind_noise(network, noise, 1)
         if bound.kind != "scalar" or bound.state_dim != 1:
             raise TypeError(
                 "SparseEMMoments needs scalar states (n = 1) and scalar intensities "

@@ -48,6 +48,7 @@ __all__ = [
     "HomogeneousNoise",
     "MatrixNoise",
     "NoiseModel",
+    "bind_noise",
     "gaussian_fading",
     "log_quantizer",
 ]
@@ -489,3 +490,25 @@ def gaussian_fading(
     weighted[network.receivers, network.senders] = network.weights * mu
     net = Network.from_adjacency(weighted, name=f"{network.name} (fading)")
     return net, ChannelNoise(s / mu, coupling=coupling)
+
+
+def bind_noise(network: Network, noise: NoiseModel | BoundNoise, state_dim: int) -> BoundNoise:
+    """The noise of ``network`` in ``R^state_dim``: bind a model, or check a bound one.
+
+    Raises
+    ------
+    TypeError
+        ``network`` is not a :class:`~consensus_env.network.Network`, or
+        ``noise`` is neither a :class:`NoiseModel` nor a :class:`BoundNoise`.
+    ValueError
+        A :class:`BoundNoise` bound for another network or ``state_dim``.
+    """
+    if not isinstance(network, Network):
+        raise TypeError(f"network must be a Network, found {type(network).__name__}")
+    if isinstance(noise, NoiseModel):
+        return noise.bind(network, state_dim)
+    if isinstance(noise, BoundNoise):
+        if noise.state_dim != state_dim or noise.num_channels != network.num_channels:
+            raise ValueError("noise was bound for another network or state_dim")
+        return noise
+    raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise).__name__}")

@@ -26,7 +26,7 @@ import scipy.optimize as opt
 
 from consensus_env.gains import common_gain_matrix, common_scalar_gain
 from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = [
     "Condition",
@@ -85,18 +85,6 @@ class Condition:
 
 
 # ----------------------------------------------------------------- checks
-def _bind(network: Network, noise: NoiseModel | BoundNoise, state_dim: int) -> BoundNoise:
-    if not isinstance(network, Network):
-        raise TypeError(f"network must be a Network, found {type(network).__name__}")
-    if isinstance(noise, NoiseModel):
-        return noise.bind(network, state_dim)
-    if isinstance(noise, BoundNoise):
-        if noise.state_dim != state_dim or noise.num_channels != network.num_channels:
-            raise ValueError("noise was bound for another network or state_dim")
-        return noise
-    raise TypeError(f"noise must be a NoiseModel or BoundNoise, found {type(noise).__name__}")
-
-
 def _assume(
     network: Network,
     noise: NoiseModel | BoundNoise,
@@ -134,7 +122,7 @@ def _assume(
     TypeError
         A nonlinear ``f`` where ``"linear"`` is assumed, or bad argument types.
     """
-    bound = _bind(network, noise, state_dim)
+    bound = bind_noise(network, noise, state_dim)
     if coupling is not None:
         _coupling(bound, coupling, theorem)
     values: Any = None
@@ -226,7 +214,7 @@ def psi_f(
     Section III, before Theorem 3.1.  Uses only the growth bound ``sigma_bar``
     of Assumption 2.1, so it applies to nonlinear ``f_ji``.
     """
-    bound = _bind(network, noise, state_dim)
+    bound = bind_noise(network, noise, state_dim)
     lam, _ = _spec(network)
     kmat = common_gain_matrix(gain, state_dim)
     big_n = network.num_agents
@@ -336,7 +324,7 @@ def small_gain_bound(
     network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1
 ) -> float:
     """Upper end ``N / ((N-1) sigma_bar^2)`` of the gain range of Theorem 3.2 (``inf`` if 0)."""
-    bound = _bind(network, noise, state_dim)
+    bound = bind_noise(network, noise, state_dim)
     big_n = network.num_agents
     return np.inf if bound.sigma_bar == 0 else big_n / ((big_n - 1) * bound.sigma_bar**2)
 

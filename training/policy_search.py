@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import csv
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -94,7 +96,6 @@ def search_agent_gains(
         raise ValueError(
             'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
         ) from None
-    from training.stats import cvar
 
     if scenario.action_mode != "gain":
         raise ValueError(
@@ -118,66 +119,17 @@ def search_agent_gains(
         seed=int(seed),
         population_size=population,
     )
-    curve = None
-    if out_dir is not None:
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        curve = Path(out_dir) / "learning_curve.csv"
-        with open(curve, "w", newline="") as fh:
-            csv.writer(fh).writerow(("timesteps", "wall_seconds", "mean", "median", "cvar95"))
-    t0 = time.perf_counter()
-    gen = episodes = 0
-    steps_per_episode = scenario.max_steps * n_agents
-    while True:
-        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
-        sols = []
-        for _ in range(opt.population_size):
-            z = opt.ask()
-            pol = AgentGains(scenario, np.exp(z), name="candidate")
-            ret = rollout(
-                pol,
-                scenario,
-                episodes=episodes_per_generation,
-                seed=ep_seed,
-                num_envs=episodes_per_generation,
-                multi_agent=True,
-            ).returns
-            # CMA-ES minimises; a non-finite mean (overflow) ranks last.
-            value = -float(np.mean(ret))
-            sols.append((z, value if np.isfinite(value) else 1e300))
-        # The CMA-ES mean on the same episodes: the learning curve of the result.
-        mean_ret = rollout(
-            AgentGains(scenario, np.exp(opt.mean), name="mean"),
-            scenario,
-            episodes=episodes_per_generation,
-            seed=ep_seed,
-            num_envs=episodes_per_generation,
-            multi_agent=True,
-        ).returns
-        opt.tell(sols)
-        gen += 1
-        episodes += episodes_per_generation * (opt.population_size + 1)
-        wall = time.perf_counter() - t0
-        if curve is not None:
-            with open(curve, "a", newline="") as fh:
-                csv.writer(fh).writerow(
-                    (
-                        episodes * steps_per_episode,
-                        wall,
-                        float(np.mean(mean_ret)),
-                        float(np.median(mean_ret)),
-                        cvar(mean_ret, 0.95),
-                    )
-                )
-        if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
-            break
-    policy = AgentGains(scenario, np.exp(opt.mean), name=name)
-    return SearchResult(
-        policy=policy,
-        generations=gen,
-        episodes=episodes,
-        agent_steps=episodes * steps_per_episode,
-        wall_seconds=time.perf_counter() - t0,
-        curve_path=curve,
+    return _run_cma(
+        opt,
+        lambda z, label: AgentGains(scenario, np.exp(z), name=label),
+        scenario,
+        multi_agent=True,
+        budget_seconds=budget_seconds,
+        episodes_per_generation=episodes_per_generation,
+        seed=seed,
+        max_generations=max_generations,
+        out_dir=out_dir,
+        name=name,
     )
 
 
@@ -205,7 +157,6 @@ def search_feedback(
         raise ValueError(
             'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
         ) from None
-    from training.stats import cvar
 
     if scenario.action_mode != "scalar":
         raise ValueError(
@@ -216,30 +167,67 @@ def search_feedback(
     start = np.array([np.log(n / (2.0 * (n - 1))), 1.0, 0.0])
     bounds = np.array([[-10.0, 10.0], [0.0, 3.0], [-5.0, 5.0]])
     opt = CMA(mean=start, sigma=float(sigma0), bounds=bounds, seed=int(seed))
+    return _run_cma(
+        opt,
+        lambda th, label: EstimateFeedback(scenario, th, name=label),
+        scenario,
+        multi_agent=False,
+        budget_seconds=budget_seconds,
+        episodes_per_generation=episodes_per_generation,
+        seed=seed,
+        max_generations=max_generations,
+        out_dir=out_dir,
+        name=name,
+    )
+
+
+def _run_cma(
+    opt: Any,
+    make_policy: Callable[[np.ndarray, str], Policy],
+    scenario: Scenario,
+    *,
+    multi_agent: bool,
+    budget_seconds: float,
+    episodes_per_generation: int,
+    seed: int,
+    max_generations: int | None,
+    out_dir: Path | None,
+    name: str,
+) -> SearchResult:
+    """The CMA-ES loop both searches share (module docstring: common episodes per
+    generation, fresh seeds per generation, the CMA-ES mean as the result).
+
+    ``make_policy(x, label)`` turns a search point into a policy; each generation
+    plays every candidate and the current mean on the same episodes and appends
+    the mean's returns to the learning curve.
+    """
+    from training.stats import cvar
+
     curve = _curve_file(out_dir)
+    steps_per_episode = scenario.max_steps * (scenario.num_agents if multi_agent else 1)
     t0 = time.perf_counter()
     gen = episodes = 0
-    while True:
-        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
-        sols = []
-        for _ in range(opt.population_size):
-            th = opt.ask()
-            ret = rollout(
-                EstimateFeedback(scenario, th, name="candidate"),
-                scenario,
-                episodes=episodes_per_generation,
-                seed=ep_seed,
-                num_envs=episodes_per_generation,
-            ).returns
-            value = -float(np.mean(ret))
-            sols.append((th, value if np.isfinite(value) else 1e300))
-        mean_ret = rollout(
-            EstimateFeedback(scenario, opt.mean, name="mean"),
+
+    def returns(policy: Policy, ep_seed: int) -> np.ndarray:
+        return rollout(
+            policy,
             scenario,
             episodes=episodes_per_generation,
             seed=ep_seed,
             num_envs=episodes_per_generation,
+            multi_agent=multi_agent,
         ).returns
+
+    while True:
+        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
+        sols = []
+        for _ in range(opt.population_size):
+            x = opt.ask()
+            # CMA-ES minimises; a non-finite mean (overflow) ranks last.
+            value = -float(np.mean(returns(make_policy(x, "candidate"), ep_seed)))
+            sols.append((x, value if np.isfinite(value) else 1e300))
+        # The CMA-ES mean on the same episodes: the learning curve of the result.
+        mean_ret = returns(make_policy(opt.mean, "mean"), ep_seed)
         opt.tell(sols)
         gen += 1
         episodes += episodes_per_generation * (opt.population_size + 1)
@@ -248,7 +236,7 @@ def search_feedback(
             with open(curve, "a", newline="") as fh:
                 csv.writer(fh).writerow(
                     (
-                        episodes * scenario.max_steps,
+                        episodes * steps_per_episode,
                         wall,
                         float(np.mean(mean_ret)),
                         float(np.median(mean_ret)),
@@ -257,12 +245,11 @@ def search_feedback(
                 )
         if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
             break
-    policy = EstimateFeedback(scenario, opt.mean, name=name)
     return SearchResult(
-        policy=policy,
+        policy=make_policy(opt.mean, name),
         generations=gen,
         episodes=episodes,
-        agent_steps=episodes * scenario.max_steps,
+        agent_steps=episodes * steps_per_episode,
         wall_seconds=time.perf_counter() - t0,
         curve_path=curve,
     )

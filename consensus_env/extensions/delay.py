@@ -52,7 +52,7 @@ from consensus_env.dynamics import ConsensusSDE
 from consensus_env.extensions.montecarlo import DisagreementPaths
 from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = ["DelayRun", "DelayedConsensus", "check_delay", "delay_tradeoff", "noise_free_limit"]
 
@@ -105,8 +105,7 @@ class DelayedConsensus:
         h: float = 0.05,
         state_dim: int = 1,
     ) -> None:
-        if not isinstance(network, Network):
-            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        bound = bind_noise(network, noise, state_dim)
         if not network.is_connected:
             raise ValueError("delayed consensus needs a connected graph")
         self.tau = check_delay(tau)
@@ -114,7 +113,7 @@ class DelayedConsensus:
             raise ValueError(f"h must be a finite number > 0, found {h!r}")
         self.h = float(h)
         self.network, self.n = network, int(state_dim)
-        self.noise = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
+        self.noise = bound
         self.ops = unit_operators(network, self.noise)
         self.d = self.ops.d
         self.dim = (self.tau + 1) * self.d

@@ -48,7 +48,7 @@ from consensus_env.dynamics import ConsensusSDE
 from consensus_env.extensions.montecarlo import path_mean, path_se
 from consensus_env.extensions.operators import UnitOperators, unit_matrices
 from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = ["LeaderRun", "LeaderTracking"]
 
@@ -107,14 +107,13 @@ class LeaderTracking:
         velocity: Any = 0.0,
         state_dim: int = 1,
     ) -> None:
-        if not isinstance(network, Network):
-            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        bound = bind_noise(network, noise, state_dim)
         if not network.is_connected:
             raise ValueError("leader tracking needs a connected graph")
         self.network = network
         self.N, self.n = network.num_agents, int(state_dim)
         self.leader = _check_leader(leader, self.N)
-        self.noise = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
+        self.noise = bound
         v = np.broadcast_to(np.asarray(velocity, dtype=np.float64), (self.n,)).copy()
         if not np.all(np.isfinite(v)):
             raise ValueError(f"velocity must be finite, found {velocity!r}")

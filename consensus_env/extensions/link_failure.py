@@ -60,7 +60,7 @@ from consensus_env.dynamics import ConsensusSDE
 from consensus_env.extensions.montecarlo import DisagreementPaths
 from consensus_env.extensions.operators import spectral_radius, unit_operators
 from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = ["MAX_LINKS", "LinkFailureRun", "LinkFailures"]
 
@@ -125,13 +125,12 @@ class LinkFailures:
         substeps: int = 10,
         state_dim: int = 1,
     ) -> None:
-        if not isinstance(network, Network):
-            raise TypeError(f"network must be a Network, found {type(network).__name__}")
+        bound = bind_noise(network, noise, state_dim)
         if not network.is_connected:
             raise ValueError("the graph of all links must be connected")
         self.network = network
         self.n = int(state_dim)
-        self.noise = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
+        self.noise = bound
         self.p = _probability("p (link-up probability)", p)
         if recover is None:
             self.recover, self.fail = self.p, 1.0 - self.p
