@@ -10,7 +10,7 @@ theory:
   (``scope="local"``).
 * :class:`AdaptiveExact` -- the gains that maximise the exact expected
   return (moment engine, recursion (EM) of
-  :class:`~consensus_env.moments.MomentEngine`) *at the estimated*
+  :class:`~consensus_env.exact.dense.MomentEngine`) *at the estimated*
   ``sigma_ji``: a common gain read from a table of the exact optimum over
   ``sigma`` (central env), or the exact-optimal per-agent gains recomputed at
   ``refresh_steps`` as the estimates settle (per-agent env).
@@ -91,10 +91,10 @@ import numpy as np
 from scipy import optimize
 
 from agents.base import GainPolicy, StepContext
-from consensus_env.moments import MomentEngine
-from consensus_env.network import Network
-from consensus_env.noise import ChannelNoise
-from consensus_env.scenarios import Scenario
+from consensus_env.exact.dense import MomentEngine
+from consensus_env.model.network import Network
+from consensus_env.model.noise import ChannelNoise
+from consensus_env.scenario.spec import Scenario
 
 __all__ = [
     "AdaptiveExact",
@@ -526,7 +526,7 @@ class ExactAgentReturn:
     operators ``N_e = G_e (x) G_e`` computed once: a new estimate of the
     ``sigma_e`` costs one ``(Nn)^2``-square matrix power, not a new engine.
     The one-step map is that of
-    :meth:`~consensus_env.moments.MomentEngine.em_interval_operator`,
+    :meth:`~consensus_env.exact.dense.MomentEngine.em_interval_operator`,
     ``vec Q -> [Phi (x) Phi + h sum_e sigma_e^2 (D G_e) (x) (D G_e)] vec Q``.
 
     Parameters
@@ -763,7 +763,7 @@ class EstimateFeedback(_Adaptive):
     (:class:`NoiseEstimator`, ``z = 0``, ``weighting="previous_scale"`` by
     default) and gains rising at most ``max_rise`` per step.
     ``theta = (log(N / (2 (N-1))), 1, 0)`` is :class:`AdaptiveKStar` at the
-    point estimate; a policy search (``training.policy_search``) tunes
+    point estimate; a policy search (``training.learners.cmaes``) tunes
     ``theta`` from simulated returns.  Closed loop: the gain depends on the
     measurements through ``sigma_hat``.
     """

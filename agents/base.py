@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 __all__ = [
     "AgentGains",

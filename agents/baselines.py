@@ -28,7 +28,7 @@ For the ``ms`` reward the return of an open-loop gain sequence ``k_1..k_K`` is
 and since the state is linear in ``x(0)`` given the noise, each term is a
 linear functional of ``Q_0 = E[delta(0) delta(0)^T / ||delta(0)||^2]``.
 :func:`exact_expected_return` runs the Euler-Maruyama moment recursion (EM)
-of :class:`~consensus_env.moments.MomentEngine` at the scenario's integration
+of :class:`~consensus_env.exact.dense.MomentEngine` at the scenario's integration
 step, from that ``Q_0`` (exact ``Pi / ((N-1) n)`` for i.i.d. normal initial
 states by isotropy; an average over 4096 fixed samples otherwise): it is the
 expectation of exactly what the environment computes.  It ignores the
@@ -45,11 +45,11 @@ import numpy as np
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
 from consensus_env.constants import TINY
-from consensus_env.extensions.episodes import has_open_problem_fields
-from consensus_env.extensions.returns import open_problem_expected_return
-from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
-from consensus_env.network import Network
-from consensus_env.scenarios import Scenario
+from consensus_env.envs.open_problem_intervals import has_open_problem_fields
+from consensus_env.exact.dense import GainOptimum, MomentEngine, minimise_gains
+from consensus_env.model.network import Network
+from consensus_env.scenario.returns import open_problem_expected_return
+from consensus_env.scenario.spec import Scenario
 from consensus_env.theory import k_star_sigma_bar
 
 __all__ = [
@@ -240,7 +240,7 @@ def _exact_cost(scenario: Scenario, schedule: np.ndarray) -> float:
 def _optimise(
     scenario: Scenario, grid: int, expand: Callable[[np.ndarray], np.ndarray] | None, size: int
 ) -> GainOptimum:
-    """:func:`consensus_env.moments.minimise_gains` of the exact expected return over
+    """:func:`consensus_env.exact.dense.minimise_gains` of the exact expected return over
     the scenario's gain range: a constant gain (grid, then Brent to ``1e-4``), and
     with ``expand`` (optimisation variables -> per-step schedule) up to 60
     L-BFGS-B iterations from it."""

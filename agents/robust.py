@@ -21,7 +21,7 @@ from scipy import optimize
 
 from agents.adaptive import ExactAgentReturn
 from agents.base import ConstantGain, GainSchedule
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 __all__ = ["averaged_return", "exact_optimal_averaged_schedule"]
 

@@ -6,7 +6,7 @@ and, at every step, replaces the gain vector ``k`` it chose by the largest
 stable, shrunk by ``margin``:
 
 * **exact** (fixed graph, linear noise, the scenario's ``sigma``): the moment
-  engine's verdict :meth:`~consensus_env.moments.MomentEngine.stability` --
+  engine's verdict :meth:`~consensus_env.exact.dense.MomentEngine.stability` --
   the spectral abscissa of the generator of ``P = E[delta delta^T]`` is
   negative -- for ``K_i = alpha k_i I_n``; ``alpha`` by bisection along the
   ray (the stable set contains a neighbourhood of the small gains, and the
@@ -35,8 +35,8 @@ import numpy as np
 
 from agents.adaptive import NoiseEstimator
 from agents.base import Policy, StepContext
-from consensus_env.moments import MomentEngine
-from consensus_env.scenarios import Scenario
+from consensus_env.exact.dense import MomentEngine
+from consensus_env.scenario.spec import Scenario
 
 __all__ = ["SafetyLayer"]
 

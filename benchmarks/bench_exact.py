@@ -9,7 +9,7 @@ Random 4-regular graph (seed 0), heterogeneous per-channel intensities
 ``sigma_e ~ U(0.2, 0.8)`` (seed 0, independent coupling), i.i.d. standard
 normal initial states; cost ``J = h sum_{t<S} E||delta_t||^2 + E||delta_S||^2``
 of the Euler-Maruyama chain with ``h = 0.1`` over ``S = 30`` steps, computed
-exactly by :class:`consensus_env.large_moments.SparseEMMoments` (sparse
+exactly by :class:`consensus_env.exact.sparse.SparseEMMoments` (sparse
 recursion, adjoint gradient).  Rows: one cost, one cost and gradient, the
 exact-optimal common gain, the exact-optimal per-agent gains and a 3-segment
 open-loop schedule (wall time, evaluations, cost), and the dense engine's
@@ -35,9 +35,9 @@ if str(ROOT) not in sys.path:  # benchmark this checkout, not another install
 import numpy as np  # noqa: E402
 
 from consensus_env.constants import DENSE_MOMENT_LIMIT  # noqa: E402
-from consensus_env.large_moments import SparseEMMoments  # noqa: E402
-from consensus_env.network import make_network  # noqa: E402
-from consensus_env.noise import ChannelNoise  # noqa: E402
+from consensus_env.exact.sparse import SparseEMMoments  # noqa: E402
+from consensus_env.model.network import make_network  # noqa: E402
+from consensus_env.model.noise import ChannelNoise  # noqa: E402
 
 TARGET_S = 60.0
 

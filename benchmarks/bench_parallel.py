@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 from consensus_env.envs.parallel import NoisyConsensusParallelEnv
 from consensus_env.envs.shared_policy import SharedPolicyVecEnv
-from consensus_env.scenarios import Scenario, get_scenario
+from consensus_env.scenario.spec import Scenario, get_scenario
 
 RESULTS = Path(__file__).resolve().parent / "results"
 

@@ -57,9 +57,9 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import CHUNK_NORMALS, ConsensusSDE, disagreement
-from consensus_env.network import make_network
-from consensus_env.noise import HomogeneousNoise
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import HomogeneousNoise
+from consensus_env.sim.dynamics import CHUNK_NORMALS, ConsensusSDE, disagreement
 
 SIGMA = 0.5
 TARGETS = {

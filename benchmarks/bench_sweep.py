@@ -5,13 +5,13 @@ gain in {k*, small-gain}, ``--paths`` paths, horizon 10, dt 0.01: about a
 second or two of one core each).  Three engines run it, interleaved, best of
 ``--repeats`` each, on one local Ray instance of ``--num-cpus`` CPUs:
 
-* ``serial``: :func:`training.sweep.run_sweep` with ``executor="serial"``
+* ``serial``: :func:`training.sweeps.run.run_sweep` with ``executor="serial"``
   (same jobs and result files, in this process) -- the anchor;
 * ``ray_tasks``: the engine the sweep had before Ray Tune, reproduced here:
-  one ``ray.remote`` task per run (:func:`training.sweep_jobs.execute_run`,
+  one ``ray.remote`` task per run (:func:`training.sweeps.jobs.execute_run`,
   ``num_cpus=1``), ``ray.wait`` for each result, the driver writing the run's
   files and ``metrics.json``, the tables at the end;
-* ``tune``: :func:`training.sweep.run_sweep` on Ray Tune (a ``Tuner`` with
+* ``tune``: :func:`training.sweeps.run.run_sweep` on Ray Tune (a ``Tuner`` with
   one trial per run).
 
 Per-trial overhead: the same engines on near-empty runs (8 paths, 10 steps),
@@ -46,9 +46,9 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
-from training.sweep import _store, aggregate, plot_metrics, run_sweep
-from training.sweep_jobs import execute_run
-from training.sweep_spec import SweepSpec, parse_sweep
+from training.sweeps.jobs import execute_run
+from training.sweeps.run import _store, aggregate, plot_metrics, run_sweep
+from training.sweeps.spec import SweepSpec, parse_sweep
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ENGINES = ("serial", "ray_tasks", "tune")

@@ -16,17 +16,9 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from consensus_env.dynamics import (
-    ConsensusSDE,
-    IntervalResult,
-    SimulationResult,
-    disagreement,
-    network_average,
-    simulate,
-)
 from consensus_env.envs.registration import register_envs
-from consensus_env.network import Network, make_network
-from consensus_env.noise import (
+from consensus_env.model.network import Network, make_network
+from consensus_env.model.noise import (
     ChannelNoise,
     FunctionNoise,
     HomogeneousNoise,
@@ -34,6 +26,14 @@ from consensus_env.noise import (
     NoiseModel,
     gaussian_fading,
     log_quantizer,
+)
+from consensus_env.sim.dynamics import (
+    ConsensusSDE,
+    IntervalResult,
+    SimulationResult,
+    disagreement,
+    network_average,
+    simulate,
 )
 
 __version__ = "0.1.0"

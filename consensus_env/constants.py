@@ -1,7 +1,7 @@
 """Every named numeric constant of the package, each named after what it bounds.
 
 The environment ids live in :mod:`consensus_env.envs.registration`; the
-choices of the scenario fields in :mod:`consensus_env.scenarios`.
+choices of the scenario fields in :mod:`consensus_env.scenario.spec`.
 """
 
 from __future__ import annotations
@@ -24,13 +24,13 @@ __all__ = [
 ]
 
 # ------------------------------------------------------------------ core
-#: Largest ``N`` a named topology of :func:`~consensus_env.network.make_network`
+#: Largest ``N`` a named topology of :func:`~consensus_env.model.network.make_network`
 #: builds (NetworkX takes ~8 s at 10^6 agents, minutes and gigabytes beyond); larger
 #: graphs go in as a sparse adjacency matrix.
 NAMED_TOPOLOGY_MAX_AGENTS = 10**6
 #: Largest (expected) number of links a named topology builds (~15 s in NetworkX).
 NAMED_TOPOLOGY_MAX_LINKS = 4 * 10**6
-#: Largest number of agents ``N`` for which :class:`~consensus_env.network.Network`
+#: Largest number of agents ``N`` for which :class:`~consensus_env.model.network.Network`
 #: builds dense ``A``/``L`` by default and computes the full spectrum (``eigh``).
 DENSE_SPECTRUM_LIMIT = 2000
 #: Restarts of each capped Lanczos run of the sparse spectrum (bounded work).
@@ -40,7 +40,7 @@ SPECTRUM_TOL = 1e-8
 #: Largest ``N x bandwidth`` (reverse Cuthill-McKee) for which the sparse spectrum
 #: factorises ``L`` for shift-invert.
 SPECTRUM_LU_FILL = 5 * 10**7
-#: Largest ``(N n)^2`` for which :class:`~consensus_env.moments.MomentEngine`
+#: Largest ``(N n)^2`` for which :class:`~consensus_env.exact.dense.MomentEngine`
 #: builds dense second-moment generators (``N n <= 50``).
 DENSE_MOMENT_LIMIT = 2500
 #: Largest ``(N n)^2`` the moment engine handles at all (matrix-free; ``N n <= 2000``).

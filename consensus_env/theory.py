@@ -24,9 +24,9 @@ import networkx as nx
 import numpy as np
 import scipy.optimize as opt
 
-from consensus_env.gains import common_gain_matrix, common_scalar_gain
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
+from consensus_env.model.gains import common_gain_matrix, common_scalar_gain
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = [
     "Condition",

@@ -13,7 +13,7 @@ from consensus_env.envs import registration
 
 def test_ids_live_in_registration_and_are_what_the_envs_use() -> None:
     from consensus_env.envs.parallel import NoisyConsensusParallelEnv, make_parallel
-    from training import envs as training_envs
+    from training import env_factory as training_envs
 
     assert registration.ENV_IDS == (registration.GAIN_TUNING_ID, registration.NOISY_CONSENSUS_ID)
     assert training_envs.ENV_IDS is registration.ENV_IDS
@@ -40,7 +40,7 @@ def test_env_constants_are_the_defaults_used() -> None:
         ("consensus_env.envs.parallel", "MEASUREMENT_CLIP", "NOISY_CONSENSUS_MEASUREMENT_CLIP"),
         ("consensus_env.envs.gain_tuning", "MEASUREMENT_CLIP", "GAIN_TUNING_MEASUREMENT_CLIP"),
         ("consensus_env.envs.gain_tuning", "ENV_ACTION_MODES", "GAIN_TUNING_ACTION_MODES"),
-        ("consensus_env.envs.core", "LOG_CLIP", "FEATURE_LOG_CLIP"),
+        ("consensus_env.envs.episode_batch", "LOG_CLIP", "FEATURE_LOG_CLIP"),
     ],
 )
 def test_old_names_warn_with_the_new_name(module: str, old: str, new: str) -> None:

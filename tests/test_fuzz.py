@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from consensus_env.envs.gain_tuning import GainTuningEnv
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 FUZZ = settings(
     max_examples=60,
@@ -311,7 +311,7 @@ option_values = st.one_of(
 )
 def test_cma_options_fail_clearly_or_run_bounded(opts: dict) -> None:
     pytest.importorskip("cmaes")
-    from training.policy_search import search_feedback
+    from training.learners.cmaes import search_feedback
 
     kwargs = {"budget_seconds": 5.0, "episodes_per_generation": 2, "max_generations": 1, **opts}
     mg = kwargs["max_generations"]
@@ -337,7 +337,7 @@ def test_cma_options_fail_clearly_or_run_bounded(opts: dict) -> None:
     value=option_values,
 )
 def test_mappo_settings_fail_clearly_or_lie_in_range(field: str, value) -> None:
-    from training.mappo import MAPPOConfig
+    from training.learners.mappo import MAPPOConfig
 
     cfg = MAPPOConfig(**{field: value})
     try:
@@ -368,7 +368,7 @@ policy_specs = st.lists(
 @settings(FUZZ, max_examples=60)
 @given(spec=policy_specs, scenario=st.sampled_from(["ring10", "hetero_ring10", "delay_ring10"]))
 def test_policy_strings_fail_clearly_or_build_a_policy(spec: str, scenario: str) -> None:
-    from consensus_env.scenarios import get_scenario
+    from consensus_env.scenario.spec import get_scenario
     from training.cli import _policy_from_spec
 
     try:

@@ -41,8 +41,8 @@ def _imported(code: str) -> set[str]:
     "code",
     [
         "import consensus_env",
-        "import consensus_env.theory, consensus_env.moments, consensus_env.lyapunov",
-        "import consensus_env.scenarios, consensus_env.envs.core",
+        "import consensus_env.theory, consensus_env.exact.dense, consensus_env.sim.lyapunov",
+        "import consensus_env.scenario.spec, consensus_env.envs.episode_batch",
     ],
 )
 def test_core_imports_no_rl_stack(code: str) -> None:

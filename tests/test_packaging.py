@@ -15,7 +15,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README_IMPORTS = """
 import gymnasium as gym
 import consensus_env as ce, agents, training
-from consensus_env import theory, moments
+from consensus_env import theory
+from consensus_env.exact import dense as moments
 from consensus_env.envs.sb3 import ConsensusVecEnv
 from consensus_env.envs.shared_policy import SharedPolicyVecEnv
 from consensus_env.verify import run_verification

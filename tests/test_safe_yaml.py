@@ -7,9 +7,9 @@ from pathlib import Path
 import pytest
 
 from consensus_env.safe_yaml import load_yaml_unique
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 from training.hyperparams import load_hyperparams
-from training.sweep_spec import load_sweep
+from training.sweeps.spec import load_sweep
 
 
 def test_plain_data_and_nested_repeats() -> None:

@@ -13,8 +13,8 @@ from consensus_env import (
     Network,
     make_network,
 )
-from consensus_env import moments as mom
 from consensus_env import theory as th
+from consensus_env.exact import dense as mom
 
 
 def _direct_phi_psi(net: Network, sigmas: dict, kmat: np.ndarray):

@@ -134,9 +134,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.table import Table
 
-    from consensus_env.scenarios import resolve_scenario
-    from training.montecarlo import monte_carlo_summary, plot_disagreement
+    from consensus_env.scenario.spec import resolve_scenario
     from training.rundir import claim_run_folder, json_safe
+    from training.simulate import monte_carlo_summary, plot_disagreement
 
     console = Console()
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
@@ -190,7 +190,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
-    from training.envs import GAIN_TUNING_ID
+    from training.env_factory import GAIN_TUNING_ID
     from training.hyperparams import ALGORITHMS
 
     p = sub.add_parser(
@@ -204,7 +204,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "--algo",
         default="ppo",
         choices=(*ALGORITHMS, "mappo"),
-        help="learner; mappo: TorchRL MAPPO on NoisyConsensus-v0 (training/mappo.py)",
+        help="learner; mappo: TorchRL MAPPO on NoisyConsensus-v0 (training/learners/mappo.py)",
     )
     p.add_argument("--env", default=GAIN_TUNING_ID, help="env id")
     p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
@@ -229,10 +229,10 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from training.train import TrainConfig, train
+    from training.learners.sb3 import TrainConfig, train
 
     if args.algo == "mappo":
-        from training.mappo import run_mappo_cli
+        from training.learners.mappo import run_mappo_cli
 
         return run_mappo_cli(args)
 
@@ -270,7 +270,7 @@ POLICY_HELP = (
 def _policy_from_spec(spec: str, sc):
     from agents import baselines as b
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
-    from training.compare import is_multi_agent, load_rl_policy
+    from training.compare.run import is_multi_agent, load_rl_policy
 
     multi = is_multi_agent(sc)
     if spec.startswith("safe:"):
@@ -300,7 +300,7 @@ def _policy_from_spec(spec: str, sc):
             raise ValueError(f"bad policy {spec!r}: expected fixed:<number>") from None
         return b.fixed_gain_policy(sc, k, multi_agent=multi)
     if spec.startswith("model:") and spec.endswith(".pt"):
-        from training.mappo import load_mappo_policy
+        from training.learners.mappo import load_mappo_policy
 
         return load_mappo_policy(Path(spec.split(":", 1)[1]))
     if spec.startswith("model:"):
@@ -327,8 +327,8 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import policy_expected_return
-    from consensus_env.scenarios import resolve_scenario
-    from training.compare import is_multi_agent
+    from consensus_env.scenario.spec import resolve_scenario
+    from training.compare.run import is_multi_agent
     from training.evaluate import evaluate
     from training.rundir import claim_run_folder
 
@@ -390,7 +390,7 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from training.compare import compare, format_summary
+    from training.compare.run import compare, format_summary
 
     res = compare(
         args.scenario,
@@ -418,7 +418,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
         formatter_class=_HelpFormatter,
         help="a grid of train/evaluate, Monte Carlo and verify runs on Ray Tune",
         description="Run every run of a sweep file (YAML: name, defaults, grid, runs; see "
-        "training/sweep_spec.py and training/sweeps/tiny.yml) as Ray Tune trials, or search "
+        "training/sweeps/spec.py and training/sweeps/tiny.yml) as Ray Tune trials, or search "
         "its grid with Optuna (--search optuna). Each run writes OUT/<run_id>/ (metrics.json, "
         "model, plots); the driver writes OUT/results.csv, OUT/results.md and "
         "OUT/plots/<metric>.png; Tune's experiment is OUT/tune/. --resume restores it (failed "
@@ -455,7 +455,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from training.sweep import run_sweep
+    from training.sweeps.run import run_sweep
 
     try:
         res = run_sweep(

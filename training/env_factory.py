@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from consensus_env.envs.registration import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID
-from consensus_env.scenarios import resolve_scenario
+from consensus_env.scenario.spec import resolve_scenario
 
 __all__ = ["ENV_IDS", "GAIN_TUNING_ID", "NOISY_CONSENSUS_ID", "make_sb3_env", "resolve_scenario"]
 

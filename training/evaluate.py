@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Policy, StepContext
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 

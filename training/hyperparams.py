@@ -32,7 +32,7 @@ from consensus_env.safe_yaml import load_yaml_unique
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
 
-#: Algorithms ``consensus-env train`` knows (see :mod:`training.learners`).
+#: Algorithms ``consensus-env train`` knows (see :mod:`training.learners.registry`).
 ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
 
 #: Keys of a settings block that are not algorithm constructor arguments.

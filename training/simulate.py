@@ -8,10 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
-from consensus_env.extensions.episodes import has_open_problem_fields
-from consensus_env.extensions.montecarlo import simulate_scenario
-from consensus_env.scenarios import Scenario
+from consensus_env.envs.open_problem_intervals import has_open_problem_fields
+from consensus_env.open_problems.paths import simulate_scenario
+from consensus_env.scenario.spec import Scenario
+from consensus_env.sim.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
 from consensus_env.theory import k_star_sigma_bar, small_gain_bound
 
 __all__ = ["monte_carlo_summary", "plot_disagreement"]
@@ -38,7 +38,7 @@ def monte_carlo_summary(
         Constant gain; ``None`` and ``"k_star"`` mean the paper's ``k*`` at
         ``sigma_bar``; ``"small_gain"`` the baseline ``1/(2 sigma_bar^2)``.
     paths, horizon, dt, seed, max_steps :
-        As for :func:`~consensus_env.dynamics.simulate`.
+        As for :func:`~consensus_env.sim.dynamics.simulate`.
 
     Returns
     -------

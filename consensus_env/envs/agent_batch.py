@@ -1,6 +1,6 @@
 """Per-agent view of a batch of episodes: what every agent observes, does and earns.
 
-:class:`AgentBatch` maps a batched :class:`~consensus_env.envs.core.EpisodeBatch`
+:class:`AgentBatch` maps a batched :class:`~consensus_env.envs.episode_batch.EpisodeBatch`
 to per-agent observations, actions and rewards.  It is the whole of
 ``NoisyConsensus-v0`` except the PettingZoo API:
 :class:`~consensus_env.envs.parallel.NoisyConsensusParallelEnv` is this view
@@ -24,14 +24,14 @@ from consensus_env.constants import (
     NOISY_CONSENSUS_REWARD_SCOPES,
     TINY,
 )
-from consensus_env.envs.core import EpisodeBatch, StepOutcome
+from consensus_env.envs.episode_batch import EpisodeBatch, StepOutcome
 from consensus_env.envs.observations import (
     OBSERVATION_OPTION_NAMES,
     LinkFeatures,
     ObservationOptions,
 )
 from consensus_env.envs.rewards import step_reward
-from consensus_env.scenarios import Scenario, resolve_scenario
+from consensus_env.scenario.spec import Scenario, resolve_scenario
 
 __all__ = ["AgentBatch", "agent_batch_for", "nominal_scale"]
 
@@ -86,7 +86,7 @@ class AgentBatch:
         appended after the default entries; default: none (the v0 observation).
     backend, device :
         Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
-        and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
+        and its device; see :class:`~consensus_env.sim.dynamics.ConsensusSDE`.
 
     Notes
     -----

@@ -1,11 +1,11 @@
 """Batched episode engine shared by every environment.
 
 :class:`EpisodeBatch` holds ``num_envs`` independent episodes of one
-:class:`~consensus_env.scenarios.Scenario`: their states, their own
+:class:`~consensus_env.scenario.spec.Scenario`: their states, their own
 :class:`numpy.random.Generator` (one per episode, so episode ``b`` with seed
 ``s`` is the same whatever batch it runs in), their noise level and their
 bookkeeping.  Every step advances all episodes in **one** integrator call
-(:class:`~consensus_env.dynamics.ConsensusSDE`); the Gymnasium env is this
+(:class:`~consensus_env.sim.dynamics.ConsensusSDE`); the Gymnasium env is this
 engine with one episode, its vector twin the same engine with many, and the
 PettingZoo env reads per-agent slices of it.  The team reward
 (:mod:`consensus_env.envs.rewards`) and the compact features are computed
@@ -33,11 +33,11 @@ import numpy as np
 
 from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
-from consensus_env.dynamics import ConsensusSDE, IntervalResult
+from consensus_env.envs.open_problem_intervals import OpenProblemIntervals, has_open_problem_fields
 from consensus_env.envs.rewards import divergence_penalty, step_reward
-from consensus_env.extensions.episodes import OpenProblemIntervals, has_open_problem_fields
-from consensus_env.network import Network
-from consensus_env.scenarios import Scenario
+from consensus_env.model.network import Network
+from consensus_env.scenario.spec import Scenario
+from consensus_env.sim.dynamics import ConsensusSDE, IntervalResult
 
 __all__ = ["EpisodeBatch", "StepOutcome"]
 
@@ -85,7 +85,7 @@ class EpisodeBatch:
         Integrator precision.
     backend, device :
         Array back end of the integrator and its device (see
-        :class:`~consensus_env.dynamics.ConsensusSDE`).  Episode bookkeeping
+        :class:`~consensus_env.sim.dynamics.ConsensusSDE`).  Episode bookkeeping
         stays in numpy and the normals come from the episodes' numpy
         generators on either back end (the same streams).
 

@@ -1,6 +1,6 @@
 """``consensus_env/GainTuning-v0``: a central tuner picks the consensus gain.
 
-The environment is :class:`~consensus_env.envs.core.EpisodeBatch` with one
+The environment is :class:`~consensus_env.envs.episode_batch.EpisodeBatch` with one
 episode; :class:`~consensus_env.envs.vector.GainTuningVectorEnv` is the same
 engine with many.  The helpers of this module (scenario resolution, spaces,
 action decoding, observation and info building) are shared by both, so the two
@@ -22,10 +22,10 @@ from consensus_env.constants import (
     GAIN_TUNING_ACTION_MODES,
     GAIN_TUNING_MEASUREMENT_CLIP,
 )
-from consensus_env.envs.core import EpisodeBatch
+from consensus_env.envs.episode_batch import EpisodeBatch
 from consensus_env.envs.reset_options import check_reset_options
 from consensus_env.envs.single_step import SingleEpisodeStep, unsupported
-from consensus_env.scenarios import Scenario, check_fields, resolve_scenario
+from consensus_env.scenario.spec import Scenario, check_fields, resolve_scenario
 
 __all__ = [
     "GainTuningEnv",
@@ -46,7 +46,7 @@ __getattr__ = renamed_attributes(
 def make_scenario(scenario: Any = "ring10", **overrides: Any) -> Scenario:
     """The environments' ``scenario`` argument as a :class:`Scenario`.
 
-    :func:`consensus_env.scenarios.resolve_scenario` (preset name, YAML/JSON
+    :func:`consensus_env.scenario.spec.resolve_scenario` (preset name, YAML/JSON
     path, mapping or Scenario; a fresh object), with unknown keyword
     arguments reported as environment arguments.
 
@@ -247,10 +247,10 @@ class GainTuningEnv(gym.Env):
     the exact rate unless ``l_2 = l_N`` -- see ``consensus-env verify``).
     A central tuner chooses the gain once per control interval ``D`` from what
     the agents measure; the SDE is
-    integrated by :class:`~consensus_env.dynamics.ConsensusSDE`
+    integrated by :class:`~consensus_env.sim.dynamics.ConsensusSDE`
     (Euler-Maruyama, ``substeps`` steps per interval).
 
-    The task is a :class:`~consensus_env.scenarios.Scenario`; the default
+    The task is a :class:`~consensus_env.scenario.spec.Scenario`; the default
     preset ``ring10`` is a ring of 10 agents, ``n = 1``, ``sigma = 0.5``,
     independent channels, ``D = 0.1``, horizon 5 (50 steps), gain range
     ``[0, 2 N / ((N - 1) sigma^2)] = [0, 8.89]`` (linear), reward ``ms``.
@@ -376,7 +376,7 @@ class GainTuningEnv(gym.Env):
         ``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``,
         ``leader_ring10``), a :class:`Scenario`, a mapping,
         or a path to a YAML/JSON scenario file
-        (:func:`~consensus_env.scenarios.resolve_scenario`).
+        (:func:`~consensus_env.scenario.spec.resolve_scenario`).
     render_mode : {None, "rgb_array"}
         ``rgb_array``: agent states over time, the graph, the gains
         (matplotlib, headless).

@@ -1,25 +1,25 @@
 """The open-problem scenario fields inside the environments' episode batch.
 
 :class:`OpenProblemIntervals` advances the episodes of
-:class:`~consensus_env.envs.core.EpisodeBatch` by one control interval when
+:class:`~consensus_env.envs.episode_batch.EpisodeBatch` by one control interval when
 the scenario sets any of
 
 ``channel_law``
-    Discrete-time channel factors (:mod:`consensus_env.extensions.discrete`):
+    Discrete-time channel factors (:mod:`consensus_env.open_problems.discrete`):
     the integrator is fed the law's standardised factors instead of Gaussian
     normals, with step ``h = control_interval / substeps = 1``; an action's
     gain ``k`` is ``eps mu``.
 ``link_failure``
     ``{"p": p, "recover": r or None}``: links up or down per control interval
-    (:mod:`consensus_env.extensions.link_failure`), the integrator's
+    (:mod:`consensus_env.open_problems.link_failure`), the integrator's
     ``channel_weight``.
 ``leader``
     ``{"agent": l, "velocity": v}``: agent ``l`` ignores the gain it is given
     (its gain is forced to 0) and moves at ``v``
-    (:mod:`consensus_env.extensions.leader`); the others track it.
+    (:mod:`consensus_env.open_problems.leader`); the others track it.
 ``delay_steps``
     ``tau`` integrator steps of measurement delay
-    (:mod:`consensus_env.extensions.delay`): each substep applies the
+    (:mod:`consensus_env.open_problems.delay`): each substep applies the
     integrator's step to the delayed state and adds its increment to the
     current one; the measurements returned are the delayed ones the agents use.
 
@@ -35,9 +35,9 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import ConsensusSDE, IntervalResult
-from consensus_env.extensions.laws import ChannelLaw, make_law
-from consensus_env.network import Network
+from consensus_env.model.network import Network
+from consensus_env.open_problems.laws import ChannelLaw, make_law
+from consensus_env.sim.dynamics import ConsensusSDE, IntervalResult
 
 __all__ = ["OpenProblemIntervals", "has_open_problem_fields"]
 

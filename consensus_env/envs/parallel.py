@@ -3,7 +3,7 @@
 The multi-agent form of the paper: agent ``i`` sees its neighbours only
 through its own noisy channels ``y_ji`` and chooses its own gain ``k_i`` (or
 its control input ``u_i``).  :class:`~consensus_env.envs.agent_batch.AgentBatch`
-maps a batched :class:`~consensus_env.envs.core.EpisodeBatch` to per-agent
+maps a batched :class:`~consensus_env.envs.episode_batch.EpisodeBatch` to per-agent
 observations, actions and rewards; :class:`NoisyConsensusParallelEnv` is that
 view with one episode and the PettingZoo API around it,
 :class:`~consensus_env.envs.shared_policy.SharedPolicyVecEnv` the same view with
@@ -44,11 +44,11 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
-from consensus_env.envs.core import EpisodeBatch, StepOutcome
+from consensus_env.envs.episode_batch import EpisodeBatch, StepOutcome
 from consensus_env.envs.observations import ObservationOptions, global_state, state_bounds
 from consensus_env.envs.registration import NOISY_CONSENSUS_ID, PARALLEL_ENVS
 from consensus_env.envs.reset_options import check_reset_options
-from consensus_env.scenarios import Scenario, resolve_scenario
+from consensus_env.scenario.spec import Scenario, resolve_scenario
 
 __all__ = [
     "NOISY_CONSENSUS_ID",
@@ -89,7 +89,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
       ``sigma`` rising from 0.2 to 1.0 (an irregular graph: the hub has 7
       neighbours, each leaf 1).
 
-    Any other :class:`~consensus_env.scenarios.Scenario` works too (homogeneous
+    Any other :class:`~consensus_env.scenario.spec.Scenario` works too (homogeneous
     ``ring10``, ``unknown_sigma``, YAML/JSON files, overrides as keywords).
 
     Agents

@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.network import Network
+from consensus_env.model.network import Network
 
 __all__ = ["HumanWindow", "render_frame"]
 

@@ -4,7 +4,7 @@ The Gymnasium env, its vector twin, the PettingZoo env (team and local
 scopes) and the shared-policy VecEnv all score a control interval with
 :func:`step_reward`; only the disagreement they feed it differs:
 
-* team reward (:meth:`~consensus_env.envs.core.EpisodeBatch.step`): the true
+* team reward (:meth:`~consensus_env.envs.episode_batch.EpisodeBatch.step`): the true
   ``||delta||^2`` with reference ``||delta(0)||^2``, plus the drift of the
   network average;
 * local reward (:class:`~consensus_env.envs.agent_batch.AgentBatch`): agent
@@ -43,7 +43,7 @@ from __future__ import annotations
 import numpy as np
 
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 __all__ = ["REWARD_BOUND", "divergence_penalty", "step_reward"]
 

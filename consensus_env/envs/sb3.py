@@ -131,7 +131,7 @@ class ConsensusVecEnv(VecEnv):
     render_mode : {None, "rgb_array"}
         Rendering (``render()`` tiles the sub-envs' frames).
     **overrides
-        :class:`~consensus_env.scenarios.Scenario` fields.
+        :class:`~consensus_env.scenario.spec.Scenario` fields.
     """
 
     def __init__(

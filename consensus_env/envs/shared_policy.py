@@ -4,7 +4,7 @@
 whose rows are every agent of ``num_envs`` parallel episodes: row
 ``b * N + i`` is agent ``i`` of episode ``b``.  All episodes live in one
 :class:`~consensus_env.envs.agent_batch.AgentBatch` (one
-:class:`~consensus_env.envs.core.EpisodeBatch`, one integrator call per step,
+:class:`~consensus_env.envs.episode_batch.EpisodeBatch`, one integrator call per step,
 no per-episode Python loop), so one PPO policy trains on all agents at once
 -- parameter sharing without SuperSuit.  :class:`SharedPolicyAdapter` plays a
 trained model back in the ParallelEnv.
@@ -44,7 +44,7 @@ from consensus_env.envs.observations import (
 )
 from consensus_env.envs.reset_options import check_reset_options
 from consensus_env.envs.sb3 import float32_rewards
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 __all__ = ["SharedPolicyAdapter", "SharedPolicyVecEnv", "play"]
 
@@ -72,7 +72,7 @@ class SharedPolicyVecEnv(VecEnv):
         every row then carries the same optional entries.
     backend, device :
         Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
-        and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
+        and its device; see :class:`~consensus_env.sim.dynamics.ConsensusSDE`.
 
     Notes
     -----

@@ -1,12 +1,12 @@
 """Fused reset and step of one episode (``GainTuning-v0`` on ``backend="numba"``).
 
-A step of :class:`~consensus_env.envs.core.EpisodeBatch` makes some forty
+A step of :class:`~consensus_env.envs.episode_batch.EpisodeBatch` makes some forty
 numpy calls on arrays of one to twenty numbers (the normals, the integrator
 call, the disagreement, the features, the reward, clipping, the info).  For
 one episode each call costs more than its arithmetic, so a single
 ``gym.make`` env paid about thirty times CartPole's step.  This module does
 the same step with one draw of the normals, one compiled call
-(:func:`~consensus_env.numba_kernel.episode_kernel`: the interval and every
+(:func:`~consensus_env.sim.backends.numba_kernel.episode_kernel`: the interval and every
 sum the bookkeeping needs) and one ``np.log``; the rest is arithmetic on
 Python floats.
 
@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env import numba_kernel
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
-from consensus_env.envs.core import EpisodeBatch
+from consensus_env.envs.episode_batch import EpisodeBatch
 from consensus_env.envs.rewards import REWARD_BOUND, divergence_penalty
+from consensus_env.sim.backends import numba_kernel
 
 __all__ = ["SingleEpisodeStep", "unsupported"]
 

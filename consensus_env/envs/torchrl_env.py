@@ -71,7 +71,7 @@ from consensus_env.envs.observations import (
     state_bounds,
 )
 from consensus_env.envs.sb3 import float32_rewards
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 
 __all__ = ["NoisyConsensusTorchRLEnv"]
 
@@ -94,7 +94,7 @@ class NoisyConsensusTorchRLEnv(EnvBase):
         ``degree_feature``, ``state_mode``) and scenario overrides.
     backend : {"numpy", "torch", "numba"}
         Array back end of the integrator (see
-        :class:`~consensus_env.dynamics.ConsensusSDE`); the TensorDicts are on
+        :class:`~consensus_env.sim.dynamics.ConsensusSDE`); the TensorDicts are on
         the CPU.
     group : str
         Name of the agent group.

@@ -10,7 +10,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from consensus_env.envs.core import EpisodeBatch
+from consensus_env.envs.episode_batch import EpisodeBatch
 from consensus_env.envs.gain_tuning import (
     action_dim,
     batch_info,
@@ -37,8 +37,8 @@ class GainTuningVectorEnv(VectorEnv):
     Spaces, actions, observations, rewards, episode ends and info are those of
     the single env (its docstring is the specification), batched along the
     first axis.  Every :meth:`step` advances all sub-envs in one
-    :class:`~consensus_env.envs.core.EpisodeBatch` step, i.e. one
-    :class:`~consensus_env.dynamics.ConsensusSDE` call (no per-env Python
+    :class:`~consensus_env.envs.episode_batch.EpisodeBatch` step, i.e. one
+    :class:`~consensus_env.sim.dynamics.ConsensusSDE` call (no per-env Python
     loop; a per-episode redrawn graph is the exception, see ``EpisodeBatch``).
 
     Seeding
@@ -82,9 +82,9 @@ class GainTuningVectorEnv(VectorEnv):
         ``"NextStep"`` (default), ``"SameStep"`` or ``"Disabled"``.
     backend, device :
         Array back end of the integrator (``"numpy"`` or ``"torch"``) and its
-        device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
+        device; see :class:`~consensus_env.sim.dynamics.ConsensusSDE`.
     **overrides
-        :class:`~consensus_env.scenarios.Scenario` fields.
+        :class:`~consensus_env.scenario.spec.Scenario` fields.
     """
 
     metadata: dict[str, Any] = {  # noqa: RUF012  (gymnasium's convention)

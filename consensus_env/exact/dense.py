@@ -27,7 +27,7 @@ obeys (M) with the ``d x d`` blocks, whose generator
 ``L_P = A_dd (+) A_dd + sum_c G_dd,c (x) G_dd,c`` (Kronecker sum) gives the
 exact m.s. stability verdict and decay rate (its spectral abscissa).
 
-The Euler-Maruyama twin at step ``h`` (what :class:`~consensus_env.dynamics.ConsensusSDE`
+The Euler-Maruyama twin at step ``h`` (what :class:`~consensus_env.sim.dynamics.ConsensusSDE`
 does, ``X <- X + h A X + sum_c G_c X dW_c``, ``dW_c ~ N(0, h)``) has the exact
 second-moment recursion::
 
@@ -57,9 +57,9 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from consensus_env.constants import DENSE_MOMENT_LIMIT, MATRIX_FREE_MOMENT_LIMIT
-from consensus_env.gains import agent_gain_matrices
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.gains import agent_gain_matrices
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
 
 __all__ = [
     "EMMoments",
@@ -237,7 +237,7 @@ class MomentEngine:
 
     def gains(self, gain: Any = None, gain_matrix: Any = None) -> np.ndarray:
         """Per-agent gain matrices ``K_i`` (N, n, n); see
-        :func:`consensus_env.gains.agent_gain_matrices`."""
+        :func:`consensus_env.model.gains.agent_gain_matrices`."""
         return agent_gain_matrices(self.N, self.n, gain, gain_matrix)
 
     def drift_matrix(self, kmat: np.ndarray) -> sp.csr_matrix:
@@ -322,7 +322,7 @@ class MomentEngine:
         ``x0`` is an (N, n) state, a batch (B, N, n) (the empirical moment, so a
         Monte Carlo run with given initial states is compared conditionally), or
         ``None`` for i.i.d. standard normal states (``Q(0) = (I - J) (x) I_n``),
-        the default of :func:`~consensus_env.dynamics.simulate`.
+        the default of :func:`~consensus_env.sim.dynamics.simulate`.
         """
         big_n, n = self.N, self.n
         if x0 is None:
@@ -698,7 +698,7 @@ def em_second_moment(
     """Exact ``E||delta_k||^2`` and ``E||avg_k - avg_0||^2`` of the Euler-Maruyama chain.
 
     Recursion (EM) of the module docstring: the expectation of exactly what
-    :func:`~consensus_env.dynamics.simulate` computes with ``dt = h``
+    :func:`~consensus_env.sim.dynamics.simulate` computes with ``dt = h``
     (``x0=None``: i.i.d. standard normal initial states as in ``simulate``).
     """
     eng = _engine(network, noise, state_dim)
@@ -803,7 +803,7 @@ def minimise_gains(
        best constant; its result is kept unless it is worse than the constant
        and ``fallback`` is set.  With ``vector_jac``, ``vector_cost`` returns
        ``(cost, gradient)`` (an exact adjoint gradient, as in
-       :mod:`consensus_env.large_moments`) instead of L-BFGS-B's finite differences.
+       :mod:`consensus_env.exact.sparse`) instead of L-BFGS-B's finite differences.
 
     Every exact optimiser of the package -- :func:`optimal_constant_gain`,
     :func:`optimal_schedule`, :func:`optimal_agent_gains` and the

@@ -1,6 +1,6 @@
 """Exact Euler-Maruyama second moments and gain optimisers for large sparse networks.
 
-The dense moment engine (:mod:`consensus_env.moments`) builds generators on
+The dense moment engine (:mod:`consensus_env.exact.dense`) builds generators on
 ``vec(Q)``, ``(N n)^2 x (N n)^2``, and stops at ``N n = 50``.  For scalar
 states (``n = 1``) and scalar intensities ``f_ji(x) = sigma_ji x`` this module
 propagates the full second moment ``Q_t = E[X_t X_t^T]`` (``X = x - 1 avg x(0)``,
@@ -12,7 +12,7 @@ propagates the full second moment ``Q_t = E[X_t X_t^T]`` (``X = x - 1 avg x(0)``
 over the pairs of channels ``e = (i <- j)``, ``f = (i' <- j')`` that share a
 Brownian motion (``e = f`` under independent coupling, where ``M(Q)`` is
 diagonal; the two directions of a link under symmetric coupling).  This is
-recursion (EM) of :mod:`consensus_env.moments` written for per-agent scalar
+recursion (EM) of :mod:`consensus_env.exact.dense` written for per-agent scalar
 gains: ``G_c Q G_c^T`` has exactly these entries.  A step costs two sparse
 products with an ``N x N`` dense matrix (``O(|E| N)``), no ``N^4`` object is
 ever formed, and memory is ``O(N^2)`` per stored step.
@@ -25,7 +25,7 @@ For gains held constant over ``S`` steps of length ``h``::
            + gain_penalty h S mean_i k_i^2,
 
 the left-point sum of the running cost of
-:meth:`~consensus_env.moments.MomentEngine.schedule_cost` on the chain itself.
+:meth:`~consensus_env.exact.dense.MomentEngine.schedule_cost` on the chain itself.
 Its gradient in all ``k_i`` comes from one adjoint (backward) sweep,
 ``Lambda_t = C_t + Phi^T Lambda_{t+1} Phi + h M^*(D Lambda_{t+1} D)``, and::
 
@@ -51,8 +51,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = ["LargeGainOptimum", "SparseEMMoments"]
 
@@ -109,7 +109,7 @@ class SparseEMMoments:
             raise TypeError(
                 "SparseEMMoments needs scalar states (n = 1) and scalar intensities "
                 f"sigma_ji; found kind={bound.kind!r}, n={bound.state_dim} (use "
-                "consensus_env.moments.MomentEngine)"
+                "consensus_env.exact.dense.MomentEngine)"
             )
         if bound.num_channels != network.num_channels:
             raise ValueError("noise was bound for another network")
@@ -338,14 +338,14 @@ class SparseEMMoments:
         reduce: Any = None,
         maxiter: int | None = None,
     ) -> LargeGainOptimum:
-        """:func:`consensus_env.moments.minimise_gains` on this exact cost.
+        """:func:`consensus_env.exact.dense.minimise_gains` on this exact cost.
 
         Step 1 (best common gain) uses cost evaluations only, on a 6-point grid
         and bounded Brent; step 2 (``size`` gains, ``expand`` maps them to the
         cost's gain argument and ``reduce`` the cost's gradient back) uses the
         adjoint gradient.
         """
-        from consensus_env.moments import minimise_gains
+        from consensus_env.exact.dense import minimise_gains
 
         lo, hi = bounds if bounds is not None else self.default_bounds()
         t0, count = time.perf_counter(), [0]

@@ -3,17 +3,17 @@
 Protocol (3) of the paper applies ``u_i = K_i sum_j a_ij (y_ji - x_i)``.  A
 caller gives the gains either as ``gain`` -- scalars, ``K_i = k I_n`` or
 ``K_i = k_i I_n`` -- or as ``gain_matrix`` -- ``K`` or ``K_i`` -- never both.
-The simulator (:mod:`consensus_env.dynamics`, with a leading batch axis of
-paths), the moment engine (:mod:`consensus_env.moments`, one deterministic
+The simulator (:mod:`consensus_env.sim.dynamics`, with a leading batch axis of
+paths), the moment engine (:mod:`consensus_env.exact.dense`, one deterministic
 system) and the theory toolkit (:mod:`consensus_env.theory`, a common
 ``K``) all check and classify them here, so that they accept the same forms
 and reject bad ones with the same messages.
 
 The one shape rule
-    Without a batch axis (moments, theory, :func:`consensus_env.lyapunov.lyapunov`)
+    Without a batch axis (moments, theory, :func:`consensus_env.sim.lyapunov.lyapunov`)
     a 1-D ``gain`` is per agent, ``(N,)``, and a 3-D ``gain_matrix`` is per
     agent, ``(N, n, n)``.  With a batch axis (``ConsensusSDE.integrate`` /
-    ``step``, :func:`consensus_env.dynamics.simulate`) the leading axis is
+    ``step``, :func:`consensus_env.sim.dynamics.simulate`) the leading axis is
     the batch: ``(batch,)`` / ``(batch, n, n)`` are per path.  When
     ``batch == N > 1`` these two readings disagree, so the 1-D gain and the
     ``(batch, n, n)`` matrix are refused there; spell the meaning out with a

@@ -24,7 +24,7 @@ Brownian coupling (``coupling=``):
 * ``"symmetric"`` -- one per undirected link, ``w_ji = w_ij`` (Assumption 4.1).
 
 A model is network-agnostic; :meth:`NoiseModel.bind` resolves it against a
-:class:`~consensus_env.network.Network` and state dimension ``n`` into a
+:class:`~consensus_env.model.network.Network` and state dimension ``n`` into a
 :class:`BoundNoise` holding per-channel arrays in the network's channel order.
 """
 
@@ -37,7 +37,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from consensus_env.network import Network
+from consensus_env.model.network import Network
 
 __all__ = [
     "COUPLINGS",
@@ -498,7 +498,7 @@ def bind_noise(network: Network, noise: NoiseModel | BoundNoise, state_dim: int)
     Raises
     ------
     TypeError
-        ``network`` is not a :class:`~consensus_env.network.Network`, or
+        ``network`` is not a :class:`~consensus_env.model.network.Network`, or
         ``noise`` is neither a :class:`NoiseModel` nor a :class:`BoundNoise`.
     ValueError
         A :class:`BoundNoise` bound for another network or ``state_dim``.

@@ -9,7 +9,7 @@ step ``t - tau`` and used at step ``t``)::
 with a constant history ``x(-j) = x(0)`` (agents at rest before time 0).  The
 increment ``k sum_j a_ij m_ji(t - tau)`` is the integrator's own step applied
 to the delayed state (:meth:`DelayedConsensus.simulate` calls
-:meth:`~consensus_env.dynamics.ConsensusSDE.integrate` on ``x(t - tau)`` and
+:meth:`~consensus_env.sim.dynamics.ConsensusSDE.integrate` on ``x(t - tau)`` and
 adds its increment to ``x(t)``), so one normal per Brownian motion and step is
 drawn whatever the gain.
 
@@ -17,7 +17,7 @@ Exact second moments through the augmented state
 ------------------------------------------------
 ``dW(t - tau)`` enters ``x`` first at step ``t + 1``, so it is independent of
 ``X_t = (delta(t), delta(t-1), .., delta(t-tau))``.  With the unit
-operators ``A``, ``G_c`` of :mod:`consensus_env.extensions.operators`::
+operators ``A``, ``G_c`` of :mod:`consensus_env.open_problems.operators`::
 
     X_{t+1} = F X_t + sqrt(h) k sum_c H_c X_t z_c,
     F = [[I, 0, .., 0, h k A], [I, 0, ..], .., [.., I, 0]]   (I + h k A if tau = 0),
@@ -48,11 +48,11 @@ import numpy as np
 import scipy.optimize as opt
 import scipy.sparse.linalg as spla
 
-from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.montecarlo import DisagreementPaths
-from consensus_env.extensions.operators import bind_connected, spectral_radius, unit_operators
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
+from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
+from consensus_env.open_problems.paths import DisagreementPaths
+from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = ["DelayRun", "DelayedConsensus", "check_delay", "delay_tradeoff", "noise_free_limit"]
 

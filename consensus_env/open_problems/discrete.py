@@ -6,7 +6,7 @@ Protocol (the discrete-time case named in the paper's concluding remarks)::
     y_ji(t) - x_i(t) = c_ji(t) (x_j(t) - x_i(t)),
 
 with channel factors ``c_ji(t)`` i.i.d. over time from a
-:class:`~consensus_env.extensions.laws.ChannelLaw` of mean ``mu > 0`` and
+:class:`~consensus_env.open_problems.laws.ChannelLaw` of mean ``mu > 0`` and
 finite variance ``v``: independent per directed channel (Assumption 2.2,
 ``coupling="independent"``) or shared by the two channels of a link
 (Assumption 4.1, ``coupling="symmetric"``).  The noise
@@ -18,7 +18,7 @@ One integrator
 Writing ``c = mu (1 + sigma z)`` with ``sigma = sqrt(v) / mu`` and ``z`` the
 standardised factor, one step is ``x_i += k sum_j a_ij (h + sigma sqrt(h) z_e) r_e``
 with ``k = eps mu`` and ``h = 1``: exactly the Euler-Maruyama step of
-:class:`~consensus_env.dynamics.ConsensusSDE` for homogeneous noise
+:class:`~consensus_env.sim.dynamics.ConsensusSDE` for homogeneous noise
 ``sigma``, fed the standardised factors instead of Gaussian normals.  The
 simulation here is that integrator.
 
@@ -31,7 +31,7 @@ Euler-Maruyama moment recursion at ``h = 1`` for *every* such law::
     vec P(t+1) = M(eps) vec P(t),
     M(eps) = (I + k A) (x) (I + k A) + k^2 sigma^2 sum_c G_c (x) G_c,    k = eps mu,
 
-(:mod:`consensus_env.extensions.operators`, unit noise ``G_c``).  The chain is
+(:mod:`consensus_env.open_problems.operators`, unit noise ``G_c``).  The chain is
 m.s. stable iff ``rho(M(eps)) < 1``; its m.s. rate per step is
 ``-ln rho(M(eps))``.  ``M`` maps PSD matrices to PSD matrices, so for each
 positive definite ``P`` the gains with ``M(eps)^*(P) < P`` form an interval
@@ -77,13 +77,13 @@ from typing import Any
 import numpy as np
 import scipy.optimize as opt
 
-from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.laws import ChannelLaw, make_law
-from consensus_env.extensions.montecarlo import DisagreementPaths
-from consensus_env.extensions.operators import UnitOperators, spectral_radius, unit_operators
-from consensus_env.moments import MomentEngine
-from consensus_env.network import Network
-from consensus_env.noise import HomogeneousNoise, _check_coupling
+from consensus_env.exact.dense import MomentEngine
+from consensus_env.model.network import Network
+from consensus_env.model.noise import HomogeneousNoise, _check_coupling
+from consensus_env.open_problems.laws import ChannelLaw, make_law
+from consensus_env.open_problems.operators import UnitOperators, spectral_radius, unit_operators
+from consensus_env.open_problems.paths import DisagreementPaths
+from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = [
     "DiscreteConsensus",
@@ -122,7 +122,7 @@ class DiscreteConsensus:
     network : Network
         Communication graph (connected).
     law : ChannelLaw or mapping
-        Law of the channel factor (:func:`~consensus_env.extensions.laws.make_law`).
+        Law of the channel factor (:func:`~consensus_env.open_problems.laws.make_law`).
     coupling : {"independent", "symmetric"}
         Factors per directed channel or per link.
     state_dim : int
@@ -181,7 +181,7 @@ class DiscreteConsensus:
         seed: int | None = 0,
         record_every: int = 1,
     ) -> DiscreteRun:
-        """Monte Carlo through :class:`~consensus_env.dynamics.ConsensusSDE` (``h = 1``).
+        """Monte Carlo through :class:`~consensus_env.sim.dynamics.ConsensusSDE` (``h = 1``).
 
         One generator draws the initial states (i.i.d. standard normal unless
         ``x0`` (N, n) is given) and then, per ``record_every`` steps, the
@@ -215,7 +215,7 @@ class DiscreteConsensus:
     def second_moment(self, eps: float, steps: int, x0: Any = None) -> np.ndarray:
         """Exact ``E||delta(t)||^2`` for ``t = 0..steps`` (moment recursion, ``h = 1``).
 
-        ``x0`` as in :meth:`consensus_env.moments.MomentEngine.initial_moment`
+        ``x0`` as in :meth:`consensus_env.exact.dense.MomentEngine.initial_moment`
         (default i.i.d. standard normal states).
         """
         eng = MomentEngine(self.network, self.noise, self.state_dim)

@@ -6,7 +6,7 @@ factor ``c_ji(t)`` drawn i.i.d. over time (and over channels or links).  Its
 mean ``mu`` and variance ``v`` are all that the second moments of the closed
 loop see; the samplers here draw the *standardised* factor
 ``z = (c - mu) / sqrt(v)`` (zero mean, unit variance), which is what the one
-integrator of :mod:`consensus_env.dynamics` consumes in place of Gaussian
+integrator of :mod:`consensus_env.sim.dynamics` consumes in place of Gaussian
 normals, so ``c (x_j - x_i) = mu (x_j - x_i) (1 + (sqrt(v) / mu) z)``.
 
 Every sampler draws a fixed number of uniforms or normals per factor, so the

@@ -8,7 +8,7 @@ one integrator this is the per-agent gain ``k_l = 0``, ``k_i = k`` and the
 drive ``v`` on the leader.
 
 Tracking error ``e_i = x_i - x_l`` of the followers ``i != l``.  Since every
-unit operator of :mod:`consensus_env.extensions.operators` annihilates
+unit operator of :mod:`consensus_env.open_problems.operators` annihilates
 consensus vectors and the leader's row is zero, ``e`` obeys the affine SDE::
 
     de = k A_f e dt - (1 (x) v) dt + k sum_c G_{f,c} e dw_c,
@@ -26,7 +26,7 @@ operators (``A_f = -(L_ff (x) I_n)``, ``L_ff`` the grounded Laplacian).  With
 Threshold: the tracking error's second moment stays bounded (and tends to 0
 for ``v = 0``) iff the spectral abscissa of ``k (A_f (+) A_f) + k^2 sum_c
 G_{f,c} (x) G_{f,c}`` is negative; the stable gains form an interval
-``(0, k_c)`` (same argument as for :mod:`consensus_env.extensions.discrete`).
+``(0, k_c)`` (same argument as for :mod:`consensus_env.open_problems.discrete`).
 For ``v != 0`` the steady state is ``m = (k A_f)^{-1} (1 (x) v)`` and
 ``L_P vec S = vec((1 (x) v) m^T + m (1 (x) v)^T)``.
 
@@ -44,11 +44,11 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.montecarlo import path_mean, path_se
-from consensus_env.extensions.operators import UnitOperators, bind_connected, unit_matrices
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
+from consensus_env.open_problems.operators import UnitOperators, bind_connected, unit_matrices
+from consensus_env.open_problems.paths import path_mean, path_se
+from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = ["LeaderRun", "LeaderTracking"]
 
@@ -148,7 +148,7 @@ class LeaderTracking:
         x0: np.ndarray | None = None,
         seed: int | None = 0,
     ) -> LeaderRun:
-        """Monte Carlo through :class:`~consensus_env.dynamics.ConsensusSDE` (one generator).
+        """Monte Carlo through :class:`~consensus_env.sim.dynamics.ConsensusSDE` (one generator).
 
         Initial states i.i.d. standard normal unless ``x0`` (N, n) is given.
         """

@@ -14,7 +14,7 @@ Exact second moments
 --------------------
 For a mode ``m = (b_1 .. b_M)`` the noise of one interval is independent of
 the mode, so ``vec P`` of the disagreement (operators of
-:mod:`consensus_env.extensions.operators`) is mapped by the mode's interval
+:mod:`consensus_env.open_problems.operators`) is mapped by the mode's interval
 operator ``T(m)``: ``(EM step)^substeps`` for the integrator's chain, or
 ``expm(D L_P(m))`` for the SDE.  Since ``A`` and ``G_c`` are linear in the
 link indicators, ``T(m)`` is built for all ``2^M`` modes at once.
@@ -56,11 +56,11 @@ from typing import Any
 import numpy as np
 import scipy.sparse.linalg as spla
 
-from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.montecarlo import DisagreementPaths
-from consensus_env.extensions.operators import bind_connected, spectral_radius, unit_operators
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
+from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
+from consensus_env.open_problems.paths import DisagreementPaths
+from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = ["MAX_LINKS", "LinkFailureRun", "LinkFailures"]
 
@@ -182,7 +182,7 @@ class LinkFailures:
         x0: np.ndarray | None = None,
         seed: int | None = 0,
     ) -> LinkFailureRun:
-        """Monte Carlo through :class:`~consensus_env.dynamics.ConsensusSDE`.
+        """Monte Carlo through :class:`~consensus_env.sim.dynamics.ConsensusSDE`.
 
         One generator draws the initial states (i.i.d. standard normal unless
         ``x0`` (N, n) is given), then per interval the link states

@@ -29,8 +29,8 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel, bind_noise
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel, bind_noise
 
 __all__ = [
     "UnitOperators",
@@ -44,7 +44,7 @@ __all__ = [
 def bind_connected(
     network: Network, noise: NoiseModel | BoundNoise, state_dim: int, *, model: str
 ) -> BoundNoise:
-    """``noise`` bound to ``network`` (:func:`~consensus_env.noise.bind_noise`) for a
+    """``noise`` bound to ``network`` (:func:`~consensus_env.model.noise.bind_noise`) for a
     model whose disagreement basis needs a connected graph.
 
     Raises

@@ -1,6 +1,6 @@
 """Monte Carlo of an open-problem scenario at a constant gain, as a ``SimulationResult``.
 
-The episodes run in :class:`~consensus_env.envs.core.EpisodeBatch` (the same
+The episodes run in :class:`~consensus_env.envs.episode_batch.EpisodeBatch` (the same
 integrator call, link draws, factor laws, leader and delay handling as the
 environments), path ``i`` with the generator ``default_rng([seed, i])``;
 the time step is the scenario's own (``control_interval / substeps``) and the
@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from consensus_env.dynamics import SimulationResult
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
+from consensus_env.sim.dynamics import SimulationResult
 
 __all__ = ["DisagreementPaths", "path_mean", "path_se", "simulate_scenario"]
 
@@ -48,7 +48,7 @@ def simulate_scenario(
     sc: Scenario, gain: float, *, paths: int = 2000, horizon: float | None = None, seed: int = 0
 ) -> SimulationResult:
     """``paths`` episodes of ``sc`` at the constant gain ``gain``, recorded per interval."""
-    from consensus_env.envs.core import EpisodeBatch
+    from consensus_env.envs.episode_batch import EpisodeBatch
 
     if isinstance(paths, bool) or not isinstance(paths, int) or paths < 1:
         raise ValueError(f"paths must be a positive integer, found {paths!r}")

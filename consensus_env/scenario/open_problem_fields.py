@@ -1,10 +1,10 @@
 """Validation of the open-problem scenario fields (called by ``Scenario``).
 
-Fields (all optional; see :mod:`consensus_env.extensions.episodes` for what
+Fields (all optional; see :mod:`consensus_env.envs.open_problem_intervals` for what
 they do in the environments):
 
 ``channel_law`` : mapping
-    A law for :func:`~consensus_env.extensions.laws.make_law`, e.g.
+    A law for :func:`~consensus_env.open_problems.laws.make_law`, e.g.
     ``{"kind": "bernoulli", "p": 0.7}``; needs ``noise="homogeneous"`` with
     ``sigma`` equal to the law's ``sqrt(v) / mu`` (so that every consumer of
     the scenario, theory included, sees the same linear noise) and
@@ -24,8 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.extensions.delay import check_delay
-from consensus_env.extensions.laws import make_law
+from consensus_env.open_problems.delay import check_delay
+from consensus_env.open_problems.laws import make_law
 
 __all__ = ["OPEN_PROBLEM_FIELDS", "check_open_problem_fields"]
 

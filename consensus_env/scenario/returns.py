@@ -12,10 +12,10 @@ started from the normalised moment ``E[delta_0 delta_0^T / ||delta_0||^2] =
 I / d`` in disagreement coordinates (``d = (N - 1) n``; for the leader's
 ramp also ``E[1 / ||delta_0||^2] = 1 / (s^2 (d - 2))``, ``s`` the init scale).
 Each control interval applies ``substeps`` steps of the model's recursion (the integrator's chain):
-:mod:`~consensus_env.extensions.discrete` (``h = 1``),
-:mod:`~consensus_env.extensions.link_failure` (averaged or mode-conditioned
-interval operators), :mod:`~consensus_env.extensions.delay` (augmented state)
-or :mod:`~consensus_env.extensions.leader` (tracking error, read out as
+:mod:`~consensus_env.open_problems.discrete` (``h = 1``),
+:mod:`~consensus_env.open_problems.link_failure` (averaged or mode-conditioned
+interval operators), :mod:`~consensus_env.open_problems.delay` (augmented state)
+or :mod:`~consensus_env.open_problems.leader` (tracking error, read out as
 ``||delta||^2``).  Anything else (several fields at once, per-agent gains, the
 drift weight, other rewards or initial laws) returns ``None``: no exact value
 is claimed.
@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.extensions.delay import DelayedConsensus
-from consensus_env.extensions.discrete import DiscreteConsensus
-from consensus_env.extensions.episodes import has_open_problem_fields
-from consensus_env.extensions.leader import LeaderTracking
-from consensus_env.extensions.link_failure import LinkFailures
+from consensus_env.envs.open_problem_intervals import has_open_problem_fields
+from consensus_env.open_problems.delay import DelayedConsensus
+from consensus_env.open_problems.discrete import DiscreteConsensus
+from consensus_env.open_problems.leader import LeaderTracking
+from consensus_env.open_problems.link_failure import LinkFailures
 
 __all__ = ["open_problem_expected_return", "supports_exact_return"]
 

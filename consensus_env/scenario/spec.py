@@ -28,7 +28,7 @@ Presets (:data:`PRESETS`):
     (nominal 0.5; k* ranges from 1.1 to 13.9): the gain must adapt to noise
     it does not know.  Log gain mapping on ``[0.1, 16]``, ``log`` reward.
 ``fading_ring10``, ``link_failure_ring10``, ``delay_ring10``, ``leader_ring10``
-    The paper's open problems on the ring of 10 (:mod:`consensus_env.extensions`):
+    The paper's open problems on the ring of 10 (:mod:`consensus_env.open_problems`):
     discrete-time Bernoulli fading (reception probability 0.7, one protocol
     step per env step, gain ``k = eps p`` on ``[0, 0.6]``); links up with
     probability 0.7 per control interval (i.i.d.); a measurement delay of 4
@@ -58,8 +58,8 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.network import TOPOLOGIES, Network, check_topology_params, make_network
-from consensus_env.noise import (
+from consensus_env.model.network import TOPOLOGIES, Network, check_topology_params, make_network
+from consensus_env.model.noise import (
     COUPLINGS,
     ChannelNoise,
     HomogeneousNoise,
@@ -165,7 +165,7 @@ class Scenario:
     name : str
         Label used in logs and results.
     graph : str
-        Topology name from :data:`consensus_env.network.TOPOLOGIES`, or
+        Topology name from :data:`consensus_env.model.network.TOPOLOGIES`, or
         ``"adjacency"`` with ``adjacency`` given.
     graph_params : dict
         Parameters of the topology (e.g. ``{"num_agents": 10}``).
@@ -236,7 +236,7 @@ class Scenario:
     channel_law, link_failure, leader, delay_steps :
         The open problems of the paper (discrete-time channel factors, random
         link failures, a leader to track, measurement delay); see
-        :mod:`consensus_env.extensions.fields`.  Off by default.
+        :mod:`consensus_env.scenario.open_problem_fields`.  Off by default.
     """
 
     name: str = "custom"
@@ -383,7 +383,7 @@ class Scenario:
             _fail(
                 "divergence_threshold", f"a number <= {SCALE_LIMIT:g}", self.divergence_threshold
             )
-        from consensus_env.extensions.fields import check_open_problem_fields
+        from consensus_env.scenario.open_problem_fields import check_open_problem_fields
 
         check_open_problem_fields(self)
 

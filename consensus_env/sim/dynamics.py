@@ -38,10 +38,10 @@ Back ends
 ---------
 The operators (difference ``D``, scatter ``a_e``, Laplacian) are built once
 with numpy/scipy; the loop runs through an ops object of
-:mod:`consensus_env.backends` -- numpy (default) or torch (CPU/CUDA,
+:mod:`consensus_env.sim.backends.ops` -- numpy (default) or torch (CPU/CUDA,
 float32/float64) -- that differs only in array calls.  ``backend="numba"``
 runs the same substep in the compiled kernel of
-:mod:`consensus_env.numba_kernel` (small batches, scalar intensities and
+:mod:`consensus_env.sim.backends.numba_kernel` (small batches, scalar intensities and
 gains).  torch ``Generator`` streams are drawn one ``(C, rows)`` block per
 substep and generator, so they too do not depend on how substeps are split
 into intervals; numpy generators give the same normals on every back end.
@@ -59,10 +59,10 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from consensus_env.backends import is_torch_tensor, make_ops
-from consensus_env.gains import parse_gain
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.gains import parse_gain
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
+from consensus_env.sim.backends.ops import is_torch_tensor, make_ops
 
 __all__ = [
     "MAX_SIMULATION_STEPS",
@@ -142,13 +142,13 @@ class ConsensusSDE:
         (default ``finfo(dtype).max ** 0.25``, so that squared norms of
         flagged states still fit in the dtype).
     backend : {"numpy", "torch", "numba"}
-        Array library of the loop (:mod:`consensus_env.backends`).  numpy and
+        Array library of the loop (:mod:`consensus_env.sim.backends.ops`).  numpy and
         torch run the same operators and the same arithmetic.  With ``"torch"``,
         :meth:`integrate` and :meth:`step` take and return torch tensors on
         ``device``, or take numpy arrays and return numpy arrays (the loop
         still runs in torch); the two kinds are never mixed in one call.
         ``"numba"``: numpy arrays and generators, the interval in one compiled
-        call (:mod:`consensus_env.numba_kernel`; scalar intensities and gains).
+        call (:mod:`consensus_env.sim.backends.numba_kernel`; scalar intensities and gains).
     device : str or torch.device, optional
         ``"cpu"`` (default) or a CUDA device, ``backend="torch"`` only.
 
@@ -159,7 +159,7 @@ class ConsensusSDE:
     reproduces a numpy run to rounding); ``torch.Generator`` objects on the
     device (``backend="torch"``) draw there, one ``(rows, C)`` block per
     substep and generator, so their streams too do not depend on how the
-    substeps are split into intervals.  A :class:`~consensus_env.noise.FunctionNoise`
+    substeps are split into intervals.  A :class:`~consensus_env.model.noise.FunctionNoise`
     callable is numpy code: on the torch back end each substep copies the
     relative states to the host and back (a warning says so).
     """
@@ -179,7 +179,7 @@ class ConsensusSDE:
             raise TypeError(f"network must be a Network, found {type(network).__name__}")
         self._kernel = None
         if backend == "numba":
-            from consensus_env import numba_kernel
+            from consensus_env.sim.backends import numba_kernel
 
             self.ops = make_ops("numpy", dtype, device)
             self._kernel = numba_kernel.load()
@@ -351,7 +351,7 @@ class ConsensusSDE:
     def _gain(
         self, gain: GainLike | None, gain_matrix: np.ndarray | None, batch: int
     ) -> tuple[str, np.ndarray]:
-        """Normalise a gain (checked by :func:`~consensus_env.gains.parse_gain`) to
+        """Normalise a gain (checked by :func:`~consensus_env.model.gains.parse_gain`) to
         internal agent-major broadcasting form."""
         form, g = parse_gain(
             gain,
@@ -437,7 +437,7 @@ class ConsensusSDE:
             ``(batch, 1)``, per agent ``(1, N)`` (``K_i = k_i I_n``), or per
             path and agent ``(batch, N)``.  ``(batch,)`` is refused when
             ``batch == N > 1``: it would be per path here but per agent
-            without a batch axis (:mod:`consensus_env.gains`' shape rule).
+            without a batch axis (:mod:`consensus_env.model.gains`' shape rule).
         gain_matrix : array, optional
             ``K`` as ``(n, n)``, per path ``(batch, n, n)`` or
             ``(batch, 1, n, n)``, per agent ``(1, N, n, n)``, or per path and
@@ -664,7 +664,8 @@ class ConsensusSDE:
         drive: Any,
         measure: bool,
     ) -> IntervalResult:
-        """The interval with the compiled kernel (:mod:`consensus_env.numba_kernel`)."""
+        """The interval with the compiled kernel of
+        :mod:`consensus_env.sim.backends.numba_kernel`."""
         if kind != "scalar":
             raise ValueError(
                 "backend='numba' covers scalar gains (common, per path or per agent); "
@@ -1318,7 +1319,7 @@ def simulate(
         a schedule that is piecewise constant between recorded times.  A
         gain of shape ``(N,)`` or a matrix ``(N, n, n)`` with ``paths == N``
         is refused as ambiguous (per path here, per agent in
-        :mod:`consensus_env.lyapunov`): use ``(paths, 1)`` or ``(1, N)``.
+        :mod:`consensus_env.sim.lyapunov`): use ``(paths, 1)`` or ``(1, N)``.
     state_dim : int
         ``n``.
     x0 : ndarray, optional

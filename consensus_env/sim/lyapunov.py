@@ -3,7 +3,7 @@
 For linear noise the disagreement ``delta`` obeys a closed linear SDE (Lemma
 A.3; also for per-agent gains) that ignores the network average, and
 ``log||delta||`` is additive over renormalisations.  The estimator runs the
-one integrator (:meth:`~consensus_env.dynamics.ConsensusSDE.step`) on
+one integrator (:meth:`~consensus_env.sim.dynamics.ConsensusSDE.step`) on
 ``delta`` itself in intervals of length ``interval``; after each interval it
 records ``log||delta||``, removes the average and rescales ``delta`` to unit
 norm (renormalising the disagreement, not the full state, so no cancellation
@@ -20,10 +20,10 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.dynamics import ConsensusSDE, disagreement
-from consensus_env.gains import parse_gain
-from consensus_env.network import Network
-from consensus_env.noise import BoundNoise, NoiseModel
+from consensus_env.model.gains import parse_gain
+from consensus_env.model.network import Network
+from consensus_env.model.noise import BoundNoise, NoiseModel
+from consensus_env.sim.dynamics import ConsensusSDE, disagreement
 
 __all__ = ["LyapunovEstimate", "sample_lyapunov_exponent"]
 
@@ -106,7 +106,7 @@ def sample_lyapunov_exponent(
     gain, gain_matrix :
         One system's gain, shared by every path: a scalar ``k``, per agent
         ``(N,)``, ``K`` as ``(n, n)`` or per agent ``(N, n, n)`` (the no-batch
-        reading of :func:`consensus_env.gains.parse_gain`).
+        reading of :func:`consensus_env.model.gains.parse_gain`).
     paths, horizon, dt :
         Independent paths, run length and Euler-Maruyama step.
     interval : float
@@ -139,7 +139,7 @@ def sample_lyapunov_exponent(
     n_int = max(1, round(horizon / interval))
     n_burn = round(burn / interval)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
-    # No batch axis here: (N,) / (N, n, n) are per agent (consensus_env.gains'
+    # No batch axis here: (N,) / (N, n, n) are per agent (consensus_env.model.gains'
     # shape rule), handed to the batched integrator as (1, N) / (1, N, n, n).
     form, value = parse_gain(gain, gain_matrix, num_agents=network.num_agents, state_dim=state_dim)
     g, gm = (value, None) if gain is not None else (None, value)

@@ -2,7 +2,7 @@
 
 Each check compares a *prediction* (a quantity of :mod:`consensus_env.theory`)
 with a *measurement* (the exact second-moment engine
-:mod:`consensus_env.moments`, a closed form derived here, or Monte Carlo of
+:mod:`consensus_env.exact.dense`, a closed form derived here, or Monte Carlo of
 the one integrator with a standard error), and :func:`judge` turns the
 numbers into a verdict -- ``holds``, ``holds but loose`` (with the ratio) or
 ``fails``.  No verdict is written by hand.

@@ -1,7 +1,7 @@
 """Check recipes of the almost-sure family: Theorems 3.1 (6), 4.3, 4.4, Corollary 4.2.
 
 The measurement is a sample Lyapunov exponent of the one integrator
-(:func:`consensus_env.lyapunov.sample_lyapunov_exponent`, Richardson-corrected
+(:func:`consensus_env.sim.lyapunov.sample_lyapunov_exponent`, Richardson-corrected
 in the step), or the exact exponent of the two-agent geometric Brownian motion.
 """
 
@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from consensus_env import theory as th
-from consensus_env.lyapunov import sample_lyapunov_exponent
+from consensus_env.sim.lyapunov import sample_lyapunov_exponent
 from consensus_env.verify.cases import Case
 
 __all__ = ["check_almost_sure"]

@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.network import Network, make_network
-from consensus_env.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
+from consensus_env.model.network import Network, make_network
+from consensus_env.model.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
 
 __all__ = ["SIGMA", "Case", "Catalogue", "catalogue", "homogeneous_name"]
 

@@ -2,7 +2,7 @@
 
 Each recipe compares the paper's claim (:mod:`consensus_env.theory`) on one
 :class:`~consensus_env.verify.cases.Case` with the exact second-moment engine
-(:mod:`consensus_env.moments`) -- or Monte Carlo for a nonlinear intensity --
+(:mod:`consensus_env.exact.dense`) -- or Monte Carlo for a nonlinear intensity --
 and hands the numbers to ``add`` (:meth:`~consensus_env.verify.judge.CheckList.add`).
 """
 
@@ -12,9 +12,9 @@ from collections.abc import Callable
 
 import numpy as np
 
-from consensus_env import moments as mom
 from consensus_env import theory as th
-from consensus_env.dynamics import simulate
+from consensus_env.exact import dense as mom
+from consensus_env.sim.dynamics import simulate
 from consensus_env.verify.cases import Case
 
 __all__ = [

@@ -1,4 +1,4 @@
-"""Checks of the open-problem models (:mod:`consensus_env.extensions`).
+"""Checks of the open-problem models (:mod:`consensus_env.open_problems`).
 
 One recipe per model, each judged by :func:`~consensus_env.verify.judge.judge`:
 
@@ -9,7 +9,7 @@ One recipe per model, each judged by :func:`~consensus_env.verify.judge.judge`:
   ``p`` and ``rho``;
 * random link failures (i.i.d., Gilbert-Elliott): exact moments against Monte
   Carlo, the SDE threshold against Corollary 4.1 for every ``p`` (a theorem of
-  :mod:`~consensus_env.extensions.link_failure`); curve rate and threshold
+  :mod:`~consensus_env.open_problems.link_failure`); curve rate and threshold
   against ``p``;
 * leader tracking: exact tracking error against Monte Carlo, the star closed
   form, the ramp's steady state;
@@ -31,20 +31,20 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env import moments as mom
 from consensus_env import theory as th
-from consensus_env.extensions.delay import DelayedConsensus, delay_tradeoff, noise_free_limit
-from consensus_env.extensions.discrete import (
+from consensus_env.exact import dense as mom
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import HomogeneousNoise
+from consensus_env.open_problems.delay import DelayedConsensus, delay_tradeoff, noise_free_limit
+from consensus_env.open_problems.discrete import (
     DiscreteConsensus,
     circulant_threshold,
     continuous_limit,
     two_agent_threshold,
 )
-from consensus_env.extensions.laws import BernoulliFading, DitheredLogQuantizer
-from consensus_env.extensions.leader import LeaderTracking
-from consensus_env.extensions.link_failure import LinkFailures
-from consensus_env.network import make_network
-from consensus_env.noise import HomogeneousNoise
+from consensus_env.open_problems.laws import BernoulliFading, DitheredLogQuantizer
+from consensus_env.open_problems.leader import LeaderTracking
+from consensus_env.open_problems.link_failure import LinkFailures
 
 __all__ = [
     "check_delay",

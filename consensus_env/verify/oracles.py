@@ -11,9 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env import moments as mom
-from consensus_env.dynamics import simulate
-from consensus_env.network import Network
+from consensus_env.exact import dense as mom
+from consensus_env.model.network import Network
+from consensus_env.sim.dynamics import simulate
 from consensus_env.verify.cases import Case
 
 __all__ = ["benchmark_moment_engine", "check_engine"]

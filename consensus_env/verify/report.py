@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env import moments as mom
 from consensus_env import theory as th
-from consensus_env.network import make_network
+from consensus_env.exact import dense as mom
+from consensus_env.model.network import make_network
 from consensus_env.verify.cases import Case
 from consensus_env.verify.judge import LOOSE_RATIO, Check
 

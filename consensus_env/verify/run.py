@@ -5,9 +5,9 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from consensus_env import moments as mom
-from consensus_env.network import make_network
-from consensus_env.noise import HomogeneousNoise
+from consensus_env.exact import dense as mom
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import HomogeneousNoise
 from consensus_env.verify.almost_sure import check_almost_sure
 from consensus_env.verify.cases import SIGMA, catalogue, homogeneous_name
 from consensus_env.verify.judge import CheckList

@@ -16,7 +16,7 @@ from agents.adaptive import (
 from agents.base import StepContext
 from agents.baselines import exact_expected_return, exact_optimal_constant
 from consensus_env.envs.agent_batch import AgentBatch
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 
 FROZEN = dict(gain_low=0.0, gain_mapping="linear")
 

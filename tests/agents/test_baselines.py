@@ -15,7 +15,7 @@ from agents.baselines import (
     oracle_k_star_policy,
     small_gain_policy,
 )
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 from consensus_env.theory import k_star, small_gain_condition
 from training.evaluate import evaluate
 

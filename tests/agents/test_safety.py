@@ -9,8 +9,8 @@ from gymnasium.utils import seeding
 from agents.base import AgentGains, ConstantGain, StepContext
 from agents.safety import SafetyLayer
 from consensus_env.envs.agent_batch import AgentBatch
-from consensus_env.moments import MomentEngine, ms_gain_threshold
-from consensus_env.scenarios import get_scenario
+from consensus_env.exact.dense import MomentEngine, ms_gain_threshold
+from consensus_env.scenario.spec import get_scenario
 
 
 def _ctx(b: int, meas=None) -> StepContext:

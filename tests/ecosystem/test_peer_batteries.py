@@ -4,7 +4,7 @@ Gymnasium's and SB3's ``check_env`` (render check included), SB3's
 ``VecCheckNan`` over a short rollout, and PettingZoo's battery
 (``parallel_api_test``, ``parallel_seed_test``, ``render_test``,
 ``max_cycles_test``, ``state_test`` and ``api_test`` on the AEC form).  The
-presets are read from :data:`consensus_env.scenarios.PRESETS`, so a new
+presets are read from :data:`consensus_env.scenario.spec.PRESETS`, so a new
 preset is tested by the peers automatically.
 """
 
@@ -28,7 +28,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 import consensus_env  # noqa: F401  (registers the Gymnasium id)
 from consensus_env.envs import noisy_consensus_v0
 from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID
-from consensus_env.scenarios import PRESETS
+from consensus_env.scenario.spec import PRESETS
 
 PRESET_NAMES = sorted(PRESETS)
 #: Short episodes keep the battery to seconds per preset (the checks are of

@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from training.sweep import load_metrics, run_sweep
-from training.sweep_spec import parse_sweep
+from training.sweeps.run import load_metrics, run_sweep
+from training.sweeps.spec import parse_sweep
 
 MC = {"kind": "montecarlo", "paths": 32, "horizon": 1.0, "dt": 0.05, "seed": 1}
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from training.train import TrainConfig, load_checkpoint_model, train
+from training.learners.sb3 import TrainConfig, load_checkpoint_model, train
 
 HP = """
 consensus_env/GainTuning-v0:
@@ -156,8 +156,8 @@ def test_version_and_help_defaults(capsys) -> None:
 
 # ------------------------------------------------------- relative paths
 def test_compare_summary_paths_are_relative(tmp_path: Path) -> None:
-    from consensus_env.scenarios import get_scenario
-    from training.compare import compare
+    from consensus_env.scenario.spec import get_scenario
+    from training.compare.run import compare
 
     sc = get_scenario("ring10", horizon=1.0, control_interval=0.1, substeps=5)
     res = compare(sc, budget=60, timesteps=200, episodes=4, out_dir=tmp_path, progress_bar=False)

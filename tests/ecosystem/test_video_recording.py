@@ -16,7 +16,7 @@ import pytest
 
 import consensus_env  # noqa: F401  (registers the Gymnasium id)
 from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID
-from consensus_env.scenarios import PRESETS
+from consensus_env.scenario.spec import PRESETS
 
 pytest.importorskip("moviepy", reason="video recording needs moviepy (the dev extra)")
 imageio = pytest.importorskip("imageio", reason="reading videos back needs imageio")

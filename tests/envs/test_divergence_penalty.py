@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.envs.core import EpisodeBatch
+from consensus_env.envs.episode_batch import EpisodeBatch
 from consensus_env.envs.rewards import divergence_penalty
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 
 GAINS = [0.0, 0.01, 0.3, 1.0, 2.22, 5.0, 20.0, 1e3, 1e5, 1e8, 1e10]
 

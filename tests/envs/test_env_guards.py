@@ -101,9 +101,9 @@ def test_unknown_reset_options_are_refused_everywhere() -> None:
 
 
 def test_function_noise_cannot_corrupt_the_state() -> None:
-    from consensus_env.dynamics import simulate
-    from consensus_env.network import make_network
-    from consensus_env.noise import FunctionNoise
+    from consensus_env.model.network import make_network
+    from consensus_env.model.noise import FunctionNoise
+    from consensus_env.sim.dynamics import simulate
 
     def in_place(rel: np.ndarray) -> np.ndarray:
         np.multiply(rel, 0.1, out=rel)
@@ -117,9 +117,9 @@ def test_function_noise_cannot_corrupt_the_state() -> None:
 
 
 def test_simulate_refuses_a_gain_that_is_per_path_or_per_agent() -> None:
-    from consensus_env.dynamics import simulate
-    from consensus_env.network import make_network
-    from consensus_env.noise import HomogeneousNoise
+    from consensus_env.model.network import make_network
+    from consensus_env.model.noise import HomogeneousNoise
+    from consensus_env.sim.dynamics import simulate
 
     net, noise = make_network("ring", num_agents=6), HomogeneousNoise(0.5)
     k = np.linspace(0.5, 1.5, 6)
@@ -132,9 +132,9 @@ def test_simulate_refuses_a_gain_that_is_per_path_or_per_agent() -> None:
 
 @pytest.mark.parametrize("dt", [np.inf, np.nan, 0.0, -1.0])
 def test_integrator_refuses_a_non_finite_interval(dt: float) -> None:
-    from consensus_env.dynamics import ConsensusSDE
-    from consensus_env.network import make_network
-    from consensus_env.noise import HomogeneousNoise
+    from consensus_env.model.network import make_network
+    from consensus_env.model.noise import HomogeneousNoise
+    from consensus_env.sim.dynamics import ConsensusSDE
 
     sde = ConsensusSDE(make_network("ring", num_agents=5), HomogeneousNoise(0.5), 1)
     x = np.random.default_rng(0).standard_normal((2, 5, 1))

@@ -11,7 +11,7 @@ from consensus_env.envs.agent_batch import AgentBatch
 from consensus_env.envs.observations import ObservationOptions
 from consensus_env.envs.parallel import NoisyConsensusParallelEnv
 from consensus_env.envs.shared_policy import SharedPolicyVecEnv
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 
 FAST = dict(horizon=1.0, control_interval=0.1, substeps=5)
 ALL = dict(share_reciprocal=True, link_stats=True, agent_id=True, degree_feature=True)

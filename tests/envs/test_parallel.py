@@ -11,7 +11,6 @@ from pettingzoo.test import api_test, parallel_api_test
 from pettingzoo.utils.conversions import parallel_to_aec
 
 from consensus_env import parallel_env
-from consensus_env.dynamics import ConsensusSDE
 from consensus_env.envs import noisy_consensus_v0
 from consensus_env.envs.parallel import (
     NOISY_CONSENSUS_ID,
@@ -20,7 +19,8 @@ from consensus_env.envs.parallel import (
     make_parallel,
     nominal_scale,
 )
-from consensus_env.scenarios import Scenario, get_scenario
+from consensus_env.scenario.spec import Scenario, get_scenario
+from consensus_env.sim.dynamics import ConsensusSDE
 
 
 def random_actions(env: NoisyConsensusParallelEnv, rng: np.random.Generator) -> dict:

@@ -8,7 +8,7 @@ import pytest
 from consensus_env.envs.parallel import parallel_env
 from consensus_env.envs.rewards import REWARD_BOUND, step_reward
 from consensus_env.envs.vector import GainTuningVectorEnv
-from consensus_env.scenarios import resolve_scenario
+from consensus_env.scenario.spec import resolve_scenario
 
 
 def test_step_reward_equations() -> None:

@@ -49,7 +49,7 @@ def test_ppo_trains_at_the_widest_gain_range() -> None:
 
 def test_shared_policy_adapter_rewards_are_finite_float32() -> None:
     from consensus_env.envs.shared_policy import SharedPolicyVecEnv
-    from consensus_env.scenarios import get_scenario
+    from consensus_env.scenario.spec import get_scenario
 
     sc = get_scenario("hetero_ring10", gain_high=1e12, horizon=1.0, substeps=2)
     venv = VecCheckNan(SharedPolicyVecEnv(sc, 2, seed=0), raise_exception=True)

@@ -8,12 +8,12 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.vec_env import VecMonitor
 
 from consensus_env import parallel_env
-from consensus_env.dynamics import ConsensusSDE
 from consensus_env.envs.shared_policy import (
     SharedPolicyAdapter,
     SharedPolicyVecEnv,
     play,
 )
+from consensus_env.sim.dynamics import ConsensusSDE
 
 
 def test_rows_equal_parallel_envs_including_autoreset() -> None:

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from gymnasium.vector import AutoresetMode
 
-from consensus_env.dynamics import ConsensusSDE
 from consensus_env.envs.gain_tuning import GainTuningEnv
 from consensus_env.envs.vector import GainTuningVectorEnv
+from consensus_env.sim.dynamics import ConsensusSDE
 
 # 4-step episodes so that 13 steps cross several autoresets.
 SHORT = {"horizon": 0.4}

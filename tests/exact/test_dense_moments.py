@@ -13,7 +13,7 @@ from consensus_env import (
     make_network,
     simulate,
 )
-from consensus_env import moments as mom
+from consensus_env.exact import dense as mom
 from consensus_env.theory import two_agent_exact
 
 Z = 4.0  # z-test threshold (several tests, fixed seeds)
@@ -304,9 +304,9 @@ def test_full_second_moment_per_agent_gains() -> None:
 @pytest.mark.parametrize("coupling", ["independent", "symmetric"])
 def test_interval_operator_equals_em_recursion(coupling: str) -> None:
     """The assembled interval matrix reproduces ``substeps`` steps of recursion (EM)."""
-    from consensus_env.moments import MomentEngine
-    from consensus_env.network import make_network
-    from consensus_env.noise import MatrixNoise
+    from consensus_env.exact.dense import MomentEngine
+    from consensus_env.model.network import make_network
+    from consensus_env.model.noise import MatrixNoise
 
     net = make_network("star", num_agents=4)
     rng = np.random.default_rng(3)
@@ -324,7 +324,7 @@ def test_interval_operator_equals_em_recursion(coupling: str) -> None:
 
 def test_minimise_gains_is_the_one_optimiser() -> None:
     """Grid + Brent for a constant (surviving an infinite region), L-BFGS-B for a vector."""
-    from consensus_env.moments import minimise_gains
+    from consensus_env.exact.dense import minimise_gains
 
     def cost(k: float) -> float:
         return (k - 1.3) ** 2 if k < 3.0 else np.inf
@@ -347,7 +347,7 @@ def test_minimise_gains_is_the_one_optimiser() -> None:
 
 
 def test_integrated_disagreement_is_the_integral_of_the_msd() -> None:
-    from consensus_env.moments import MomentEngine
+    from consensus_env.exact.dense import MomentEngine
 
     net = make_network("ring", num_agents=4)
     eng = MomentEngine(net, HomogeneousNoise(0.3), 1)

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.large_moments import SparseEMMoments
-from consensus_env.moments import MomentEngine
-from consensus_env.network import make_network
-from consensus_env.noise import ChannelNoise, HomogeneousNoise, MatrixNoise
+from consensus_env.exact.dense import MomentEngine
+from consensus_env.exact.sparse import SparseEMMoments
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import ChannelNoise, HomogeneousNoise, MatrixNoise
 
 
 def _hetero(net, coupling: str, seed: int = 0):

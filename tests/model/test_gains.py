@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env import ConsensusSDE, HomogeneousNoise, make_network, moments, theory
-from consensus_env.gains import (
+from consensus_env import ConsensusSDE, HomogeneousNoise, make_network, theory
+from consensus_env.exact import dense as moments
+from consensus_env.model.gains import (
     GAIN_FORMS,
     agent_gain_matrices,
     common_gain_matrix,
@@ -86,8 +87,8 @@ def test_simulator_moments_and_theory_share_the_validator() -> None:
 def test_one_shape_rule_when_batch_equals_num_agents() -> None:
     """(N,) is per agent without a batch axis; with batch == N it is refused, and the
     broadcast spellings (batch, 1) / (1, N) mean per path / per agent everywhere."""
-    from consensus_env.dynamics import simulate
-    from consensus_env.lyapunov import sample_lyapunov_exponent
+    from consensus_env.sim.dynamics import simulate
+    from consensus_env.sim.lyapunov import sample_lyapunov_exponent
 
     net, noise = make_network("ring", num_agents=5), HomogeneousNoise(0.3)
     sde = ConsensusSDE(net, noise, 1)

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import consensus_env.network as network_mod
-from consensus_env.network import TOPOLOGIES, Network, make_network
+import consensus_env.model.network as network_mod
+from consensus_env.model.network import TOPOLOGIES, Network, make_network
 
 
 @pytest.mark.parametrize(

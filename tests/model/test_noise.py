@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.network import make_network
-from consensus_env.noise import (
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import (
     ChannelNoise,
     FunctionNoise,
     HomogeneousNoise,

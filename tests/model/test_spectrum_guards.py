@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from consensus_env.constants import DENSE_SPECTRUM_LIMIT as DENSE_LIMIT
-from consensus_env.network import make_network
+from consensus_env.model.network import make_network
 
 
 def test_sparse_ring_matches_the_closed_form() -> None:
@@ -35,7 +35,7 @@ def test_sparse_path_matches_the_closed_form() -> None:
     ],
 )
 def test_sparse_path_is_certified_or_not_computed(monkeypatch, name: str, kw: dict) -> None:
-    import consensus_env.network as network
+    import consensus_env.model.network as network
 
     monkeypatch.setattr(network, "DENSE_SPECTRUM_LIMIT", 100)  # the sparse path, a cheap oracle
     net = make_network(name, **kw)
@@ -58,8 +58,8 @@ def test_ring_of_ten_to_the_five_finishes() -> None:
 
 
 def test_theory_refuses_a_spectrum_that_was_not_computed(monkeypatch) -> None:
-    import consensus_env.network as network
-    from consensus_env.noise import HomogeneousNoise
+    import consensus_env.model.network as network
+    from consensus_env.model.noise import HomogeneousNoise
     from consensus_env.theory import theorem_4_1
 
     net = make_network("ring", num_agents=50)

@@ -6,11 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.extensions.delay import DelayedConsensus
-from consensus_env.extensions.leader import LeaderTracking
-from consensus_env.extensions.link_failure import LinkFailures
-from consensus_env.network import Network
-from consensus_env.noise import HomogeneousNoise
+from consensus_env.model.network import Network
+from consensus_env.model.noise import HomogeneousNoise
+from consensus_env.open_problems.delay import DelayedConsensus
+from consensus_env.open_problems.leader import LeaderTracking
+from consensus_env.open_problems.link_failure import LinkFailures
 
 TWO_PAIRS = np.kron(np.eye(2), np.array([[0.0, 1.0], [1.0, 0.0]]))  # 0-1 and 2-3
 

@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from consensus_env.extensions.delay import (
+from consensus_env.exact.dense import MomentEngine
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import HomogeneousNoise
+from consensus_env.open_problems.delay import (
     DelayedConsensus,
     check_delay,
     delay_tradeoff,
     noise_free_limit,
 )
-from consensus_env.moments import MomentEngine
-from consensus_env.network import make_network
-from consensus_env.noise import HomogeneousNoise
 
 RING = make_network("ring", num_agents=5)
 NOISE = HomogeneousNoise(0.5)

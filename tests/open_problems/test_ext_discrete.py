@@ -3,15 +3,15 @@
 import numpy as np
 import pytest
 
-from consensus_env.extensions.discrete import (
+from consensus_env.model.network import make_network
+from consensus_env.open_problems.discrete import (
     DiscreteConsensus,
     circulant_threshold,
     continuous_limit,
     is_circulant,
     two_agent_threshold,
 )
-from consensus_env.extensions.laws import BernoulliFading, DitheredLogQuantizer, GaussianFactor
-from consensus_env.network import make_network
+from consensus_env.open_problems.laws import BernoulliFading, DitheredLogQuantizer, GaussianFactor
 
 RING = make_network("ring", num_agents=6)
 

@@ -6,14 +6,14 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from consensus_env.envs.core import EpisodeBatch
-from consensus_env.extensions.delay import DelayedConsensus
-from consensus_env.extensions.discrete import DiscreteConsensus
-from consensus_env.extensions.laws import BernoulliFading
-from consensus_env.extensions.leader import LeaderTracking
-from consensus_env.extensions.link_failure import LinkFailures
-from consensus_env.noise import HomogeneousNoise
-from consensus_env.scenarios import PRESETS, resolve_scenario
+from consensus_env.envs.episode_batch import EpisodeBatch
+from consensus_env.model.noise import HomogeneousNoise
+from consensus_env.open_problems.delay import DelayedConsensus
+from consensus_env.open_problems.discrete import DiscreteConsensus
+from consensus_env.open_problems.laws import BernoulliFading
+from consensus_env.open_problems.leader import LeaderTracking
+from consensus_env.open_problems.link_failure import LinkFailures
+from consensus_env.scenario.spec import PRESETS, resolve_scenario
 
 OPEN_PRESETS = ("fading_ring10", "link_failure_ring10", "delay_ring10", "leader_ring10")
 
@@ -177,7 +177,7 @@ def test_exact_expected_return_matches_episode_returns(name, overrides, gain):
 
 def test_exact_optimal_constant_baseline_for_an_open_problem():
     from agents.baselines import exact_expected_return, exact_optimal_constant
-    from training.compare import baselines
+    from training.compare.run import baselines
 
     sc = resolve_scenario("delay_ring10", graph_params={"num_agents": 4}, horizon=1.0)
     pol = exact_optimal_constant(sc)
@@ -195,8 +195,8 @@ def test_exact_optimal_constant_baseline_for_an_open_problem():
 
 
 def test_simulate_cli_summary_runs_the_open_problem_chain():
-    from consensus_env.extensions.montecarlo import simulate_scenario
-    from training.montecarlo import monte_carlo_summary
+    from consensus_env.open_problems.paths import simulate_scenario
+    from training.simulate import monte_carlo_summary
 
     sc = resolve_scenario("link_failure_ring10", graph_params={"num_agents": 5})
     res = simulate_scenario(sc, 2.0, paths=3000, horizon=1.0, seed=1)

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from consensus_env.extensions.laws import (
+from consensus_env.open_problems.laws import (
     BernoulliFading,
     DitheredLogQuantizer,
     GaussianFactor,

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from consensus_env.extensions.leader import LeaderTracking
-from consensus_env.network import make_network
-from consensus_env.noise import ChannelNoise, HomogeneousNoise
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import ChannelNoise, HomogeneousNoise
+from consensus_env.open_problems.leader import LeaderTracking
 
 RING = make_network("ring", num_agents=6)
 

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from consensus_env.dynamics import ConsensusSDE
-from consensus_env.extensions.link_failure import LinkFailures
-from consensus_env.network import make_network
-from consensus_env.noise import ChannelNoise, HomogeneousNoise
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import ChannelNoise, HomogeneousNoise
+from consensus_env.open_problems.link_failure import LinkFailures
+from consensus_env.sim.dynamics import ConsensusSDE
 
 RING = make_network("ring", num_agents=4)
 NOISE = HomogeneousNoise(0.5)
@@ -46,7 +46,7 @@ def test_markov_recursion_against_enumerated_mode_sequences():
 
 
 def test_all_links_up_is_the_plain_integrator_chain():
-    from consensus_env.moments import MomentEngine
+    from consensus_env.exact.dense import MomentEngine
 
     lf = LinkFailures(RING, NOISE, 1.0, dt=0.1, substeps=5)
     sde = ConsensusSDE(RING, NOISE)

@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from consensus_env.network import Network
-from consensus_env.scenarios import Scenario, get_scenario, resolve_scenario
+from consensus_env.model.network import Network
+from consensus_env.scenario.spec import Scenario, get_scenario, resolve_scenario
 
 
 def _yaml(tmp_path: Path, text: str) -> Path:
@@ -111,7 +111,7 @@ def test_fixed_gain_outside_the_range_is_refused(capsys, tmp_path: Path) -> None
     ],
 )
 def test_graph_errors_name_the_argument(spec, params, error, message) -> None:
-    from consensus_env.network import make_network
+    from consensus_env.model.network import make_network
 
     with pytest.raises(error, match=message):
         make_network(spec, **params)

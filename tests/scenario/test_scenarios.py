@@ -11,7 +11,7 @@ import pytest
 import consensus_env  # noqa: F401
 from consensus_env.envs.gain_tuning import make_scenario
 from consensus_env.envs.registration import GAIN_TUNING_ID
-from consensus_env.scenarios import PRESETS, Scenario
+from consensus_env.scenario.spec import PRESETS, Scenario
 
 
 def test_presets_build_envs() -> None:
@@ -79,7 +79,7 @@ def test_missing_file_and_bad_types(tmp_path: Path) -> None:
 def test_resolver_accepts_every_input_kind(tmp_path: Path) -> None:
     from types import MappingProxyType
 
-    from consensus_env.scenarios import resolve_scenario
+    from consensus_env.scenario.spec import resolve_scenario
 
     ref = resolve_scenario("hetero_ring10", horizon=2.0)
     assert ref.horizon == 2.0 and ref.noise == "channel"
@@ -118,8 +118,8 @@ def test_every_resolver_is_the_one_resolver() -> None:
 
     from consensus_env.envs.parallel import parallel_env
     from consensus_env.envs.shared_policy import SharedPolicyVecEnv
-    from consensus_env.scenarios import get_scenario, resolve_scenario
-    from training import envs as training_envs
+    from consensus_env.scenario.spec import get_scenario, resolve_scenario
+    from training import env_factory as training_envs
 
     assert get_scenario is resolve_scenario
     assert training_envs.resolve_scenario is resolve_scenario
@@ -132,7 +132,7 @@ def test_every_resolver_is_the_one_resolver() -> None:
 
 
 def test_presets_are_immutable() -> None:
-    from consensus_env.scenarios import resolve_scenario
+    from consensus_env.scenario.spec import resolve_scenario
 
     first = resolve_scenario("hetero_ring10")
     first.graph_params["num_agents"] = 3

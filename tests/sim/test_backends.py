@@ -16,11 +16,11 @@ import sys
 import numpy as np
 import pytest
 
-import consensus_env.dynamics as dynamics
-from consensus_env.dynamics import ConsensusSDE, simulate
-from consensus_env.moments import em_second_moment
-from consensus_env.network import make_network
-from consensus_env.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
+import consensus_env.sim.dynamics as dynamics
+from consensus_env.exact.dense import em_second_moment
+from consensus_env.model.network import make_network
+from consensus_env.model.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
+from consensus_env.sim.dynamics import ConsensusSDE, simulate
 
 torch = pytest.importorskip("torch")
 
@@ -236,7 +236,7 @@ def test_bad_backend_device_dtype_and_mixing_rejected() -> None:
 
 def test_import_does_not_import_torch_or_numba() -> None:
     code = (
-        "import sys, consensus_env, consensus_env.dynamics, consensus_env.large_moments; "
+        "import sys, consensus_env, consensus_env.sim.dynamics, consensus_env.exact.sparse; "
         "print('torch' in sys.modules, 'numba' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

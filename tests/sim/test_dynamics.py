@@ -15,10 +15,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import consensus_env.dynamics as dynamics
-from consensus_env.dynamics import ConsensusSDE, disagreement, simulate
-from consensus_env.network import Network, make_network
-from consensus_env.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
+import consensus_env.sim.dynamics as dynamics
+from consensus_env.model.network import Network, make_network
+from consensus_env.model.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
+from consensus_env.sim.dynamics import ConsensusSDE, disagreement, simulate
 
 
 # --------------------------------------------------------------- oracles

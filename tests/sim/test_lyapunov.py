@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from consensus_env import FunctionNoise, HomogeneousNoise, make_network
-from consensus_env.lyapunov import sample_lyapunov_exponent
+from consensus_env.sim.lyapunov import sample_lyapunov_exponent
 from consensus_env.theory import two_agent_exact
 
 

@@ -9,10 +9,10 @@ import pytest
 
 from agents.base import ConstantGain
 from agents.baselines import k_star_policy
-from consensus_env.scenarios import get_scenario
-from training.compare import compare, load_rl_policy
+from consensus_env.scenario.spec import get_scenario
+from training.compare.run import compare, load_rl_policy
 from training.evaluate import evaluate, rollout
-from training.train import TrainConfig, train
+from training.learners.sb3 import TrainConfig, train
 
 FAST = dict(horizon=1.0, control_interval=0.1, substeps=5)
 
@@ -92,8 +92,8 @@ def test_train_save_load_evaluate_round_trip(tmp_path: Path) -> None:
 @pytest.mark.parametrize("scenario", ["a", "b"])
 def test_compare_end_to_end_tiny(tmp_path: Path, scenario: str) -> None:
     overrides = dict(FAST)
-    from consensus_env.scenarios import get_scenario as gs
-    from training.compare import ALIASES
+    from consensus_env.scenario.spec import get_scenario as gs
+    from training.compare.run import ALIASES
 
     sc = gs(ALIASES[scenario], **overrides)
     res = compare(sc, budget=60, timesteps=400, episodes=16, out_dir=tmp_path, progress_bar=False)

@@ -10,7 +10,7 @@ import math
 import numpy as np
 import pytest
 
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 
 RING = get_scenario("ring10")
 
@@ -35,7 +35,7 @@ RING = get_scenario("ring10")
 @pytest.mark.parametrize("which", ["feedback", "agents"])
 def test_cma_options_are_checked_before_the_search(which: str, kwargs: dict, message: str) -> None:
     pytest.importorskip("cmaes")
-    from training.policy_search import search_agent_gains, search_feedback
+    from training.learners.cmaes import search_agent_gains, search_feedback
 
     if which == "agents":
         fn, sc = search_agent_gains, get_scenario("hetero_ring10", horizon=1.0)
@@ -48,7 +48,7 @@ def test_cma_options_are_checked_before_the_search(which: str, kwargs: dict, mes
 
 def test_cma_population_is_an_integer_of_at_least_two() -> None:
     pytest.importorskip("cmaes")
-    from training.policy_search import search_agent_gains
+    from training.learners.cmaes import search_agent_gains
 
     sc = get_scenario("hetero_ring10", horizon=1.0)
     for pop in (1, 3, 4.5, True):  # below 4: cmaes divides by zero
@@ -154,7 +154,7 @@ def test_a_per_agent_policy_on_a_central_scenario_is_named(tmp_path, capsys) -> 
     ],
 )
 def test_mappo_settings_are_checked(field: str, value) -> None:
-    from training.mappo import MAPPOConfig
+    from training.learners.mappo import MAPPOConfig
 
     MAPPOConfig().validate()  # the defaults pass
     with pytest.raises(ValueError, match=f"{field} must be"):
@@ -164,8 +164,8 @@ def test_mappo_settings_are_checked(field: str, value) -> None:
 # ------------------------------------------------------------------ sweeps
 @pytest.mark.parametrize("num_cpus", [0, -2, 1.5, True])
 def test_sweep_num_cpus(tmp_path, num_cpus) -> None:
-    from training.sweep import run_sweep
-    from training.sweep_spec import parse_sweep
+    from training.sweeps.run import run_sweep
+    from training.sweeps.spec import parse_sweep
 
     spec = parse_sweep({"defaults": {"kind": "montecarlo"}, "grid": {"sigma": [0.3]}})
     with pytest.raises(ValueError, match="num_cpus must be an integer >= 1"):
@@ -174,8 +174,8 @@ def test_sweep_num_cpus(tmp_path, num_cpus) -> None:
 
 
 def test_sweep_search_seed(tmp_path) -> None:
-    from training.sweep import run_sweep
-    from training.sweep_spec import parse_sweep
+    from training.sweeps.run import run_sweep
+    from training.sweeps.spec import parse_sweep
 
     pytest.importorskip("ray.tune")
     spec = parse_sweep({"defaults": {"kind": "montecarlo"}, "grid": {"sigma": [0.3, 0.5]}})

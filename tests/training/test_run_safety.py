@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from training.eval_history import BEST_META
+from training.learners.eval_history import BEST_META
+from training.learners.sb3 import TrainConfig, train
 from training.rundir import RunFolderError
-from training.train import TrainConfig, train
 
 HP = """
 consensus_env/GainTuning-v0:
@@ -107,8 +107,8 @@ def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(
 
 
 def test_compare_writes_under_out_whatever_the_scenario_name(tmp_path: Path) -> None:
-    from consensus_env.scenarios import get_scenario
-    from training.compare import compare
+    from consensus_env.scenario.spec import get_scenario
+    from training.compare.run import compare
 
     sc = get_scenario("ring10", name="../../escape", **FAST)
     out = tmp_path / "deep" / "out"

@@ -179,8 +179,8 @@ def test_evaluate_refuses_a_used_folder(tmp_path: Path, capsys) -> None:
 
 
 def test_sweep_name_from_file_stays_one_component(tmp_path: Path, monkeypatch) -> None:
-    from training.sweep import run_sweep
-    from training.sweep_spec import parse_sweep
+    from training.sweeps.run import run_sweep
+    from training.sweeps.spec import parse_sweep
 
     monkeypatch.chdir(tmp_path)
     spec = parse_sweep(

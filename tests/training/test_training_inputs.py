@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 from training.cli import main
 from training.hyperparams import load_hyperparams
-from training.train import TrainConfig, train
+from training.learners.sb3 import TrainConfig, train
 
 ENV = "consensus_env/GainTuning-v0"
 FAST = {"horizon": 1.0, "substeps": 2}
@@ -62,7 +62,7 @@ def test_sb3_assertion_becomes_a_clear_error(tmp_path: Path) -> None:
 
 
 def test_missing_vecnormalize_is_an_error(tmp_path: Path) -> None:
-    from training.compare import load_rl_policy
+    from training.compare.run import load_rl_policy
 
     hp = _hp(
         tmp_path,
@@ -102,7 +102,7 @@ def test_cli_os_errors_name_the_path(tmp_path: Path, capsys) -> None:
 
 
 def test_model_on_another_scenario_is_a_clear_error(tmp_path: Path) -> None:
-    from training.compare import load_rl_policy
+    from training.compare.run import load_rl_policy
 
     res = train(
         TrainConfig(

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from consensus_env import HomogeneousNoise, make_network
-from consensus_env import moments as mom
 from consensus_env import theory as th
 from consensus_env import verify as vf
+from consensus_env.exact import dense as mom
 
 
 def test_judge_relations() -> None:

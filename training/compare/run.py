@@ -49,15 +49,15 @@ from agents.baselines import (
     small_gain_policy,
 )
 from agents.safety import SafetyLayer
-from consensus_env.extensions.episodes import has_open_problem_fields
-from consensus_env.extensions.returns import supports_exact_return
-from consensus_env.scenarios import Scenario
-from training.envs import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
+from consensus_env.envs.open_problem_intervals import has_open_problem_fields
+from consensus_env.scenario.returns import supports_exact_return
+from consensus_env.scenario.spec import Scenario
+from training.env_factory import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.learners.sb3 import TrainConfig, TrainResult, load_checkpoint_model, train
+from training.learners.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
-from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.stats import bootstrap_ci
-from training.train import TrainConfig, TrainResult, load_checkpoint_model, train
 
 __all__ = [
     "ALIASES",
@@ -199,7 +199,7 @@ def load_rl_policy(
     """
     import pickle
 
-    from training.learners import is_recurrent
+    from training.learners.registry import is_recurrent
 
     meta_file = Path(model_path).parent / "policy.json"
     meta = json.loads(meta_file.read_text()) if meta_file.exists() else {}
@@ -312,11 +312,11 @@ def compare(
     hyperparams : path, optional
         RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
     algo : str
-        Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
+        Learner (:mod:`training.learners.registry`): ``ppo`` (default), ``recurrent_ppo``,
         or, on the central env, ``sac``/``td3``.
     also : tuple of str
         Further learners with their own ``budget``: ``"cmaes"`` -- CMA-ES from
-        simulated returns (:mod:`training.policy_search`): per-agent gains on
+        simulated returns (:mod:`training.learners.cmaes`): per-agent gains on
         per-agent scenarios, a feedback law on the online sigma estimate on
         central ones.
     overwrite : bool
@@ -339,7 +339,7 @@ def compare(
     for extra in also:
         if extra != "cmaes":
             raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
-        from training.policy_search import check_search
+        from training.learners.cmaes import check_search
 
         check_search(sc, budget_seconds=budget, seed=seed)
     if algo == "mappo" and env_id != NOISY_CONSENSUS_ID:
@@ -412,7 +412,7 @@ def _compare_in(
     )
     t1 = time.perf_counter()
     if algo == "mappo":
-        from training.mappo import load_mappo_policy, mappo_config, train_mappo
+        from training.learners.mappo import load_mappo_policy, mappo_config, train_mappo
 
         if not multi:
             raise ValueError("algo='mappo' needs a per-agent scenario (NoisyConsensus-v0)")
@@ -455,7 +455,7 @@ def _compare_in(
     for extra in also:
         if extra != "cmaes":
             raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
-        from training.policy_search import search
+        from training.learners.cmaes import search
 
         t3 = time.perf_counter()
         found = search(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")

@@ -31,7 +31,7 @@ import numpy as np
 
 from agents.adaptive import EstimateFeedback
 from agents.base import AgentGains, Policy
-from consensus_env.scenarios import Scenario
+from consensus_env.scenario.spec import Scenario
 from training.evaluate import rollout
 
 __all__ = ["SearchResult", "check_search", "search", "search_agent_gains", "search_feedback"]
@@ -81,7 +81,7 @@ def search_agent_gains(
         Stop after this many generations (exact, reproducible runs).
     out_dir : path, optional
         Where to write ``learning_curve.csv`` (columns as
-        :mod:`training.selection`: agent-steps, wall seconds, mean, median and
+        :mod:`training.learners.selection`: agent-steps, wall seconds, mean, median and
         ``CVaR_95`` of the CMA-ES mean's returns on the generation's episodes).
 
     Raises

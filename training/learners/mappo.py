@@ -7,7 +7,7 @@ home-made): the batched TorchRL env
 :class:`~torchrl.modules.MultiAgentMLP` actor with shared parameters that sees
 one agent's observation (decentralised execution; with ``actor="gnn"`` a
 graph actor that also reads learned messages from its neighbours,
-:mod:`training.gnn`), a centralised critic (centralised training) that sees
+:mod:`training.learners.gnn`), a centralised critic (centralised training) that sees
 every agent's observation
 (``critic_input="observations"``, a centralised
 :class:`~torchrl.modules.MultiAgentMLP`) or the env's global ``state``
@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Policy, StepContext
-from consensus_env.scenarios import Scenario, resolve_scenario
+from consensus_env.scenario.spec import Scenario, resolve_scenario
 
 __all__ = [
     "MAPPOConfig",
@@ -66,9 +66,9 @@ __all__ = [
 
 #: What the centralised critic reads.
 CRITIC_INPUTS = ("observations", "state")
-#: Actor networks: a per-agent MLP, or message passing over the graph (training.gnn).
+#: Actor networks: a per-agent MLP, or message passing over the graph (training.learners.gnn).
 ACTORS = ("mlp", "gnn")
-#: Evaluation episodes are seeded from ``seed + EVAL_OFFSET`` (as in ``training.train``).
+#: Evaluation episodes are seeded from ``seed + EVAL_OFFSET`` (as in ``training.learners.sb3``).
 EVAL_OFFSET = 10_000
 
 
@@ -308,7 +308,7 @@ def _networks(
             return self.inner(x).unsqueeze(-1)
 
     if cfg.actor == "gnn":
-        from training.gnn import GraphActorNet
+        from training.learners.gnn import GraphActorNet
 
         body: nn.Module = GraphActorNet(
             obs_dim, 2 * act_dim, neighbours, hidden=cfg.hidden, rounds=cfg.gnn_rounds

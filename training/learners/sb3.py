@@ -40,12 +40,12 @@ from typing import Any
 
 import numpy as np
 
-from training.envs import ENV_IDS, make_sb3_env, resolve_scenario
-from training.eval_history import make_eval_callback
+from training.env_factory import ENV_IDS, make_sb3_env, resolve_scenario
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
+from training.learners.eval_history import make_eval_callback
+from training.learners.selection import tail_callback
 from training.progress import training_progress
 from training.rundir import claim_run_folder
-from training.selection import tail_callback
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
 
@@ -111,7 +111,7 @@ class TrainConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; expected one of {ALGORITHMS}")
         if self.env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
-        from training.learners import SHARED_POLICY_LEARNERS
+        from training.learners.registry import SHARED_POLICY_LEARNERS
 
         if self.algo not in SHARED_POLICY_LEARNERS and self.env_id.endswith("NoisyConsensus-v0"):
             raise ValueError(
@@ -141,7 +141,7 @@ class TrainResult:
 
 
 def _algo_class(algo: str) -> type:
-    from training.learners import learner_class
+    from training.learners.registry import learner_class
 
     return learner_class(algo)
 
@@ -356,7 +356,7 @@ def train(
     hyperparameters as the run in it; nothing is written before its
     checkpoint has loaded) or ``overwrite``; a second concurrent writer is
     refused.  On resume the evaluation log and the best model are kept (see
-    :mod:`training.eval_history`).
+    :mod:`training.learners.eval_history`).
 
     Raises
     ------

@@ -69,14 +69,14 @@ class RunOutcome:
 
 
 def _scenario(spec: Any, sigma: float | None) -> Any:
-    from training.envs import resolve_scenario
+    from training.env_factory import resolve_scenario
 
     sc = resolve_scenario(spec)
     return sc if sigma is None else sc.replace(sigma=float(sigma))
 
 
 def job_montecarlo(params: dict[str, Any], out: Path) -> dict[str, Any]:
-    """Monte Carlo of the closed loop (:func:`consensus_env.dynamics.simulate`).
+    """Monte Carlo of the closed loop (:func:`consensus_env.sim.dynamics.simulate`).
 
     Parameters
     ----------
@@ -93,7 +93,7 @@ def job_montecarlo(params: dict[str, Any], out: Path) -> dict[str, Any]:
         ``msd_log_slope`` (least-squares slope of its log: the m.s. rate),
         ``drift_ms_final``, ``diverged_fraction``, ``sim_seconds``.
     """
-    from training.montecarlo import monte_carlo_summary, plot_disagreement
+    from training.simulate import monte_carlo_summary, plot_disagreement
 
     sc = _scenario(params["scenario"], params["sigma"])
     summary, res = monte_carlo_summary(
@@ -110,7 +110,7 @@ def job_montecarlo(params: dict[str, Any], out: Path) -> dict[str, Any]:
 
 
 def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
-    """Train with :func:`training.train.train`, then evaluate against k*.
+    """Train with :func:`training.learners.sb3.train`, then evaluate against k*.
 
     The trained policy (``best_model.zip`` when the EvalCallback kept one,
     else ``model.zip``) and the baselines run on the same
@@ -122,7 +122,7 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
     ----------
     params : dict
         TrainConfig fields, ``sigma`` and ``evaluation`` (see
-        :mod:`training.sweep_spec`).
+        :mod:`training.sweeps.spec`).
     out : Path
         Run folder: ``train/`` (model, TensorBoard logs) and ``eval/``
         (``table.md``, ``results.csv/json``, plots).
@@ -137,10 +137,10 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         ``train_seconds``, ``eval_seconds``.
     """
     from agents.baselines import k_star_policy, policy_expected_return
-    from training.compare import baselines, is_multi_agent, load_rl_policy
-    from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
+    from training.compare.run import baselines, is_multi_agent, load_rl_policy
+    from training.env_factory import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
     from training.evaluate import evaluate
-    from training.train import TrainConfig, train
+    from training.learners.sb3 import TrainConfig, train
 
     sc = _scenario(params["scenario"], params["sigma"])
     multi = is_multi_agent(sc)

@@ -1,6 +1,6 @@
 """``consensus-env sweep``: grids of train/evaluate, Monte Carlo and verification runs on Ray Tune.
 
-A sweep file (YAML, see :mod:`training.sweep_spec`) expands into runs with
+A sweep file (YAML, see :mod:`training.sweeps.spec`) expands into runs with
 deterministic ids.  :func:`run_sweep` hands the runs that are not yet
 complete to :class:`ray.tune.Tuner` -- one trial per run, the runs as a
 ``tune.grid_search`` over their parameters, each trial with its declared
@@ -15,8 +15,8 @@ running all of it, for ``--num-samples`` trials, optimising ``--metric`` in
 
 What Tune lacks and this module keeps:
 
-* the safe YAML schema and the run kinds (:mod:`training.sweep_spec`,
-  :mod:`training.sweep_jobs`);
+* the safe YAML schema and the run kinds (:mod:`training.sweeps.spec`,
+  :mod:`training.sweeps.jobs`);
 * a results folder a person reads: each trial writes
   ``<out>/<run_id>/`` (the job's files, ``traceback.txt`` on failure) and
   ``<out>/<run_id>/metrics.json`` *last*, atomically -- a folder with a
@@ -58,8 +58,8 @@ from pathlib import Path
 from typing import Any
 
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
-from training.sweep_jobs import RunOutcome, execute_run
-from training.sweep_spec import Run, SweepSpec, load_sweep
+from training.sweeps.jobs import RunOutcome, execute_run
+from training.sweeps.spec import Run, SweepSpec, load_sweep
 
 __all__ = [
     "RAY_INSTALL_HINT",
@@ -481,7 +481,7 @@ def run_sweep(
                 finally:
                     bar.close()
             elif pending or search != "grid":
-                from training.sweep_tune import progress_callback, tune_execute
+                from training.sweeps.tune import progress_callback, tune_execute
 
                 grid = tune_execute(
                     spec,

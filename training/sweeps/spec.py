@@ -19,19 +19,19 @@ repeated keys refused) with the top-level keys
 At least one of ``grid`` and ``runs`` is required.  Every run has a ``kind``:
 
 ``montecarlo``
-    :func:`consensus_env.dynamics.simulate` on a scenario: keys ``scenario``,
+    :func:`consensus_env.sim.dynamics.simulate` on a scenario: keys ``scenario``,
     ``sigma`` (override), ``gain`` (number, ``"k_star"`` or ``"small_gain"``),
     ``paths``, ``horizon``, ``dt``, ``seed``.
 ``train_eval``
-    :func:`training.train.train` then :func:`training.evaluate.evaluate` of the
+    :func:`training.learners.sb3.train` then :func:`training.evaluate.evaluate` of the
     trained policy against ``k*`` on common-random-number episodes: the
-    :class:`~training.train.TrainConfig` fields ``algo``, ``env_id``,
+    :class:`~training.learners.sb3.TrainConfig` fields ``algo``, ``env_id``,
     ``scenario``, ``total_timesteps``, ``budget_seconds``, ``seed``,
     ``hyperparams``, ``n_envs``, ``checkpoint_every``, ``eval_every``,
     ``eval_episodes``; ``sigma`` (scenario override); and ``evaluation``, a
     mapping with ``episodes``, ``seed``, ``epsilon`` and ``baselines``
     (``"k_star"``: only k*; ``"all"``: every baseline of
-    :func:`training.compare.baselines`).
+    :func:`training.compare.run.baselines`).
 ``verify``
     :func:`consensus_env.verify.run_verification`: keys ``quick``, ``seed``.
 

@@ -1,4 +1,4 @@
-"""The Ray Tune side of :mod:`training.sweep`: the trainable, its resources,
+"""The Ray Tune side of :mod:`training.sweeps.run`: the trainable, its resources,
 the progress callback and the Tuner (fresh, or restored for ``--resume``).
 
 Imported only when Ray is installed (``pip install -e ".[ray]"``).
@@ -13,7 +13,7 @@ from typing import Any
 
 from ray import tune
 
-from training.sweep import (
+from training.sweeps.run import (
     _TUNE_KEY,
     METRICS,
     _progress,
@@ -21,7 +21,7 @@ from training.sweep import (
     load_metrics,
     record_run,
 )
-from training.sweep_spec import Run, SweepSpec
+from training.sweeps.spec import Run, SweepSpec
 
 __all__ = ["RunFailed", "progress_callback", "tune_execute"]
 

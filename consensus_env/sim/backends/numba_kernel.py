@@ -10,7 +10,7 @@ channel, in one compiled function per interval::
     x_i  += k_{b,i} sum_{e: i(e) = i} a_e m_e + v_i h
 
 with the standard normals ``z`` drawn beforehand by
-:meth:`~consensus_env.dynamics.ConsensusSDE.draw_normals` from the same numpy
+:meth:`~consensus_env.sim.dynamics.ConsensusSDE.draw_normals` from the same numpy
 generators, so the random streams are the numpy path's, draw for draw; the
 states agree with it to rounding (the sums run in another order than BLAS's).
 Scalar (homogeneous or per-channel) intensities under either coupling and
@@ -23,7 +23,7 @@ the episode's bookkeeping needs (disagreement, drift, measured disagreement,
 the noise-to-signal sums), taken in numpy's own summation order
 (:func:`pairwise_sum`), so that the fused single-env step
 (:mod:`consensus_env.envs.single_step`) reproduces the numpy bookkeeping of
-:class:`~consensus_env.envs.core.EpisodeBatch` bit for bit.
+:class:`~consensus_env.envs.episode_batch.EpisodeBatch` bit for bit.
 
 numba compiles on first use and caches the machine code next to this module
 (``cache=True``), so later processes load it instead of compiling.  numba is
@@ -151,7 +151,7 @@ def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
     multiple of 8 long) summed recursively; the reduction adds the result to
     its identity ``0.0``.  Reproducing the order makes the compiled
     bookkeeping of :func:`episode_kernel` bit-identical to the numpy
-    bookkeeping of :class:`~consensus_env.envs.core.EpisodeBatch`.
+    bookkeeping of :class:`~consensus_env.envs.episode_batch.EpisodeBatch`.
     """
     return 0.0 + _pairwise_tree(a, lo, n)
 
@@ -237,7 +237,7 @@ def episode_kernel(
     * ``sum_e ||m_ji + m_ij||^2`` and ``sum_e ||m_ji - m_ij||^2`` (the
       noise-to-signal ratio's numerator and denominator).
 
-    :meth:`consensus_env.envs.core.EpisodeBatch.step` computes the same
+    :meth:`consensus_env.envs.episode_batch.EpisodeBatch.step` computes the same
     quantities with numpy calls; the single-env fast path
     (:mod:`consensus_env.envs.single`) gets them from here in one call.
     """

@@ -1,6 +1,6 @@
 """Array back ends of the integrator: the few array calls it makes, per library.
 
-:class:`~consensus_env.dynamics.ConsensusSDE` builds its operators once with
+:class:`~consensus_env.sim.dynamics.ConsensusSDE` builds its operators once with
 numpy/scipy (one set-up, one set of equations) and runs the Euler-Maruyama
 loop through an *ops* object: :class:`NumpyOps` (the default) or
 :class:`TorchOps` (CPU or CUDA, float32 or float64).  The two differ only in

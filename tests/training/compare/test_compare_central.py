@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from agents.base import AgentGains, Policy, StepContext
-from consensus_env.scenarios import get_scenario
-from training.compare import compare, learner_env, load_rl_policy
-from training.envs import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
+from consensus_env.scenario.spec import get_scenario
+from training.compare.run import compare, learner_env, load_rl_policy
+from training.env_factory import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
 from training.evaluate import evaluate
 
 FAST = dict(horizon=1.0, control_interval=0.1, substeps=5)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from training.gnn import GraphActorNet
+from training.learners.gnn import GraphActorNet
 
 
 def test_one_round_is_the_mean_aggregation_recursion() -> None:

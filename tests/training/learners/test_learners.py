@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from consensus_env.scenarios import get_scenario
-from training.compare import load_rl_policy
+from consensus_env.scenario.spec import get_scenario
+from training.compare.run import load_rl_policy
 from training.evaluate import rollout
-from training.learners import is_recurrent, learner_class
-from training.train import TrainConfig, train
+from training.learners.registry import is_recurrent, learner_class
+from training.learners.sb3 import TrainConfig, train
 
 pytest.importorskip("sb3_contrib")
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.scenarios import get_scenario
+from consensus_env.scenario.spec import get_scenario
 from training.evaluate import rollout
 
 pytest.importorskip("torchrl")
 
-from training.mappo import MAPPOConfig, load_mappo_policy, mappo_config, train_mappo
+from training.learners.mappo import MAPPOConfig, load_mappo_policy, mappo_config, train_mappo
 
 FAST = dict(horizon=0.5, control_interval=0.1, substeps=5)
 TINY = dict(

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from consensus_env.scenarios import get_scenario
-from training.policy_search import search_agent_gains
-from training.selection import read_learning_curve
+from consensus_env.scenario.spec import get_scenario
+from training.learners.cmaes import search_agent_gains
+from training.learners.selection import read_learning_curve
 
 pytest.importorskip("cmaes")
 
@@ -37,7 +37,7 @@ def test_search_rejects_central_scenarios():
 
 
 def test_feedback_search_on_a_central_scenario(tmp_path):
-    from training.policy_search import search
+    from training.learners.cmaes import search
 
     sc = get_scenario("unknown_sigma", reward="ms", **FAST)
     kw = dict(budget_seconds=1e9, max_generations=2, episodes_per_generation=8, seed=1)
@@ -55,7 +55,7 @@ def test_feedback_search_on_a_central_scenario(tmp_path):
 def test_compare_refuses_a_bad_search_before_training(tmp_path, also, seed, match):
     """``compare --also cmaes`` checks the search's options before PPO trains: nothing
     is trained and nothing is written."""
-    from training.compare import compare
+    from training.compare.run import compare
 
     with pytest.raises(ValueError, match=match):
         compare("hetero_ring10", budget=1.0, episodes=2, seed=seed, also=also, out_dir=tmp_path)

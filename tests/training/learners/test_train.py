@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from training.hyperparams import load_hyperparams, parse_policy_kwargs
-from training.train import TrainConfig, load_checkpoint_model, train
+from training.learners.sb3 import TrainConfig, load_checkpoint_model, train
 
 HP = """
 consensus_env/GainTuning-v0:
@@ -132,9 +132,9 @@ def test_frame_stack_training_resume_and_playback(tmp_path: Path, interrupt_at) 
     exact; the evaluation policy reproduces the training env's stacked inputs."""
     from stable_baselines3.common.vec_env import VecFrameStack
 
-    from consensus_env.scenarios import get_scenario
-    from training.compare import load_rl_policy
-    from training.envs import make_sb3_env
+    from consensus_env.scenario.spec import get_scenario
+    from training.compare.run import load_rl_policy
+    from training.env_factory import make_sb3_env
     from training.evaluate import rollout
 
     hp = tmp_path / "fs.yml"

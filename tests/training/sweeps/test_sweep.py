@@ -13,8 +13,8 @@ import pytest
 
 from training.cli import main
 from training.rundir import RunFolderError, claim_run_folder
-from training.sweep import load_metrics, run_sweep
-from training.sweep_spec import load_sweep, parse_sweep
+from training.sweeps.run import load_metrics, run_sweep
+from training.sweeps.spec import load_sweep, parse_sweep
 
 MC = {"kind": "montecarlo", "paths": 64, "horizon": 2.0, "dt": 0.02}
 
@@ -92,7 +92,7 @@ def test_yaml_is_read_with_the_safe_loader(tmp_path: Path) -> None:
 
 
 def test_bundled_sweep_files_parse() -> None:
-    root = Path(__file__).resolve().parents[2] / "training" / "sweeps"
+    root = Path(__file__).resolve().parents[3] / "training" / "sweeps"
     files = sorted(root.glob("*.yml"))
     assert any(f.name == "tiny.yml" for f in files)
     for f in files:
@@ -168,8 +168,8 @@ def _rows(out: Path) -> dict[str, dict[str, str]]:
 
 
 def test_four_run_sweep_on_ray_records_failure_and_resumes(tmp_path, local_ray, capsys) -> None:
-    from consensus_env.dynamics import simulate
-    from consensus_env.scenarios import get_scenario
+    from consensus_env.scenario.spec import get_scenario
+    from consensus_env.sim.dynamics import simulate
 
     path = tmp_path / "four.yml"
     path.write_text(FOUR_RUNS)

@@ -1,4 +1,4 @@
-# MAPPO (TorchRL; training/mappo.py) on the per-agent env, keyed by env id like the
+# MAPPO (TorchRL; training/learners/mappo.py) on the per-agent env, keyed by env id like the
 # RL Zoo files.  Keys are MAPPOConfig fields; env_kwargs are the ParallelEnv's options.
 # Tuned on hetero_ring10 with 60 s smoke runs (see the README, Results (b)): a critic
 # on the privileged global state (one value per agent), standardised inputs, small

@@ -1,4 +1,4 @@
-# MAPPO with the graph actor (training/gnn.py: one round of mean-aggregation message
+# MAPPO with the graph actor (training/learners/gnn.py: one round of mean-aggregation message
 # passing over the communication graph); otherwise the settings of mappo.yml.
 consensus_env/NoisyConsensus-v0:
   actor: gnn

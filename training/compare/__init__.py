@@ -1,0 +1,1 @@
+"""``consensus-env compare``: the paper's baselines against learned gains (``run``)."""
