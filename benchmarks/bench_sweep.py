@@ -47,7 +47,8 @@ from typing import Any
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout
 
 from training.sweeps.jobs import execute_run
-from training.sweeps.run import _store, aggregate, plot_metrics, run_sweep
+from training.sweeps.records import store_run
+from training.sweeps.run import aggregate, plot_metrics, run_sweep
 from training.sweeps.spec import SweepSpec, parse_sweep
 
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -91,7 +92,7 @@ def _ray_tasks_sweep(spec: SweepSpec, out: Path) -> dict[str, Any]:
     while waiting:
         done, waiting = ray.wait(waiting, num_returns=1)
         run = futures[done[0]]
-        records[run.run_id] = _store(out, run, ray.get(done[0]), 1)
+        records[run.run_id] = store_run(out, run, ray.get(done[0]), 1)
         aggregate([records[r.run_id] for r in spec.runs if r.run_id in records], out)
     t0 = time.perf_counter()
     plot_metrics([records[r.run_id] for r in spec.runs], out)

@@ -34,14 +34,34 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
+from consensus_env.envs.episode_batch import EpisodeBatch
 
-if TYPE_CHECKING:
-    from consensus_env.envs.agent_batch import AgentBatch
+
+class AgentView(Protocol):
+    """What the features read of an :class:`~consensus_env.envs.agent_batch.AgentBatch`.
+
+    A structural type, so that this module does not import the batch that uses it.
+    """
+
+    engine: EpisodeBatch
+    num_envs: int
+    num_agents: int
+    max_degree: int
+    state_dim: int
+    action_dim: int
+    measurement_clip: float
+    nominal_scale: float
+    mask: np.ndarray
+    scale: np.ndarray
+    last_action: np.ndarray
+    _gathered: np.ndarray
+    _table: np.ndarray
+
 
 __all__ = [
     "OBSERVATION_OPTION_NAMES",
@@ -148,7 +168,7 @@ class LinkFeatures:
         Which features to compute.
     """
 
-    def __init__(self, batch: AgentBatch, options: ObservationOptions) -> None:
+    def __init__(self, batch: AgentView, options: ObservationOptions) -> None:
         self.batch = batch
         self.options = options
         b, n_agents, d = batch.num_envs, batch.num_agents, batch.max_degree
@@ -265,7 +285,7 @@ def _log_ratio(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     return np.clip(np.nan_to_num(r, nan=0.0), -FEATURE_LOG_CLIP, FEATURE_LOG_CLIP)
 
 
-def state_bounds(batch: AgentBatch, mode: str) -> tuple[np.ndarray, np.ndarray]:
+def state_bounds(batch: AgentView, mode: str) -> tuple[np.ndarray, np.ndarray]:
     """``(low, high)`` of :func:`global_state` (float32)."""
     n_agents, d, n, c = batch.num_agents, batch.max_degree, batch.state_dim, batch.measurement_clip
     a = batch.action_dim
@@ -284,7 +304,7 @@ def state_bounds(batch: AgentBatch, mode: str) -> tuple[np.ndarray, np.ndarray]:
     return low.astype(np.float32), high.astype(np.float32)
 
 
-def global_state(batch: AgentBatch, mode: str, envs: np.ndarray | None = None) -> np.ndarray:
+def global_state(batch: AgentView, mode: str, envs: np.ndarray | None = None) -> np.ndarray:
     """The state a centralised critic sees, shape (B', state_dim), float32.
 
     ``"measurements"``: every agent's padded last-interval measurements over

@@ -68,6 +68,7 @@ from consensus_env.model.noise import (
     log_quantizer,
 )
 from consensus_env.safe_yaml import load_yaml_unique
+from consensus_env.scenario.open_problem_fields import check_open_problem_fields
 
 __all__ = [
     "PRESETS",
@@ -383,8 +384,6 @@ class Scenario:
             _fail(
                 "divergence_threshold", f"a number <= {SCALE_LIMIT:g}", self.divergence_threshold
             )
-        from consensus_env.scenario.open_problem_fields import check_open_problem_fields
-
         check_open_problem_fields(self)
 
     # ------------------------------------------------------------- loading

@@ -195,7 +195,7 @@ def test_exact_optimal_constant_baseline_for_an_open_problem():
 
 
 def test_simulate_cli_summary_runs_the_open_problem_chain():
-    from consensus_env.open_problems.paths import simulate_scenario
+    from consensus_env.envs.rollout import simulate_scenario
     from training.simulate import monte_carlo_summary
 
     sc = resolve_scenario("link_failure_ring10", graph_params={"num_agents": 5})

@@ -50,15 +50,22 @@ import csv
 import json
 import math
 import os
-import shutil
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from training.rundir import claim_run_folder, path_component, strict_json_dumps
-from training.sweeps.jobs import RunOutcome, execute_run
+from training.rundir import claim_run_folder, path_component
+from training.sweeps.records import (
+    METRICS,
+    TUNE_KEY,
+    atomic_write,
+    experiments,
+    load_metrics,
+    record_run,
+    sweep_progress,
+)
 from training.sweeps.spec import Run, SweepSpec, load_sweep
 
 __all__ = [
@@ -84,12 +91,6 @@ SEARCHES = ("grid", "optuna")
 
 #: Columns of every row of the aggregated table, before params and metrics.
 BASE_COLUMNS = ("run_id", "kind", "status", "attempt", "wall_seconds", "error")
-
-#: File name of the per-run record (written last: it marks a complete run).
-METRICS = "metrics.json"
-
-#: Prefix of the bookkeeping keys a trial reports to Tune besides its metrics.
-_TUNE_KEY = "sweep_"
 
 
 @dataclass
@@ -136,109 +137,6 @@ def require_ray() -> Any:
     return ray
 
 
-def load_metrics(run_dir: Path) -> dict[str, Any] | None:
-    """The run's record if ``metrics.json`` is complete, else ``None``.
-
-    Complete means: valid JSON, a mapping with ``run_id``, ``status`` and
-    ``complete: true`` (written by this module as the last step of a run).
-    """
-    path = Path(run_dir) / METRICS
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    if not isinstance(data, dict) or data.get("complete") is not True:
-        return None
-    if "run_id" not in data or "status" not in data:
-        return None
-    return data
-
-
-def _atomic_write(path: Path, text: str | bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    if isinstance(text, bytes):
-        tmp.write_bytes(text)
-    else:
-        tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def _record(run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
-    return {
-        "run_id": run.run_id,
-        "kind": run.kind,
-        "status": outcome.status,
-        "attempt": attempt,
-        "error": outcome.error,
-        "wall_seconds": outcome.wall_seconds,
-        "cpu_seconds": outcome.cpu_seconds,
-        "host": outcome.host,
-        "params": run.params,
-        "label": run.label,
-        "resources": {"num_cpus": run.num_cpus, "num_gpus": run.num_gpus},
-        "metrics": outcome.metrics,
-        "files": sorted(outcome.files),
-        "files_not_returned": outcome.skipped_files,
-        "complete": True,
-    }
-
-
-def _store(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
-    """Write the run's files, its traceback if any, then ``metrics.json``."""
-    run_dir = out / run.run_id
-    if run_dir.exists():  # a retried run: drop what an earlier attempt left
-        shutil.rmtree(run_dir, ignore_errors=True)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    for rel, data in outcome.files.items():
-        target = (run_dir / rel).resolve()
-        if run_dir.resolve() not in target.parents:
-            raise ValueError(f"run {run.run_id} returned a file outside its folder: {rel!r}")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        target.write_bytes(data)
-    if outcome.traceback:
-        (run_dir / "traceback.txt").write_text(outcome.traceback)
-    record = _record(run, outcome, attempt)
-    _atomic_write(run_dir / METRICS, strict_json_dumps(record, indent=2))
-    return record
-
-
-def _portable(params: dict[str, Any], base: Path) -> dict[str, Any]:
-    """``params`` with relative file paths taken relative to ``base`` (the
-    driver's working folder: a Tune trial runs in its own folder)."""
-    out = dict(params)
-    for key in ("scenario", "hyperparams"):
-        value = out.get(key)
-        if isinstance(value, str) and value.lower().endswith((".yml", ".yaml", ".json")):
-            if not Path(value).is_absolute():
-                out[key] = str(Path(base) / value)
-    return out
-
-
-def record_run(run: Run, out: Path, base: Path | None = None) -> dict[str, Any]:
-    """Execute ``run`` and write ``<out>/<run_id>/`` (``metrics.json`` last).
-
-    What a Tune trial (and the serial executor) does.  ``attempt`` counts
-    the executions of the run so far (1 + that of its previous record).
-    Relative scenario and hyperparameter files are read relative to ``base``
-    (default: the working folder); the record keeps the parameters as given.
-    """
-    prev = load_metrics(out / run.run_id)
-    attempt = int(prev.get("attempt", 1)) + 1 if prev is not None else 1
-    outcome = execute_run(run.run_id, run.kind, _portable(run.params, base or Path.cwd()))
-    return _store(out, run, outcome, attempt)
-
-
-def experiments(out: Path) -> list[Path]:
-    """Ray Tune experiment folders under ``out`` (``tune``, ``tune-2``, ...), oldest first."""
-    found = [
-        p
-        for p in Path(out).glob("tune*")
-        if p.is_dir() and (p.name == "tune" or (p.name[:5] == "tune-" and p.name[5:].isdigit()))
-    ]
-    return sorted(found, key=lambda p: 0 if p.name == "tune" else int(p.name[5:]))
-
-
 # --------------------------------------------------------------- tables
 def _flat_row(rec: dict[str, Any]) -> dict[str, Any]:
     row = {k: rec.get(k) for k in BASE_COLUMNS}
@@ -276,7 +174,7 @@ def aggregate(records: Iterable[dict[str, Any]], out: Path) -> tuple[Path, Path]
         "|" + "---|" * len(md_cols),
         *("| " + " | ".join(_cell(row.get(c), c) for c in md_cols) + " |" for row in rows),
     ]
-    _atomic_write(md_path, head + "\n".join(lines) + "\n")
+    atomic_write(md_path, head + "\n".join(lines) + "\n")
     return csv_path, md_path
 
 
@@ -343,12 +241,6 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
         fig.savefig(path, bbox_inches="tight")
         paths.append(path)
     return paths
-
-
-def _progress(total: int, initial: int, enabled: bool) -> Any:
-    from training.progress import progress_bar
-
-    return progress_bar(total, initial=initial, desc="sweep", unit="run", disable=not enabled)
 
 
 # ----------------------------------------------------------------- driver
@@ -452,7 +344,7 @@ def run_sweep(
             previous = {run.run_id: load_metrics(out / run.run_id) for run in runs}
         else:  # the points sampled so far
             previous = {p.parent.name: load_metrics(p.parent) for p in out.glob(f"*/{METRICS}")}
-        _atomic_write(
+        atomic_write(
             out / "sweep.json",
             json.dumps(
                 {"name": spec.name, "search": search, "runs": [r.to_dict() for r in spec.runs]},
@@ -472,7 +364,7 @@ def run_sweep(
         grid = None
         try:
             if executor == "serial":
-                bar = _progress(total, len(result.skipped), progress)
+                bar = sweep_progress(total, len(result.skipped), progress)
                 try:
                     for run in pending:
                         rec = record_run(run, out)
@@ -564,7 +456,7 @@ def _collect_records(
 def _write_search(grid: Any, out: Path, metric: str | None, mode: str | None) -> dict | None:
     """``search.csv`` (``ResultGrid.get_dataframe``) and the best trial."""
     frame = grid.get_dataframe()
-    keep = [c for c in frame.columns if c.startswith(("config/point/", f"{_TUNE_KEY}"))]
+    keep = [c for c in frame.columns if c.startswith(("config/point/", f"{TUNE_KEY}"))]
     keep += [metric] if metric in frame.columns else []
     frame[keep].to_csv(out / "search.csv", index=False)
     try:
@@ -572,7 +464,7 @@ def _write_search(grid: Any, out: Path, metric: str | None, mode: str | None) ->
     except RuntimeError:  # no trial reported the metric
         return None
     return {
-        "run_id": best.metrics.get(f"{_TUNE_KEY}run_id"),
+        "run_id": best.metrics.get(f"{TUNE_KEY}run_id"),
         "metric": metric,
         "value": best.metrics.get(metric),
         "point": best.config.get("point"),

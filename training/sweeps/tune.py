@@ -13,13 +13,13 @@ from typing import Any
 
 from ray import tune
 
-from training.sweeps.run import (
-    _TUNE_KEY,
+from training.sweeps.records import (
     METRICS,
-    _progress,
+    TUNE_KEY,
     experiments,
     load_metrics,
     record_run,
+    sweep_progress,
 )
 from training.sweeps.spec import Run, SweepSpec
 
@@ -32,13 +32,13 @@ class RunFailed(RuntimeError):
 
 def _tune_report(rec: dict[str, Any]) -> dict[str, Any]:
     """The flat result a trial reports to Tune: its metrics plus ``sweep_*`` keys."""
-    report = {k: v for k, v in rec["metrics"].items() if not k.startswith(_TUNE_KEY)}
+    report = {k: v for k, v in rec["metrics"].items() if not k.startswith(TUNE_KEY)}
     report.update(
         {
-            f"{_TUNE_KEY}run_id": rec["run_id"],
-            f"{_TUNE_KEY}status": rec["status"],
-            f"{_TUNE_KEY}attempt": rec["attempt"],
-            f"{_TUNE_KEY}wall_seconds": rec["wall_seconds"],
+            f"{TUNE_KEY}run_id": rec["run_id"],
+            f"{TUNE_KEY}status": rec["status"],
+            f"{TUNE_KEY}attempt": rec["attempt"],
+            f"{TUNE_KEY}wall_seconds": rec["wall_seconds"],
         }
     )
     return report
@@ -122,7 +122,7 @@ class SweepProgress(tune.Callback):
 
     def _tick(self, failed: bool) -> None:
         if self.bar is None:
-            self.bar = _progress(self.total, self.initial, self.enabled)
+            self.bar = sweep_progress(self.total, self.initial, self.enabled)
         self.failed += int(failed)
         self.bar.update(1)
         self.bar.set_postfix(failed=self.failed, refresh=False)
