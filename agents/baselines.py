@@ -45,9 +45,9 @@ import numpy as np
 
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
 from consensus_env.constants import TINY
-from consensus_env.envs.open_problem_intervals import has_open_problem_fields
 from consensus_env.exact.dense import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.model.network import Network
+from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.returns import open_problem_expected_return
 from consensus_env.scenario.spec import Scenario
 from consensus_env.theory import k_star_sigma_bar

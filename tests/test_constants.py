@@ -43,11 +43,7 @@ def test_env_constants_are_the_defaults_used() -> None:
         ("consensus_env.envs.episode_batch", "LOG_CLIP", "FEATURE_LOG_CLIP"),
     ],
 )
-def test_old_names_warn_with_the_new_name(module: str, old: str, new: str) -> None:
+def test_old_names_are_gone(module: str, old: str, new: str) -> None:
     mod = importlib.import_module(module)
-    with pytest.warns(DeprecationWarning, match=new):
-        value = getattr(mod, old)
-    want = getattr(registration, new, None) or getattr(constants, new)
-    assert value == want
-    with pytest.raises(AttributeError):
-        mod.no_such_name  # noqa: B018
+    assert not hasattr(mod, old)
+    assert getattr(registration, new, None) or getattr(constants, new)

@@ -8,8 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.envs.open_problem_intervals import has_open_problem_fields
 from consensus_env.envs.rollout import simulate_scenario
+from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.spec import Scenario
 from consensus_env.sim.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
 from consensus_env.theory import k_star_sigma_bar, small_gain_bound

@@ -31,17 +31,15 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
-from consensus_env.envs.open_problem_intervals import OpenProblemIntervals, has_open_problem_fields
+from consensus_env.envs.open_problem_intervals import OpenProblemIntervals
 from consensus_env.envs.rewards import divergence_penalty, step_reward
 from consensus_env.model.network import Network
+from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.spec import Scenario
 from consensus_env.sim.dynamics import ConsensusSDE, IntervalResult
 
 __all__ = ["EpisodeBatch", "StepOutcome"]
-
-__getattr__ = renamed_attributes(__name__, {"LOG_CLIP": ("FEATURE_LOG_CLIP", FEATURE_LOG_CLIP)})
 
 
 @dataclass(frozen=True)

@@ -16,7 +16,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import (
     FEATURE_LOG_CLIP,
     GAIN_TUNING_ACTION_MODES,
@@ -32,14 +31,6 @@ __all__ = [
     "gain_matrix_from_action",
     "make_scenario",
 ]
-
-__getattr__ = renamed_attributes(
-    __name__,
-    {
-        "ENV_ACTION_MODES": ("GAIN_TUNING_ACTION_MODES", GAIN_TUNING_ACTION_MODES),
-        "MEASUREMENT_CLIP": ("GAIN_TUNING_MEASUREMENT_CLIP", GAIN_TUNING_MEASUREMENT_CLIP),
-    },
-)
 
 
 # --------------------------------------------------------------------- scenario

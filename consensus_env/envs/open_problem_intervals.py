@@ -39,17 +39,7 @@ from consensus_env.model.network import Network
 from consensus_env.open_problems.laws import ChannelLaw, make_law
 from consensus_env.sim.dynamics import ConsensusSDE, IntervalResult
 
-__all__ = ["OpenProblemIntervals", "has_open_problem_fields"]
-
-
-def has_open_problem_fields(scenario: Any) -> bool:
-    """Whether ``scenario`` sets any open-problem field."""
-    return bool(
-        getattr(scenario, "channel_law", None)
-        or getattr(scenario, "link_failure", None)
-        or getattr(scenario, "leader", None)
-        or getattr(scenario, "delay_steps", 0)
-    )
+__all__ = ["OpenProblemIntervals"]
 
 
 class OpenProblemIntervals:

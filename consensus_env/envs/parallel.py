@@ -41,7 +41,6 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrapper
 
-from consensus_env._renamed import renamed_attributes
 from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
 from consensus_env.envs.episode_batch import EpisodeBatch, StepOutcome
@@ -61,14 +60,6 @@ __all__ = [
     "parallel_env",
     "raw_env",
 ]
-
-__getattr__ = renamed_attributes(
-    __name__,
-    {
-        "ENV_ID": ("NOISY_CONSENSUS_ID", NOISY_CONSENSUS_ID),
-        "MEASUREMENT_CLIP": ("NOISY_CONSENSUS_MEASUREMENT_CLIP", NOISY_CONSENSUS_MEASUREMENT_CLIP),
-    },
-)
 
 
 class NoisyConsensusParallelEnv(ParallelEnv):

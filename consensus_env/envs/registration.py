@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from consensus_env._renamed import renamed_attributes
-
 __all__ = ["ENV_IDS", "GAIN_TUNING_ID", "NOISY_CONSENSUS_ID", "PARALLEL_ENVS", "register_envs"]
 
 #: Gymnasium id of the gain-tuning environment (one tuner picks the common gain).
@@ -23,8 +21,6 @@ NOISY_CONSENSUS_ID = "consensus_env/NoisyConsensus-v0"
 ENV_IDS = (GAIN_TUNING_ID, NOISY_CONSENSUS_ID)
 #: PettingZoo env id -> module exposing ``parallel_env``, ``env`` and ``raw_env``.
 PARALLEL_ENVS: dict[str, str] = {NOISY_CONSENSUS_ID: "consensus_env.envs.noisy_consensus_v0"}
-
-__getattr__ = renamed_attributes(__name__, {"ENV_ID": ("GAIN_TUNING_ID", GAIN_TUNING_ID)})
 
 
 def register_envs() -> None:

@@ -25,7 +25,6 @@ default ``divergence_threshold`` (whose per-step ``ms`` reward is at least
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -63,24 +62,6 @@ def float32_rewards(rewards: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 #: Attributes that ``get_attr`` reports per sub-env rather than shared.
 _PER_ENV_ATTRS = ("np_random", "sigma", "network")
-
-
-def _scenario_first(scenario: Any, num_envs: Any) -> tuple[Any, int]:
-    """``(scenario, num_envs)``, accepting the old order ``(num_envs, scenario)`` with a warning.
-
-    A scenario is never an integer, so an integer in first place can only be
-    the old order; it is honoured with a ``FutureWarning`` (never silently).
-    """
-    if isinstance(scenario, int | np.integer) and not isinstance(scenario, bool):
-        if num_envs is None or not isinstance(num_envs, int | np.integer):
-            warnings.warn(
-                "ConsensusVecEnv(num_envs, scenario) is the old argument order; call "
-                "ConsensusVecEnv(scenario, num_envs), as SharedPolicyVecEnv takes them",
-                FutureWarning,
-                stacklevel=3,
-            )
-            return ("ring10" if num_envs is None else num_envs), int(scenario)
-    return scenario, 8 if num_envs is None else num_envs
 
 
 class ConsensusVecEnv(VecEnv):
@@ -137,13 +118,12 @@ class ConsensusVecEnv(VecEnv):
     def __init__(
         self,
         scenario: Any = "ring10",
-        num_envs: int | None = None,
+        num_envs: int = 8,
         *,
         vector_env: GainTuningVectorEnv | None = None,
         render_mode: str | None = None,
         **overrides: Any,
     ) -> None:
-        scenario, num_envs = _scenario_first(scenario, num_envs)
         if vector_env is None:
             vector_env = GainTuningVectorEnv(
                 num_envs,

@@ -159,14 +159,6 @@ class SparseEMMoments:
         s += q[self._ri, self._rj]
         return sp.csr_matrix((self._w * s, (self._ri, self._rj)), shape=(self.N, self.N))
 
-    def noise_adjoint(self, y: np.ndarray) -> sp.csr_matrix:
-        """``M^*(Y)`` with ``<Y, M(Q)> = <M^*(Y), Q>`` (Frobenius)."""
-        c = self._w * y[self._ri, self._rj]
-        rows = np.concatenate([self._si, self._si, self._ri, self._ri])
-        cols = np.concatenate([self._sj, self._rj, self._sj, self._rj])
-        vals = np.concatenate([c, -c, -c, c])
-        return sp.csr_matrix((vals, (rows, cols)), shape=(self.N, self.N))
-
     def _gains(self, gain: Any) -> np.ndarray:
         k = np.asarray(gain, dtype=np.float64)
         if k.ndim == 0:

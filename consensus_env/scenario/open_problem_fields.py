@@ -27,9 +27,19 @@ import numpy as np
 from consensus_env.open_problems.delay import check_delay
 from consensus_env.open_problems.laws import make_law
 
-__all__ = ["OPEN_PROBLEM_FIELDS", "check_open_problem_fields"]
+__all__ = ["OPEN_PROBLEM_FIELDS", "check_open_problem_fields", "has_open_problem_fields"]
 
 OPEN_PROBLEM_FIELDS = ("channel_law", "link_failure", "leader", "delay_steps")
+
+
+def has_open_problem_fields(scenario: Any) -> bool:
+    """Whether ``scenario`` sets any open-problem field."""
+    return bool(
+        getattr(scenario, "channel_law", None)
+        or getattr(scenario, "link_failure", None)
+        or getattr(scenario, "leader", None)
+        or getattr(scenario, "delay_steps", 0)
+    )
 
 
 def _fail(key: str, expected: str, found: Any) -> None:

@@ -29,11 +29,11 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.envs.open_problem_intervals import has_open_problem_fields
 from consensus_env.open_problems.delay import DelayedConsensus
 from consensus_env.open_problems.discrete import DiscreteConsensus
 from consensus_env.open_problems.leader import LeaderTracking
 from consensus_env.open_problems.link_failure import LinkFailures
+from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 
 __all__ = ["open_problem_expected_return", "supports_exact_return"]
 

@@ -74,14 +74,6 @@ class LyapunovEstimate:
         h = self.half_step
         return 2 * h.exponent - self.exponent, float(np.hypot(2 * h.se, self.se))
 
-    @property
-    def step_consistent(self) -> bool | None:
-        """Whether the ``dt`` and ``dt/2`` estimates agree within 3 combined s.e."""
-        if self.half_step is None:
-            return None
-        tol = 3.0 * np.hypot(self.se, self.half_step.se)
-        return bool(abs(self.step_difference) <= tol)
-
 
 def sample_lyapunov_exponent(
     network: Network,

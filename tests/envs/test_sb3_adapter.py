@@ -97,7 +97,7 @@ def test_rejects_next_step_vector_env() -> None:
 
 
 def test_argument_order_agrees_with_shared_policy_vecenv() -> None:
-    """(scenario, num_envs) like SharedPolicyVecEnv; the old order warns, never silently."""
+    """(scenario, num_envs) like SharedPolicyVecEnv; the other order is refused."""
     import inspect
 
     from consensus_env.envs.shared_policy import SharedPolicyVecEnv
@@ -107,13 +107,9 @@ def test_argument_order_agrees_with_shared_policy_vecenv() -> None:
         assert params[:2] == ["scenario", "num_envs"], cls
     new = ConsensusVecEnv("unknown_sigma", 3)
     assert new.num_envs == 3 and new.venv.scenario.name == "unknown_sigma"
-    with pytest.warns(FutureWarning, match="old argument order"):
-        old = ConsensusVecEnv(3, "unknown_sigma")
-    assert old.num_envs == 3 and old.venv.scenario == new.venv.scenario
-    with pytest.warns(FutureWarning, match="old argument order"):
-        assert ConsensusVecEnv(5).num_envs == 5
-    new.seed(4)
-    old.seed(4)
-    np.testing.assert_array_equal(new.reset(), old.reset())
+    with pytest.raises(ValueError, match="num_envs"):
+        ConsensusVecEnv(3, "unknown_sigma")
+    with pytest.raises(TypeError, match="scenario"):
+        ConsensusVecEnv(5)
     with pytest.raises(TypeError, match="scenario"):
         ConsensusVecEnv(3, 4)

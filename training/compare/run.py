@@ -49,7 +49,7 @@ from agents.baselines import (
     small_gain_policy,
 )
 from agents.safety import SafetyLayer
-from consensus_env.envs.open_problem_intervals import has_open_problem_fields
+from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.returns import supports_exact_return
 from consensus_env.scenario.spec import Scenario
 from training.env_factory import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
