@@ -2,7 +2,7 @@
 
 Simulator, theory toolkit and reinforcement-learning environments for the
 model of Li, Wu and Zhang, "Multi-Agent Consensus With Relative-State-Dependent
-Measurement Noises".  The README's layout section says where each part lives.
+Measurement Noises".  docs/architecture.md says where each part lives.
 
 Importing the package is light: it loads the simulator (numpy, scipy,
 networkx) and registers the Gymnasium ids (``consensus_env/GainTuning-v0``)
@@ -13,10 +13,8 @@ PettingZoo env on first use.
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
-
 from consensus_env.envs.registration import register_envs
+from consensus_env.lazy import lazy_exports
 from consensus_env.model.network import Network, make_network
 from consensus_env.model.noise import (
     ChannelNoise,
@@ -40,25 +38,13 @@ __version__ = "0.1.0"
 
 register_envs()
 
-#: Names served on first access by the module that defines them (PEP 562).
+#: Names served on first access by the module that defines them (PEP 562): the
+#: PettingZoo factories (and PettingZoo) are imported only when asked for.
 _LAZY = {
     "make_parallel": "consensus_env.envs.parallel",
     "parallel_env": "consensus_env.envs.parallel",
 }
-
-
-def __getattr__(name: str) -> Any:
-    """Import the PettingZoo factories (and PettingZoo) only when asked for."""
-    if name in _LAZY:
-        value = getattr(importlib.import_module(_LAZY[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'consensus_env' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
-
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 __all__ = [
     "ChannelNoise",
