@@ -57,6 +57,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 from consensus_env.constants import DENSE_MOMENT_LIMIT, MATRIX_FREE_MOMENT_LIMIT
+from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.gains import agent_gain_matrices
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
@@ -1080,12 +1081,4 @@ def ms_gain_threshold(
     lo = 1e-6
     if not stable(lo):
         raise ValueError("the closed loop is not m.s. stable even for a tiny positive gain")
-    hi = 2.0 * default_gain_bounds(eng)[1]
-    while stable(hi):
-        lo, hi = hi, 2 * hi
-        if hi > 1e12:
-            return np.inf
-    while hi - lo > rtol * hi:
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-    return 0.5 * (lo + hi)
+    return stability_edge(stable, lo, 2.0 * default_gain_bounds(eng)[1], rtol=rtol, limit=1e12)

@@ -48,6 +48,7 @@ import numpy as np
 import scipy.optimize as opt
 import scipy.sparse.linalg as spla
 
+from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
 from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
@@ -218,13 +219,7 @@ class DelayedConsensus:
         noise-free limit's 1/64, then bisection)."""
         lam_max = float(self.network.spectrum().eigenvalues[-1])
         top = 2.0 * math.cos(self.tau * math.pi / (2 * self.tau + 1)) / (self.h * lam_max)
-        lo, hi = 0.0, top / 64.0
-        while self.spectral_radius(hi) < 1.0:
-            lo, hi = hi, 2.0 * hi
-        while hi - lo > rtol * hi:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.spectral_radius(mid) < 1.0 else (lo, mid)
-        return 0.5 * (lo + hi)
+        return stability_edge(lambda k: self.spectral_radius(k) < 1.0, 0.0, top / 64.0, rtol=rtol)
 
     def optimal_gain(self, k_c: float | None = None) -> tuple[float, float]:
         """Gain of the largest exact m.s. rate in ``(0, k_c)`` and that rate."""

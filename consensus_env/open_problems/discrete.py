@@ -77,6 +77,7 @@ from typing import Any
 import numpy as np
 import scipy.optimize as opt
 
+from consensus_env.exact.bisection import stability_edge
 from consensus_env.exact.dense import MomentEngine
 from consensus_env.model.network import Network
 from consensus_env.model.noise import HomogeneousNoise, _check_coupling
@@ -236,13 +237,10 @@ class DiscreteConsensus:
     def threshold(self, rtol: float = 1e-10) -> float:
         """Exact m.s. threshold ``eps_c``: stable iff ``0 < eps < eps_c`` (bisection)."""
         lam_max = float(self.network.spectrum().eigenvalues[-1])
-        lo, hi = 0.0, 2.0 / (self.law.mean * lam_max)  # mean dynamics need k lambda_N < 2
+        hi = 2.0 / (self.law.mean * lam_max)  # mean dynamics need k lambda_N < 2
         if self.spectral_radius(hi) < 1.0:
             raise AssertionError("rho(M) < 1 past the mean-stability limit")
-        while hi - lo > rtol * hi:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.spectral_radius(mid) < 1.0 else (lo, mid)
-        return 0.5 * (lo + hi)
+        return stability_edge(lambda eps: self.spectral_radius(eps) < 1.0, 0.0, hi, rtol=rtol)
 
     def optimal_step(self) -> tuple[float, float]:
         """Step size with the largest exact m.s. rate, and that rate per step."""
@@ -322,13 +320,10 @@ def continuous_limit(
         def rho(k: float, h: float = h) -> float:
             return spectral_radius(ops.em_step(k, h))
 
-        lo, hi = 0.0, 2.0 / (h * lam_max)
+        hi = 2.0 / (h * lam_max)
         kc_ct = network.num_agents / ((network.num_agents - 1) * sigma**2)
         hi = min(hi, 4.0 * kc_ct) if rho(min(hi, 4.0 * kc_ct)) >= 1.0 else hi
-        while hi - lo > 1e-10 * hi:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if rho(mid) < 1.0 else (lo, mid)
-        kc = 0.5 * (lo + hi)
+        kc = stability_edge(lambda k, rho=rho: rho(k) < 1.0, 0.0, hi, rtol=1e-10)
         res = opt.minimize_scalar(
             lambda k, h=h: math.log(rho(k, h)) / h,
             bounds=(1e-6 * kc, kc),

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
+from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
 from consensus_env.open_problems.operators import UnitOperators, bind_connected, unit_matrices
@@ -243,15 +244,7 @@ class LeaderTracking:
 
     def threshold(self, rtol: float = 1e-10) -> float:
         """Exact gain threshold ``k_c``: ``E||e||^2`` bounded iff ``0 < k < k_c``."""
-        lo, hi = 0.0, 1.0
-        while self.abscissa(hi) < 0:
-            lo, hi = hi, 2.0 * hi
-            if hi > 1e9:
-                return math.inf
-        while hi - lo > rtol * hi:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.abscissa(mid) < 0 else (lo, mid)
-        return 0.5 * (lo + hi)
+        return stability_edge(lambda k: self.abscissa(k) < 0, 0.0, 1.0, rtol=rtol, limit=1e9)
 
     def steady_state_error(self, k: float) -> float:
         """``lim E||e(t)||^2`` for ``0 < k < k_c``: 0 for a constant leader, else the

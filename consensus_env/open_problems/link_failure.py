@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse.linalg as spla
 
+from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
 from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
@@ -337,15 +338,9 @@ class LinkFailures:
 
         The scan doubles ``k`` from ``1e-3``; ``inf`` if still stable at ``k_max``.
         """
-        lo, hi = 0.0, 1e-3
-        while self.spectral_radius(hi, exact) < 1.0:
-            lo, hi = hi, 2.0 * hi
-            if hi > k_max:
-                return math.inf
-        while hi - lo > rtol * hi:
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.spectral_radius(mid, exact) < 1.0 else (lo, mid)
-        return 0.5 * (lo + hi)
+        return stability_edge(
+            lambda k: self.spectral_radius(k, exact) < 1.0, 0.0, 1e-3, rtol=rtol, limit=k_max
+        )
 
 
 def _expm(a: np.ndarray) -> np.ndarray:
