@@ -25,6 +25,7 @@ LAYERS: dict[str, int] = {
     "consensus_env/constants.py": 0,
     "consensus_env/safe_yaml.py": 0,
     "consensus_env/lazy.py": 0,
+    "consensus_env/plotting.py": 0,
     "consensus_env/model/": 1,
     "consensus_env/sim/": 2,
     "consensus_env/exact/": 3,

@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Policy, StepContext
+from consensus_env.plotting import label_axes, save_figure
 from consensus_env.scenario.spec import Scenario
 from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
@@ -504,23 +505,14 @@ def _plots(report: EvaluationReport, out: Path) -> list[Path]:
             zorder=0,
             label=f"Thm 4.1 bounds for {report.reference}",
         )
-    ax.set_xlabel("t")
-    ax.set_ylabel("E ||delta(t)||^2 / ||delta(0)||^2")
-    ax.set_title(f"{report.scenario}: disagreement ({report.episodes} CRN episodes)", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "disagreement.png")
-    paths.append(out / "disagreement.png")
+    title = f"{report.scenario}: disagreement ({report.episodes} CRN episodes)"
+    label_axes(ax, "t", "E ||delta(t)||^2 / ||delta(0)||^2", title, title_size=9)
+    paths.append(save_figure(fig, out / "disagreement.png"))
     fig = Figure(figsize=(6.4, 4.0), dpi=100)
     ax = fig.subplots()
     for name, ro in report.rollouts.items():
         g = ro.gains.reshape(ro.gains.shape[0], ro.gains.shape[1], -1).mean(axis=2)
         ax.step(ro.times[1:], g.mean(axis=0), where="pre", label=name)
-    ax.set_xlabel("t")
-    ax.set_ylabel("mean gain chosen")
-    ax.set_title(f"{report.scenario}: gains", fontsize=9)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(out / "gains.png")
-    paths.append(out / "gains.png")
+    label_axes(ax, "t", "mean gain chosen", f"{report.scenario}: gains", title_size=9)
+    paths.append(save_figure(fig, out / "gains.png"))
     return paths

@@ -30,7 +30,7 @@ import yaml
 
 from consensus_env.safe_yaml import load_yaml_unique
 
-__all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
+__all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs", "read_settings"]
 
 #: Algorithms ``consensus-env train`` knows (see :mod:`training.learners.registry`).
 ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
@@ -140,6 +140,40 @@ def default_file(algo: str, env_id: str | None = None) -> Path:
     return Path(str(root / f"{algo}.yml"))
 
 
+def read_settings(
+    algo: str, env_id: str, path: str | Path | None = None
+) -> tuple[Path, dict[str, Any]]:
+    """``(file, settings of env_id)`` from a YAML file keyed by env id, as read.
+
+    The file is ``path``, or the bundled file of ``algo`` (:func:`default_file`).
+    Every learner's settings file is read here (RL Zoo's format for SB3, the
+    same layout for MAPPO); the caller checks the values.
+
+    Raises
+    ------
+    ValueError
+        Malformed YAML, not a mapping of env ids, missing env id, or its
+        settings not a mapping.
+    FileNotFoundError
+        The file does not exist.
+    """
+    p = Path(path) if path is not None else default_file(algo, env_id)
+    if not p.is_file():
+        raise FileNotFoundError(f"hyperparameter file not found: {p}")
+    try:
+        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
+    except yaml.YAMLError as exc:
+        raise ValueError(f"malformed YAML in {p}: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{p} must map env ids to settings, found {type(data).__name__}")
+    if env_id not in data:
+        raise ValueError(f"{p} has no settings for env id {env_id!r}; it has {sorted(data)}")
+    block = data[env_id]
+    if not isinstance(block, dict):
+        raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
+    return p, dict(block)
+
+
 def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
     """Settings of ``env_id`` for ``algo`` from an RL Zoo-format YAML file.
 
@@ -161,21 +195,7 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     """
     if algo not in ALGORITHMS:
         raise ValueError(f"unknown algorithm {algo!r}; expected one of {ALGORITHMS}")
-    p = Path(path) if path is not None else default_file(algo, env_id)
-    if not p.is_file():
-        raise FileNotFoundError(f"hyperparameter file not found: {p}")
-    try:
-        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
-    except yaml.YAMLError as exc:
-        raise ValueError(f"malformed YAML in {p}: {exc}") from None
-    if not isinstance(data, dict):
-        raise ValueError(f"{p} must map env ids to settings, found {type(data).__name__}")
-    if env_id not in data:
-        raise ValueError(f"{p} has no settings for env id {env_id!r}; it has {sorted(data)}")
-    block = data[env_id]
-    if not isinstance(block, dict):
-        raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
-    out = dict(block)
+    p, out = read_settings(algo, env_id, path)
     if out.get("env_kwargs"):
         _check_env_kwargs(p, env_id, out["env_kwargs"])
     if "n_timesteps" in out:

@@ -45,6 +45,7 @@ from consensus_env.open_problems.discrete import (
 from consensus_env.open_problems.laws import BernoulliFading, DitheredLogQuantizer
 from consensus_env.open_problems.leader import LeaderTracking
 from consensus_env.open_problems.link_failure import LinkFailures
+from consensus_env.plotting import label_axes, save_figure
 
 __all__ = [
     "check_delay",
@@ -376,19 +377,17 @@ def write_open_problem_plots(out_dir: Path, curves: dict[str, Any]) -> list[Path
         ax1.plot(
             [r["p"] for r in rows], [r["eps_opt"] for r in rows], "x--", label=f"eps_opt, {label}"
         )
-    ax1.set_xlabel("reception probability p")
-    ax1.set_ylabel("step size eps")
-    ax1.set_title("ring(10), Bernoulli fading: exact m.s. threshold", fontsize=8)
-    ax1.legend(fontsize=7)
+    label_axes(
+        ax1,
+        "reception probability p",
+        "step size eps",
+        "ring(10), Bernoulli fading: exact m.s. threshold",
+    )
     rows = curves["quantizer"]
     ax2.plot([r["rho"] for r in rows], [r["eps_c"] for r in rows], "o-", label="eps_c")
     ax2.plot([r["rho"] for r in rows], [r["eps_opt"] for r in rows], "x--", label="eps_opt")
-    ax2.set_xlabel("quantiser density rho")
-    ax2.set_title("ring(10), dithered log quantiser", fontsize=8)
-    ax2.legend(fontsize=7)
-    fig.tight_layout()
-    files.append(out_dir / "open_discrete_threshold.png")
-    fig.savefig(files[-1], dpi=110)
+    label_axes(ax2, "quantiser density rho", title="ring(10), dithered log quantiser")
+    files.append(save_figure(fig, out_dir / "open_discrete_threshold.png", dpi=110))
 
     fig = Figure(figsize=(9, 3.6))
     ax1, ax2 = fig.subplots(1, 2)
@@ -402,18 +401,16 @@ def write_open_problem_plots(out_dir: Path, curves: dict[str, Any]) -> list[Path
         "s--",
         label="Gilbert-Elliott (correlation 0.5)",
     )
-    ax1.set_xlabel("link-up probability p")
-    ax1.set_ylabel("exact m.s. rate at k*")
-    ax1.set_title("ring(5), sigma = 0.5: random link failures", fontsize=8)
-    ax1.legend(fontsize=7)
+    label_axes(
+        ax1,
+        "link-up probability p",
+        "exact m.s. rate at k*",
+        "ring(5), sigma = 0.5: random link failures",
+    )
     ax2.plot(ps, [r["k_c_em"] for r in rows], "o-", label="EM chain (h = 0.01)")
     ax2.plot(ps, [r["k_c_sde"] for r in rows], "k:", label="SDE: N/((N-1) sigma^2)")
-    ax2.set_xlabel("link-up probability p")
-    ax2.set_ylabel("m.s. gain threshold")
-    ax2.legend(fontsize=7)
-    fig.tight_layout()
-    files.append(out_dir / "open_link_failure.png")
-    fig.savefig(files[-1], dpi=110)
+    label_axes(ax2, "link-up probability p", "m.s. gain threshold")
+    files.append(save_figure(fig, out_dir / "open_link_failure.png", dpi=110))
 
     fig = Figure(figsize=(9, 3.6))
     ax1, ax2 = fig.subplots(1, 2)
@@ -422,15 +419,14 @@ def write_open_problem_plots(out_dir: Path, curves: dict[str, Any]) -> list[Path
     ax1.plot(taus, [r["k_threshold"] for r in rows], "o-", label="k_c (noise sigma = 0.5)")
     ax1.plot(taus, [r["k_noise_free"] for r in rows], "k:", label="noise-free (Levin-May)")
     ax1.plot(taus, [r["k_rate_optimal"] for r in rows], "x--", label="rate-optimal k")
-    ax1.set_xlabel("delay tau (steps of h = 0.05)")
-    ax1.set_ylabel("gain")
-    ax1.set_title("ring(5): gain limit against delay", fontsize=8)
-    ax1.legend(fontsize=7)
+    label_axes(ax1, "delay tau (steps of h = 0.05)", "gain", "ring(5): gain limit against delay")
     ax2.plot(taus, [r["rate"] for r in rows], "o-")
-    ax2.set_xlabel("delay tau")
-    ax2.set_ylabel("best exact m.s. rate")
-    ax2.set_title("Wang-Elia: robustness against speed", fontsize=8)
-    fig.tight_layout()
-    files.append(out_dir / "open_delay_tradeoff.png")
-    fig.savefig(files[-1], dpi=110)
+    label_axes(
+        ax2,
+        "delay tau",
+        "best exact m.s. rate",
+        "Wang-Elia: robustness against speed",
+        legend=False,
+    )
+    files.append(save_figure(fig, out_dir / "open_delay_tradeoff.png", dpi=110))
     return files

@@ -13,6 +13,7 @@ import numpy as np
 from consensus_env import theory as th
 from consensus_env.exact import dense as mom
 from consensus_env.model.network import make_network
+from consensus_env.plotting import label_axes, save_figure
 from consensus_env.verify.cases import Case
 from consensus_env.verify.judge import LOOSE_RATIO, Check
 
@@ -119,14 +120,8 @@ def write_plots(out_dir: Path, cases: list[Case], sims: dict, seed: int) -> list
             t31 = th.theorem_3_1(case.network, bound, gain, case.state_dim, d0)
             if t31.condition.holds:
                 ax.semilogy(t, t31.ms_bound(t, d0), "m:", label="Thm 3.1 e^{-2 lmin(Psi^f) t}")
-        ax.set_xlabel("t")
-        ax.set_ylabel("E||delta(t)||^2")
-        ax.set_title(f"{cname}\nk = {gain:.3g}", fontsize=8)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        path = out_dir / f"msd_{len(files)}.png"
-        fig.savefig(path, dpi=110)
-        files.append(path)
+        label_axes(ax, "t", "E||delta(t)||^2", f"{cname}\nk = {gain:.3g}")
+        files.append(save_figure(fig, out_dir / f"msd_{len(files)}.png", dpi=110))
     # 2. Exact m.s. rate against k, with the Psi_K bounds and k*.
     case = next(c for c in cases if c.name.startswith("ring(10), homogeneous"))
     bound = case.noise.bind(case.network, 1)
@@ -144,14 +139,8 @@ def write_plots(out_dir: Path, cases: list[Case], sims: dict, seed: int) -> list
     best = mom.optimal_constant_gain(case.network, bound, objective="rate")
     ax.axvline(best.gain, color="k", ls=":", label="exact optimum")
     ax.set_ylim(bottom=0, top=max(rates) * 1.6)
-    ax.set_xlabel("k")
-    ax.set_ylabel("decay rate of E||delta||^2")
-    ax.set_title(case.name, fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out_dir / "rate_vs_gain.png"
-    fig.savefig(path, dpi=110)
-    files.append(path)
+    label_axes(ax, "k", "decay rate of E||delta||^2", case.name)
+    files.append(save_figure(fig, out_dir / "rate_vs_gain.png", dpi=110))
     # 3. Two-agent symmetric exponent vs gain: exact, Cor 4.2 band.
     net2 = make_network("path", num_agents=2)
     s = 2.5
@@ -163,14 +152,8 @@ def write_plots(out_dir: Path, cases: list[Case], sims: dict, seed: int) -> list
     ax.plot(ks, exact, "k-", label="exact exponent (GBM), symmetric w")
     ax.plot(ks, paper, "r--", label="Cor 4.2: -(k + k^2 s^2/2) l_2 (= l_N)")
     ax.axhline(0, color="grey", lw=0.5)
-    ax.set_xlabel("k")
-    ax.set_ylabel("lim log||delta||/t")
-    ax.set_title(f"{net2.name}, sigma = {s}", fontsize=8)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    path = out_dir / "two_agent_exponent.png"
-    fig.savefig(path, dpi=110)
-    files.append(path)
+    label_axes(ax, "k", "lim log||delta||/t", f"{net2.name}, sigma = {s}")
+    files.append(save_figure(fig, out_dir / "two_agent_exponent.png", dpi=110))
     return files
 
 

@@ -49,6 +49,7 @@ from agents.baselines import (
     small_gain_policy,
 )
 from agents.safety import SafetyLayer
+from consensus_env.plotting import label_axes, save_figure
 from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.returns import supports_exact_return
 from consensus_env.scenario.spec import Scenario
@@ -675,14 +676,10 @@ def _extra_plots(
             ls = ":" if name.endswith("safety layer") else "--"
             ax.plot(agents, per_agent, ls, marker=next(markers), ms=5, label=name)
         ax.set_yscale("log")
-        ax.set_xlabel("agent")
-        ax.set_ylabel("gain, mean over steps and episodes")
-        ax.set_title(f"{sc.name}: per-agent gains", fontsize=9)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "agent_gains.png")
+        ylabel = "gain, mean over steps and episodes"
+        label_axes(ax, "agent", ylabel, f"{sc.name}: per-agent gains", title_size=9)
+        files.append(save_figure(fig, out / "agent_gains.png"))
         plt.close(fig)
-        files.append(out / "agent_gains.png")
     return files
 
 

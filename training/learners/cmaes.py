@@ -93,18 +93,10 @@ def search_agent_gains(
         that is not such an integer; ``sigma0`` not finite and > 0; or
         ``cmaes`` missing (the message names the extra).
     """
-    try:
-        from cmaes import CMA
-    except ImportError:
-        raise ValueError(
-            'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
-        ) from None
-
-    if scenario.action_mode != "gain":
-        raise ValueError(
-            f"per-agent gain search needs action_mode='gain', found {scenario.action_mode!r}"
-        )
-    _check_options(
+    cma = _prepare(
+        scenario,
+        "gain",
+        "per-agent gain search",
         budget_seconds=budget_seconds,
         episodes_per_generation=episodes_per_generation,
         sigma0=sigma0,
@@ -117,7 +109,7 @@ def search_agent_gains(
     lo = max(lo, 1e-6)
     bounds = np.tile([np.log(lo), np.log(hi)], (n_agents, 1))
     start = np.full(n_agents, 0.5 * (np.log(lo) + np.log(hi)))
-    opt = CMA(
+    opt = cma(
         mean=start,
         sigma=float(sigma0),
         bounds=bounds,
@@ -156,19 +148,10 @@ def search_feedback(
     episodes of the central env, exactly as :func:`search_agent_gains` does for
     per-agent gains (same curve file, same seeding, same checks of the options).
     """
-    try:
-        from cmaes import CMA
-    except ImportError:
-        raise ValueError(
-            'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
-        ) from None
-
-    if scenario.action_mode != "scalar":
-        raise ValueError(
-            "feedback search needs a central scalar gain, found action_mode="
-            f"{scenario.action_mode!r}"
-        )
-    _check_options(
+    cma = _prepare(
+        scenario,
+        "scalar",
+        "feedback search (a central scalar gain)",
         budget_seconds=budget_seconds,
         episodes_per_generation=episodes_per_generation,
         sigma0=sigma0,
@@ -178,7 +161,7 @@ def search_feedback(
     n = scenario.num_agents
     start = np.array([np.log(n / (2.0 * (n - 1))), 1.0, 0.0])
     bounds = np.array([[-10.0, 10.0], [0.0, 3.0], [-5.0, 5.0]])
-    opt = CMA(mean=start, sigma=float(sigma0), bounds=bounds, seed=int(seed))
+    opt = cma(mean=start, sigma=float(sigma0), bounds=bounds, seed=int(seed))
     return _run_cma(
         opt,
         lambda th, label: EstimateFeedback(scenario, th, name=label),
@@ -191,6 +174,23 @@ def search_feedback(
         out_dir=out_dir,
         name=name,
     )
+
+
+def _prepare(scenario: Scenario, action_mode: str, what: str, **options: Any) -> Any:
+    """The ``cmaes.CMA`` class, after the checks both searches share: the
+    scenario's action mode and :func:`_check_options`."""
+    try:
+        from cmaes import CMA
+    except ImportError:
+        raise ValueError(
+            'the CMA-ES learner needs the cmaes package: pip install -e ".[search]"'
+        ) from None
+    if scenario.action_mode != action_mode:
+        raise ValueError(
+            f"{what} needs action_mode={action_mode!r}, found {scenario.action_mode!r}"
+        )
+    _check_options(**options)
+    return CMA
 
 
 def _check_options(

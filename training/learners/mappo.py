@@ -230,23 +230,11 @@ def mappo_config(path: Path | None = None, **overrides: Any) -> MAPPOConfig:
     ValueError
         Malformed file, missing env id or unknown keys.
     """
-    import yaml
-
     from consensus_env.envs.registration import NOISY_CONSENSUS_ID
-    from consensus_env.safe_yaml import load_yaml_unique
-    from training.hyperparams import default_file
+    from training.hyperparams import read_settings
 
-    p = Path(path) if path is not None else default_file("mappo", NOISY_CONSENSUS_ID)
-    if not p.is_file():
-        raise FileNotFoundError(f"hyperparameter file not found: {p}")
-    try:
-        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
-    except yaml.YAMLError as exc:
-        raise ValueError(f"malformed YAML in {p}: {exc}") from None
-    key = "consensus_env/NoisyConsensus-v0"
-    if not isinstance(data, dict) or not isinstance(data.get(key), dict):
-        raise ValueError(f"{p} must map {key!r} to MAPPO settings")
-    block = {**data[key], **overrides}
+    p, block = read_settings("mappo", NOISY_CONSENSUS_ID, path)
+    block = {**block, **overrides}
     known = set(MAPPOConfig.__annotations__)
     unknown = sorted(set(block) - known)
     if unknown:
