@@ -119,7 +119,7 @@ def test_episodes_that_do_not_diverge_never_touch_the_penalty(monkeypatch) -> No
     With the penalty replaced by a function that raises, stable episodes of
     both envs (team and local rewards) run to the end; a diverging one raises,
     so the replacement is the one the envs call."""
-    from consensus_env.envs import core
+    from consensus_env.envs import episode_batch as core
     from consensus_env.envs.gain_tuning import GainTuningEnv
     from consensus_env.envs.parallel import NoisyConsensusParallelEnv
 
