@@ -26,6 +26,7 @@ import numpy as np
 
 from consensus_env.open_problems.delay import check_delay
 from consensus_env.open_problems.laws import make_law
+from consensus_env.scenario.checks import fail
 
 __all__ = ["OPEN_PROBLEM_FIELDS", "check_open_problem_fields", "has_open_problem_fields"]
 
@@ -42,16 +43,12 @@ def has_open_problem_fields(scenario: Any) -> bool:
     )
 
 
-def _fail(key: str, expected: str, found: Any) -> None:
-    raise ValueError(f"scenario field {key!r}: expected {expected}, found {found!r}")
-
-
 def _prob(key: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        _fail(key, "a probability in (0, 1]", value)
+        fail(key, "a probability in (0, 1]", value)
     v = float(value)
     if not (math.isfinite(v) and 0.0 < v <= 1.0):
-        _fail(key, "a probability in (0, 1]", value)
+        fail(key, "a probability in (0, 1]", value)
     return v
 
 
@@ -59,7 +56,7 @@ def check_open_problem_fields(sc: Any) -> None:
     """Raise ``ValueError`` naming the field for any bad open-problem value."""
     if sc.channel_law is not None:
         if not isinstance(sc.channel_law, dict):
-            _fail(
+            fail(
                 "channel_law", "a mapping such as {'kind': 'bernoulli', 'p': 0.7}", sc.channel_law
             )
         try:
@@ -67,11 +64,11 @@ def check_open_problem_fields(sc: Any) -> None:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"scenario field 'channel_law': {exc}") from None
         if sc.noise != "homogeneous" or sc.sigma_range is not None:
-            _fail("noise", "'homogeneous' (fixed sigma) with channel_law", sc.noise)
+            fail("noise", "'homogeneous' (fixed sigma) with channel_law", sc.noise)
         if not math.isclose(sc.sigma, law.relative_std, rel_tol=1e-9, abs_tol=1e-12):
-            _fail("sigma", f"sqrt(v)/mu = {law.relative_std!r} of {law!r}", sc.sigma)
+            fail("sigma", f"sqrt(v)/mu = {law.relative_std!r} of {law!r}", sc.sigma)
         if not math.isclose(sc.control_interval / sc.substeps, 1.0, rel_tol=1e-12):
-            _fail(
+            fail(
                 "substeps",
                 f"control_interval / substeps = 1 with channel_law (one protocol step per "
                 f"substep); control_interval = {sc.control_interval}",
@@ -80,20 +77,20 @@ def check_open_problem_fields(sc: Any) -> None:
     if sc.link_failure is not None:
         lf = sc.link_failure
         if not isinstance(lf, dict) or "p" not in lf or set(lf) - {"p", "recover"}:
-            _fail("link_failure", "a mapping {'p': p, 'recover': r or None}", lf)
+            fail("link_failure", "a mapping {'p': p, 'recover': r or None}", lf)
         p = _prob("link_failure.p", lf["p"])
         if lf.get("recover") is not None:
             r = _prob("link_failure.recover", lf["recover"])
             if r * (1 - p) / p > 1 + 1e-12:
-                _fail("link_failure.recover", f"<= p / (1 - p) = {p / (1 - p):g}", r)
+                fail("link_failure.recover", f"<= p / (1 - p) = {p / (1 - p):g}", r)
     if sc.leader is not None:
         ld = sc.leader
         if not isinstance(ld, dict) or "agent" not in ld or set(ld) - {"agent", "velocity"}:
-            _fail("leader", "a mapping {'agent': index, 'velocity': v}", ld)
+            fail("leader", "a mapping {'agent': index, 'velocity': v}", ld)
         a = ld["agent"]
         n_agents = sc.num_agents
         if isinstance(a, bool) or not isinstance(a, int | np.integer) or not 0 <= a < n_agents:
-            _fail("leader.agent", f"an agent of the graph, an integer in [0, {n_agents})", a)
+            fail("leader.agent", f"an agent of the graph, an integer in [0, {n_agents})", a)
         try:
             v = np.asarray(ld.get("velocity", 0.0), dtype=float)
         except (TypeError, ValueError):
@@ -103,7 +100,7 @@ def check_open_problem_fields(sc: Any) -> None:
             or (v.ndim == 1 and v.shape[0] != sc.state_dim)
             or not np.all(np.isfinite(v))
         ):
-            _fail(
+            fail(
                 "leader.velocity",
                 f"a finite number or a list of {sc.state_dim}",
                 ld.get("velocity"),
@@ -113,16 +110,16 @@ def check_open_problem_fields(sc: Any) -> None:
     except (TypeError, ValueError) as exc:
         raise ValueError(f"scenario field 'delay_steps': {exc}") from None
     if isinstance(sc.delay_steps, float):
-        _fail("delay_steps", "an integer", sc.delay_steps)
+        fail("delay_steps", "an integer", sc.delay_steps)
     # The delayed state history holds delay_steps + 1 states per episode: a delay
     # longer than the episode's integrator steps only costs memory and time (every
     # measurement would be of the start state), so it is refused.
     episode_steps = sc.max_steps * sc.substeps
     if sc.delay_steps > episode_steps:
-        _fail(
+        fail(
             "delay_steps",
             f"at most the episode's integrator steps max_steps * substeps = {episode_steps}",
             sc.delay_steps,
         )
     if (sc.channel_law or sc.link_failure or sc.leader or sc.delay_steps) and sc.resample_graph:
-        _fail("resample_graph", "False with the open-problem fields", True)
+        fail("resample_graph", "False with the open-problem fields", True)

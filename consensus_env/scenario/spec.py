@@ -68,6 +68,16 @@ from consensus_env.model.noise import (
     log_quantizer,
 )
 from consensus_env.safe_yaml import load_yaml_unique
+from consensus_env.scenario.checks import (
+    MAX_EPISODE_STEPS,
+    SCALE_LIMIT,
+    choice,
+    fail,
+    integer,
+    number,
+    sigma_value,
+    unique_pairs,
+)
 from consensus_env.scenario.open_problem_fields import check_open_problem_fields
 
 __all__ = [
@@ -89,72 +99,6 @@ ACTION_MODES = ("scalar", "matrix", "gain", "control")
 # Random families whose draws keep the number of links (so batched episodes
 # with redrawn graphs keep one channel count).
 RANDOM_TOPOLOGIES = ("watts_strogatz", "random_regular")
-
-
-def _fail(key: str, expected: str, found: Any) -> None:
-    raise ValueError(f"scenario field {key!r}: expected {expected}, found {found!r}")
-
-
-#: Largest magnitude of ``sigma``, ``1 / sigma`` and ``divergence_threshold``:
-#: their squares (in ``k*``, the bounds and the divergence test) stay finite.
-SCALE_LIMIT = 1e100
-#: Most control intervals an episode may have.
-MAX_EPISODE_STEPS = 10**9
-
-
-def _number(key: str, value: Any, *, low: float | None = None, strict: bool = False) -> float:
-    if isinstance(value, str):
-        try:
-            float(value)
-        except ValueError:
-            pass
-        else:
-            _fail(
-                key,
-                "a number (YAML 1.1 reads a float without a dot or without a signed exponent, "
-                "such as 1e-1 or 1.0e308, as a string: write 0.1, 1.0e-1 or 1.0e+308)",
-                value,
-            )
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        _fail(key, "a number", value)
-    v = float(value)
-    if not math.isfinite(v):
-        _fail(key, "a finite number", value)
-    if low is not None and (v < low or (strict and v == low)):
-        _fail(key, f"a number {'>' if strict else '>='} {low}", value)
-    return v
-
-
-def _unique_pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    """A JSON object that refuses repeated keys (the last one would win silently)."""
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise ValueError(f"scenario file: key {key!r} appears twice")
-        out[key] = value
-    return out
-
-
-def _sigma(key: str, value: Any) -> float:
-    """A noise level: 0, or in ``[1 / SCALE_LIMIT, SCALE_LIMIT]``."""
-    v = _number(key, value, low=0.0)
-    if v and not 1.0 / SCALE_LIMIT <= v <= SCALE_LIMIT:
-        _fail(key, f"0 or a number in [{1 / SCALE_LIMIT:g}, {SCALE_LIMIT:g}]", value)
-    return v
-
-
-def _integer(key: str, value: Any, low: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        _fail(key, "an integer", value)
-    if value < low:
-        _fail(key, f"an integer >= {low}", value)
-    return int(value)
-
-
-def _choice(key: str, value: Any, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        _fail(key, f"one of {choices}", value)
-    return str(value)
 
 
 @dataclass(frozen=True)
@@ -277,32 +221,32 @@ class Scenario:
     # ------------------------------------------------------------ validate
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
-            _fail("name", "a string", self.name)
+            fail("name", "a string", self.name)
         if self.graph != "adjacency" and self.graph not in TOPOLOGIES:
-            _fail("graph", f"one of {sorted(TOPOLOGIES)} or 'adjacency'", self.graph)
+            fail("graph", f"one of {sorted(TOPOLOGIES)} or 'adjacency'", self.graph)
         if not isinstance(self.graph_params, Mapping):
-            _fail("graph_params", "a mapping", self.graph_params)
+            fail("graph_params", "a mapping", self.graph_params)
         object.__setattr__(self, "graph_params", dict(self.graph_params))
         if self.graph == "adjacency" and self.adjacency is None:
-            _fail("adjacency", "a matrix when graph='adjacency'", None)
+            fail("adjacency", "a matrix when graph='adjacency'", None)
         self._check_graph()
         if not isinstance(self.resample_graph, bool):
-            _fail("resample_graph", "a bool", self.resample_graph)
+            fail("resample_graph", "a bool", self.resample_graph)
         if self.resample_graph and self.graph not in RANDOM_TOPOLOGIES:
-            _fail("resample_graph", f"True only for graph in {RANDOM_TOPOLOGIES}", self.graph)
+            fail("resample_graph", f"True only for graph in {RANDOM_TOPOLOGIES}", self.graph)
         if self.adjacency is not None and self.graph != "adjacency":
-            _fail(
+            fail(
                 "adjacency", f"None unless graph='adjacency' (graph is {self.graph!r})", "a matrix"
             )
-        _choice("noise", self.noise, NOISE_KINDS)
-        _sigma("sigma", self.sigma)
-        _choice("coupling", self.coupling, COUPLINGS)
-        _integer("state_dim", self.state_dim, 1)
+        choice("noise", self.noise, NOISE_KINDS)
+        sigma_value("sigma", self.sigma)
+        choice("coupling", self.coupling, COUPLINGS)
+        integer("state_dim", self.state_dim, 1)
         if not isinstance(self.sigma_links, list | tuple):
-            _fail("sigma_links", "a list of [i, j, sigma]", self.sigma_links)
+            fail("sigma_links", "a list of [i, j, sigma]", self.sigma_links)
         for item in self.sigma_links:
             if not (isinstance(item, list | tuple) and len(item) == 3):
-                _fail("sigma_links", "entries [i, j, sigma]", item)
+                fail("sigma_links", "entries [i, j, sigma]", item)
             for end in item[:2]:
                 if (
                     isinstance(end, bool)
@@ -312,78 +256,76 @@ class Scenario:
                     )
                     or end < 0
                 ):
-                    _fail("sigma_links", "agent indices i, j that are integers >= 0", item)
-            _sigma("sigma_links sigma", item[2])
+                    fail("sigma_links", "agent indices i, j that are integers >= 0", item)
+            sigma_value("sigma_links sigma", item[2])
         self._check_sigma_links()
         if self.noise == "channel" and self.resample_graph:
-            _fail("resample_graph", "False for per-link noise='channel'", True)
+            fail("resample_graph", "False for per-link noise='channel'", True)
         if self.sigma_links and self.noise != "channel":
-            _fail("sigma_links", "empty unless noise='channel'", self.sigma_links)
+            fail("sigma_links", "empty unless noise='channel'", self.sigma_links)
         if self.noise == "matrix":
             m = np.asarray(self.sigma_matrix, dtype=float) if self.sigma_matrix else None
             if m is None or m.shape != (self.state_dim, self.state_dim):
-                _fail(
+                fail(
                     "sigma_matrix",
                     f"a {self.state_dim}x{self.state_dim} matrix for noise='matrix'",
                     self.sigma_matrix,
                 )
             if not np.all(np.isfinite(m)):
-                _fail("sigma_matrix", "finite entries", self.sigma_matrix)
-        rho = _number("quantizer_rho", self.quantizer_rho)
+                fail("sigma_matrix", "finite entries", self.sigma_matrix)
+        rho = number("quantizer_rho", self.quantizer_rho)
         if not 0 < rho < 1:
-            _fail("quantizer_rho", "a number in (0, 1)", self.quantizer_rho)
+            fail("quantizer_rho", "a number in (0, 1)", self.quantizer_rho)
         if self.sigma_range is not None:
             if not (isinstance(self.sigma_range, list | tuple) and len(self.sigma_range) == 2):
-                _fail("sigma_range", "[low, high]", self.sigma_range)
-            lo = _sigma("sigma_range[0]", self.sigma_range[0])
-            hi = _sigma("sigma_range[1]", self.sigma_range[1])
+                fail("sigma_range", "[low, high]", self.sigma_range)
+            lo = sigma_value("sigma_range[0]", self.sigma_range[0])
+            hi = sigma_value("sigma_range[1]", self.sigma_range[1])
             if self.sigma == 0:
-                _fail("sigma", "> 0 with sigma_range (the drawn sigma scales the nominal one)", 0)
+                fail("sigma", "> 0 with sigma_range (the drawn sigma scales the nominal one)", 0)
             if hi < lo:
-                _fail("sigma_range", "low <= high", self.sigma_range)
+                fail("sigma_range", "low <= high", self.sigma_range)
             if self.noise != "homogeneous":
-                _fail("sigma_range", "None unless noise='homogeneous'", self.sigma_range)
+                fail("sigma_range", "None unless noise='homogeneous'", self.sigma_range)
             object.__setattr__(self, "sigma_range", (lo, hi))
-        _number("horizon", self.horizon, low=0.0, strict=True)
-        _number("control_interval", self.control_interval, low=0.0, strict=True)
+        number("horizon", self.horizon, low=0.0, strict=True)
+        number("control_interval", self.control_interval, low=0.0, strict=True)
         if self.control_interval > self.horizon:
-            _fail("control_interval", f"<= horizon = {self.horizon}", self.control_interval)
+            fail("control_interval", f"<= horizon = {self.horizon}", self.control_interval)
         if self.horizon / self.control_interval > MAX_EPISODE_STEPS:
-            _fail(
+            fail(
                 "horizon",
                 f"at most {MAX_EPISODE_STEPS:.0e} control intervals of {self.control_interval}",
                 self.horizon,
             )
-        _integer("substeps", self.substeps, 1)
-        _choice("init", self.init, INIT_KINDS)
-        _number("init_scale", self.init_scale, low=0.0, strict=True)
+        integer("substeps", self.substeps, 1)
+        choice("init", self.init, INIT_KINDS)
+        number("init_scale", self.init_scale, low=0.0, strict=True)
         if self.init == "fixed":
             s = np.asarray(self.init_state, dtype=float) if self.init_state else None
             if s is None or s.ndim != 2 or s.shape[1] != self.state_dim:
-                _fail("init_state", f"an (N, {self.state_dim}) list for init='fixed'", s)
+                fail("init_state", f"an (N, {self.state_dim}) list for init='fixed'", s)
             if not np.all(np.isfinite(s)):
-                _fail("init_state", "finite entries", self.init_state)
+                fail("init_state", "finite entries", self.init_state)
         for key in ("gain_low", "gain_high"):
             if getattr(self, key) is not None:
-                _number(key, getattr(self, key))
-        _choice("gain_mapping", self.gain_mapping, GAIN_MAPPINGS)
+                number(key, getattr(self, key))
+        choice("gain_mapping", self.gain_mapping, GAIN_MAPPINGS)
         lo, hi = self.gain_range
         if not hi > lo:
-            _fail("gain_high", f"> gain_low = {lo}", hi)
+            fail("gain_high", f"> gain_low = {lo}", hi)
         if self.gain_mapping == "log" and lo <= 0:
-            _fail("gain_low", "> 0 for gain_mapping='log'", lo)
-        _choice("action_mode", self.action_mode, ACTION_MODES)
-        _choice("observation", self.observation, OBSERVATION_MODES)
-        _choice("reward", self.reward, REWARD_MODES)
+            fail("gain_low", "> 0 for gain_mapping='log'", lo)
+        choice("action_mode", self.action_mode, ACTION_MODES)
+        choice("observation", self.observation, OBSERVATION_MODES)
+        choice("reward", self.reward, REWARD_MODES)
         if self.reward_clip is not None:
-            _number("reward_clip", self.reward_clip, low=0.0, strict=True)
-        _number("drift_weight", self.drift_weight, low=0.0)
-        _number("effort_weight", self.effort_weight, low=0.0)
-        _number("divergence_threshold", self.divergence_threshold, low=1.0, strict=True)
+            number("reward_clip", self.reward_clip, low=0.0, strict=True)
+        number("drift_weight", self.drift_weight, low=0.0)
+        number("effort_weight", self.effort_weight, low=0.0)
+        number("divergence_threshold", self.divergence_threshold, low=1.0, strict=True)
         if self.divergence_threshold > SCALE_LIMIT:
-            _fail(
-                "divergence_threshold", f"a number <= {SCALE_LIMIT:g}", self.divergence_threshold
-            )
+            fail("divergence_threshold", f"a number <= {SCALE_LIMIT:g}", self.divergence_threshold)
         check_open_problem_fields(self)
 
     # ------------------------------------------------------------- loading
@@ -416,7 +358,7 @@ class Scenario:
             if p.suffix.lower() in (".yaml", ".yml"):
                 data = load_yaml_unique(text, "scenario file")
             elif p.suffix.lower() == ".json":
-                data = json.loads(text, object_pairs_hook=_unique_pairs)
+                data = json.loads(text, object_pairs_hook=unique_pairs)
             else:
                 raise ValueError(f"scenario file must end in .yaml, .yml or .json, found {p.name}")
         except (json.JSONDecodeError, ImportError) as exc:
@@ -448,9 +390,9 @@ class Scenario:
             try:
                 arr = np.asarray(self.adjacency, dtype=np.float64)
             except (TypeError, ValueError):
-                _fail("adjacency", expected, self.adjacency)
+                fail("adjacency", expected, self.adjacency)
             if arr.ndim != 2 or arr.shape[0] != arr.shape[1] or arr.shape[0] < 2:
-                _fail("adjacency", f"{expected} (shape (N, N))", f"shape {arr.shape}")
+                fail("adjacency", f"{expected} (shape (N, N))", f"shape {arr.shape}")
             return
         params = self.graph_params
         try:
@@ -459,10 +401,10 @@ class Scenario:
             raise ValueError(f"scenario field 'graph_params': {exc}") from None
         for key, low in (("num_agents", 2), ("rows", 1), ("cols", 1)):
             if key in params:
-                _integer(f"graph_params {key}", params[key], low)
+                integer(f"graph_params {key}", params[key], low)
         takes_seed = "seed" in inspect.signature(TOPOLOGIES[self.graph]).parameters
         if takes_seed and not self.resample_graph and params.get("seed") is None:
-            _fail(
+            fail(
                 "graph_params",
                 f"an integer 'seed' for the random graph {self.graph!r} (or resample_graph: "
                 "true); without one every build would draw another graph",
@@ -478,10 +420,10 @@ class Scenario:
         for item in self.sigma_links:
             i, j = int(item[0]), int(item[1])
             if i == j or i >= n_agents or j >= n_agents:
-                _fail("sigma_links", f"two distinct agents in 0..{n_agents - 1}", list(item))
+                fail("sigma_links", f"two distinct agents in 0..{n_agents - 1}", list(item))
             key = (min(i, j), max(i, j))
             if key in seen:
-                _fail("sigma_links", "each link once", f"{list(seen[key])} and {list(item)}")
+                fail("sigma_links", "each link once", f"{list(seen[key])} and {list(item)}")
             seen[key] = item
 
     # ------------------------------------------------------------- derived
