@@ -31,16 +31,20 @@ prove a bound on it.
 
 from __future__ import annotations
 
+from collections import OrderedDict
+
 import numpy as np
 
 from agents.adaptive import NoiseEstimator
 from agents.base import Policy, StepContext
-from consensus_env.moments import MomentEngine
+from consensus_env.moments import MomentEngine, ms_gain_threshold
 from consensus_env.scenarios import Scenario
 
 __all__ = ["SafetyLayer"]
 
 _TINY = 1e-300
+#: Most per-agent stability verdicts kept (least recently used are evicted).
+_CACHE_SIZE = 200_000
 
 
 class SafetyLayer(Policy):
@@ -154,7 +158,8 @@ class SafetyLayer(Policy):
         else:
             self.estimator = NoiseEstimator(net, scenario.control_interval)
         self._applied: np.ndarray | None = None
-        self._cache: dict[bytes, float] = {}
+        self._cache: OrderedDict[bytes, bool] = OrderedDict()
+        self._k_c: float | None = None
         #: Fraction of (episode, step) gain vectors the layer changed, since reset.
         self.interventions = 0
         self.decisions = 0
@@ -188,20 +193,38 @@ class SafetyLayer(Policy):
         if self.engine is None:
             cap = self._cap if k.shape[1] > 1 else np.array([self._cap.min()])
             return np.minimum(k, cap)
+        if k.shape[1] == 1:
+            # A common gain: the stable set is the interval (0, k_c) (Corollary 4.1's,
+            # computed exactly once per layer), so the projection is a closed form.
+            k_c = self.common_threshold
+            return np.where(k < k_c, k, self.margin * k_c)
         out = k.copy()
         for row in range(k.shape[0]):
             out[row] = self._alpha(k[row]) * k[row]
         return out
 
-    def _stable(self, k: np.ndarray) -> bool:
-        key = np.round(k, 12).tobytes()
-        if key not in self._cache:
-            kk = np.broadcast_to(k, (self.network.num_agents,)) if k.size == 1 else k
+    @property
+    def common_threshold(self) -> float:
+        """Exact upper end ``k_c`` of the m.s.-stable common gains ``(0, k_c)``."""
+        if self._k_c is None:
             eng = self.engine
-            self._cache[key] = float(eng.stability(eng.gains(kk)).stable)
-            if len(self._cache) > 200_000:
-                self._cache.clear()
-        return bool(self._cache[key])
+            self._k_c = ms_gain_threshold(self.network, eng.noise, state_dim=eng.n)
+        return self._k_c
+
+    def _stable(self, k: np.ndarray) -> bool:
+        """Exact m.s. verdict for the constant per-agent gains ``k`` (LRU-cached)."""
+        key = np.round(k, 12).tobytes()
+        cache = self._cache
+        verdict = cache.get(key)
+        if verdict is None:
+            eng = self.engine
+            verdict = bool(eng.stability(eng.gains(k)).stable)
+            cache[key] = verdict
+            if len(cache) > _CACHE_SIZE:
+                cache.popitem(last=False)
+        else:
+            cache.move_to_end(key)
+        return verdict
 
     def _alpha(self, k: np.ndarray) -> float:
         """1 if ``k`` is m.s. stable, else ``margin`` times the largest stable ``alpha < 1``."""

@@ -71,3 +71,32 @@ def test_bad_input():
         SafetyLayer(ConstantGain(sc, 1.0), sc, margin=1.5)
     with pytest.raises(ValueError, match="sigma"):
         SafetyLayer(ConstantGain(sc, 1.0), sc, sigma="oracle")
+
+
+def test_verdict_cache_is_bounded_and_never_loses_the_entry_it_reads(monkeypatch):
+    # More distinct gain vectors than the cache holds: each verdict must still be read back
+    # (a cache cleared after the store lost the key it had just written and raised KeyError).
+    import agents.safety as safety
+
+    monkeypatch.setattr(safety, "_CACHE_SIZE", 3)
+    sc = get_scenario("hetero_ring10")
+    net = sc.build_network()
+    eng = MomentEngine(net, sc.build_noise(net), 1)
+    layer = SafetyLayer(AgentGains(sc, np.full(10, 1.0)), sc, multi_agent=True)
+    gains = np.linspace(0.5, 8.0, 12)[:, None] * np.ones((1, 10))
+    safe = layer.project(gains)
+    assert len(layer._cache) <= 3
+    for row in safe:
+        assert eng.stability(eng.gains(row)).stable
+
+
+def test_common_gain_projection_is_the_closed_form_interval():
+    sc = get_scenario("ring10", gain_high=20.0)
+    net = sc.build_network()
+    k_c = ms_gain_threshold(net, sc.build_noise(net))
+    layer = SafetyLayer(ConstantGain(sc, 8.0), sc, margin=0.8)
+    k = np.linspace(0.1, 20.0, 5000)[:, None]
+    safe = layer.project(k)
+    np.testing.assert_array_equal(safe[k < k_c], k[k < k_c])
+    np.testing.assert_allclose(safe[k >= k_c], 0.8 * k_c, rtol=1e-9)
+    assert layer.common_threshold == pytest.approx(k_c, rel=1e-9)
