@@ -142,7 +142,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
     sc = resolve_scenario(args.scenario, **overrides)
     ident = {k: getattr(args, k) for k in ("scenario", "sigma", "gain", "paths", "horizon", "dt")}
-    with claim_run_folder(args.out, kind="simulate", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="simulate", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         summary, res = monte_carlo_summary(
             sc,
             args.gain,
@@ -182,7 +184,9 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from training.rundir import claim_run_folder
 
     ident = {"quick": args.quick, "seed": args.seed}
-    with claim_run_folder(args.out, kind="verify", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="verify", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
@@ -335,7 +339,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     sc = resolve_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc) for s in args.policies]
     ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
-    with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="evaluate", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         report = evaluate(
             policies,
             sc,
@@ -384,6 +390,12 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "consensus_env/GainTuning-v0 on a per-agent scenario with action_mode 'gain' "
         "trains one central policy of all N gains",
     )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted comparison in --out with the same settings: a model "
+        "whose training finished is reused, the rest is redone",
+    )
     _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
@@ -405,6 +417,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         also=tuple(args.also),
         overwrite=args.overwrite,
         env=args.env,
+        resume=args.resume,
     )
     print(res.report.table())
     print(format_summary(res.summary))

@@ -292,6 +292,7 @@ def compare(
     also: tuple[str, ...] = (),
     overwrite: bool = False,
     env: str | None = None,
+    resume: bool = False,
 ) -> CompareResult:
     """Run the comparison; see the module docstring.
 
@@ -329,6 +330,10 @@ def compare(
         scenario's own; ``"consensus_env/GainTuning-v0"`` on a per-agent
         scenario with ``action_mode="gain"`` trains one central policy of all
         ``N`` gains (row ``"<learner> (central)"``).
+    resume : bool
+        Continue an interrupted comparison in ``out_dir/<scenario name>`` with
+        the same settings: a model whose training finished there is reused
+        (not retrained); baselines, any search and the evaluation are redone.
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -350,7 +355,9 @@ def compare(
         ident.update(algo=algo, also=list(also))
     if env is not None:
         ident.update(env=env_id)
-    with claim_run_folder(out, kind="compare", identity=ident, overwrite=overwrite):
+    with claim_run_folder(
+        out, kind="compare", identity=ident, overwrite=overwrite, resume=resume
+    ) as folder:
         return _compare_in(
             sc,
             out,
@@ -364,6 +371,7 @@ def compare(
             algo,
             tuple(also),
             env_id,
+            folder.resumed,
         )
 
 
@@ -380,6 +388,7 @@ def _compare_in(
     algo: str = "ppo",
     also: tuple[str, ...] = (),
     env_id: str | None = None,
+    resumed: bool = False,
 ) -> CompareResult:
     multi = is_multi_agent(sc)
     env_id = env_id or learner_env(sc)
@@ -411,29 +420,18 @@ def _compare_in(
         hyperparams=hyperparams,
     )
     t1 = time.perf_counter()
+    res = _finished_training(out) if resumed else None
+    if res is None:
+        # A resumed comparison whose training did not finish trains afresh.
+        res = _train_learner(sc, cfg, out, seed, budget, timesteps, hyperparams, algo, resumed)
+        _record_training(out, res)
+    model_path = res.best_model_path or res.model_path
     if algo == "mappo":
-        from training.mappo import load_mappo_policy, mappo_config, train_mappo
+        from training.mappo import load_mappo_policy
 
-        if not multi:
-            raise ValueError("algo='mappo' needs a per-agent scenario (NoisyConsensus-v0)")
-        over: dict[str, Any] = {"scenario": sc, "out_dir": out / "train", "seed": seed}
-        over["budget_seconds"] = budget
-        over["total_frames"] = -(-timesteps // sc.num_agents) if timesteps else 10**9
-        mres = train_mappo(mappo_config(hyperparams, **over))
-        res = TrainResult(
-            out_dir=mres.out_dir,
-            model_path=mres.model_path,
-            vecnormalize_path=None,
-            best_model_path=None,
-            timesteps=mres.agent_steps,
-            wall_seconds=mres.wall_seconds,
-        )
-        model_path = mres.model_path
         rl = load_mappo_policy(model_path, name="MAPPO")
         learned = [rl]
     else:
-        res = train(cfg)
-        model_path = res.best_model_path or res.model_path
         rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name=label)
         learned = [rl]
         tail_path = Path(res.out_dir) / TAIL_MODEL
@@ -458,7 +456,9 @@ def _compare_in(
         from training.policy_search import search
 
         t3 = time.perf_counter()
-        found = search(sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes")
+        found = search(
+            sc, budget_seconds=budget, seed=seed, out_dir=out / "cmaes", progress=progress_bar
+        )
         t_search += time.perf_counter() - t3
         learned.append(found.policy)
         search_info = {
@@ -480,6 +480,7 @@ def _compare_in(
         reference=base[0].name,
         multi_agent=multi,
         exact_return=lambda p: _exact_return(sc, p),
+        progress=progress_bar,
     )
     t_eval = time.perf_counter() - t2
     files = report.write(out)
@@ -504,6 +505,82 @@ def _compare_in(
     )
     (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def _train_learner(
+    sc: Scenario,
+    cfg: TrainConfig,
+    out: Path,
+    seed: int,
+    budget: float,
+    timesteps: int | None,
+    hyperparams: Path | None,
+    algo: str,
+    overwrite: bool,
+) -> TrainResult:
+    """Train the comparison's learner in ``out/train`` (SB3, or MAPPO on TorchRL).
+
+    ``overwrite`` replaces an unfinished SB3 run left there by an interrupted
+    comparison (MAPPO writes into the comparison's own claimed folder).
+    """
+    if algo != "mappo":
+        return train(cfg, overwrite=overwrite)
+    from training.mappo import mappo_config, train_mappo
+
+    if not is_multi_agent(sc):
+        raise ValueError("algo='mappo' needs a per-agent scenario (NoisyConsensus-v0)")
+    over: dict[str, Any] = {"scenario": sc, "out_dir": out / "train", "seed": seed}
+    over["budget_seconds"] = budget
+    over["total_frames"] = -(-timesteps // sc.num_agents) if timesteps else 10**9
+    mres = train_mappo(mappo_config(hyperparams, **over))
+    return TrainResult(
+        out_dir=mres.out_dir,
+        model_path=mres.model_path,
+        vecnormalize_path=None,
+        best_model_path=None,
+        timesteps=mres.agent_steps,
+        wall_seconds=mres.wall_seconds,
+    )
+
+
+#: The record of a finished training inside a comparison's folder (for ``resume``).
+TRAINED = "trained.json"
+
+
+def _record_training(out: Path, res: TrainResult) -> None:
+    """Write :data:`TRAINED` (paths relative to ``out``) once training has finished."""
+    rec = {
+        "out_dir": _relative(res.out_dir, out),
+        "model_path": _relative(res.model_path, out),
+        "vecnormalize_path": res.vecnormalize_path and _relative(res.vecnormalize_path, out),
+        "best_model_path": res.best_model_path and _relative(res.best_model_path, out),
+        "timesteps": int(res.timesteps),
+        "wall_seconds": float(res.wall_seconds),
+    }
+    tmp = out / f".{TRAINED}.tmp"
+    tmp.write_text(strict_json_dumps(rec, indent=2))
+    os.replace(tmp, out / TRAINED)
+
+
+def _finished_training(out: Path) -> TrainResult | None:
+    """The training an earlier run of this comparison finished, if its files are all there."""
+    path = out / TRAINED
+    if not path.is_file():
+        return None
+    try:
+        rec = json.loads(path.read_text())
+        paths = {
+            k: (None if rec[k] is None else out / rec[k])
+            for k in ("out_dir", "model_path", "vecnormalize_path", "best_model_path")
+        }
+        res = TrainResult(
+            **paths, timesteps=int(rec["timesteps"]), wall_seconds=float(rec["wall_seconds"])
+        )
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ValueError(f"--resume: {path} is not a training record ({exc})") from None
+    if any(p is not None and not p.exists() for p in paths.values()):
+        return None
+    return res
 
 
 def _exact_return(sc: Scenario, policy: Policy) -> float | None:

@@ -118,6 +118,7 @@ def rollout(
     seed: int = 0,
     num_envs: int = 256,
     multi_agent: bool = False,
+    on_chunk: Callable[[int], None] | None = None,
 ) -> PolicyRollouts:
     """Run ``policy`` on episodes ``seed .. seed + episodes - 1``.
 
@@ -135,6 +136,8 @@ def rollout(
         Episodes advanced together (does not change the result).
     multi_agent : bool
         Use the per-agent environment.
+    on_chunk : callable, optional
+        Called with the number of episodes of each finished chunk (progress).
     """
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, found {episodes}")
@@ -149,6 +152,8 @@ def rollout(
         drift.append(out[2])
         gains.append(out[3])
         div.append(out[4])
+        if on_chunk is not None:
+            on_chunk(len(seeds))
     times = np.arange(steps + 1) * scenario.control_interval
     return PolicyRollouts(
         name=policy.name,
@@ -381,6 +386,7 @@ def evaluate(
     epsilon: float = 1e-2,
     multi_agent: bool = False,
     exact_return: Callable[[Policy], float | None] | None = None,
+    progress: bool = False,
 ) -> EvaluationReport:
     """Evaluate ``policies`` on the same episodes; see the module docstring.
 
@@ -402,6 +408,8 @@ def evaluate(
         runs on the central one regardless (see the module docstring).
     exact_return : callable, optional
         ``policy -> exact expected return`` (``None`` where not applicable).
+    progress : bool
+        Show an ``evaluate`` bar on stderr (episodes of all policies).
     """
     names = [p.name for p in policies]
     if len(set(names)) != len(names):
@@ -420,7 +428,13 @@ def evaluate(
     if reference not in names:
         raise ValueError(f"reference policy {reference!r} is not among {names}")
     report = EvaluationReport(scenario.name, episodes, seed, reference, epsilon)
+    from training.progress import progress_bar
+
+    bar = progress_bar(
+        len(policies) * episodes, desc="evaluate", unit="episode", disable=not progress
+    )
     for p in policies:
+        bar.set_postfix_str(p.name, refresh=False)
         ro = rollout(
             p,
             scenario,
@@ -428,10 +442,12 @@ def evaluate(
             seed=seed,
             num_envs=num_envs,
             multi_agent=multi_agent and getattr(p, "multi_agent", True),
+            on_chunk=bar.update,
         )
         if exact_return is not None and p.open_loop:
             ro.exact_return = exact_return(p)
         report.rollouts[p.name] = ro
+    bar.close()
     report.paper_bounds = _theorem_4_1_rates(policies[names.index(reference)], scenario)
     ref = report.rollouts[reference].returns
     for name, ro in report.rollouts.items():

@@ -681,7 +681,9 @@ def run_mappo_cli(args: Any) -> int:
         "config": {k: v for k, v in asdict(cfg).items() if k not in ("out_dir", "scenario")},
     }
     overwrite = bool(getattr(args, "overwrite", False))
-    with claim_run_folder(args.out, kind="train", identity=ident, overwrite=overwrite):
+    with claim_run_folder(
+        args.out, kind="train", identity=ident, overwrite=overwrite, resumable=False
+    ):
         res = train_mappo(cfg)
     print(
         f"trained {res.agent_steps} agent-steps in {res.wall_seconds:.1f} s; "

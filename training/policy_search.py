@@ -60,6 +60,7 @@ def search_agent_gains(
     max_generations: int | None = None,
     out_dir: Path | None = None,
     name: str = "CMA-ES per-agent gains",
+    progress: bool = False,
 ) -> SearchResult:
     """Per-agent constant gains maximising the simulated mean return (module docstring).
 
@@ -83,6 +84,10 @@ def search_agent_gains(
         Where to write ``learning_curve.csv`` (columns as
         :mod:`training.selection`: agent-steps, wall seconds, mean, median and
         ``CVaR_95`` of the CMA-ES mean's returns on the generation's episodes).
+    name : str
+        The result's policy name.
+    progress : bool
+        Draw a ``search (budget)`` bar on stderr.
 
     Raises
     ------
@@ -135,6 +140,7 @@ def search_agent_gains(
         max_generations=max_generations,
         out_dir=out_dir,
         name=name,
+        progress=progress,
     )
 
 
@@ -148,6 +154,7 @@ def search_feedback(
     max_generations: int | None = None,
     out_dir: Path | None = None,
     name: str = "CMA-ES feedback on σ̂",
+    progress: bool = False,
 ) -> SearchResult:
     """Tune the closed-loop law :class:`~agents.adaptive.EstimateFeedback` by CMA-ES.
 
@@ -190,6 +197,7 @@ def search_feedback(
         max_generations=max_generations,
         out_dir=out_dir,
         name=name,
+        progress=progress,
     )
 
 
@@ -239,15 +247,26 @@ def _run_cma(
     max_generations: int | None,
     out_dir: Path | None,
     name: str,
+    progress: bool = False,
 ) -> SearchResult:
     """The CMA-ES loop both searches share (module docstring: common episodes per
     generation, fresh seeds per generation, the CMA-ES mean as the result).
 
     ``make_policy(x, label)`` turns a search point into a policy; each generation
     plays every candidate and the current mean on the same episodes and appends
-    the mean's returns to the learning curve.
+    the mean's returns to the learning curve.  ``progress`` draws a
+    ``search (budget)`` bar in seconds on stderr.
     """
+    from training.progress import progress_bar
     from training.stats import cvar
+
+    bar = progress_bar(
+        float(budget_seconds) if np.isfinite(budget_seconds) else None,
+        desc="search (budget)",
+        unit="s",
+        disable=not progress,
+        bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}{postfix}]",
+    )
 
     curve = _curve_file(out_dir)
     steps_per_episode = scenario.max_steps * (scenario.num_agents if multi_agent else 1)
@@ -289,8 +308,11 @@ def _run_cma(
                         cvar(mean_ret, 0.95),
                     )
                 )
+        bar.update(min(wall, float(budget_seconds)) - bar.n)
+        bar.set_postfix_str(f"{gen} generations", refresh=False)
         if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
             break
+    bar.close()
     return SearchResult(
         policy=make_policy(opt.mean, name),
         generations=gen,

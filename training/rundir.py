@@ -237,6 +237,7 @@ def claim_run_folder(
     resume: bool = False,
     overwrite: bool = False,
     arg: str = "--out",
+    resumable: bool = True,
 ) -> RunFolder:
     """Claim ``path`` for one run; see the module docstring.
 
@@ -253,6 +254,9 @@ def claim_run_folder(
         Continue the run in ``path`` / replace it (mutually exclusive).
     arg : str
         The argument named in error messages.
+    resumable : bool
+        Whether the command has ``--resume`` (a refusal names only the
+        options the command has).
 
     Returns
     -------
@@ -313,8 +317,9 @@ def claim_run_folder(
                 raise RunFolderError(
                     f"{arg}: {path} is not empty"
                     + (" (it holds an earlier run)" if marker else "")
-                    + "; pass --resume to continue a run, --overwrite to replace it, or choose "
-                    "another folder"
+                    + "; pass "
+                    + ("--resume to continue it, " if resumable else "")
+                    + "--overwrite to replace it, or choose another folder"
                 )
             if marker is None:
                 raise RunFolderError(
