@@ -62,7 +62,8 @@ def test_resume_reuses_the_finished_training(finished: Path) -> None:
     assert _compare(finished.parent, "--resume") == 0
     assert model.stat().st_mtime_ns == stamp  # not retrained
     after = json.loads((finished / "results.json").read_text())
-    assert [r["mean_return"] for r in after["policies"]] == [r["mean_return"] for r in before["policies"]]
+    means = [[r["mean_return"] for r in res["policies"]] for res in (before, after)]
+    assert means[0] == means[1]
     assert (finished / "summary.json").is_file()
 
 
