@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 #: PettingZoo's batteries (``parallel_api_test``, ``api_test``) check that
 #: ``reset`` takes an ``options`` keyword by passing this dummy option; the
@@ -30,3 +32,11 @@ def pz_battery() -> Any:
             return self.env.reset(seed=seed, options=options)
 
     return SignatureProbe
+
+
+# Hypothesis: derandomised in CI (``CI=true``), so that CI never fails on an example
+# it has not met before; random exploration (with the local example database) elsewhere.
+# Every failure found so far is pinned with ``@example``.
+settings.register_profile("ci", derandomize=True, database=None, deadline=None)
+settings.register_profile("dev", deadline=None)
+settings.load_profile("ci" if os.environ.get("CI", "").lower() in ("1", "true") else "dev")

@@ -14,16 +14,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from consensus_env.envs.gain_tuning import GainTuningEnv
 from consensus_env.scenarios import Scenario
 
+# Derandomised in CI through the "ci" profile (tests/conftest.py); random locally.
 FUZZ = settings(
     max_examples=60,
     deadline=None,
-    derandomize=True,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
 )
 
@@ -367,6 +367,7 @@ policy_specs = st.lists(
 
 @settings(FUZZ, max_examples=60)
 @given(spec=policy_specs, scenario=st.sampled_from(["ring10", "hetero_ring10", "delay_ring10"]))
+@example(spec="exact_agents", scenario="delay_ring10")  # once found in CI: an unnamed policy
 def test_policy_strings_fail_clearly_or_build_a_policy(spec: str, scenario: str) -> None:
     from consensus_env.scenarios import get_scenario
     from training.cli import _policy_from_spec
@@ -378,3 +379,10 @@ def test_policy_strings_fail_clearly_or_build_a_policy(spec: str, scenario: str)
         assert any(k in msg for k in ("policy", "gain", "model", "safety", "noise")), (spec, msg)
         return
     assert isinstance(policy.name, str) and policy.name
+
+
+def test_ci_runs_hypothesis_derandomised() -> None:
+    import os
+
+    ci = os.environ.get("CI", "").lower() in ("1", "true")
+    assert settings.default.derandomize is ci and FUZZ.derandomize is ci

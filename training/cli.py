@@ -296,7 +296,10 @@ def _policy_from_spec(spec: str, sc):
         "oracle": lambda: b.oracle_k_star_policy(sc, multi_agent=multi),
     }
     if spec in named:
-        return named[spec]()
+        try:
+            return named[spec]()
+        except ValueError as exc:
+            raise ValueError(f"policy {spec!r} does not apply: {exc}") from None
     if spec.startswith("fixed:"):
         try:
             k = float(spec.split(":", 1)[1])
