@@ -20,6 +20,14 @@ sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
     file, as Ray Tune trials, or an Optuna search of the grid (needs the
     ``ray`` extra).
+
+Smoke runs
+----------
+With the environment variable ``CONSENSUS_ENV_SMOKE=1`` every command's work
+is capped (:data:`SMOKE_CAPS`: seconds of budget, steps, episodes, paths), so
+that a documented command runs as written in seconds.  The documentation test
+sets it to execute the README's commands; results of a smoke run are not
+results.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import pickle
 import sys
 from collections.abc import Sequence
@@ -34,7 +43,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["build_parser", "main"]
+__all__ = ["SMOKE_CAPS", "SMOKE_ENV", "build_parser", "main"]
+
+#: The environment variable that turns every command into a smoke run.
+SMOKE_ENV = "CONSENSUS_ENV_SMOKE"
+#: Caps of a smoke run, by argument name (an absent optional cap is set).
+SMOKE_CAPS: dict[str, float] = {"budget": 3.0, "timesteps": 1024, "episodes": 20, "paths": 64}
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -530,12 +544,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``consensus-env`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if os.environ.get(SMOKE_ENV, "") not in ("", "0"):
+        _smoke(args)
     try:
         return int(args.func(args) or 0)
     except (ValueError, TypeError, OSError, pickle.UnpicklingError) as exc:
         # OSError: PermissionError, NotADirectoryError, ... carry the path in the message.
         print(f"consensus-env {args.command}: error: {_describe(exc)}", file=sys.stderr)
         return 2
+
+
+def _smoke(args: argparse.Namespace) -> None:
+    """Cap ``args`` at :data:`SMOKE_CAPS` (module docstring: smoke runs)."""
+    for name, cap in SMOKE_CAPS.items():
+        if not hasattr(args, name):
+            continue
+        value = getattr(args, name)
+        kind = type(cap)
+        setattr(args, name, kind(cap) if value is None else min(value, kind(cap)))
+    print(
+        f"consensus-env: {SMOKE_ENV} is set: a smoke run, capped at {SMOKE_CAPS}", file=sys.stderr
+    )
 
 
 def _describe(exc: BaseException) -> str:
