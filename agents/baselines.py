@@ -50,6 +50,7 @@ from consensus_env.extensions.returns import open_problem_expected_return
 from consensus_env.moments import GainOptimum, MomentEngine, minimise_gains
 from consensus_env.network import Network
 from consensus_env.scenarios import Scenario
+from consensus_env.schedule_gradient import em_sequence_cost
 from consensus_env.theory import k_star_sigma_bar
 
 __all__ = [
@@ -126,11 +127,21 @@ def oracle_k_star_policy(scenario: Scenario, *, multi_agent: bool = False) -> Or
 
 # ------------------------------------------------------------- exact costs
 _ENGINES: dict[str, tuple[MomentEngine, np.ndarray]] = {}
+# The cache key of the last scenarios seen (a Scenario is frozen); the object is
+# kept so that its id is not reused while it is here.
+_KEYS: dict[int, tuple[Scenario, str]] = {}
 
 
 def _engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
     """The moment engine of the scenario and ``Q_0`` (cached per scenario)."""
-    key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
+    seen = _KEYS.get(id(scenario))
+    if seen is not None and seen[0] is scenario:
+        key = seen[1]
+    else:
+        key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
+        if len(_KEYS) > 256:
+            _KEYS.clear()
+        _KEYS[id(scenario)] = (scenario, key)
     if key not in _ENGINES:
         _ENGINES[key] = _build_engine(scenario)
     return _ENGINES[key]
@@ -153,11 +164,6 @@ def _build_engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
         norms = np.sqrt((d**2).sum(axis=(1, 2)))
         batch = samples / np.maximum(norms, TINY)[:, None, None]
     return eng, eng.initial_moment(batch)
-
-
-def _effort(gain: np.ndarray) -> float:
-    """Squared gain of one control step, averaged over agents (the env's effort)."""
-    return float(np.mean(np.asarray(gain, dtype=np.float64) ** 2))
 
 
 def exact_expected_return(
@@ -187,7 +193,9 @@ def exact_expected_return(
     if ks.shape[0] != scenario.max_steps:
         raise ValueError(f"schedule needs {scenario.max_steps} steps, found {ks.shape[0]}")
     eng, q = _engine(scenario)
-    effort = scenario.effort_weight * float(sum(_effort(k) for k in ks))
+    # the env's effort: squared gain of each step averaged over agents, summed in order
+    per_step = np.mean((ks**2).reshape(ks.shape[0], -1), axis=1)
+    effort = scenario.effort_weight * float(sum(per_step.tolist()))
     if eng.dense:
         # One matrix per distinct gain for a whole control interval.
         w_msd, w_drift = eng.readouts()
@@ -237,20 +245,67 @@ def _exact_cost(scenario: Scenario, schedule: np.ndarray) -> float:
     return -r if np.isfinite(r) else 1e300
 
 
+def _exact_cost_and_gradient(
+    scenario: Scenario,
+    expand: Callable[[np.ndarray], np.ndarray],
+    reduce: Callable[[np.ndarray], np.ndarray],
+) -> Callable[[np.ndarray], tuple[float, np.ndarray]] | None:
+    """``x -> (_exact_cost, gradient)`` from the adjoint sweep of
+    :func:`consensus_env.schedule_gradient.em_sequence_cost` (``reduce`` maps a
+    per-step gradient back to the variables); ``None`` where that route does
+    not apply (open-problem fields, other rewards, past the dense limit)."""
+    if scenario.reward != "ms" or scenario.reward_clip is not None:
+        return None
+    if has_open_problem_fields(scenario):
+        return None
+    eng, q = _engine(scenario)
+    if not eng.dense:
+        return None
+    w_msd, w_drift = eng.readouts()
+    weight = w_msd + scenario.drift_weight * w_drift
+
+    def cost(x: np.ndarray) -> tuple[float, np.ndarray]:
+        value, grad = em_sequence_cost(
+            eng,
+            q,
+            weight,
+            expand(np.asarray(x, dtype=np.float64)),
+            scenario.dt,
+            scenario.substeps,
+            effort_weight=scenario.effort_weight,
+        )
+        if not np.isfinite(value):
+            return 1e300, np.zeros(np.shape(x))
+        return value, reduce(grad)
+
+    return cost
+
+
 def _optimise(
-    scenario: Scenario, grid: int, expand: Callable[[np.ndarray], np.ndarray] | None, size: int
+    scenario: Scenario,
+    grid: int,
+    expand: Callable[[np.ndarray], np.ndarray] | None,
+    size: int,
+    reduce: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> GainOptimum:
     """:func:`consensus_env.moments.minimise_gains` of the exact expected return over
     the scenario's gain range: a constant gain (grid, then Brent to ``1e-4``), and
     with ``expand`` (optimisation variables -> per-step schedule) up to 60
-    L-BFGS-B iterations from it."""
+    L-BFGS-B iterations from it, on the exact adjoint gradient where ``reduce``
+    (the transpose of ``expand``) is given and the route applies, else on
+    finite differences."""
     steps = scenario.max_steps
+    vector = None if expand is None else lambda x: _exact_cost(scenario, expand(x))
+    exact_grad = None
+    if expand is not None and reduce is not None:
+        exact_grad = _exact_cost_and_gradient(scenario, expand, reduce)
     return minimise_gains(
         lambda k: _exact_cost(scenario, np.full(steps, k)),
         scenario.gain_range,
         grid=grid,
         xatol=1e-4,
-        vector_cost=None if expand is None else lambda x: _exact_cost(scenario, expand(x)),
+        vector_cost=exact_grad if exact_grad is not None else vector,
+        vector_jac=exact_grad is not None,
         size=size,
         maxiter=60,
         fallback=False,
@@ -279,7 +334,13 @@ def exact_optimal_schedule(
     steps = scenario.max_steps
     segments = max(1, min(segments, steps))
     idx = np.minimum((np.arange(steps) * segments) // steps, segments - 1)
-    best = _optimise(scenario, 33, lambda ks: ks[idx], segments)
+    best = _optimise(
+        scenario,
+        33,
+        lambda ks: ks[idx],
+        segments,
+        lambda g: np.bincount(idx, weights=g, minlength=segments),
+    )
     pol = GainSchedule(
         scenario, best.gain[idx], multi_agent=multi_agent, name="exact-optimal schedule"
     )
@@ -291,7 +352,13 @@ def exact_optimal_agent_gains(scenario: Scenario) -> AgentGains:
     """Constant per-agent gains ``k_i`` maximising the exact expected return
     (L-BFGS-B from the best common gain; multi-agent env)."""
     steps, n_agents = scenario.max_steps, scenario.num_agents
-    best = _optimise(scenario, 33, lambda ks: np.broadcast_to(ks, (steps, n_agents)), n_agents)
+    best = _optimise(
+        scenario,
+        33,
+        lambda ks: np.broadcast_to(ks, (steps, n_agents)),
+        n_agents,
+        lambda g: g.sum(axis=0),
+    )
     pol = AgentGains(scenario, best.gain, name="exact-optimal per-agent")
     pol.exact_value = -best.value
     return pol

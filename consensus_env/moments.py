@@ -61,6 +61,9 @@ from consensus_env.gains import agent_gain_matrices
 from consensus_env.network import Network
 from consensus_env.noise import BoundNoise, NoiseModel
 
+#: Memory kept by one engine for interval operators of recursion (EM) (bytes).
+INTERVAL_CACHE_BYTES = 64 * 2**20
+
 __all__ = [
     "EMMoments",
     "GainOptimum",
@@ -81,7 +84,6 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
 class MSStability:
     """Exact mean-square verdict from the spectral abscissa of the ``P`` generator.
 
@@ -90,14 +92,55 @@ class MSStability:
     stable : bool
         ``E||delta(t)||^2 -> 0`` for every ``delta(0)`` (abscissa < 0).
     abscissa : float
-        ``alpha = max Re spec(L_P)``; ``E||delta(t)||^2 ~ e^{alpha t}``.
+        ``alpha = max Re spec(L_P)``; ``E||delta(t)||^2 ~ e^{alpha t}``.  It may
+        be computed on first access (:meth:`MomentEngine.stability` settles the
+        verdict without an eigendecomposition where it can).
     rate : float
         ``-alpha``, the exact m.s. exponential decay rate of ``E||delta||^2``.
     """
 
-    stable: bool
-    abscissa: float
-    rate: float
+    __slots__ = ("_abscissa", "_compute", "stable")
+
+    def __init__(
+        self,
+        stable: bool,
+        abscissa: float | None = None,
+        rate: float | None = None,
+        *,
+        compute: Callable[[], float] | None = None,
+    ) -> None:
+        if abscissa is None and compute is None:
+            raise TypeError("MSStability needs an abscissa or a function computing it")
+        if abscissa is not None and rate is not None and rate != -abscissa:
+            raise ValueError(f"rate must be -abscissa, found rate={rate}, abscissa={abscissa}")
+        object.__setattr__(self, "stable", bool(stable))
+        object.__setattr__(self, "_abscissa", None if abscissa is None else float(abscissa))
+        object.__setattr__(self, "_compute", compute)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError("MSStability is immutable")
+
+    @property
+    def abscissa(self) -> float:
+        if self._abscissa is None:
+            object.__setattr__(self, "_abscissa", float(self._compute()))
+            object.__setattr__(self, "_compute", None)
+        return self._abscissa
+
+    @property
+    def rate(self) -> float:
+        return -self.abscissa
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, MSStability):
+            return NotImplemented
+        return (self.stable, self.abscissa) == (other.stable, other.abscissa)
+
+    def __hash__(self) -> int:
+        return hash((self.stable, self.abscissa))
+
+    def __repr__(self) -> str:
+        return f"MSStability(stable={self.stable}, abscissa={self.abscissa!r}, rate={self.rate!r})"
 
 
 @dataclass(frozen=True)
@@ -204,7 +247,12 @@ class MomentEngine:
         self.sigmas = bound.linear_matrices()  # (E, n, n)
         self.dense = self.D**2 <= DENSE_MOMENT_LIMIT
         self._lap = network.laplacian(sparse=True)
-        self._cache: dict[Any, Any] = {}
+        self._cache: dict[Any, Any] = {}  # per-gain generators (bounded) and U
+        # Gain-free graph operators, built on first use and kept for the engine's life.
+        self._ops: dict[Any, Any] = {}
+        # Interval operators of recursion (EM) per (gains, h, substeps), least recent first.
+        self._intervals: dict[Any, np.ndarray] = {}
+        self._interval_bytes = 0
         # Pairs of channels sharing a Brownian motion (e, e'), including e = e'.
         bidx = bound.brownian_index
         pe, pf = [], []
@@ -240,10 +288,57 @@ class MomentEngine:
         :func:`consensus_env.gains.agent_gain_matrices`."""
         return agent_gain_matrices(self.N, self.n, gain, gain_matrix)
 
+    def _graph_op(self, name: str) -> Any:
+        """Gain-free operators of the graph, built once per engine.
+
+        ``"lap_n"``: ``L (x) I_n`` (csr); ``"kb"``: the csr pattern
+        ``(indices, indptr)`` of ``blkdiag(K_i)``; ``"scatter"``: the index
+        arrays ``(c, i, j)`` placing each channel's ``M_e`` in ``G_c``;
+        ``"vech"``: row and column indices turning the row-major ``d^2 x d^2``
+        generator into its action on symmetric matrices (upper triangle);
+        ``"vech_full"``: the same for the full-state ``(Nn)^2 x (Nn)^2`` maps;
+        ``"z_unit"``: :meth:`z_operators` at ``K_i = I_n``; ``"vech_unit"``: the
+        drift and noise parts of :meth:`symmetric_generator` at ``K_i = I_n``.
+        """
+        if name not in self._ops:
+            big_n, n = self.N, self.n
+            if name == "lap_n":
+                op: Any = sp.kron(self._lap, sp.eye(n), format="csr")
+            elif name == "kb":
+                rows = np.arange(big_n * n)
+                indices = ((rows // n) * n)[:, None] + np.arange(n)[None, :]
+                op = (indices.ravel().astype(np.int32), (np.arange(big_n * n + 1) * n))
+            elif name == "scatter":
+                net = self.network
+                op = (self.noise.brownian_index, net.receivers, net.senders)
+            elif name in ("vech", "vech_full"):
+                d = self.d if name == "vech" else self.D
+                p, r = np.triu_indices(d)
+                rows = p * d + r
+                op = (rows, rows, r * d + p, (p != r).astype(np.float64), (p, r))
+            elif name == "z_unit":
+                unit = np.broadcast_to(np.eye(n), (big_n, n, n))
+                op = self.z_operators(unit)
+            elif name == "vech_unit":
+                d = self.d
+                a1z, g1z = self._graph_op("z_unit")
+                op = (
+                    self._vech(_kron_gen(a1z[:d, :d], g1z[:0, :d, :d])),
+                    self._vech(_kron_gen(np.zeros((d, d)), g1z[:, :d, :d])),
+                )
+            else:  # pragma: no cover - internal names only
+                raise KeyError(name)
+            self._ops[name] = op
+        return self._ops[name]
+
     def drift_matrix(self, kmat: np.ndarray) -> sp.csr_matrix:
         """Full-state drift ``A = -blkdiag(K_i) (L (x) I_n)`` (sparse, (Nn, Nn))."""
-        kb = sp.block_diag(list(kmat), format="csr")
-        return -(kb @ sp.kron(self._lap, sp.eye(self.n), format="csr")).tocsr()
+        indices, indptr = self._graph_op("kb")
+        dim = self.D
+        data = np.array(kmat, dtype=np.float64).reshape(-1)  # a copy: pruned in place
+        kb = sp.csr_matrix((data, indices.copy(), indptr.copy()), shape=(dim, dim))
+        kb.eliminate_zeros()  # the pattern of sp.block_diag(K_i), which drops zeros
+        return -(kb @ self._graph_op("lap_n")).tocsr()
 
     def channel_gains(self, kmat: np.ndarray) -> np.ndarray:
         """``M_e = a_e K_{i(e)} Sigma_e`` of each channel, shape (E, n, n)."""
@@ -273,14 +368,14 @@ class MomentEngine:
     def diffusion_tensor(self, kmat: np.ndarray) -> np.ndarray:
         """Dense full-state ``G_c``, shape (C, Nn, Nn) (dense regime only)."""
         self._require_dense("the dense diffusion tensor")
-        net, n = self.network, self.n
+        n = self.n
         m = self.channel_gains(kmat)
         g = np.zeros((self.noise.num_brownian, self.N, n, self.N, n))
-        c = self.noise.brownian_index
-        for e in range(net.num_channels):
-            i, j = net.receivers[e], net.senders[e]
-            g[c[e], i, :, j, :] += m[e]
-            g[c[e], i, :, i, :] -= m[e]
+        c, r, s = self._graph_op("scatter")
+        # Channel e = (i <- j) adds M_e at block (i, j) and -M_e at (i, i) of G_c(e);
+        # no two channels of one Brownian motion share a block, so the order is moot.
+        np.add.at(g, (c, r, slice(None), s), m)
+        np.add.at(g, (c, r, slice(None), r), -m)
         return g.reshape(-1, self.D, self.D)
 
     def z_operators(self, kmat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -372,6 +467,50 @@ class MomentEngine:
             q = 0.5 * (q + q.T)
         return EMMoments(times=h * np.arange(steps + 1), msd=msd, drift_ms=drift), q
 
+    def em_unit_operators(
+        self, h: float, symmetric: bool = False
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Gain-free parts of one step of recursion (EM) on ``vec(Q)`` (row-major).
+
+        ``(h A_1 (x) I, h I (x) A_1, h^2 A_1 (x) A_1 + h sum_c G_1,c (x) G_1,c)``
+        at unit gains: the one-step map of per-agent gains ``k`` is
+        ``I + r_1 o left + r_2 o right + (r_1 r_2) o both`` (row scalings by the
+        gain of the row and of the column index of ``Q``, see
+        :meth:`em_interval_operator`).  Built once per ``h`` (dense regime).
+
+        With ``symmetric``, each restricted to symmetric ``Q``: rows and
+        columns indexed by ``Q_ab``, ``a <= b`` (``np.triu_indices`` order), as
+        in :meth:`symmetric_generator` (the row scalings then use the rows kept).
+        """
+        self._require_dense("the one-step operators of recursion (EM)")
+        if symmetric:
+            key = ("unit-ops-sym", float(h))
+            if key not in self._ops:
+                rows, cols, cols_t, off, _ = self._graph_op("vech_full")
+                self._ops[key] = tuple(
+                    m[rows][:, cols] + m[rows][:, cols_t] * off for m in self.em_unit_operators(h)
+                )
+            return self._ops[key]
+        d_full = self.D
+        key = ("unit-ops", float(h))
+        if key not in self._ops:
+            eye_n = np.eye(self.n)
+            unit = np.broadcast_to(eye_n, (self.N, self.n, self.n))
+            a1 = self.drift_matrix(unit).toarray()
+            noise = np.empty((d_full * d_full, d_full * d_full))
+            basis = np.zeros((d_full, d_full))
+            for idx in range(d_full * d_full):
+                basis.flat[idx] = 1.0
+                noise[:, idx] = self.noise_action(basis, unit).ravel()
+                basis.flat[idx] = 0.0
+            eye = np.eye(d_full)
+            self._ops[key] = (
+                h * np.kron(a1, eye),  # rows scaled by k_(row of Q)
+                h * np.kron(eye, a1),  # rows scaled by k_(column of Q)
+                h * h * np.kron(a1, a1) + h * noise,  # rows scaled by both
+            )
+        return self._ops[key]
+
     def em_interval_operator(self, agent_gains: Any, h: float, substeps: int) -> np.ndarray:
         """``substeps`` steps of recursion (EM) as one matrix on ``vec(Q)`` (row-major).
 
@@ -382,6 +521,12 @@ class MomentEngine:
         row scaling of a gain-free matrix, so the operator is assembled in
         ``O((Nn)^4)`` without touching the channels, then raised to the
         ``substeps``-th power.  Dense: needs ``(N n)^2 <= DENSE_MOMENT_LIMIT``.
+
+        The unit-gain operators are built once per ``h``; the interval
+        operators are kept (read-only, least recently used dropped past
+        :data:`INTERVAL_CACHE_BYTES`), so an optimiser that revisits a gain
+        (a finite-difference gradient perturbs one schedule segment at a time)
+        gets it back instead of rebuilding it.
 
         Parameters
         ----------
@@ -397,32 +542,27 @@ class MomentEngine:
         ndarray, shape ((N n)^2, (N n)^2)
         """
         self._require_dense("the interval operator of recursion (EM)")
-        d_full = self.D
-        key = ("unit-ops", float(h))
-        if key not in self._cache:
-            eye_n = np.eye(self.n)
-            unit = np.broadcast_to(eye_n, (self.N, self.n, self.n))
-            a1 = self.drift_matrix(unit).toarray()
-            noise = np.empty((d_full * d_full, d_full * d_full))
-            basis = np.zeros((d_full, d_full))
-            for idx in range(d_full * d_full):
-                basis.flat[idx] = 1.0
-                noise[:, idx] = self.noise_action(basis, unit).ravel()
-                basis.flat[idx] = 0.0
-            eye = np.eye(d_full)
-            self._cache[key] = (
-                h * np.kron(a1, eye),  # rows scaled by k_(row of Q)
-                h * np.kron(eye, a1),  # rows scaled by k_(column of Q)
-                h * h * np.kron(a1, a1) + h * noise,  # rows scaled by both
-            )
-        left, right, both = self._cache[key]
         k = np.broadcast_to(np.asarray(agent_gains, dtype=np.float64), (self.N,))
+        ikey = (k.tobytes(), float(h), int(substeps))
+        cached = self._intervals.pop(ikey, None)
+        if cached is not None:
+            self._intervals[ikey] = cached  # most recent last
+            return cached
+        d_full = self.D
+        left, right, both = self.em_unit_operators(h)
         d = np.repeat(k, self.n)
         r1 = np.repeat(d, d_full)  # k of the row index of Q
         r2 = np.tile(d, d_full)  # k of the column index of Q
         step = r1[:, None] * left + r2[:, None] * right + (r1 * r2)[:, None] * both
         step[np.diag_indices_from(step)] += 1.0
-        return np.linalg.matrix_power(step, int(substeps))
+        out = np.linalg.matrix_power(step, int(substeps))
+        out.setflags(write=False)
+        self._intervals[ikey] = out
+        self._interval_bytes += out.nbytes
+        while self._interval_bytes > INTERVAL_CACHE_BYTES and len(self._intervals) > 1:
+            old = self._intervals.pop(next(iter(self._intervals)))
+            self._interval_bytes -= old.nbytes
+        return out
 
     def readouts(self) -> tuple[np.ndarray, np.ndarray]:
         """Row-major ``vec`` weights ``w`` with ``E||delta||^2 = w_msd . vec(Q)`` and
@@ -587,9 +727,104 @@ class MomentEngine:
             out[idx] = np.trace(blk) - blk.sum() / big_n
         return out
 
+    def symmetric_generator(self, kmat: np.ndarray) -> np.ndarray:
+        """The ``P`` generator ``L_P`` acting on symmetric ``P`` (``vech`` form).
+
+        ``L_P(P) = A_dd P + P A_dd^T + sum_c G_dd,c P G_dd,c^T`` maps symmetric
+        matrices to symmetric ones; in the coordinates ``P_pr``, ``p <= r``
+        (``np.triu_indices`` order) it is the ``m x m`` matrix, ``m = d (d+1)/2``,
+        ``S[(p,r), (q,s)] = G[(p,r), (q,s)] + [q != s] G[(p,r), (s,q)]`` of the
+        row-major ``d^2 x d^2`` generator ``G`` (:meth:`generator`).  Its
+        spectrum is that of ``L_P`` on symmetric matrices, which holds the
+        spectral abscissa: ``L_P`` is resolvent positive, so its abscissa is an
+        eigenvalue with a positive semidefinite eigenvector (Krein-Rutman).
+        """
+        kmat = np.asarray(kmat, dtype=np.float64)
+        s1, s2 = self._graph_op("vech_unit")
+        k = kmat[0, 0, 0]
+        if np.all(kmat == k * np.eye(self.n)):  # K_i = k I_n: A = k A_1, G_c = k G_1,c
+            return k * s1 + (k * k) * s2
+        # K_i general: A = blkdiag(K_i) A_1 and G_c = blkdiag(K_i) G_1,c (the rows of
+        # agent i carry K_i), so in z coordinates A_z = K_z A_1z, G_z = K_z G_1z.
+        a1z, g1z = self._graph_op("z_unit")
+        u = self.basis
+        big_n, n = self.N, self.n
+        kb = np.zeros((big_n, n, big_n, n))
+        kb[np.arange(big_n), :, np.arange(big_n), :] = kmat
+        kz = u.T @ kb.reshape(self.D, self.D) @ u
+        d = self.d
+        return self._vech(_kron_gen((kz @ a1z)[:d, :d], np.matmul(kz, g1z)[:, :d, :d]))
+
+    def _vech(self, gen: np.ndarray) -> np.ndarray:
+        """Restriction of a row-major ``d^2 x d^2`` generator to symmetric matrices."""
+        rows, cols, cols_t, off, _ = self._graph_op("vech")
+        gen = gen[rows]
+        return gen[:, cols] + gen[:, cols_t] * off
+
+    def _vech_abscissa(self, kmat: np.ndarray) -> float:
+        return float(np.linalg.eigvals(self.symmetric_generator(kmat)).real.max())
+
+    def _lyapunov_verdict(self, kmat: np.ndarray) -> bool | None:
+        """The m.s. verdict from the solution of ``L_P(P) = -I`` (no eigenvalues).
+
+        ``L_P`` is resolvent positive, so (Schneider; Damm, *Rational Matrix
+        Equations in Stochastic Control*, Thm 3.2.10) ``L_P`` is stable iff
+        there is ``X >= 0`` with ``L_P(X) < 0``.  With ``P`` the computed
+        solution and ``R = L_P(P) + I`` its residual, ``||R|| < 1`` gives:
+
+        * if ``L_P`` is stable, ``P >= (1 - ||R||) (-L_P^{-1}(I)) > 0``
+          (``-L_P^{-1}`` is a positive map), so a ``P`` that is not positive
+          definite (Cholesky fails) proves instability;
+        * if ``P > 0``, ``L_P(P) = -I + R < 0`` proves stability, and a Perron
+          left eigenvector ``W >= 0`` gives ``-alpha >= (1 - ||R||) / lambda_max(P)
+          >= 1 / (2 tr P)``.
+
+        ``None`` (undecided) when the solve fails, ``||R||_F >= 1/2``, or
+        ``tr P`` or ``max |P|`` exceeds ``1e8`` -- the abscissa is then within
+        about ``1e-8`` of the eigenvalue test's tolerance band, or the numbers
+        are not trustworthy -- so that :meth:`stability` falls back to the
+        eigenvalues and its verdict is always that of the eigenvalue test
+        (``alpha < -1e-10 max(1, |alpha|)``).
+        """
+        d = self.d
+        off, upper = self._graph_op("vech")[3:]
+        sym = self.symmetric_generator(kmat)
+        rhs = off - 1.0  # vech(-I)
+        try:
+            x = np.linalg.solve(sym, rhs)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(x)) or np.max(np.abs(x)) > 1e8:
+            return None
+        residual = sym @ x - rhs  # vech(L_P(P) + I)
+        if np.sum(residual**2 * (1.0 + off)) >= 0.25:  # ||R||_F^2 of the full matrix
+            return None
+        p = np.zeros((d, d))
+        p[upper] = x
+        p[upper[::-1]] = x
+        try:
+            np.linalg.cholesky(p)
+        except np.linalg.LinAlgError:
+            return False
+        return True if np.trace(p) < 1e8 else None
+
     def stability(self, kmat: np.ndarray) -> MSStability:
-        """Exact m.s. verdict: spectral abscissa of the ``P`` generator."""
+        """Exact m.s. verdict: spectral abscissa ``alpha`` of the ``P`` generator.
+
+        ``stable`` is ``alpha < -1e-10 max(1, |alpha|)``.  In the dense regime
+        the verdict comes from the Lyapunov-type equation ``L_P(P) = -I``
+        (:meth:`_lyapunov_verdict`: one ``m x m`` solve, ``m = d (d+1)/2``,
+        and a Cholesky factorisation), and the abscissa is computed on first
+        access from the eigenvalues of :meth:`symmetric_generator`; near the
+        threshold (``|alpha|`` below about ``1e-8``) the verdict is that of
+        the eigenvalues of the full ``d^2 x d^2`` generator.  Past the dense
+        limit: ``eigs`` on the matrix-free operator.
+        """
         if self.dense:
+            verdict = self._lyapunov_verdict(kmat)
+            if verdict is not None:
+                kcopy = np.array(kmat, dtype=np.float64)
+                return MSStability(stable=verdict, compute=lambda: self._vech_abscissa(kcopy))
             ev = np.linalg.eigvals(self.generator(kmat, "dd"))
             alpha = float(ev.real.max())
         else:

@@ -1,0 +1,153 @@
+"""Exact cost of a gain sequence on the Euler-Maruyama moment chain, with its adjoint gradient.
+
+For per-agent scalar gains ``K_i = k_i I_n`` one integrator step of recursion
+(EM) of :mod:`consensus_env.moments` is the linear map on ``v = vec(Q)``
+(row-major, full state)::
+
+    S(k) = I + r_1 o B_l + r_2 o B_r + (r_1 r_2) o B_b,
+
+the row scalings (``r_1``: the gain of the row index of ``Q``, ``r_2``: of its
+column index) of the gain-free matrices of
+:meth:`~consensus_env.moments.MomentEngine.em_unit_operators`.  A control
+step ``t = 1..T`` holds the gains ``k_t`` for ``p`` integrator steps,
+``v_t = S(k_t)^p v_{t-1}``, and the cost of the sequence is::
+
+    J = sum_t w . v_t + c sum_t mean_i k_{t,i}^2,
+
+(``w`` a readout, e.g. ``E||delta||^2 + drift_weight E||avg - avg_0||^2``, and
+``c`` an effort weight): minus the exact expected return of an episode whose
+reward is ``-(w . v_t) - c mean_i k_{t,i}^2``.  Its gradient comes from one
+backward sweep over the stored sub-steps ``u_{t,j} = S(k_t)^j v_{t-1}``: with
+``lambda_{t,p} = dJ/dv_t = w + lambda_{t+1,0}`` and
+``lambda_{t,j} = lambda_{t,j+1} S(k_t)``::
+
+    dJ/dk_{t,i} = sum_j lambda_{t,j+1} (dS/dk_i) u_{t,j} + 2 c k_{t,i} / N,
+    dS/dk_i = [row agent = i] o (B_l + r_2 o B_b) + [column agent = i] o (B_r + r_1 o B_b).
+
+A cost and its gradient cost about ``3 T p`` products of a ``(Nn)^2`` matrix
+with a vector, against ``T_eff p`` cost evaluations for a finite-difference
+gradient over ``T_eff`` free gains.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from consensus_env.moments import MomentEngine
+
+__all__ = ["em_sequence_cost"]
+
+
+def em_sequence_cost(
+    engine: MomentEngine,
+    q0: np.ndarray,
+    weight: np.ndarray,
+    gains: Any,
+    h: float,
+    substeps: int,
+    *,
+    effort_weight: float = 0.0,
+) -> tuple[float, np.ndarray]:
+    """Exact ``J`` of the module docstring and ``dJ/dk``.
+
+    Parameters
+    ----------
+    engine : MomentEngine
+        Dense-regime engine of the network and noise.
+    q0 : ndarray, shape (Nn, Nn)
+        Full-state ``Q`` before the first control step.
+    weight : ndarray, shape ((Nn)^2,)
+        Readout ``w`` applied after every control step.
+    gains : array_like, shape (T,) or (T, N)
+        Common or per-agent gain of each control step.
+    h : float
+        Euler-Maruyama step.
+    substeps : int
+        ``p``, integrator steps per control step.
+    effort_weight : float
+        ``c``.
+
+    Returns
+    -------
+    (J, grad)
+        ``grad`` has the shape of ``gains``; ``J = inf`` (and a zero gradient)
+        if the chain overflows.
+
+    Raises
+    ------
+    ValueError
+        For gains of another shape or not finite, or ``substeps < 1``.
+    """
+    ks = np.asarray(gains, dtype=np.float64)
+    big_n, n = engine.N, engine.n
+    if ks.ndim not in (1, 2) or (ks.ndim == 2 and ks.shape[1] != big_n) or ks.shape[0] < 1:
+        raise ValueError(f"gains must have shape (T,) or (T, {big_n}), found {ks.shape}")
+    if not np.all(np.isfinite(ks)):
+        raise ValueError("gains must be finite, found NaN or inf")
+    p = int(substeps)
+    if p < 1:
+        raise ValueError(f"substeps must be >= 1, found {substeps}")
+    per_agent = np.broadcast_to(ks.reshape(ks.shape[0], -1), (ks.shape[0], big_n))
+    # Q stays symmetric: work on its upper triangle (m = D (D+1) / 2 entries).
+    left, right, both = engine.em_unit_operators(h, symmetric=True)
+    rows, cols, cols_t, off, (ia, ib) = engine._graph_op("vech_full")
+    agent = np.repeat(np.arange(big_n), n)  # agent of each index of the state
+    row_agent, col_agent = agent[ia], agent[ib]  # of Q_ab's row a and column b
+    size = rows.size
+    steps = per_agent.shape[0]
+    cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    ops = []
+    for k in per_agent:
+        key = k.tobytes()
+        if key not in cache:
+            r1, r2 = k[row_agent], k[col_agent]
+            s = r1[:, None] * left + r2[:, None] * right + (r1 * r2)[:, None] * both
+            s[np.diag_indices_from(s)] += 1.0
+            cache[key] = (s, r1, r2)
+        ops.append(cache[key])
+    w_full = np.asarray(weight, dtype=np.float64)
+    w = w_full[cols] + w_full[cols_t] * off  # w . vec(Q) in the upper-triangle coordinates
+    traj = np.empty((steps, p + 1, size))  # u_{t,j}, j = 0..p
+    v = np.asarray(q0, dtype=np.float64).reshape(-1)[rows]
+    total = 0.0
+    with np.errstate(over="ignore", invalid="ignore"):
+        for t in range(steps):
+            s = ops[t][0]
+            traj[t, 0] = v
+            for j in range(p):
+                v = s @ v
+                traj[t, j + 1] = v
+            total += float(w @ v)
+        effort = effort_weight * float(np.sum(np.mean(per_agent**2, axis=1)))
+        if not np.isfinite(total):
+            return np.inf, np.zeros(ks.shape)
+        lam = np.empty((steps, p, size))  # lambda_{t,j+1}, j = 0..p-1
+        lam_next = np.zeros(size)  # lambda_{t+1,0}
+        for t in range(steps - 1, -1, -1):
+            s = ops[t][0]
+            cur = w + lam_next
+            for j in range(p - 1, -1, -1):
+                lam[t, j] = cur
+                cur = cur @ s
+            lam_next = cur
+        # sum_j lambda_{t,j+1} (r o B) u_{t,j} = sum_r r_r sum_s B_rs C_t,rs with
+        # C_t = sum_j lambda_{t,j+1}^T u_{t,j}: one batched product for all steps.
+        corr = np.matmul(lam.transpose(0, 2, 1), traj[:, :p])  # (T, size, size)
+        s_l = np.sum(corr * left, axis=2)
+        s_r = np.sum(corr * right, axis=2)
+        s_b = np.sum(corr * both, axis=2)
+        r1s = np.stack([op[1] for op in ops])
+        r2s = np.stack([op[2] for op in ops])
+        x_row = s_l + r2s * s_b  # (T, size): derivative through the row gain
+        x_col = s_r + r1s * s_b
+        onehot = np.eye(big_n)
+        grad = x_row @ onehot[row_agent] + x_col @ onehot[col_agent]
+        if not np.all(np.isfinite(grad)):
+            return np.inf, np.zeros(ks.shape)
+    grad += effort_weight * 2.0 * per_agent / big_n
+    value = total + effort
+    if ks.ndim == 1:
+        return value, grad.sum(axis=1)
+    return value, grad
