@@ -2,8 +2,18 @@
 
 Usage::
 
-    python benchmarks/bench_exact.py            # N = 1,000 (about a minute)
-    python benchmarks/bench_exact.py --quick    # N = 200, smoke run
+    python benchmarks/bench_exact.py              # N = 1,000 (about a minute)
+    python benchmarks/bench_exact.py --quick      # N = 200, smoke run
+    python benchmarks/bench_exact.py --operators  # the dense engine on ring10 (< 1 min)
+
+``--operators`` times the dense :class:`consensus_env.moments.MomentEngine`
+on the default scenario (ring of 10, sigma = 0.5): ``stability(k)`` at fresh
+gains against one ``np.linalg.eigvals`` of the 81 x 81 ``P`` generator,
+interleaved in the same process (median of 7 rounds, with the spread; target
+ratio <= 1/3), and ``agents.baselines.exact_optimal_schedule`` of ring10
+(median of 5 in one process, each on a fresh engine; target <= 1 s); writes
+``benchmarks/results/exact_operators.{json,md}`` and flags a ratio that moved
+from the previous file's by more than its spread.
 
 Random 4-regular graph (seed 0), heterogeneous per-channel intensities
 ``sigma_e ~ U(0.2, 0.8)`` (seed 0, independent coupling), i.i.d. standard
@@ -34,6 +44,7 @@ if str(ROOT) not in sys.path:  # benchmark this checkout, not another install
 
 import numpy as np  # noqa: E402
 
+from benchmarks._interleave import flag_moved, interleaved_ratio, load_average  # noqa: E402
 from consensus_env.constants import DENSE_MOMENT_LIMIT  # noqa: E402
 from consensus_env.large_moments import SparseEMMoments  # noqa: E402
 from consensus_env.network import make_network  # noqa: E402
@@ -150,9 +161,83 @@ def render(r: dict[str, Any], machine: dict[str, Any], quick: bool) -> str:
     return "\n".join(lines)
 
 
+def run_operators(rounds: int = 7) -> dict[str, Any]:
+    """The ``--operators`` section (see the module docstring)."""
+    from agents import baselines
+    from consensus_env.moments import MomentEngine
+    from consensus_env.noise import HomogeneousNoise
+    from consensus_env.scenarios import get_scenario
+
+    net = make_network("ring", num_agents=10)
+    eng = MomentEngine(net, HomogeneousNoise(0.5), 1)
+    gen = eng.generator(eng.gains(1.0), "dd")
+    rng = np.random.default_rng(0)
+    k_c = 10.0 / (9 * 0.25)
+
+    def stability() -> None:  # a fresh gain each call: nothing cached per gain
+        eng.stability(eng.gains(k_c * rng.uniform(0.05, 1.5)))
+
+    ratio = interleaved_ratio(
+        stability, lambda: np.linalg.eigvals(gen), number_a=200, number_b=50, rounds=rounds
+    )
+    sc = get_scenario("ring10")
+    times = []
+    for _ in range(5):
+        baselines._ENGINES.clear()
+        t0 = time.perf_counter()
+        pol = baselines.exact_optimal_schedule(sc)
+        times.append(time.perf_counter() - t0)
+    return {
+        "generator_shape": list(gen.shape),
+        "stability_vs_eigvals": ratio,
+        "stability_target_ratio": 1.0 / 3.0,
+        "schedule_s": {
+            "median": float(np.median(times)),
+            "min": float(np.min(times)),
+            "max": float(np.max(times)),
+            "runs": times,
+        },
+        "schedule_target_s": 1.0,
+        "schedule_exact_return": float(pol.exact_value),
+        "load_average_end": load_average(),
+    }
+
+
+def render_operators(r: dict[str, Any], machine: dict[str, Any], moved: bool) -> str:
+    st, sc = r["stability_vs_eigvals"], r["schedule_s"]
+    ok_st = st["ratio"] <= r["stability_target_ratio"]
+    ok_sc = sc["median"] <= r["schedule_target_s"]
+    return "\n".join(
+        [
+            "# Dense exact engine on ring10",
+            "",
+            f"Command: `python benchmarks/bench_exact.py --operators`; {machine['platform']}, "
+            f"{machine['cpu_count']} CPUs, numpy {machine['numpy']}; load average "
+            f"{', '.join(f'{v:.1f}' for v in machine['load_average_1_5_15'])} at start, "
+            f"{', '.join(f'{v:.1f}' for v in r['load_average_end'])} at the end.",
+            "",
+            "| what | value | target | |",
+            "|---|---:|---:|---|",
+            f"| `stability(k)` / `eigvals` of the {r['generator_shape'][0]}x"
+            f"{r['generator_shape'][1]} generator (median of {st['rounds']} interleaved "
+            f"rounds; range {st['ratio_min']:.3f}-{st['ratio_max']:.3f}) | {st['ratio']:.3f} "
+            f"({st['a_s'] * 1e6:.0f} us / {st['b_s'] * 1e6:.0f} us) | <= 0.333 | "
+            + ("MET" if ok_st else "NOT MET")
+            + (" (FLAGGED: moved beyond its spread since the last run)" if moved else "")
+            + " |",
+            f"| exact-optimal schedule of ring10 (median of 5; range {sc['min']:.2f}-"
+            f"{sc['max']:.2f} s) | {sc['median']:.2f} s | <= 1 s | "
+            + ("MET" if ok_sc else "NOT MET")
+            + " |",
+            "",
+        ]
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--quick", action="store_true")
+    p.add_argument("--operators", action="store_true", help="the dense engine on ring10")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = p.parse_args(argv)
     machine = {
@@ -162,6 +247,18 @@ def main(argv: list[str] | None = None) -> int:
         "numpy": np.__version__,
         "load_average_1_5_15": list(os.getloadavg()),
     }
+    if args.operators:
+        path = args.out / "exact_operators.json"
+        old = json.loads(path.read_text())["result"] if path.exists() else None
+        r = run_operators()
+        moved = flag_moved(r["stability_vs_eigvals"], old["stability_vs_eigvals"] if old else None)
+        r["flagged_moved"] = moved
+        md = render_operators(r, machine, moved)
+        args.out.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps({"machine": machine, "result": r}, indent=2) + "\n")
+        (args.out / "exact_operators.md").write_text(md)
+        print(md)
+        return 0
     r = run(200 if args.quick else 1000, 30, 0.1)
     md = render(r, machine, args.quick)
     args.out.mkdir(parents=True, exist_ok=True)

@@ -18,9 +18,22 @@ CartPole's; native vector at 1,024 envs on torch >= on numpy.  Writes
 ``benchmarks/results/bench_gym.{json,md}`` and prints the ratios.  ``--quick``
 shortens every measurement (a smoke run, noisier).
 
+* ``--anchors`` (also part of the full run): the default ``gym.make`` step
+  (no ``backend``: the fused numba step where it serves) against
+  ``CartPole-v1``, and ``NoisyConsensus`` ``ParallelEnv.step`` with 10 agents
+  against ``CartPole-v1`` and against PettingZoo MPE's ``simple_spread_v3``
+  ``parallel_env`` step with ``N = 10`` (package ``mpe2``; "not installed"
+  when absent), each ratio timed interleaved in this process (A B A B ...,
+  median of 7 rounds with the spread, :mod:`benchmarks._interleave`), and the
+  default env's cold start (import, make, first reset and step in a fresh
+  process, with an empty and a warm numba cache).  Targets: default step
+  <= 3x CartPole, ParallelEnv step <= 10x CartPole, cold start <= 2 s.
+  Writes ``benchmarks/results/bench_gym_anchors.{json,md}``; a ratio that
+  moved from the previous file's by more than its spread is flagged.
+
 Usage::
 
-    python benchmarks/bench_gym.py [--quick] [--out benchmarks/results]
+    python benchmarks/bench_gym.py [--quick] [--anchors] [--out benchmarks/results]
 """
 
 from __future__ import annotations
@@ -42,6 +55,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 import consensus_env  # noqa: E402
+from benchmarks._interleave import flag_moved, interleaved_ratio, load_average  # noqa: E402
 from consensus_env.envs.registration import GAIN_TUNING_ID as ENV_ID  # noqa: E402
 from consensus_env.envs.vector import GainTuningVectorEnv  # noqa: E402
 
@@ -124,6 +138,217 @@ def numba_first_step() -> dict[str, Any]:
     return out
 
 
+_COLD_START = """
+import time
+t0 = time.perf_counter()
+import gymnasium as gym, numpy as np
+import consensus_env
+t1 = time.perf_counter()
+env = gym.make("consensus_env/GainTuning-v0")
+t2 = time.perf_counter()
+env.reset(seed=0)
+env.step(np.zeros(1, np.float32))
+t3 = time.perf_counter()
+print(env.unwrapped.backend, t1 - t0, t2 - t1, t3 - t2, t3 - t0)
+"""
+
+
+def cold_start() -> dict[str, Any]:
+    """The default env's import, make, first reset + step (s) in fresh processes,
+    with an empty numba cache (the first process after an install) and a warm one."""
+    import subprocess
+    import tempfile
+
+    out: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": str(ROOT)}
+        for label in ("cold_cache", "warm_cache"):
+            res = subprocess.run(
+                [sys.executable, "-c", _COLD_START], env=env, capture_output=True, text=True
+            )
+            if res.returncode:
+                return {"status": "error", "error": res.stderr[-2000:]}
+            backend, *vals = res.stdout.split()[-5:]
+            imp, make, first, total = (float(v) for v in vals)
+            out[label] = {
+                "backend": backend,
+                "import_s": imp,
+                "make_s": make,
+                "first_reset_and_step_s": first,
+                "total_s": total,
+            }
+    out["status"] = "ok"
+    return out
+
+
+class _ParallelStepper:
+    """Steps a PettingZoo parallel env with fixed actions, resetting at the episode end."""
+
+    def __init__(self, env: Any, actions: dict[str, Any]) -> None:
+        self.env, self.actions = env, actions
+        env.reset(seed=0)
+
+    def __call__(self) -> None:
+        env = self.env
+        if not env.agents:
+            env.reset()
+        env.step({a: self.actions[a] for a in env.agents})
+
+
+def _mpe_simple_spread(n_agents: int) -> tuple[Any, str] | None:
+    """MPE's simple_spread ``parallel_env`` with ``N`` agents and its name: PettingZoo's
+    own ``simple_spread_v3`` (PettingZoo < 1.25), else the ``mpe2`` package's
+    successor (``simple_spread_v4``, the same task); ``None`` when neither is installed."""
+    try:
+        from pettingzoo.mpe import simple_spread_v3
+
+        return simple_spread_v3.parallel_env(N=n_agents, continuous_actions=True), "v3"
+    except ImportError:
+        pass
+    try:
+        from mpe2 import simple_spread_v4
+    except ImportError:
+        return None
+    return simple_spread_v4.parallel_env(N=n_agents, continuous_actions=True), "v4 (mpe2)"
+
+
+def anchors(quick: bool, previous: dict[str, Any] | None) -> dict[str, Any]:
+    """The ``--anchors`` measurements (see the module docstring)."""
+    from consensus_env.envs.parallel import NoisyConsensusParallelEnv
+
+    rounds = 5 if quick else 7
+    n = 200 if quick else 1000
+    cart = gym.make("CartPole-v1")
+    cart.reset(seed=0)
+
+    def cart_step() -> None:
+        _, _, term, trunc, _ = cart.step(1)
+        if term or trunc:
+            cart.reset()
+
+    ours = gym.make(ENV_ID, scenario=SCENARIO)
+    ours.reset(seed=0)
+    zero = np.zeros(1, np.float32)
+
+    def ours_step() -> None:
+        _, _, term, trunc, _ = ours.step(zero)
+        if term or trunc:
+            ours.reset()
+
+    par = NoisyConsensusParallelEnv(SCENARIO)
+    par_step = _ParallelStepper(
+        par, {a: np.zeros(par.action_space(a).shape, np.float32) for a in par.possible_agents}
+    )
+    out: dict[str, Any] = {
+        "default_backend": ours.unwrapped.backend,
+        "default_backend_reason": ours.unwrapped.backend_reason,
+        "num_agents": len(par.possible_agents),
+    }
+    out["default_step_vs_cartpole"] = interleaved_ratio(
+        ours_step, cart_step, number_a=n, number_b=n, rounds=rounds
+    )
+    out["parallel_step_vs_cartpole"] = interleaved_ratio(
+        par_step, cart_step, number_a=n // 4, number_b=n, rounds=rounds
+    )
+    made = _mpe_simple_spread(len(par.possible_agents))
+    out["mpe_version"] = None if made is None else made[1]
+    if made is None:
+        out["parallel_step_vs_mpe_simple_spread"] = {"status": "not installed (pip install mpe2)"}
+    else:
+        mpe = made[0]
+        mpe_step = _ParallelStepper(
+            mpe,
+            {a: np.zeros(mpe.action_space(a).shape, np.float32) for a in mpe.possible_agents},
+        )
+        out["parallel_step_vs_mpe_simple_spread"] = interleaved_ratio(
+            par_step, mpe_step, number_a=n // 4, number_b=n // 4, rounds=rounds
+        )
+    out["targets"] = {"default_step_vs_cartpole": 3.0, "parallel_step_vs_cartpole": 10.0}
+    out["cold_start"] = cold_start()
+    out["cold_start_target_s"] = 2.0
+    old = previous or {}
+    out["flagged_moved"] = [
+        key
+        for key in (
+            "default_step_vs_cartpole",
+            "parallel_step_vs_cartpole",
+            "parallel_step_vs_mpe_simple_spread",
+        )
+        if "ratio" in out[key] and flag_moved(out[key], old.get(key))
+    ]
+    out["load_average_end"] = load_average()
+    return out
+
+
+def anchors_markdown(r: dict[str, Any], machine: dict[str, Any]) -> str:
+    """The ``--anchors`` results as Markdown."""
+
+    def row(label: str, key: str, target: float | None) -> str:
+        v = r[key]
+        if "ratio" not in v:
+            return f"| {label} | {v['status']} | | |"
+        verdict = "" if target is None else ("MET" if v["ratio"] <= target else "NOT MET")
+        if key in r["flagged_moved"]:
+            verdict += " (FLAGGED: moved beyond its spread since the last run)"
+        return (
+            f"| {label} | {v['ratio']:.2f} (range {v['ratio_min']:.2f}-{v['ratio_max']:.2f}; "
+            f"{v['a_s'] * 1e6:.1f} us / {v['b_s'] * 1e6:.1f} us) | "
+            f"{'' if target is None else f'<= {target:g}'} | {verdict} |"
+        )
+
+    lines = [
+        "# Anchor ratios of the envs",
+        "",
+        f"Command: `python benchmarks/bench_gym.py --anchors`; {machine['platform']}, "
+        f"{machine['cpu_count']} CPUs, numpy {machine['numpy']}, gymnasium "
+        f"{machine['gymnasium']}; load average "
+        f"{', '.join(f'{v:.1f}' for v in machine['load_average_1_5_15'])} at start, "
+        f"{', '.join(f'{v:.1f}' for v in r['load_average_end'])} at the end.  Each ratio: "
+        f"median of {r['default_step_vs_cartpole']['rounds']} interleaved rounds in one "
+        "process, with the range of the rounds.",
+        "",
+        f"Default `gym.make` back end: `{r['default_backend']}`"
+        + (f" ({r['default_backend_reason']})" if r["default_backend_reason"] else "")
+        + ".",
+        "",
+        "| ratio | value | target | |",
+        "|---|---|---|---|",
+        row("default GainTuning-v0 step / CartPole-v1 step", "default_step_vs_cartpole", 3.0),
+        row(
+            f"NoisyConsensus ParallelEnv step ({r['num_agents']} agents) / CartPole-v1 step",
+            "parallel_step_vs_cartpole",
+            10.0,
+        ),
+        row(
+            f"ParallelEnv step / MPE simple_spread {r['mpe_version'] or ''} parallel_env step "
+            f"(N = {r['num_agents']})",
+            "parallel_step_vs_mpe_simple_spread",
+            None,
+        ),
+        "",
+    ]
+    cs = r["cold_start"]
+    if cs.get("status") == "ok":
+        lines += [
+            "Cold start of the default env in a fresh process (seconds; target total <= 2 s):",
+            "",
+            "| numba cache | backend | import | make | first reset + step | total | |",
+            "|---|---|---:|---:|---:|---:|---|",
+        ]
+        for label in ("cold_cache", "warm_cache"):
+            c = cs[label]
+            lines.append(
+                f"| {label.replace('_', ' ')} | {c['backend']} | {c['import_s']:.2f} | "
+                f"{c['make_s']:.2f} | {c['first_reset_and_step_s']:.2f} | {c['total_s']:.2f} | "
+                + ("MET" if c["total_s"] <= 2.0 else "NOT MET")
+                + " |"
+            )
+    else:
+        lines.append(f"Cold start: {cs.get('status')}: {cs.get('error', '')[:300]}")
+    lines.append("")
+    return "\n".join(lines)
+
+
 def vector_steps_per_s(make: Any, num_envs: int, steps: int, repeats: int) -> float:
     """Environment steps per second (``num_envs * steps / time``)."""
     envs = make()
@@ -187,6 +412,7 @@ def ppo_steps_per_s(make_venv: Any, total: int, n_steps: int) -> float:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="short smoke run")
+    parser.add_argument("--anchors", action="store_true", help="the anchor ratios only")
     parser.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = parser.parse_args(argv)
     q = args.quick
@@ -207,13 +433,25 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "consensus_env": consensus_env.__version__,
         },
     }
+    anchors_path = args.out / "bench_gym_anchors.json"
+    previous = json.loads(anchors_path.read_text())["result"] if anchors_path.exists() else None
+    anchor = anchors(q, previous)
+    args.out.mkdir(parents=True, exist_ok=True)
+    anchors_path.write_text(
+        json.dumps({"machine": results["machine"], "result": anchor}, indent=2) + "\n"
+    )
+    (args.out / "bench_gym_anchors.md").write_text(anchors_markdown(anchor, results["machine"]))
+    print(anchors_markdown(anchor, results["machine"]))
+    if args.anchors:
+        return {"anchors": anchor}
+    results["anchors"] = anchor
 
     # ---------------------------------------------------------- single env
     steps, reps = (500, 3) if q else (3000, 5)
     cart = single_step_us("CartPole-v1", steps * 10, reps)
-    ours = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO)
-    per_backend = {"numpy": ours}
-    for be in ("numba", "torch"):
+    ours = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO)  # no backend: the default
+    per_backend: dict[str, float | None] = {}
+    for be in ("numpy", "numba", "torch"):
         try:
             per_backend[be] = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO, backend=be)
         except ImportError as exc:
@@ -324,7 +562,7 @@ def to_markdown(r: dict[str, Any]) -> str:
         f"| CartPole-v1 | {s['cartpole_us_per_step']:.2f} |",
         f"| GainTuning-v0 | {s['gain_tuning_us_per_step']:.1f} |",
         "",
-        f"Ratio on the default numpy back end {s['ratio_vs_cartpole']:.1f}x CartPole "
+        f"Ratio of the default (no backend named) {s['ratio_vs_cartpole']:.1f}x CartPole "
         f"(target <= {s['target_ratio_max']:.0f}x on the fastest back end, below).",
         "",
         "### By integrator back end",

@@ -915,8 +915,34 @@ class MomentEngine:
 
 
 # ----------------------------------------------------------------- helpers
+_ENGINES: dict[tuple, MomentEngine] = {}
+
+
 def _engine(network: Network, noise: Any, state_dim: int) -> MomentEngine:
-    return MomentEngine(network, noise, state_dim)
+    """One engine per network and noise (by content), so that the module's functions
+    reuse its graph operators across calls; the 16 most recent are kept."""
+    if not isinstance(network, Network) or not isinstance(noise, NoiseModel | BoundNoise):
+        return MomentEngine(network, noise, state_dim)  # its own errors
+    bound = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
+    if not bound.is_linear:
+        return MomentEngine(network, bound, state_dim)
+    key = (
+        network.num_agents,
+        network.receivers.tobytes(),
+        network.senders.tobytes(),
+        np.asarray(network.weights, dtype=np.float64).tobytes(),
+        int(state_dim),
+        bound.state_dim,
+        bound.brownian_index.tobytes(),
+        np.asarray(bound.linear_matrices(), dtype=np.float64).tobytes(),
+    )
+    eng = _ENGINES.pop(key, None)
+    if eng is None:
+        eng = MomentEngine(network, bound, state_dim)
+    _ENGINES[key] = eng  # most recent last
+    while len(_ENGINES) > 16:
+        _ENGINES.pop(next(iter(_ENGINES)))
+    return eng
 
 
 def em_second_moment(

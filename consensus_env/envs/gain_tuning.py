@@ -22,6 +22,7 @@ from consensus_env.constants import (
     GAIN_TUNING_ACTION_MODES,
     GAIN_TUNING_MEASUREMENT_CLIP,
 )
+from consensus_env.envs.auto_backend import resolve_backend
 from consensus_env.envs.core import EpisodeBatch
 from consensus_env.envs.reset_options import check_reset_options
 from consensus_env.envs.single_step import SingleEpisodeStep, unsupported
@@ -385,7 +386,12 @@ class GainTuningEnv(gym.Env):
         ``"numba"``: the compiled small-batch kernel, the fastest single env:
         reset and step run fused, :mod:`consensus_env.envs.single_step`, with
         the general path's numbers bit for bit) and device; the random
-        streams are the numpy generators' on all.
+        streams are the numpy generators' on all.  ``None`` (the default):
+        ``"numba"`` with the fused step wherever it serves the scenario, else
+        ``"numpy"`` (:mod:`consensus_env.envs.auto_backend`); the attribute
+        ``backend`` says which was taken (``"numba"`` means the fused step
+        unless named explicitly for a scenario it does not serve), and
+        ``backend_reason`` why not the fused step (``None`` when taken).
     **overrides
         Any :class:`Scenario` field (``sigma``, ``horizon``, ``action_mode``,
         ``observation``, ``reward``, ``reward_clip``, ``gain_low``,
@@ -429,11 +435,12 @@ class GainTuningEnv(gym.Env):
         scenario: Any = "ring10",
         render_mode: str | None = None,
         *,
-        backend: str = "numpy",
+        backend: str | None = None,
         device: Any = None,
         **overrides: Any,
     ) -> None:
         self.scenario = sc = make_scenario(scenario, **overrides)
+        backend, auto_reason = resolve_backend(sc, backend)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None or one of {self.metadata['render_modes']}, "
@@ -444,7 +451,11 @@ class GainTuningEnv(gym.Env):
         self._engine = EpisodeBatch(sc, 1, backend=backend, device=device)
         # The fused reset/step of one episode where it applies (numba back end):
         # the same numbers as the engine's general path, without its per-call cost.
-        self._fast = SingleEpisodeStep(self._engine) if unsupported(self._engine) is None else None
+        why = unsupported(self._engine)
+        self._fast = SingleEpisodeStep(self._engine) if why is None else None
+        #: The integrator back end taken, and why not the fused single step.
+        self.backend: str = backend
+        self.backend_reason: str | None = auto_reason if auto_reason is not None else why
         self.observation_space, self.action_space = build_spaces(
             sc, self._engine.network.num_channels
         )

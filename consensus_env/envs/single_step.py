@@ -36,8 +36,9 @@ import numpy as np
 
 from consensus_env import numba_kernel
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
+from consensus_env.envs import core
 from consensus_env.envs.core import EpisodeBatch
-from consensus_env.envs.rewards import REWARD_BOUND, divergence_penalty
+from consensus_env.envs.rewards import REWARD_BOUND
 
 __all__ = ["SingleEpisodeStep", "unsupported"]
 
@@ -245,7 +246,7 @@ class SingleEpisodeStep:
             )
         if blown:
             reward = float(
-                divergence_penalty(
+                core.divergence_penalty(  # the engine's own (one penalty for both paths)
                     sc,
                     eng.steps,
                     value=np.array([delta_sq]),

@@ -10,6 +10,7 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
+from consensus_env.envs.auto_backend import resolve_backend
 from consensus_env.envs.core import EpisodeBatch
 from consensus_env.envs.gain_tuning import (
     action_dim,
@@ -81,8 +82,11 @@ class GainTuningVectorEnv(VectorEnv):
     autoreset_mode : AutoresetMode or str
         ``"NextStep"`` (default), ``"SameStep"`` or ``"Disabled"``.
     backend, device :
-        Array back end of the integrator (``"numpy"`` or ``"torch"``) and its
-        device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
+        Array back end of the integrator (``"numpy"``, ``"numba"`` or
+        ``"torch"``) and its device; see :class:`~consensus_env.dynamics.ConsensusSDE`.
+        ``None`` (the default): the back end ``GainTuning-v0`` takes for the
+        scenario (:mod:`consensus_env.envs.auto_backend`), so that sub-env ``i``
+        reproduces the single env bit for bit; the attribute ``backend`` says which.
     **overrides
         :class:`~consensus_env.scenarios.Scenario` fields.
     """
@@ -99,7 +103,7 @@ class GainTuningVectorEnv(VectorEnv):
         render_mode: str | None = None,
         autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
         *,
-        backend: str = "numpy",
+        backend: str | None = None,
         device: Any = None,
         **overrides: Any,
     ) -> None:
@@ -125,6 +129,10 @@ class GainTuningVectorEnv(VectorEnv):
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         self._dim = action_dim(sc)
+        # No back end named: the single env's choice for this scenario, so that
+        # sub-env i reproduces GainTuning-v0 bit for bit.
+        backend = resolve_backend(sc, backend)[0]
+        self.backend: str = backend
         self._engine = EpisodeBatch(sc, b, backend=backend, device=device)
         self.single_observation_space, self.single_action_space = build_spaces(
             sc, self._engine.network.num_channels

@@ -188,8 +188,9 @@ def test_fused_path_rejects_what_the_general_path_rejects(bad: float) -> None:
 
 
 def test_what_the_fused_path_does_not_cover_takes_the_general_path() -> None:
-    assert GainTuningEnv()._fast is None  # numpy back end
-    assert "backend 'numpy'" in unsupported(GainTuningEnv().engine)
+    # (numpy is no longer the default back end: it is named here)
+    assert GainTuningEnv(backend="numpy")._fast is None  # numpy back end
+    assert "backend 'numpy'" in unsupported(GainTuningEnv(backend="numpy").engine)
     for kwargs, why in [
         ({"action_mode": "matrix", "state_dim": 2}, "action_mode"),
         ({"scenario": "link_failure_ring10"}, "open-problem"),
