@@ -139,6 +139,9 @@ class MSStability:
     def __hash__(self) -> int:
         return hash((self.stable, self.abscissa))
 
+    def __reduce__(self) -> tuple:
+        return (MSStability, (self.stable, self.abscissa))  # pickles the computed value
+
     def __repr__(self) -> str:
         return f"MSStability(stable={self.stable}, abscissa={self.abscissa!r}, rate={self.rate!r})"
 

@@ -192,3 +192,18 @@ def test_sequence_cost_rejects_bad_gains() -> None:
         em_sequence_cost(eng, q0, w, np.array([1.0, np.nan]), 0.01, 2)
     with pytest.raises(ValueError, match="substeps"):
         em_sequence_cost(eng, q0, w, np.ones(3), 0.01, 0)
+
+
+def test_stability_result_pickles_and_compares() -> None:
+    import pickle
+
+    net, noise, n = CASES["ring10"]
+    eng = mom.MomentEngine(net, noise, n)
+    st = eng.stability(eng.gains(1.0))
+    back = pickle.loads(pickle.dumps(st))
+    assert back == st and back.stable and back.rate == st.rate > 0
+    with pytest.raises(AttributeError):
+        st.stable = False
+    assert mom.MSStability(True, -1.0, 1.0).rate == 1.0
+    with pytest.raises(ValueError, match="rate"):
+        mom.MSStability(True, -1.0, 2.0)
