@@ -26,7 +26,11 @@ backward sweep over the stored sub-steps ``u_{t,j} = S(k_t)^j v_{t-1}``: with
 
 A cost and its gradient cost about ``3 T p`` products of a ``(Nn)^2`` matrix
 with a vector, against ``T_eff p`` cost evaluations for a finite-difference
-gradient over ``T_eff`` free gains.
+gradient over ``T_eff`` free gains.  For a common gain per step
+(``gains`` of shape ``(T,)``), ``S(k) = I + k B_1 + k^2 B_2`` and each distinct
+gain's interval ``M = S^p`` and its derivative ``dM/dk`` come from one binary
+powering with the product rule, so the sweeps take one product per step.
+Everything runs on the upper triangle of the symmetric ``Q``.
 """
 
 from __future__ import annotations
@@ -89,10 +93,15 @@ def em_sequence_cost(
     p = int(substeps)
     if p < 1:
         raise ValueError(f"substeps must be >= 1, found {substeps}")
-    per_agent = np.broadcast_to(ks.reshape(ks.shape[0], -1), (ks.shape[0], big_n))
     # Q stays symmetric: work on its upper triangle (m = D (D+1) / 2 entries).
     left, right, both = engine.em_unit_operators(h, symmetric=True)
     rows, cols, cols_t, off, (ia, ib) = engine._graph_op("vech_full")
+    w_full = np.asarray(weight, dtype=np.float64)
+    w = w_full[cols] + w_full[cols_t] * off  # w . vec(Q) in the upper-triangle coordinates
+    v0 = np.asarray(q0, dtype=np.float64).reshape(-1)[rows]
+    if ks.ndim == 1:
+        return _common_gain_cost(ks, v0, w, left + right, both, p, effort_weight)
+    per_agent = np.broadcast_to(ks.reshape(ks.shape[0], -1), (ks.shape[0], big_n))
     agent = np.repeat(np.arange(big_n), n)  # agent of each index of the state
     row_agent, col_agent = agent[ia], agent[ib]  # of Q_ab's row a and column b
     size = rows.size
@@ -107,10 +116,8 @@ def em_sequence_cost(
             s[np.diag_indices_from(s)] += 1.0
             cache[key] = (s, r1, r2)
         ops.append(cache[key])
-    w_full = np.asarray(weight, dtype=np.float64)
-    w = w_full[cols] + w_full[cols_t] * off  # w . vec(Q) in the upper-triangle coordinates
     traj = np.empty((steps, p + 1, size))  # u_{t,j}, j = 0..p
-    v = np.asarray(q0, dtype=np.float64).reshape(-1)[rows]
+    v = v0
     total = 0.0
     with np.errstate(over="ignore", invalid="ignore"):
         for t in range(steps):
@@ -151,3 +158,66 @@ def em_sequence_cost(
     if ks.ndim == 1:
         return value, grad.sum(axis=1)
     return value, grad
+
+
+def _power_with_derivative(s: np.ndarray, ds: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(S^p, d(S^p))`` by binary powering with the product rule
+    ``(A, dA) (B, dB) = (A B, dA B + A dB)``."""
+    result: tuple[np.ndarray, np.ndarray] | None = None
+    base = (s, ds)
+    while True:
+        if p & 1:
+            if result is None:
+                result = base
+            else:
+                result = (result[0] @ base[0], result[1] @ base[0] + result[0] @ base[1])
+        p >>= 1
+        if not p:
+            return result
+        base = (base[0] @ base[0], base[1] @ base[0] + base[0] @ base[1])
+
+
+def _common_gain_cost(
+    ks: np.ndarray,
+    v0: np.ndarray,
+    w: np.ndarray,
+    b1: np.ndarray,
+    b2: np.ndarray,
+    p: int,
+    effort_weight: float,
+) -> tuple[float, np.ndarray]:
+    """:func:`em_sequence_cost` for a common gain per step: ``S(k) = I + k B_1 + k^2 B_2``,
+    one interval ``M(k) = S(k)^p`` with its derivative ``M'(k)`` per distinct gain, so
+    ``v_t = M_t v_{t-1}``, ``mu_t = w + mu_{t+1} M_{t+1}`` and
+    ``dJ/dk_t = mu_t M'_t v_{t-1} + 2 c k_t``."""
+    size = v0.size
+    eye = np.eye(size)
+    cache: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+    with np.errstate(over="ignore", invalid="ignore"):
+        ops = []
+        for k in ks.tolist():
+            if k not in cache:
+                cache[k] = _power_with_derivative(
+                    eye + k * b1 + (k * k) * b2, b1 + (2 * k) * b2, p
+                )
+            ops.append(cache[k])
+        steps = ks.size
+        vs = np.empty((steps + 1, size))
+        vs[0] = v0
+        v = v0
+        for t in range(steps):
+            v = ops[t][0] @ v
+            vs[t + 1] = v
+        total = float(np.sum(vs[1:] @ w))
+        if not np.isfinite(total):
+            return np.inf, np.zeros(ks.shape)
+        grad = np.empty(steps)
+        mu = w
+        for t in range(steps - 1, -1, -1):
+            m, dm = ops[t]
+            grad[t] = mu @ (dm @ vs[t])
+            mu = w + mu @ m
+        if not np.all(np.isfinite(grad)):
+            return np.inf, np.zeros(ks.shape)
+    value = total + effort_weight * float(np.sum(ks * ks))
+    return value, grad + 2.0 * effort_weight * ks
