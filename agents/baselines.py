@@ -127,21 +127,11 @@ def oracle_k_star_policy(scenario: Scenario, *, multi_agent: bool = False) -> Or
 
 # ------------------------------------------------------------- exact costs
 _ENGINES: dict[str, tuple[MomentEngine, np.ndarray]] = {}
-# The cache key of the last scenarios seen (a Scenario is frozen); the object is
-# kept so that its id is not reused while it is here.
-_KEYS: dict[int, tuple[Scenario, str]] = {}
 
 
 def _engine(scenario: Scenario) -> tuple[MomentEngine, np.ndarray]:
     """The moment engine of the scenario and ``Q_0`` (cached per scenario)."""
-    seen = _KEYS.get(id(scenario))
-    if seen is not None and seen[0] is scenario:
-        key = seen[1]
-    else:
-        key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
-        if len(_KEYS) > 256:
-            _KEYS.clear()
-        _KEYS[id(scenario)] = (scenario, key)
+    key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
     if key not in _ENGINES:
         _ENGINES[key] = _build_engine(scenario)
     return _ENGINES[key]
