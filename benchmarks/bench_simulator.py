@@ -57,6 +57,10 @@ from typing import Any
 
 import numpy as np
 
+if str(Path(__file__).resolve().parents[1]) not in sys.path:  # benchmarks._interleave
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks._interleave import flag_moved, interleaved_ratio
 from consensus_env.dynamics import CHUNK_NORMALS, ConsensusSDE, disagreement
 from consensus_env.network import make_network
 from consensus_env.noise import HomogeneousNoise
@@ -414,6 +418,10 @@ def ring_case(
     res["torchsde"] = torchsde_anchor(net, k, x0, steps, h, repeats)
     # (c) sdeint per path
     res["sdeint"] = sdeint_anchor(net, k, x0, steps, h, sdeint_paths, paths, repeats)
+    # the same anchors interleaved with ours (median of rounds, with the spread)
+    res["interleaved"] = interleaved_anchors(
+        net, k, x0, steps, h, sdeint_paths, ours, floor, max(5, 2 * repeats + 1)
+    )
 
     ours_best = t_ours["best_s"]
     ratios: dict[str, Any] = {
@@ -498,6 +506,56 @@ def torchsde_anchor(
             "note": "default BrownianInterval, dense (batch, N, E) diffusion, no_grad",
         }
     )
+    return out
+
+
+def interleaved_anchors(
+    net: Any,
+    k: float,
+    x0: np.ndarray,
+    steps: int,
+    h: float,
+    n_paths: int,
+    ours: Any,
+    floor: Any,
+    rounds: int,
+) -> dict[str, Any]:
+    """The floor and sdeint anchor ratios timed interleaved with ours in this process
+    (A B A B ..., median of ``rounds`` with the spread; :mod:`benchmarks._interleave`).
+
+    ``sdeint`` runs ``n_paths`` paths per round, scaled by ``paths / n_paths``
+    (its cost is linear in the paths: one Python loop per path).
+    """
+    out: dict[str, Any] = {
+        "ours_over_floor": interleaved_ratio(ours, floor, number_a=1, number_b=1, rounds=rounds)
+    }
+    try:
+        import sdeint
+    except ImportError as exc:
+        out["sdeint_over_ours"] = {"status": f"not installed ({exc})"}
+        return out
+    d_np, m_np = dense_operators(net, k)
+    lap = net.laplacian(sparse=False)
+    tspan = np.linspace(0.0, steps * h, steps + 1)
+
+    def f(y: np.ndarray, t: float) -> np.ndarray:
+        return -k * (lap @ y)
+
+    def g(y: np.ndarray, t: float) -> np.ndarray:
+        return m_np * (y @ d_np)[None, :]
+
+    def run_sdeint() -> None:
+        gen = np.random.default_rng(0)
+        for p in range(n_paths):
+            sdeint.itoEuler(f, g, x0[p, :, 0].copy(), tspan, generator=gen)
+
+    r = interleaved_ratio(run_sdeint, ours, number_a=1, number_b=1, rounds=rounds)
+    scale = x0.shape[0] / n_paths  # per-path cost, extrapolated to the batch
+    for key in ("ratio", "ratio_min", "ratio_max", "spread"):
+        r[key] *= scale
+    r["ratio_iqr"] = [v * scale for v in r["ratio_iqr"]]
+    r["scale"] = scale
+    out["sdeint_over_ours"] = r
     return out
 
 
@@ -771,6 +829,31 @@ def render(results: dict[str, Any]) -> str:
         "extrapolated_median_s",
     )
     lines.append("")
+    inter = r.get("interleaved", {})
+    if inter:
+        lines.append(
+            "Interleaved in this process (A B A B ..., median of the rounds, range in "
+            "brackets; a ratio that moved beyond its spread since the last run is flagged):"
+        )
+        lines.append("")
+        for key, label in (
+            ("ours_over_floor", "ours / floor"),
+            ("sdeint_over_ours", "sdeint / ours (per path, scaled to the batch)"),
+        ):
+            v = inter.get(key, {})
+            if "ratio" not in v:
+                lines.append(f"* {label}: {v.get('status', 'n/a')}")
+                continue
+            flag = (
+                " -- FLAGGED: moved beyond its spread"
+                if key in r.get("interleaved_flagged", [])
+                else ""
+            )
+            lines.append(
+                f"* {label}: {v['ratio']:.3g} ({v['ratio_min']:.3g}-{v['ratio_max']:.3g}, "
+                f"{v['rounds']} rounds){flag}"
+            )
+        lines.append("")
     lines.append(
         "Ratios are computed from the best times; the ratio column of the torch row is "
         "numpy time / torch time, both timed round-robin in the same rounds (numpy best "
@@ -917,10 +1000,17 @@ def main(argv: list[str] | None = None) -> int:
         results["ring"]["ours_path_steps_per_s"], args.h, 2 if args.quick else 3
     )
     results["total_s"] = time.perf_counter() - t_start
+    stem = "simulator_quick" if args.quick else "simulator"
+    old_path = args.out / f"{stem}.json"
+    old = json.loads(old_path.read_text()).get("ring", {}) if old_path.exists() else {}
+    results["ring"]["interleaved_flagged"] = [
+        key
+        for key, val in results["ring"]["interleaved"].items()
+        if "ratio" in val and flag_moved(val, old.get("interleaved", {}).get(key))
+    ]
 
     md = render(results)
     args.out.mkdir(parents=True, exist_ok=True)
-    stem = "simulator_quick" if args.quick else "simulator"
     (args.out / f"{stem}.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
     (args.out / f"{stem}.md").write_text(md)
     print(md)
