@@ -923,9 +923,12 @@ _ENGINES: dict[tuple, MomentEngine] = {}
 
 def _engine(network: Network, noise: Any, state_dim: int) -> MomentEngine:
     """One engine per network and noise (by content), so that the module's functions
-    reuse its graph operators across calls; the 16 most recent are kept."""
+    reuse its graph operators across calls; the 4 most recent with ``N n <= 20`` are
+    kept (an engine keeps its per-gain generators: larger ones are not held on to)."""
     if not isinstance(network, Network) or not isinstance(noise, NoiseModel | BoundNoise):
         return MomentEngine(network, noise, state_dim)  # its own errors
+    if network.num_agents * int(state_dim) > 20:
+        return MomentEngine(network, noise, state_dim)
     bound = noise.bind(network, state_dim) if isinstance(noise, NoiseModel) else noise
     if not bound.is_linear:
         return MomentEngine(network, bound, state_dim)
@@ -943,7 +946,7 @@ def _engine(network: Network, noise: Any, state_dim: int) -> MomentEngine:
     if eng is None:
         eng = MomentEngine(network, bound, state_dim)
     _ENGINES[key] = eng  # most recent last
-    while len(_ENGINES) > 16:
+    while len(_ENGINES) > 4:
         _ENGINES.pop(next(iter(_ENGINES)))
     return eng
 
