@@ -20,6 +20,14 @@ sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
     file, as Ray Tune trials, or an Optuna search of the grid (needs the
     ``ray`` extra).
+
+Smoke runs
+----------
+With the environment variable ``CONSENSUS_ENV_SMOKE=1`` every command's work
+is capped (:data:`SMOKE_CAPS`: seconds of budget, steps, episodes, paths), so
+that a documented command runs as written in seconds.  The documentation test
+sets it to execute the README's commands; results of a smoke run are not
+results.
 """
 
 from __future__ import annotations
@@ -27,6 +35,7 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import os
 import pickle
 import sys
 from collections.abc import Sequence
@@ -34,7 +43,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["build_parser", "main"]
+__all__ = ["SMOKE_CAPS", "SMOKE_ENV", "build_parser", "main"]
+
+#: The environment variable that turns every command into a smoke run.
+SMOKE_ENV = "CONSENSUS_ENV_SMOKE"
+#: Caps of a smoke run, by argument name (an absent optional cap is set).
+SMOKE_CAPS: dict[str, float] = {"budget": 3.0, "timesteps": 1024, "episodes": 20, "paths": 64}
 
 
 class _HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -142,7 +156,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
     sc = resolve_scenario(args.scenario, **overrides)
     ident = {k: getattr(args, k) for k in ("scenario", "sigma", "gain", "paths", "horizon", "dt")}
-    with claim_run_folder(args.out, kind="simulate", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="simulate", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         summary, res = monte_carlo_summary(
             sc,
             args.gain,
@@ -182,7 +198,9 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from training.rundir import claim_run_folder
 
     ident = {"quick": args.quick, "seed": args.seed}
-    with claim_run_folder(args.out, kind="verify", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="verify", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
@@ -292,7 +310,10 @@ def _policy_from_spec(spec: str, sc):
         "oracle": lambda: b.oracle_k_star_policy(sc, multi_agent=multi),
     }
     if spec in named:
-        return named[spec]()
+        try:
+            return named[spec]()
+        except ValueError as exc:
+            raise ValueError(f"policy {spec!r} does not apply: {exc}") from None
     if spec.startswith("fixed:"):
         try:
             k = float(spec.split(":", 1)[1])
@@ -335,7 +356,9 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     sc = resolve_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc) for s in args.policies]
     ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
-    with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):
+    with claim_run_folder(
+        args.out, kind="evaluate", identity=ident, overwrite=args.overwrite, resumable=False
+    ):
         report = evaluate(
             policies,
             sc,
@@ -384,6 +407,12 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
         "consensus_env/GainTuning-v0 on a per-agent scenario with action_mode 'gain' "
         "trains one central policy of all N gains",
     )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue an interrupted comparison in --out with the same settings: a model "
+        "whose training finished is reused, the rest is redone",
+    )
     _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_compare)
@@ -405,6 +434,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         also=tuple(args.also),
         overwrite=args.overwrite,
         env=args.env,
+        resume=args.resume,
     )
     print(res.report.table())
     print(format_summary(res.summary))
@@ -514,12 +544,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``consensus-env`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    if os.environ.get(SMOKE_ENV, "") not in ("", "0"):
+        _smoke(args)
     try:
         return int(args.func(args) or 0)
     except (ValueError, TypeError, OSError, pickle.UnpicklingError) as exc:
         # OSError: PermissionError, NotADirectoryError, ... carry the path in the message.
         print(f"consensus-env {args.command}: error: {_describe(exc)}", file=sys.stderr)
         return 2
+
+
+def _smoke(args: argparse.Namespace) -> None:
+    """Cap ``args`` at :data:`SMOKE_CAPS` (module docstring: smoke runs)."""
+    for name, cap in SMOKE_CAPS.items():
+        if not hasattr(args, name):
+            continue
+        value = getattr(args, name)
+        kind = type(cap)
+        setattr(args, name, kind(cap) if value is None else min(value, kind(cap)))
+    print(
+        f"consensus-env: {SMOKE_ENV} is set: a smoke run, capped at {SMOKE_CAPS}", file=sys.stderr
+    )
 
 
 def _describe(exc: BaseException) -> str:
