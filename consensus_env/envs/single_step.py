@@ -35,8 +35,9 @@ from typing import Any
 import numpy as np
 
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
+from consensus_env.envs import episode_batch
 from consensus_env.envs.episode_batch import EpisodeBatch
-from consensus_env.envs.rewards import REWARD_BOUND, divergence_penalty
+from consensus_env.envs.rewards import REWARD_BOUND
 from consensus_env.sim.backends import numba_kernel
 
 __all__ = ["SingleEpisodeStep", "unsupported"]
@@ -245,7 +246,7 @@ class SingleEpisodeStep:
             )
         if blown:
             reward = float(
-                divergence_penalty(
+                episode_batch.divergence_penalty(  # the engine's own (one penalty for both paths)
                     sc,
                     eng.steps,
                     value=np.array([delta_sq]),
