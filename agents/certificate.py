@@ -1,0 +1,642 @@
+r"""A closed-loop mean-square certificate: one quadratic Lyapunov function for every switching.
+
+Model
+-----
+Per-agent scalar gains ``K_i = k_i I_n`` and linear noise ``f_ji(x) = Sigma_ji x``
+(:mod:`consensus_env.moments`).  In the disagreement coordinates of the moment
+engine, ``delta_bar = (phi (x) I_n)^T x`` (``||delta_bar|| = ||delta||``, ``d = (N-1) n``
+components), the closed loop is the Ito SDE
+
+.. math::
+
+    d\bar\delta = A(k)\,\bar\delta\,dt + \sum_c G_c(k)\,\bar\delta\,dw_c,\qquad
+    A(k) = \sum_i k_i A_i,\qquad G_c(k) = \sum_i k_i H_{c,i},
+
+where ``A_i`` and ``H_{c,i}`` are the ``d x d`` blocks of the engine's operators
+(:meth:`~consensus_env.moments.MomentEngine.z_operators`) at the unit gain of
+agent ``i`` (``A_dd`` and ``G_dd,c`` of the engine are linear in the ``k_i``:
+``A = -blkdiag(K_i)(L (x) I_n)``, ``G_c = sum_{e in c} a_e e_i(e)(e_j(e) - e_i(e))^T (x)
+K_i(e) Sigma_e``).  The two channels of a link share ``w_c`` under the symmetric
+coupling, so ``G_c`` then mixes the gains of both end agents.
+
+Certificate
+-----------
+Fix ``P`` symmetric positive definite and ``V = E[\bar\delta^T P \bar\delta]``.
+Ito's formula gives, for any gain process ``k(t)`` adapted to the past (any
+policy acting on past observations, switching at any times),
+
+.. math::
+
+    \frac{d}{dt} E[\bar\delta^T P \bar\delta]
+        = E[\bar\delta^T \mathcal{L}^*_{k(t)}(P)\,\bar\delta],
+    \qquad \mathcal{L}^*_k(P) = A(k)^T P + P A(k) + \sum_c G_c(k)^T P G_c(k)
+
+(``L*_k`` is the adjoint of the generator of ``E[delta_bar delta_bar^T]``, i.e. the
+transpose of :meth:`~consensus_env.moments.MomentEngine.generator`; with the
+issue's sign convention ``L_K = -A``).  So if every gain the loop uses lies in
+
+.. math::
+
+    C_\alpha(P) = \{k : M_\alpha(k) = \mathcal{L}^*_k(P) + \alpha P \preceq 0\},
+
+then ``dV/dt <= -alpha V`` along the closed loop, ``V(t) <= e^{-alpha t} V(0)`` and
+``E||delta(t)||^2 <= cond(P) e^{-alpha t} E||delta(0)||^2``, whatever the switching.
+Expanding,
+
+.. math::
+
+    M_\alpha(k) = \alpha P + \sum_i k_i S_i + \sum_{i,j} k_i k_j T_{ij},\qquad
+    S_i = A_i^T P + P A_i,\qquad T_{ij} = \sum_c H_{c,i}^T P H_{c,j},
+
+an affine function of ``k`` plus the quadratic form ``sum_c G_c(k)^T P G_c(k)``,
+which is matrix-convex in ``k`` (``x^T M x`` is a convex function of ``k`` for every
+``x``).  So ``C_alpha(P)`` is convex: an intersection of convex sublevel sets.
+
+The simulator integrates by Euler-Maruyama at step ``h``
+(:class:`~consensus_env.dynamics.ConsensusSDE`):
+``E[V_{m+1} | past] = \bar\delta^T [(I + hA)^T P (I + hA) + h sum_c G_c^T P G_c] \bar\delta``.
+With ``step=h`` the certificate uses ``M_alpha^h(k) = M_alpha(k) + h A(k)^T P A(k)``
+(``T_ij += h A_i^T P A_j``), still convex, and then ``E[V_{m+1}] <= (1 - h alpha) E[V_m]``
+for the chain the envs run; since ``M^h >= M`` it certifies the SDE as well.
+
+Choice of ``P``
+---------------
+:meth:`ClosedLoopCertificate.for_scenario` scores a documented family of
+candidates against *anchor* gains (the paper's ``k*``, the exact rate-optimal
+common gain, the caller's gains such as an exact per-agent optimum or a
+policy's constant gains; each clipped to the action range and kept only if
+frozen m.s. stable):
+
+* ``P = I`` (``V = E||delta||^2``, the function behind Theorem 3.2; for
+  homogeneous noise it certifies the whole of Corollary 4.1's interval as
+  ``alpha -> 0``);
+* for each anchor ``k_a`` the Lyapunov solution ``L*_{k_a}(P_a) + h A^T P_a A = -I``
+  (the moment engine's generator, transposed, plus the Euler-Maruyama term;
+  ``P_a`` is a Lyapunov function of the frozen chain at ``k_a``) and the mixture
+  ``(P_a / tr P_a + I / d) / 2``;
+* a common Lyapunov function of all anchors found by mirror descent
+  (:func:`common_lyapunov`, a documented stand-in for the SDP).
+
+The *certified rate* of ``P`` at ``k`` is
+``r_P(k) = -lambda_max(P^{-1/2} L*_k(P) P^{-1/2})`` (``k in C_alpha`` iff
+``r_P(k) >= alpha``).  The candidate that certifies the most anchors, and
+then reaches furthest along them (:meth:`ClosedLoopCertificate.for_scenario`,
+Notes) wins; ``alpha = rate_fraction * min_a r_P(k_a)`` over the anchors it
+certifies, so they lie in ``C_alpha``, and the centre of the projection is the certified
+anchor of the largest exact frozen-gain rate (the best gains the set holds).
+
+Projection
+----------
+A gain vector ``k`` (in the action box ``[lo, hi]^N``) outside ``C_alpha`` is moved
+along the ray to the certified centre ``k_c``: ``k_c + t (k - k_c)`` with the
+largest ``t in [0, 1]`` inside ``C_alpha`` (convexity makes the feasible ``t`` an
+interval ``[0, t_max]``; the box is convex and holds ``k_c``, so the result is in
+the box).  With ``-M(k_c) = R R^T`` (Cholesky, once), ``t`` is feasible iff
+``I - t N_1 - t^2 N_2`` is positive definite,
+``N_1 = R^{-1} D_1 R^{-T}``, ``N_2 = R^{-1} D_2 R^{-T}`` (``M(k_c + t u) = M(k_c) + t D_1
++ t^2 D_2``); a vectorised bisection on ``t`` with a batched Cholesky test
+returns the feasible end of the final bracket.  A common gain is projected
+onto the certified interval ``[k_lo, k_hi]`` of common gains (computed once
+from the quadratic eigenvalue problem ``det M(s 1) = 0``), which is the same
+ray projection in one dimension.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg as sla
+
+from consensus_env.moments import MomentEngine, optimal_agent_gains
+from consensus_env.scenarios import Scenario
+
+__all__ = ["CertifiedInterval", "ClosedLoopCertificate", "NoCertifiedGain"]
+
+
+class NoCertifiedGain(ValueError):
+    """The scenario's action range contains no certified gain."""
+
+
+@dataclass(frozen=True)
+class CertifiedInterval:
+    """Common gains ``k 1`` inside ``C_alpha(P)``: ``[low, high]`` (empty if ``low > high``)."""
+
+    low: float
+    high: float
+
+    def __str__(self) -> str:
+        if self.low > self.high:
+            return "empty"
+        return f"[{self.low:.6g}, {self.high:.6g}]"
+
+
+def _pd(m: np.ndarray, tol: float = 0.0) -> np.ndarray:
+    """Batched Cholesky test: whether each ``m[b] - tol I`` is positive definite.
+
+    NumPy's batched Cholesky kernel (the gufunc behind ``np.linalg.cholesky``)
+    returns NaN factors for the matrices that are not positive definite when
+    its floating-point error is ignored, so one call tests the whole stack;
+    where that kernel is unavailable, a column-by-column Cholesky vectorised
+    over the batch records a non-positive pivot instead of raising.
+    """
+    d = m.shape[-1]
+    a = np.ascontiguousarray(m - tol * np.eye(d) if tol else m, dtype=np.float64)
+    if _CHOLESKY is not None:
+        with np.errstate(invalid="ignore"):
+            low = _CHOLESKY(a, signature="d->d")
+        return np.isfinite(low[:, -1, -1])
+    b = a.shape[0]
+    low = np.zeros_like(a)
+    ok = np.ones(b, dtype=bool)
+    for j in range(d):
+        piv = a[:, j, j] - np.einsum("bk,bk->b", low[:, j, :j], low[:, j, :j])
+        ok &= piv > 0
+        root = np.sqrt(np.where(piv > 0, piv, 1.0))
+        low[:, j, j] = root
+        if j + 1 < d:
+            col = a[:, j + 1 :, j] - np.einsum("bik,bk->bi", low[:, j + 1 :, :j], low[:, j, :j])
+            low[:, j + 1 :, j] = col / root[:, None]
+    return ok
+
+
+try:  # the batched kernel of np.linalg.cholesky (NaN factors where not definite)
+    from numpy.linalg import _umath_linalg
+
+    _CHOLESKY: Any = _umath_linalg.cholesky_lo
+except (ImportError, AttributeError):  # pragma: no cover - other NumPy builds
+    _CHOLESKY = None
+
+
+class _Form:
+    """``L*_k(P) (+ h A(k)^T P A(k))`` as ``sum_i k_i S_i + sum_ij k_i k_j T_ij + h C(k)^T C(k)``.
+
+    ``S_i = A_i^T P + P A_i``; ``T_ij = sum_c H_{c,i}^T P H_{c,j}`` kept only for the
+    pairs ``(i, j)`` that share a Brownian motion (``i = j`` under independent
+    channels, also the two ends of a link under the symmetric coupling);
+    ``C(k) = sum_i k_i C_i`` with ``C_i = R_P^T A_i`` (``P = R_P R_P^T``), so that
+    ``C(k)^T C(k) = A(k)^T P A(k)`` costs two small matrix products per row.
+    """
+
+    def __init__(self, a: np.ndarray, hh: np.ndarray, p: np.ndarray, h: float) -> None:
+        big_n, d = a.shape[0], a.shape[1]
+        s = np.einsum("iqp,qr->ipr", a, p)
+        self.s = s + s.transpose(0, 2, 1)
+        t = np.einsum("icqp,qr,jcrs->ijps", hh, p, hh, optimize=True)
+        mask = np.abs(t).reshape(big_n, big_n, -1).max(axis=2) > 0
+        self.pairs = np.argwhere(mask)
+        self.t = np.ascontiguousarray(t[self.pairs[:, 0], self.pairs[:, 1]])
+        self.h = float(h)
+        self.c = np.einsum("qp,iqr->ipr", np.linalg.cholesky(p), a)  # R_P^T A_i
+        self.p, self.n, self.d = p, big_n, d
+
+    def lstar(self, k: np.ndarray) -> np.ndarray:
+        """The form for a batch ``k`` (B, N), shape (B, d, d), symmetrised."""
+        b, d = k.shape[0], self.d
+        m = k @ self.s.reshape(self.n, -1)
+        m += (k[:, self.pairs[:, 0]] * k[:, self.pairs[:, 1]]) @ self.t.reshape(
+            len(self.pairs), -1
+        )
+        m = m.reshape(b, d, d)
+        if self.h:
+            ck = (k @ self.c.reshape(self.n, -1)).reshape(b, d, d)
+            m += self.h * (ck.transpose(0, 2, 1) @ ck)
+        return 0.5 * (m + m.transpose(0, 2, 1))
+
+    def rate(self, k: np.ndarray) -> np.ndarray:
+        """``r_P(k) = -lambda_max(L*_k(P), P)`` (generalised eigenvalue) per row of ``k``."""
+        return -np.array([sla.eigh(mi, self.p, eigvals_only=True)[-1] for mi in self.lstar(k)])
+
+    def extent(self, u: np.ndarray, alpha: float) -> CertifiedInterval:
+        r"""``{s >= 0 : alpha P + L*_{s u}(P) <= 0}`` from ``det(alpha P + s S_u + s^2 T_u) = 0``.
+
+        ``S_u = sum u_i S_i``, ``T_u = sum u_i u_j T_ij + h C(u)^T C(u)``, linearised
+        as the generalised eigenproblem ``[[0, I], [-alpha P, -S_u]] v = s [[I, 0],
+        [0, T_u]] v``; the certified set lies between two consecutive real roots
+        (checked at their midpoint), shrunk inside by a relative ``1e-9``.
+        """
+        d = self.d
+        u = np.asarray(u, dtype=np.float64).reshape(1, -1)
+        s1 = (u @ self.s.reshape(self.n, -1)).reshape(d, d)
+        t1 = self.lstar(u)[0] - s1
+        s1 = 0.5 * (s1 + s1.T)
+        m0 = alpha * self.p
+        z, eye = np.zeros((d, d)), np.eye(d)
+        ev = sla.eigvals(np.block([[z, eye], [-m0, -s1]]), np.block([[eye, z], [z, t1]]))
+        ok = np.isfinite(ev) & (np.abs(ev.imag) <= 1e-8 * np.maximum(1.0, np.abs(ev)))
+        real = np.sort(ev.real[ok])
+        real = real[real > 0]
+        if real.size:  # merge repeated roots (symmetric graphs repeat eigenvalues)
+            real = real[np.concatenate([[True], np.diff(real) > 1e-9 * real[1:]])]
+        roots = np.concatenate([[0.0], real, [np.inf]])
+        for a, b in itertools.pairwise(roots):
+            mid = 0.5 * (a + b) if np.isfinite(b) else 2.0 * a + 1.0
+            if _pd(-(m0 + mid * s1 + mid**2 * t1)[None])[0]:
+                return CertifiedInterval(a * (1 + 1e-9), b * (1 - 1e-9))
+        return CertifiedInterval(np.inf, -np.inf)
+
+
+class ClosedLoopCertificate:
+    r"""The convex certified set ``C_alpha(P)`` of the module docstring and its projection.
+
+    Parameters
+    ----------
+    engine : MomentEngine
+        Exact moment engine of the scenario (dense regime, ``(N n)^2 <= 2500``).
+    p : ndarray, shape (d, d)
+        Symmetric positive definite ``P`` in the disagreement coordinates
+        ``delta_bar`` (``d = (N-1) n``).
+    rate : float
+        ``alpha >= 0``, the certified decay rate of ``V = E[delta_bar^T P delta_bar]``.
+    step : float
+        ``h >= 0``: certify the Euler-Maruyama chain at step ``h`` (``0``: the SDE).
+    gain_range : (float, float)
+        The action box ``[lo, hi]`` of each agent's gain.
+    centre : array_like, shape (N,)
+        A certified gain vector in the box: the ray projection's target.
+
+    Attributes
+    ----------
+    interval : CertifiedInterval
+        The certified common gains ``{k : k 1 in C_alpha}`` (before the action range).
+
+    Raises
+    ------
+    NoCertifiedGain
+        If ``centre`` is not in ``C_alpha`` and the box (no certified gain is known).
+    ValueError
+        For a ``P`` that is not symmetric positive definite, a negative ``rate``
+        or ``step``, or shapes that do not match the engine.
+    """
+
+    def __init__(
+        self,
+        engine: MomentEngine,
+        p: np.ndarray,
+        rate: float,
+        *,
+        step: float = 0.0,
+        gain_range: tuple[float, float] = (0.0, np.inf),
+        centre: Any,
+    ) -> None:
+        if not isinstance(engine, MomentEngine):
+            raise TypeError(f"engine must be a MomentEngine, found {type(engine).__name__}")
+        engine._require_dense("the closed-loop certificate")
+        d, big_n = engine.d, engine.N
+        p = np.asarray(p, dtype=np.float64)
+        if p.shape != (d, d) or not np.allclose(p, p.T, rtol=0, atol=1e-10 * np.abs(p).max()):
+            raise ValueError(f"p must be a symmetric ({d}, {d}) matrix, found shape {p.shape}")
+        if not _pd(p[None])[0]:
+            raise ValueError("p must be positive definite, found a matrix that is not")
+        for what, val in (("rate", rate), ("step", step)):
+            if isinstance(val, bool) or not (isinstance(val, int | float) and val >= 0):
+                raise ValueError(f"{what} must be a number >= 0, found {val!r}")
+        lo, hi = (float(v) for v in gain_range)
+        if not lo <= hi:
+            raise ValueError(f"gain_range must be (lo, hi) with lo <= hi, found {gain_range!r}")
+        self.engine = engine
+        self.p = 0.5 * (p + p.T)
+        self.rate = float(rate)
+        self.step = float(step)
+        self.gain_range = (lo, hi)
+        self.num_agents = big_n
+        a_unit, h_unit = unit_operators(engine)
+        self._form = _Form(a_unit, h_unit, self.p, self.step)
+        self._ap = self.rate * self.p
+        c = np.asarray(centre, dtype=np.float64).reshape(-1)
+        if c.shape != (big_n,):
+            raise ValueError(f"centre must have shape ({big_n},), found {c.shape}")
+        self.interval = self._form.extent(np.ones(big_n), self.rate)
+        if not (np.all(c >= lo) and np.all(c <= hi) and self.contains(c[None])[0]):
+            raise NoCertifiedGain(
+                f"the centre {np.round(c, 6).tolist()} is not a certified gain in the action "
+                f"range [{lo:g}, {hi:g}] (certified common-gain interval {self.interval}, rate "
+                f"alpha = {self.rate:.4g})"
+            )
+        self.centre = c
+        # Whitened ray operators (module docstring, "Projection"):
+        # M(k_c + t u) = M(k_c) + t D_1(u) + t^2 D_2(u), D_1 linear and D_2 quadratic in u.
+        f = self._form
+        w = np.linalg.inv(np.linalg.cholesky(-self.matrices(c[None])[0]))  # R^{-1}
+        lin = f.s.copy()
+        pi, pj = f.pairs[:, 0], f.pairs[:, 1]
+        np.add.at(lin, pi, c[pj, None, None] * f.t)
+        np.add.at(lin, pj, c[pi, None, None] * f.t.transpose(0, 2, 1))
+        lin = 0.5 * (lin + lin.transpose(0, 2, 1))
+        self._n1 = np.einsum("pq,iqr,sr->ips", w, lin, w).reshape(big_n, -1)
+        self._n2 = np.einsum("pq,iqr,sr->ips", w, f.t, w).reshape(len(f.pairs), -1)
+        self._b = np.einsum("iqr,sr->iqs", f.c, w).reshape(big_n, -1)  # C_i R^{-T}
+        self._bc = (c @ self._b).reshape(d, d)
+
+    # ----------------------------------------------------------- operators
+    def matrices(self, gains: np.ndarray) -> np.ndarray:
+        """``M_alpha(k)`` for a batch of gain vectors ``(B, N)``, shape ``(B, d, d)``."""
+        return self._form.lstar(np.asarray(gains, dtype=np.float64)) + self._ap
+
+    def certified_rate(self, gains: np.ndarray) -> np.ndarray:
+        """``r_P(k) = -lambda_max(P^{-1/2} L*_k(P) P^{-1/2})`` per row of ``gains``:
+        ``k in C_alpha`` iff ``r_P(k) >= alpha``."""
+        return self._form.rate(np.array(self._full(gains)))
+
+    def contains(self, gains: np.ndarray) -> np.ndarray:
+        """Whether each gain vector ``(B, N)`` (or common gain ``(B, 1)``) is in ``C_alpha``."""
+        return _pd(-self.matrices(np.array(self._full(gains))))
+
+    def _full(self, gains: Any) -> np.ndarray:
+        k = np.asarray(gains, dtype=np.float64)
+        if k.ndim != 2 or k.shape[1] not in (1, self.num_agents):
+            raise ValueError(
+                f"gains must have shape (B, {self.num_agents}) or (B, 1), found {k.shape}"
+            )
+        return np.broadcast_to(k, (k.shape[0], self.num_agents))
+
+    def interval_in_range(self) -> CertifiedInterval:
+        """The certified common-gain interval intersected with the action range."""
+        lo, hi = self.gain_range
+        return CertifiedInterval(max(lo, self.interval.low), min(hi, self.interval.high))
+
+    # ---------------------------------------------------------- projection
+    def project(self, gains: Any, *, iterations: int = 16) -> np.ndarray:
+        """Project gains onto ``C_alpha`` (module docstring, "Projection").
+
+        Parameters
+        ----------
+        gains : array_like, shape (B, N) or (B, 1)
+            Gain vectors, or common gains; first clipped to the action box
+            (as the env would).
+        iterations : int
+            Bisection steps on the ray parameter (accuracy ``2^-iterations`` of the ray).
+
+        Returns
+        -------
+        ndarray
+            Same shape; rows already in ``C_alpha`` are returned unchanged.
+        """
+        k = np.array(gains, dtype=np.float64)
+        self._full(k)
+        lo, hi = self.gain_range
+        k = np.clip(k, lo, hi)
+        if k.shape[1] == 1 and self.num_agents > 1:
+            box = self.interval_in_range()
+            return np.clip(k, box.low, box.high)
+        inside = self.contains(k)
+        if inside.all():
+            return k
+        rows = np.flatnonzero(~inside)
+        u = k[rows] - self.centre
+        t = self.max_step(u, iterations=iterations)
+        k[rows] = self.centre + t[:, None] * u
+        return k
+
+    def max_step(self, directions: np.ndarray, *, iterations: int = 16) -> np.ndarray:
+        """Largest ``t in [0, 1]`` with ``k_c + t u`` certified, for each row ``u`` of
+        ``directions`` (B, N): vectorised bisection, the feasible end of the bracket."""
+        u = np.asarray(directions, dtype=np.float64)
+        b, d = u.shape[0], self.p.shape[0]
+        f = self._form
+        n1 = (u @ self._n1).reshape(b, d, d)
+        n2 = ((u[:, f.pairs[:, 0]] * u[:, f.pairs[:, 1]]) @ self._n2).reshape(b, d, d)
+        if f.h:
+            bu = (u @ self._b).reshape(b, d, d)
+            cross = self._bc.T @ bu
+            n1 += f.h * (cross + cross.transpose(0, 2, 1))
+            n2 += f.h * (bu.transpose(0, 2, 1) @ bu)
+        n1 = 0.5 * (n1 + n1.transpose(0, 2, 1))
+        n2 = 0.5 * (n2 + n2.transpose(0, 2, 1))
+        diag = np.arange(d)
+        lo_t = np.zeros(b)
+        hi_t = np.ones(b)
+        x = np.empty_like(n1)
+        for _ in range(iterations):
+            mid = 0.5 * (lo_t + hi_t)
+            m3 = mid[:, None, None]
+            np.multiply(n2, m3, out=x)  # x = -mid (n1 + mid n2) + I
+            x += n1
+            x *= -m3
+            x[:, diag, diag] += 1.0
+            ok = _pd(x)
+            lo_t = np.where(ok, mid, lo_t)
+            hi_t = np.where(ok, hi_t, mid)
+        return lo_t
+
+    # -------------------------------------------------------- construction
+    @classmethod
+    def for_scenario(
+        cls,
+        scenario: Scenario,
+        *,
+        anchors: Sequence[Any] = (),
+        per_agent: bool | None = None,
+        rate_fraction: float = 0.05,
+        step: float | None = None,
+        engine: MomentEngine | None = None,
+    ) -> ClosedLoopCertificate:
+        """Build the certificate of a scenario (module docstring, "Choice of P").
+
+        Parameters
+        ----------
+        scenario : Scenario
+            Fixed graph, linear noise, no open-problem model.
+        anchors : sequence of float or array_like (N,)
+            Gains the set should contain (besides ``k*`` and the exact rate-optimal
+            common gain); clipped to the action range; unstable ones are dropped.
+        per_agent : bool, optional
+            Also anchor the exact rate-optimal per-agent gains
+            (:func:`~consensus_env.moments.optimal_agent_gains`, cached per
+            scenario).  Default: for per-agent action modes (``"gain"``).
+        rate_fraction : float
+            ``alpha`` as a fraction in ``(0, 1)`` of the smallest certified rate of
+            the anchors under the chosen ``P``.
+        step : float, optional
+            Euler-Maruyama step to certify; default the scenario's ``dt``.
+        engine : MomentEngine, optional
+            Reuse an engine built for the scenario.
+
+        Raises
+        ------
+        NoCertifiedGain
+            If no anchor in the action range is m.s. stable, or no candidate
+            ``P`` certifies them; the message names the range and the exact
+            frozen-gain interval of common gains (the certified one lies inside).
+
+        Notes
+        -----
+        The score of a candidate ``P`` is the size of ``C_0(P)`` along the anchors:
+        ``sum_a log(min(s_a, s_box,a) / s_box,a)`` over the anchor directions
+        ``u_a = k_a`` and the common direction ``1``, with ``s_a`` the largest
+        ``s`` such that ``s u_a in C_0(P)`` and ``s_box,a = hi / max(u_a)`` where
+        the ray leaves the action box.  Candidates that do not certify every
+        anchor are discarded.
+        """
+        from consensus_env.moments import ms_gain_threshold, optimal_constant_gain
+        from consensus_env.theory import k_star_sigma_bar
+
+        if isinstance(rate_fraction, bool) or not (
+            isinstance(rate_fraction, int | float) and 0 < rate_fraction < 1
+        ):
+            raise ValueError(f"rate_fraction must be in (0, 1), found {rate_fraction!r}")
+        net = scenario.build_network()
+        noise = scenario.build_noise(net).bind(net, scenario.state_dim)
+        eng = engine if engine is not None else MomentEngine(net, noise, scenario.state_dim)
+        big_n, d = eng.N, eng.d
+        lo, hi = scenario.gain_range
+        h = scenario.dt if step is None else float(step)
+        key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
+        if key not in _ANCHORS:
+            found = [float(k_star_sigma_bar(net, noise, scenario.state_dim))]
+            found.append(float(optimal_constant_gain(net, noise, state_dim=eng.n).gain))
+            _ANCHORS[key] = [np.full(big_n, g) for g in found]
+        vecs = list(_ANCHORS[key])
+        if per_agent is None:
+            per_agent = scenario.action_mode == "gain"
+        if per_agent:
+            if key + "agents" not in _ANCHORS:
+                opt = optimal_agent_gains(net, noise, state_dim=eng.n)
+                _ANCHORS[key + "agents"] = [np.asarray(opt.gain, dtype=np.float64)]
+            vecs += _ANCHORS[key + "agents"]
+        for a in anchors:
+            av = np.asarray(a, dtype=np.float64).reshape(-1)
+            vecs.append(np.broadcast_to(av, (big_n,)).copy() if av.size == 1 else av)
+        anchor_k, exact = [], []
+        for v in vecs:
+            v = np.clip(v, lo, hi)
+            if np.all(v == 0) or any(np.allclose(v, w) for w in anchor_k):
+                continue
+            st = eng.stability(eng.gains(v))
+            if st.stable:
+                anchor_k.append(v)
+                exact.append(st.rate)
+        k_c = None
+        if anchor_k:
+            ks = np.array(anchor_k)
+            a_unit, h_unit = unit_operators(eng)
+            eye = np.eye(d)
+            cands = [eye]
+            for v in anchor_k:
+                # L*_v(P) + h A^T P A = -I (the Euler-Maruyama chain's Lyapunov equation
+                # divided by h; the SDE's for h = 0), row-major vec(A^T P A) = (A^T (x) A^T) vec P.
+                a_v = np.einsum("i,ipq->pq", v, a_unit)
+                op = eng.generator(eng.gains(v), "dd").T + h * np.kron(a_v.T, a_v.T)
+                pa = np.linalg.solve(op, -eye.reshape(-1)).reshape(d, d)
+                pa = 0.5 * (pa + pa.T) / np.trace(pa)
+                cands += [pa, 0.5 * (pa + eye / d)]
+            if len(anchor_k) > 1:
+                cands.append(common_lyapunov(a_unit, h_unit, ks, np.array(exact), h))
+            dirs = np.vstack([ks, np.ones((1, big_n))])
+            s_box = hi / dirs.max(axis=1)
+            best, best_score, best_r = None, (0, -np.inf), np.zeros(0)
+            for p in cands:
+                if not _pd(p[None])[0]:
+                    continue
+                form = _Form(a_unit, h_unit, p, h)
+                r = form.rate(ks)
+                if not np.any(r > 0):
+                    continue
+                reach = np.array([form.extent(u, 0.0).high for u in dirs])
+                score = (
+                    int(np.sum(r > 0)),
+                    float(np.sum(np.log(np.clip(reach, 1e-300, s_box) / s_box))),
+                )
+                if best is None or score > best_score:
+                    best, best_score, best_r = p, score, r
+        if not anchor_k or best is None:
+            k_c = ms_gain_threshold(net, noise, state_dim=eng.n)
+            raise NoCertifiedGain(
+                f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
+                "gain the closed-loop certificate can certify (no m.s.-stable anchor gain in "
+                f"it); the common gains that are m.s. stable even frozen are (0, {k_c:.6g}), "
+                "and the certified ones lie inside that interval"
+            )
+        alpha = rate_fraction * float(np.min(best_r[best_r > 0]))
+        # The centre: the certified anchor of the largest exact frozen-gain rate.
+        centre = ks[int(np.argmax(np.where(best_r > 0, exact, -np.inf)))]
+        return cls(
+            eng, best / np.linalg.norm(best, 2), alpha, step=h, gain_range=(lo, hi), centre=centre
+        )
+
+
+def common_lyapunov(
+    a_unit: np.ndarray,
+    h_unit: np.ndarray,
+    gains: np.ndarray,
+    weights: np.ndarray,
+    h: float = 0.0,
+    *,
+    iterations: int = 400,
+    step: float = 0.5,
+) -> np.ndarray:
+    r"""A common ``P`` for several gains: mirror descent on the spectraplex.
+
+    Minimises the convex function ``phi(P) = max_a lambda_max(F_a(P)) / w_a``
+    over ``{P >= 0, tr P = 1}``, where ``F_a(P) = L*_{k_a}(P) + h A_a^T P A_a`` is
+    linear in ``P`` (``phi(P) < 0`` iff ``P`` certifies every ``k_a``).  A
+    subgradient is ``F_a^*(v v^T) / w_a`` for the maximising ``a`` and its top
+    eigenvector ``v``, with the adjoint ``F_a^*(X) = A_a X + X A_a^T + sum_c G_c X
+    G_c^T + h A_a X A_a^T``.  Matrix exponentiated gradient,
+    ``P_{t+1} = exp(Y_{t+1}) / tr exp(Y_{t+1})``, ``Y_{t+1} = Y_t - eta_t g_t / ||g_t||``
+    with ``eta_t = step / sqrt(t + 1)``, keeps ``P`` positive definite; the
+    best iterate is returned.
+
+    Parameters
+    ----------
+    a_unit, h_unit : ndarray
+        :func:`unit_operators`.
+    gains : ndarray, shape (M, N)
+        The gains ``k_a``.
+    weights : ndarray, shape (M,)
+        Positive ``w_a`` (e.g. the exact frozen-gain rates).
+    h : float
+        Euler-Maruyama step (``0``: the SDE).
+    """
+    d = a_unit.shape[1]
+    a = np.einsum("mi,ipq->mpq", gains, a_unit)
+    g = np.einsum("mi,icpq->mcpq", gains, h_unit)
+    y = np.zeros((d, d))
+    p = np.eye(d) / d
+    best, best_val = p, np.inf
+    for it in range(iterations):
+        fa = a.transpose(0, 2, 1) @ p + p @ a
+        fa += np.einsum("mcqp,qr,mcrs->mps", g, p, g)
+        if h:
+            fa += h * a.transpose(0, 2, 1) @ p @ a
+        ev, vec = np.linalg.eigh(0.5 * (fa + fa.transpose(0, 2, 1)))
+        vals = ev[:, -1] / weights
+        j = int(np.argmax(vals))
+        if vals[j] < best_val:
+            best, best_val = p, float(vals[j])
+        v = vec[j, :, -1]
+        av = a[j] @ v
+        gv = g[j] @ v
+        grad = np.outer(av, v) + np.outer(v, av) + gv.T @ gv + h * np.outer(av, av)
+        grad /= max(np.linalg.norm(grad), 1e-300)
+        y -= step / np.sqrt(it + 1.0) * grad
+        w, u = np.linalg.eigh(0.5 * (y + y.T))
+        e = np.exp(w - w.max())
+        p = (u * (e / e.sum())) @ u.T
+    return best
+
+
+#: Anchor gains per scenario (k*, the rate-optimal common and per-agent gains).
+_ANCHORS: dict[str, list[np.ndarray]] = {}
+
+
+def unit_operators(engine: MomentEngine) -> tuple[np.ndarray, np.ndarray]:
+    """``A_i`` (N, d, d) and ``H_{c,i}`` (N, C, d, d): the engine's disagreement blocks
+    ``A_dd``, ``G_dd,c`` at the unit gain of agent ``i`` (``K_i = I_n``, others 0).
+
+    Both blocks are linear in the gains, so ``A_dd(k) = sum_i k_i A_i`` and
+    ``G_dd,c(k) = sum_i k_i H_{c,i}``.
+    """
+    big_n, d = engine.N, engine.d
+    a_list, h_list = [], []
+    for i in range(big_n):
+        k = np.zeros(big_n)
+        k[i] = 1.0
+        a, g = engine.z_operators(engine.gains(k))
+        a_list.append(a[:d, :d])
+        h_list.append(g[:, :d, :d])
+    return np.array(a_list), np.array(h_list)
