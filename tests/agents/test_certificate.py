@@ -70,7 +70,7 @@ def test_switched_exact_moments_of_the_sde_decay_at_rate_alpha():
     pts = _extremes(cert, 6, seed=0)
     # Worst initial moment for the first piece: the top generalised eigenvector of M.
     m0 = cert.matrices(pts[:1])[0]
-    w, vec = sla.eigh(m0, cert.p)
+    _, vec = sla.eigh(m0, cert.p)
     q0 = np.outer(vec[:, -1], vec[:, -1])
     gens = [sla.expm(0.1 * eng.generator(eng.gains(k), "dd")) for k in pts]
     rng = np.random.default_rng(2)
@@ -94,7 +94,7 @@ def test_switched_exact_moments_of_the_sde_decay_at_rate_alpha():
     out = cert.centre + 1.3 * (pts[0] - cert.centre)
     assert not cert.contains(out[None])[0]
     m_out = cert.matrices(out[None])[0]
-    w_o, vec_o = sla.eigh(m_out, cert.p)
+    _, vec_o = sla.eigh(m_out, cert.p)
     qo = np.outer(vec_o[:, -1], vec_o[:, -1])
     g_out = sla.expm(1e-3 * eng.generator(eng.gains(out), "dd"))
     assert _v(cert, (g_out @ qo.reshape(-1)).reshape(d, d)) > np.exp(-alpha * 1e-3) * _v(cert, qo)
