@@ -1,32 +1,41 @@
-"""A safety layer: gains projected onto a certified mean-square-stable set.
+"""A safety layer: gains projected onto a set certified for the closed loop.
 
 :class:`SafetyLayer` wraps any gain policy (a trained RL model, a baseline)
-and, at every step, replaces the gain vector ``k`` it chose by the largest
-``alpha k`` (``alpha in (0, 1]``) whose *constant-gain* closed loop is m.s.
-stable, shrunk by ``margin``:
+and, at every step, replaces the gain vector ``k`` it chose by a gain in a
+set whose *every switching sequence* is mean-square stable, when the model
+allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
 
-* **exact** (fixed graph, linear noise, the scenario's ``sigma``): the moment
-  engine's verdict :meth:`~consensus_env.moments.MomentEngine.stability` --
-  the spectral abscissa of the generator of ``P = E[delta delta^T]`` is
-  negative -- for ``K_i = alpha k_i I_n``; ``alpha`` by bisection along the
-  ray (the stable set contains a neighbourhood of the small gains, and the
-  ray is scanned from ``alpha = 1`` downward).  For a common gain this is
-  Corollary 4.1's interval ``0 < k < k_c`` exactly.
-* **small gain** (fallback when ``(N n)^2`` exceeds ``exact_limit``, or when
-  ``sigma`` is unknown): agent ``i``'s gain is capped at
-  ``margin N / ((N-1) sigma_i^2)`` with ``sigma_i`` the largest intensity of
-  its channels -- Theorem 3.2's bound ``N / ((N-1) sigma_bar^2)`` applied
-  agent by agent.  For a common gain it is Theorem 3.2 (sufficient); for
-  unequal per-agent gains it is a heuristic, not a certificate.
-* **estimated** ``sigma`` (``sigma="estimate"``, e.g. ``unknown_sigma``): the
-  small-gain cap at the upper confidence value of the online estimate
-  (:class:`~agents.adaptive.NoiseEstimator`, pooled for a central policy,
-  per agent for a per-agent one).
-
-What is certified is the constant-gain closed loop at each step's gains
-(frozen-gain stability); a sequence of individually stable gains need not be
-m.s. stable as a switched system, so the layer bounds the tail but does not
-prove a bound on it.
+* ``"certificate"`` (fixed graph, linear noise, the scenario's ``sigma``,
+  ``(N n)^2 <= exact_limit``; the default there): the closed-loop certificate
+  of :mod:`agents.certificate`.  A common quadratic Lyapunov function
+  ``V = E[delta_bar^T P delta_bar]`` with ``L*_k(P) + h A(k)^T P A(k) <= -alpha P``
+  certifies a convex set ``C_alpha(P)`` of per-agent gain vectors; any policy
+  whose gains stay in it, switching every step on any observation, has
+  ``E[V]`` decaying at rate ``>= alpha`` on the Euler-Maruyama chain the envs
+  run (step ``h = dt``) and on the SDE.  Per-agent gains are moved along the
+  ray to the certified centre, common gains clipped to the certified interval
+  (:meth:`~agents.certificate.ClosedLoopCertificate.project`); gains already in
+  the set are left exactly as the inner policy chose them.  A scenario whose
+  action range holds no certified gain is refused
+  (:class:`~agents.certificate.NoCertifiedGain`, naming the range and the
+  certified interval), never played clipped.
+* ``"frozen"`` (opt in): the largest ``alpha k`` whose *constant-gain* closed
+  loop is m.s. stable (moment engine verdict, bisection on ``alpha``), shrunk
+  by ``margin``; for a common gain Corollary 4.1's ``(0, k_c)``.  Frozen-gain
+  stability only: a sequence of individually stable gains need not be m.s.
+  stable as a switched system, so this mode is not a certificate of the
+  closed loop, and its rows are named "frozen-gain cap".
+* ``"small_gain"`` (nonlinear noise, ``(N n)^2 > exact_limit``, or random link
+  failures): agent ``i``'s gain is capped at ``margin N / ((N-1) sigma_i^2)``,
+  ``sigma_i`` the largest intensity of its channels -- Theorem 3.2's bound
+  applied agent by agent.  For a common gain it is Theorem 3.2, whose
+  function ``V = ||delta||^2`` does not depend on the gain or on which links
+  are up, so it holds for switched common gains too; for unequal per-agent
+  gains it is a heuristic, and such rows are named so.
+* ``"estimate"`` (``sigma="estimate"``, e.g. ``unknown_sigma``): the small-gain
+  cap at the upper confidence value of the online estimate
+  (:class:`~agents.adaptive.NoiseEstimator`, pooled for a central policy, per
+  agent for a per-agent one): a heuristic, named so.
 """
 
 from __future__ import annotations
@@ -36,7 +45,9 @@ from collections import OrderedDict
 import numpy as np
 
 from agents.adaptive import NoiseEstimator
-from agents.base import Policy, StepContext
+from agents.base import AgentGains, ConstantGain, Policy, StepContext
+from agents.certificate import ClosedLoopCertificate, NoCertifiedGain
+from consensus_env.constants import DENSE_MOMENT_LIMIT
 from consensus_env.moments import MomentEngine, ms_gain_threshold
 from consensus_env.scenarios import Scenario
 
@@ -48,7 +59,7 @@ _CACHE_SIZE = 200_000
 
 
 class SafetyLayer(Policy):
-    """Wrap ``inner`` and project its gains onto a certified m.s.-stable set.
+    """Wrap ``inner`` and project its gains onto a closed-loop certified set (module docstring).
 
     Parameters
     ----------
@@ -63,12 +74,35 @@ class SafetyLayer(Policy):
         estimate (small-gain cap at its upper confidence value).  Default:
         ``"estimate"`` for scenarios that redraw ``sigma``, else ``"model"``.
     margin : float
-        Factor in ``(0, 1]`` applied to the largest stable ``alpha`` (and to
-        the small-gain caps).
+        Factor in ``(0, 1]`` applied to the largest stable ``alpha`` of the
+        ``"frozen"`` mode and to the small-gain caps.
     exact_limit : int
-        Largest ``(N n)^2`` for the exact test.
+        Largest ``(N n)^2`` for the certificate (and the frozen-gain test);
+        at most :data:`~consensus_env.constants.DENSE_MOMENT_LIMIT` is used.
+    exact : {"certificate", "frozen"}
+        What to use where the exact moments apply (module docstring).
+    rate_fraction : float
+        The certificate's ``alpha`` as a fraction of its anchors' certified
+        rate (:meth:`~agents.certificate.ClosedLoopCertificate.for_scenario`).
     name : str, optional
-        Default ``"<inner name> + safety layer"``.
+        Default ``"<inner name> + safety layer"`` for the certificate, and a
+        name that says what the layer is in the other modes.
+
+    Attributes
+    ----------
+    mode : str
+        ``"certificate"``, ``"frozen"``, ``"small_gain"`` or ``"estimate"``.
+    certified : bool
+        Whether every switching sequence of the played gains is certified
+        m.s. stable (the certificate; the small-gain cap of a common gain).
+    certificate : ClosedLoopCertificate or None
+        The certified set in ``"certificate"`` mode.
+
+    Raises
+    ------
+    NoCertifiedGain
+        If the scenario's action range contains no gain the mode can certify
+        (e.g. ``ring10`` with gains on ``[6, 10]``: every one is unstable).
     """
 
     def __init__(
@@ -80,6 +114,8 @@ class SafetyLayer(Policy):
         sigma: str | None = None,
         margin: float = 0.9,
         exact_limit: int = 400,
+        exact: str = "certificate",
+        rate_fraction: float = 0.05,
         name: str = "",
     ) -> None:
         if not isinstance(inner, Policy):
@@ -99,24 +135,27 @@ class SafetyLayer(Policy):
             sigma = "estimate" if scenario.sigma_range is not None else "model"
         if sigma not in ("model", "estimate"):
             raise ValueError(f"sigma must be 'model' or 'estimate', found {sigma!r}")
+        if exact not in ("certificate", "frozen"):
+            raise ValueError(f"exact must be 'certificate' or 'frozen', found {exact!r}")
         if scenario.resample_graph:
             raise ValueError(
                 f"scenario {scenario.name!r} redraws its graph; the safety layer needs one graph"
             )
-        # Its certificate is the undelayed, leaderless SDE's (Theorem 3.x / the moment
+        # Its certificates are the undelayed, leaderless SDE's (Theorem 3.2 / the moment
         # engine); a delay or a leader changes the stable set (delay_ring10: k* is
         # stable without the delay and unstable with it), as do link failures under
-        # per-link noise (homogeneous noise keeps the threshold: link_failure.py).
+        # per-link noise (homogeneous noise keeps Theorem 3.2's V on every subgraph) and
+        # the discrete-time channel laws (another model than the SDE).
         unmodelled = [
             f"{f}={getattr(scenario, f)!r}"
-            for f in ("delay_steps", "leader")
+            for f in ("delay_steps", "leader", "channel_law")
             if getattr(scenario, f, None) not in (None, 0)
         ]
         if getattr(scenario, "link_failure", None) is not None and scenario.noise != "homogeneous":
             unmodelled.append(f"link_failure with noise={scenario.noise!r}")
         if unmodelled:
             raise ValueError(
-                f"the safety layer certifies the undelayed, leaderless model; scenario "
+                f"the safety layer certifies the undelayed, leaderless SDE; scenario "
                 f"{scenario.name!r} has {', '.join(unmodelled)}, whose stable set it does not know"
             )
         if scenario.action_mode in ("matrix", "control"):
@@ -129,7 +168,6 @@ class SafetyLayer(Policy):
         self.multi_agent = bool(multi_agent)
         self.sigma_mode = sigma
         self.margin = float(margin)
-        self.name = name or f"{inner.name} + safety layer"
         self.oracle = inner.oracle
         #: Forwarded so that the evaluation builds the observation the inner policy needs.
         self.observation_options = getattr(inner, "observation_options", None)
@@ -138,12 +176,20 @@ class SafetyLayer(Policy):
         n_agents, n = net.num_agents, scenario.state_dim
         self._factor = n_agents / (n_agents - 1)
         self.engine: MomentEngine | None = None
+        self._k_c: float | None = None
+        self.certificate: ClosedLoopCertificate | None = None
         self._cap: np.ndarray | None = None
+        self.estimator: NoiseEstimator | None = None
+        lo, hi = scenario.gain_range
+        per_agent = self.multi_agent or scenario.action_mode == "gain"
         if sigma == "model":
             bound = scenario.build_noise(net).bind(net, n)
-            if bound.is_linear and (n_agents * n) ** 2 <= exact_limit:
+            dense = (n_agents * n) ** 2 <= min(exact_limit, DENSE_MOMENT_LIMIT)
+            if bound.is_linear and dense and getattr(scenario, "link_failure", None) is None:
                 self.engine = MomentEngine(net, bound, n)
+                self.mode = exact
             else:
+                self.mode = "small_gain"
                 # Largest channel intensity of each agent (Theorem 3.2's sigma_bar, per agent).
                 if bound.kind == "scalar":
                     per = bound.sigma
@@ -154,12 +200,53 @@ class SafetyLayer(Policy):
                 sig_i = np.zeros(n_agents)
                 np.maximum.at(sig_i, net.receivers, per)
                 self._cap = margin * self._factor / np.maximum(sig_i**2, _TINY)
-            self.estimator = None
+                if self._cap.min() < lo:
+                    raise NoCertifiedGain(
+                        f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] lies "
+                        f"above the small-gain cap {self._cap.min():.6g} (Theorem 3.2 with "
+                        f"margin {margin:g}); the layer would play clipped, unstable gains"
+                    )
         else:
+            self.mode = "estimate"
             self.estimator = NoiseEstimator(net, scenario.control_interval)
+        if self.mode == "certificate":
+            anchors: list = []
+            if isinstance(inner, ConstantGain):
+                anchors.append(inner.gain)
+            elif isinstance(inner, AgentGains):
+                anchors.append(inner.values)
+            self.certificate = ClosedLoopCertificate.for_scenario(
+                scenario,
+                anchors=anchors,
+                per_agent=per_agent,
+                rate_fraction=rate_fraction,
+                engine=self.engine,
+            )
+            box = self.certificate.interval_in_range()
+            if not per_agent and box.low > box.high:
+                raise NoCertifiedGain(
+                    f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
+                    f"certified common gain (certified interval {self.certificate.interval})"
+                )
+        elif self.mode == "frozen":
+            k_c = self.common_threshold
+            if margin * k_c < lo:
+                raise NoCertifiedGain(
+                    f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
+                    f"m.s.-stable common gain (stable interval (0, {k_c:.6g}), margin {margin:g})"
+                )
+        self.certified = self.mode == "certificate" or (
+            self.mode == "small_gain" and not per_agent
+        )
+        labels = {
+            "certificate": "safety layer",
+            "frozen": "frozen-gain cap (not a closed-loop certificate)",
+            "small_gain": "small-gain cap" if not per_agent else "small-gain cap (heuristic)",
+            "estimate": "σ̂ small-gain cap (heuristic)",
+        }
+        self.name = name or f"{inner.name} + {labels[self.mode]}"
         self._applied: np.ndarray | None = None
         self._cache: OrderedDict[bytes, bool] = OrderedDict()
-        self._k_c: float | None = None
         #: Fraction of (episode, step) gain vectors the layer changed, since reset.
         self.interventions = 0
         self.decisions = 0
@@ -173,16 +260,19 @@ class SafetyLayer(Policy):
         self.interventions = self.decisions = 0
 
     def act(self, obs: np.ndarray, ctx: StepContext) -> np.ndarray:
-        action = np.asarray(self.inner.act(obs, ctx), dtype=np.float64)
+        action = np.asarray(self.inner.act(obs, ctx))
         sc = self.scenario
         b = ctx.step.shape[0]
-        k = sc.gain_from_action(np.clip(action, -1.0, 1.0)).reshape(b, -1)
+        k = sc.gain_from_action(np.clip(action.astype(np.float64), -1.0, 1.0)).reshape(b, -1)
         safe = self.project(k, ctx)
         self._applied = safe
+        changed = np.any(safe != k, axis=1)
         self.decisions += b
-        self.interventions += int(np.any(safe < k - 1e-12, axis=1).sum())
-        out = sc.action_from_gain(safe).reshape(action.shape)
-        return out.astype(np.float32)
+        self.interventions += int(changed.sum())
+        out = sc.action_from_gain(safe).reshape(action.shape).astype(np.float32)
+        # Rows the layer left alone play the inner policy's own action, bit for bit.
+        keep = ~changed.reshape((b,) + (1,) * (action.ndim - 1))
+        return np.where(keep, action.astype(np.float32), out)
 
     # --------------------------------------------------------- projection
     def project(self, gains: np.ndarray, ctx: StepContext | None = None) -> np.ndarray:
@@ -190,6 +280,8 @@ class SafetyLayer(Policy):
         k = np.array(gains, dtype=np.float64)
         if self.estimator is not None:
             return self._project_estimate(k, ctx)
+        if self.certificate is not None:
+            return self.certificate.project(k)
         if self.engine is None:
             cap = self._cap if k.shape[1] > 1 else np.array([self._cap.min()])
             return np.minimum(k, cap)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import json
 import os
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -443,11 +444,10 @@ def _compare_in(
             )
     t_train = time.perf_counter() - t1
     try:
-        learned.append(
-            SafetyLayer(rl, sc, multi_agent=rl.multi_agent, name=f"{label} + safety layer")
-        )
-    except ValueError:
-        pass  # matrix or control actions, redrawn graphs: no scalar gains to project
+        # Named by the layer: "+ safety layer" only where the closed loop is certified.
+        learned.append(SafetyLayer(rl, sc, multi_agent=rl.multi_agent))
+    except ValueError as err:  # matrix or control actions, redrawn graphs, no certified gain
+        print(f"no safety-layer row: {err}", file=sys.stderr)
     t_search = 0.0
     search_info: dict[str, Any] = {}
     for extra in also:

@@ -21,7 +21,7 @@ def test_common_gain_is_cut_at_the_exact_threshold():
     sc = get_scenario("ring10", gain_high=20.0)
     net = sc.build_network()
     k_c = ms_gain_threshold(net, sc.build_noise(net))
-    layer = SafetyLayer(ConstantGain(sc, 8.0), sc, margin=0.9)
+    layer = SafetyLayer(ConstantGain(sc, 8.0), sc, margin=0.9, exact="frozen")
     safe = layer.project(np.array([[8.0], [2.0]]))
     assert safe[0, 0] == pytest.approx(0.9 * k_c, rel=1e-3)
     assert safe[1, 0] == 2.0  # a stable gain is left alone
@@ -33,7 +33,7 @@ def test_per_agent_projection_is_stable_and_keeps_the_direction():
     eng = MomentEngine(net, sc.build_noise(net), 1)
     k = np.full(10, 6.0)
     assert not eng.stability(eng.gains(k)).stable
-    layer = SafetyLayer(AgentGains(sc, k), sc, multi_agent=True)
+    layer = SafetyLayer(AgentGains(sc, k), sc, multi_agent=True, exact="frozen")
     safe = layer.project(k[None])[0]
     assert eng.stability(eng.gains(safe)).stable
     np.testing.assert_allclose(safe / safe[0], np.ones(10))
@@ -82,7 +82,7 @@ def test_verdict_cache_is_bounded_and_never_loses_the_entry_it_reads(monkeypatch
     sc = get_scenario("hetero_ring10")
     net = sc.build_network()
     eng = MomentEngine(net, sc.build_noise(net), 1)
-    layer = SafetyLayer(AgentGains(sc, np.full(10, 1.0)), sc, multi_agent=True)
+    layer = SafetyLayer(AgentGains(sc, np.full(10, 1.0)), sc, multi_agent=True, exact="frozen")
     gains = np.linspace(0.5, 8.0, 12)[:, None] * np.ones((1, 10))
     safe = layer.project(gains)
     assert len(layer._cache) <= 3
@@ -94,7 +94,7 @@ def test_common_gain_projection_is_the_closed_form_interval():
     sc = get_scenario("ring10", gain_high=20.0)
     net = sc.build_network()
     k_c = ms_gain_threshold(net, sc.build_noise(net))
-    layer = SafetyLayer(ConstantGain(sc, 8.0), sc, margin=0.8)
+    layer = SafetyLayer(ConstantGain(sc, 8.0), sc, margin=0.8, exact="frozen")
     k = np.linspace(0.1, 20.0, 5000)[:, None]
     safe = layer.project(k)
     np.testing.assert_array_equal(safe[k < k_c], k[k < k_c])
