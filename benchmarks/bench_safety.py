@@ -43,9 +43,9 @@ from consensus_env.envs.vector import GainTuningVectorEnv  # noqa: E402
 from consensus_env.scenarios import get_scenario  # noqa: E402
 
 
-def _best(fn: Any) -> float:
+def _time(fn: Any, *args: Any) -> float:
     t0 = time.perf_counter()
-    fn()
+    fn(*args)
     return time.perf_counter() - t0
 
 
@@ -74,9 +74,9 @@ def run(batch: int, repeats: int) -> dict[str, Any]:
         steps, typical, worst = [], [], []
         cert.project(far)  # warm-up
         for _ in range(repeats):
-            steps.append(_best(lambda: env.step(act)))
-            typical.append(_best(lambda: cert.project(near)))
-            worst.append(_best(lambda: cert.project(far)))
+            steps.append(_time(env.step, act))
+            typical.append(_time(cert.project, near))
+            worst.append(_time(cert.project, far))
         env.close()
         us = 1e6 / batch
         rows.append(
