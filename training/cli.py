@@ -266,7 +266,9 @@ POLICY_HELP = (
     "policies: k_star, small_gain, exact_constant, exact_schedule, exact_agents, oracle, "
     "adaptive_k_star (k* at the online sigma estimate: pooled, or each agent's own links in "
     "per-agent scenarios), adaptive_k_star_pooled, adaptive_exact (exact-optimal gains at the "
-    "estimate), fixed:<k>, model:<path to .zip> (its vecnormalize.pkl is read from the same "
+    "estimate), certified_adaptive_k_star (k* at a confidence-weighted estimate, from k*(σ̄) "
+    "up, inside the closed-loop certificate), fixed:<k>, model:<path to .zip> (its "
+    "vecnormalize.pkl is read from the same "
     "folder) or model:<path to mappo.pt>, safe:<any of these> (behind the safety layer)"
 )
 
@@ -274,6 +276,7 @@ POLICY_HELP = (
 def _policy_from_spec(spec: str, sc):
     from agents import baselines as b
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
+    from agents.adaptive_certified import CertifiedAdaptiveKStar
     from training.compare import is_multi_agent, load_rl_policy
 
     multi = is_multi_agent(sc)
@@ -288,6 +291,9 @@ def _policy_from_spec(spec: str, sc):
         "adaptive_k_star": lambda: AdaptiveKStar(sc, multi_agent=multi, scope=local),
         "adaptive_k_star_pooled": lambda: AdaptiveKStar(sc, multi_agent=multi),
         "adaptive_exact": lambda: AdaptiveExact(sc, multi_agent=multi),
+        "certified_adaptive_k_star": lambda: CertifiedAdaptiveKStar(
+            sc, multi_agent=multi, scope=local
+        ),
         "k_star": lambda: b.k_star_policy(sc, multi_agent=multi),
         "small_gain": lambda: b.small_gain_policy(sc, multi_agent=multi),
         "exact_constant": lambda: b.exact_optimal_constant(sc, multi_agent=multi),
