@@ -63,7 +63,8 @@ Choice of ``P``
 ---------------
 :meth:`ClosedLoopCertificate.for_scenario` scores a documented family of
 candidates against *anchor* gains (the paper's ``k*``, the exact rate-optimal
-common gain, the caller's gains such as an exact per-agent optimum or a
+common gain, for per-agent gains the paper's rule at each agent's own
+channels, and the caller's gains such as an exact per-agent optimum or a
 policy's constant gains; each clipped to the action range and kept only if
 frozen m.s. stable):
 
@@ -112,7 +113,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg as sla
 
-from consensus_env.moments import MomentEngine, optimal_agent_gains
+from consensus_env.moments import MomentEngine
 from consensus_env.scenarios import Scenario
 
 __all__ = ["CertifiedInterval", "ClosedLoopCertificate", "NoCertifiedGain"]
@@ -445,9 +446,10 @@ class ClosedLoopCertificate:
             Gains the set should contain (besides ``k*`` and the exact rate-optimal
             common gain); clipped to the action range; unstable ones are dropped.
         per_agent : bool, optional
-            Also anchor the exact rate-optimal per-agent gains
-            (:func:`~consensus_env.moments.optimal_agent_gains`, cached per
-            scenario).  Default: for per-agent action modes (``"gain"``).
+            Also anchor the per-agent gains of :func:`local_k_star` (the
+            paper's rule at each agent's own channels; a cheap stand-in for
+            the exact per-agent optimum, which can be passed in ``anchors``).
+            Default: for per-agent action modes (``"gain"``).
         rate_fraction : float
             ``alpha`` as a fraction in ``(0, 1)`` of the smallest certified rate of
             the anchors under the chosen ``P``.
@@ -494,10 +496,7 @@ class ClosedLoopCertificate:
         if per_agent is None:
             per_agent = scenario.action_mode == "gain"
         if per_agent:
-            if key + "agents" not in _ANCHORS:
-                opt = optimal_agent_gains(net, noise, state_dim=eng.n)
-                _ANCHORS[key + "agents"] = [np.asarray(opt.gain, dtype=np.float64)]
-            vecs += _ANCHORS[key + "agents"]
+            vecs.append(local_k_star(eng))
         for a in anchors:
             av = np.asarray(a, dtype=np.float64).reshape(-1)
             vecs.append(np.broadcast_to(av, (big_n,)).copy() if av.size == 1 else av)
@@ -618,6 +617,20 @@ def common_lyapunov(
         e = np.exp(w - w.max())
         p = (u * (e / e.sum())) @ u.T
     return best
+
+
+def local_k_star(engine: MomentEngine) -> np.ndarray:
+    """``k_i = N / (2 (N-1) s_i^2)``, ``s_i^2`` the mean squared intensity
+    ``||Sigma_e||_2^2`` of agent ``i``'s incoming channels (the paper's ``k*``
+    rule applied agent by agent), shape (N,)."""
+    net = engine.network
+    s2 = np.linalg.norm(engine.sigmas, ord=2, axis=(1, 2)) ** 2
+    tot = np.zeros(engine.N)
+    cnt = np.zeros(engine.N)
+    np.add.at(tot, net.receivers, s2)
+    np.add.at(cnt, net.receivers, 1.0)
+    mean = np.maximum(tot / np.maximum(cnt, 1.0), 1e-300)
+    return engine.N / (2.0 * (engine.N - 1) * mean)
 
 
 #: Anchor gains per scenario (k*, the rate-optimal common and per-agent gains).
