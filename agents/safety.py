@@ -28,10 +28,13 @@ allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
 * ``"small_gain"`` (nonlinear noise, ``(N n)^2 > exact_limit``, or random link
   failures): agent ``i``'s gain is capped at ``margin N / ((N-1) sigma_i^2)``,
   ``sigma_i`` the largest intensity of its channels -- Theorem 3.2's bound
-  applied agent by agent.  For a common gain it is Theorem 3.2, whose
-  function ``V = ||delta||^2`` does not depend on the gain or on which links
-  are up, so it holds for switched common gains too; for unequal per-agent
-  gains it is a heuristic, and such rows are named so.
+  applied agent by agent.  A common gain is capped at
+  ``margin 2 / (2 sigma_bar^2 (N-1)/N + h l_N)`` (``l_N <= 2 max degree``,
+  the Gershgorin bound used): Theorem 3.2's function ``V = ||delta||^2`` on the Euler-Maruyama
+  chain at step ``h`` (``h = 0``: Theorem 3.2's bound); ``V`` does not depend on
+  the gain or on which links are up, so switched common gains below the cap
+  are certified too.  For unequal per-agent gains it is a heuristic, and such
+  rows are named so.
 * ``"estimate"`` (``sigma="estimate"``, e.g. ``unknown_sigma``): the small-gain
   cap at the upper confidence value of the online estimate
   (:class:`~agents.adaptive.NoiseEstimator`, pooled for a central policy, per
@@ -200,6 +203,14 @@ class SafetyLayer(Policy):
                 sig_i = np.zeros(n_agents)
                 np.maximum.at(sig_i, net.receivers, per)
                 self._cap = margin * self._factor / np.maximum(sig_i**2, _TINY)
+                # A common gain: V = ||delta||^2 on the Euler-Maruyama chain at step h,
+                # L*_k(I) + h A^T A <= -2k Lam + 2k^2 sb^2 (N-1)/N Lam + h k^2 Lam^2, is <= 0
+                # on every subgraph if k (2 sb^2 (N-1)/N + h l_N) <= 2 (l_N: largest
+                # Laplacian eigenvalue; Theorem 3.2's bound N / ((N-1) sb^2) at h = 0).
+                deg = np.bincount(net.receivers, weights=net.weights, minlength=n_agents)
+                l_max = 2.0 * float(deg.max())  # >= l_N (Gershgorin), so the cap is safe
+                sb2 = float(np.max(sig_i**2))
+                self._common_cap = margin * 2.0 / (2.0 * sb2 / self._factor + scenario.dt * l_max)
                 if self._cap.min() < lo:
                     raise NoCertifiedGain(
                         f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] lies "
@@ -283,7 +294,7 @@ class SafetyLayer(Policy):
         if self.certificate is not None:
             return self.certificate.project(k)
         if self.engine is None:
-            cap = self._cap if k.shape[1] > 1 else np.array([self._cap.min()])
+            cap = self._cap if k.shape[1] > 1 else np.array([self._common_cap])
             return np.minimum(k, cap)
         if k.shape[1] == 1:
             # A common gain: the stable set is the interval (0, k_c) (Corollary 4.1's,

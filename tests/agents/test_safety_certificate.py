@@ -91,3 +91,28 @@ def test_modes_are_named_for_what_they_certify():
         )
     with pytest.raises(ValueError, match="exact must be"):
         SafetyLayer(inner, sc, multi_agent=True, exact="bisection")
+
+
+def test_small_gain_common_cap_is_certified_on_every_subgraph():
+    # The cap's claim, checked with the moment engine's operators: V = ||delta||^2 (P = I)
+    # does not grow on the Euler-Maruyama chain at the cap, on the ring and on a subgraph.
+    from agents.certificate import ClosedLoopCertificate
+    from consensus_env.moments import MomentEngine
+    from consensus_env.network import make_network
+    from consensus_env.noise import HomogeneousNoise
+
+    lf = get_scenario("link_failure_ring10")
+    layer = SafetyLayer(ConstantGain(lf, 1.0), lf)
+    cap = float(layer.project(np.array([[100.0]]))[0, 0])
+    assert cap < 10 / (9 * lf.sigma**2)  # below Theorem 3.2's bound
+    for net in (lf.build_network(), make_network("path", num_agents=10)):
+        eng = MomentEngine(net, HomogeneousNoise(lf.sigma), 1)
+        cert = ClosedLoopCertificate(
+            eng, np.eye(eng.d), 0.0, step=lf.dt, centre=np.full(10, 0.5 * cap)
+        )
+        assert cert.contains(np.array([[cap]]))[0]
+    # On the ring l_N = 4 = 2 max degree: the cap without its margin is the exact boundary.
+    ring = MomentEngine(lf.build_network(), HomogeneousNoise(lf.sigma), 1)
+    at_ring = ClosedLoopCertificate(ring, np.eye(9), 0.0, step=lf.dt, centre=np.full(10, cap))
+    assert not at_ring.contains(np.array([[cap / layer.margin * 1.01]]))[0]
+    assert at_ring.contains(np.array([[cap / layer.margin * 0.99]]))[0]
