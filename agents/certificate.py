@@ -32,8 +32,9 @@ policy acting on past observations, switching at any times),
     \qquad \mathcal{L}^*_k(P) = A(k)^T P + P A(k) + \sum_c G_c(k)^T P G_c(k)
 
 (``L*_k`` is the adjoint of the generator of ``E[delta_bar delta_bar^T]``, i.e. the
-transpose of :meth:`~consensus_env.moments.MomentEngine.generator`; with the
-issue's sign convention ``L_K = -A``).  So if every gain the loop uses lies in
+transpose of :meth:`~consensus_env.moments.MomentEngine.generator`; writing the
+drift as ``-L_K = A`` it reads ``-L_K^T P - P L_K + sum_c G_c^T P G_c``).  So if
+every gain the loop uses lies in
 
 .. math::
 
@@ -54,7 +55,8 @@ which is matrix-convex in ``k`` (``x^T M x`` is a convex function of ``k`` for e
 
 The simulator integrates by Euler-Maruyama at step ``h``
 (:class:`~consensus_env.dynamics.ConsensusSDE`):
-``E[V_{m+1} | past] = \bar\delta^T [(I + hA)^T P (I + hA) + h sum_c G_c^T P G_c] \bar\delta``.
+``E[\bar\delta_{m+1}^T P \bar\delta_{m+1} | past] = \bar\delta_m^T [(I + hA)^T P (I + hA)
++ h sum_c G_c^T P G_c] \bar\delta_m``.
 With ``step=h`` the certificate uses ``M_alpha^h(k) = M_alpha(k) + h A(k)^T P A(k)``
 (``T_ij += h A_i^T P A_j``), still convex, and then ``E[V_{m+1}] <= (1 - h alpha) E[V_m]``
 for the chain the envs run; since ``M^h >= M`` it certifies the SDE as well.
