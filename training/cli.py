@@ -16,6 +16,10 @@ train
     ``NoisyConsensus-v0``, with checkpoints and ``--resume``.
 evaluate
     Any set of policies (baselines and saved models) on the same episodes.
+benchmark
+    Normalised scores (0 = k*, 1 = the exact per-agent optimum) of baselines
+    and learners on held-out random heterogeneous networks
+    (:mod:`training.benchmark`).
 sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
     file, as Ray Tune trials, or an Optuna search of the grid (needs the
@@ -507,6 +511,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_evaluate(sub)
     _add_sweep(sub)
+    from training.benchmark.cli import add_benchmark
+
+    add_benchmark(sub, _HelpFormatter)
     return parser
 
 

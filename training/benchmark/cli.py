@@ -1,0 +1,103 @@
+"""The ``benchmark`` subcommand of ``consensus-env`` (parser and command)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+__all__ = ["add_benchmark"]
+
+
+def _int_at_least(low: int):
+    def parse(text: str) -> int:
+        try:
+            v = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, found {text!r}") from None
+        if v < low:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {low}, found {v}")
+        return v
+
+    return parse
+
+
+def _seconds(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, found {text!r}") from None
+    if not (v >= 0 and v < 1e9):
+        raise argparse.ArgumentTypeError(f"expected a number of seconds >= 0, found {text!r}")
+    return v
+
+
+def add_benchmark(
+    sub: argparse._SubParsersAction, formatter_class: type = argparse.HelpFormatter
+) -> None:
+    """Add ``benchmark`` to the subcommands ``sub``."""
+    p = sub.add_parser(
+        "benchmark",
+        formatter_class=formatter_class,
+        help="normalised scores (0 = k*, 1 = exact optimum) on held-out random networks",
+        description="Draw a seeded family of random heterogeneous networks (Erdős–Rényi, "
+        "random geometric, Watts–Strogatz, random trees, grids; N 6-16; log-uniform link "
+        "noise with a few very noisy links), train the transfer law on the training split, "
+        "score every baseline and learner on the held-out draws on common-random-number "
+        "episodes and write a results folder. The defaults are the small suite (a few "
+        "minutes on 2 cores; run with OMP_NUM_THREADS=1 on a shared machine).",
+    )
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="family and learner seed")
+    p.add_argument("--train-draws", type=_int_at_least(0), default=3)
+    p.add_argument("--heldout-draws", type=_int_at_least(1), default=6)
+    p.add_argument("--episodes", type=_int_at_least(2), default=500)
+    p.add_argument(
+        "--cmaes-generations",
+        type=_int_at_least(0),
+        default=12,
+        help="CMA-ES generations on each held-out draw (0: no CMA-ES row)",
+    )
+    p.add_argument("--cmaes-episodes", type=_int_at_least(2), default=32)
+    p.add_argument(
+        "--transfer-budget",
+        type=_seconds,
+        default=60.0,
+        help="seconds of training of the transfer law on the training split (0: no row)",
+    )
+    p.add_argument("--transfer-generations", type=_int_at_least(1), default=None)
+    p.add_argument("--transfer-episodes", type=_int_at_least(2), default=32)
+    p.add_argument(
+        "--adaptive-exact",
+        action="store_true",
+        help="add the adaptive exact-optimal row (slow for large N)",
+    )
+    p.add_argument("--out", type=Path, default=Path("results/benchmark"))
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="replace the earlier run in --out (its files are deleted); without it a "
+        "non-empty --out is refused",
+    )
+    p.set_defaults(func=_cmd_benchmark)
+
+
+def _cmd_benchmark(args: argparse.Namespace) -> int:
+    from training.benchmark.suite import BenchmarkConfig, run_benchmark
+
+    cfg = BenchmarkConfig(
+        seed=args.seed,
+        train_draws=args.train_draws,
+        heldout_draws=args.heldout_draws,
+        episodes=args.episodes,
+        cmaes_generations=args.cmaes_generations,
+        cmaes_episodes=args.cmaes_episodes,
+        transfer_budget=args.transfer_budget,
+        transfer_generations=args.transfer_generations,
+        transfer_episodes=args.transfer_episodes,
+        adaptive_exact=args.adaptive_exact,
+    )
+    res = run_benchmark(cfg, out_dir=args.out, overwrite=args.overwrite)
+    print((res.out_dir / "table.md").read_text())
+    print(json.dumps(res.summary["targets"], indent=1, ensure_ascii=False))
+    print(f"wrote {res.out_dir}")
+    return 0
