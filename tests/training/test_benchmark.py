@@ -1,0 +1,179 @@
+"""Plumbing of the generalisation benchmark (tiny budgets, no learning curves)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from agents.adaptive import AdaptiveKStar
+from agents.baselines import exact_optimal_agent_gains, policy_expected_return
+from consensus_env.scenarios import resolve_scenario
+from training.benchmark import BenchmarkConfig, draw_scenario, draw_split, run_benchmark
+from training.benchmark.family import (
+    GRAPH_KINDS,
+    N_MAX,
+    N_MIN,
+    NOISY_SIGMA_RANGE,
+    SIGMA_RANGE,
+)
+from training.benchmark.suite import KSTAR, OPT, exact_anchors, normalised_score
+from training.benchmark.transfer import THETA_KSTAR, LocalEstimateLaw
+from training.evaluate import rollout
+from training.rundir import RunFolderError
+
+TINY = BenchmarkConfig(
+    train_draws=1,
+    heldout_draws=2,
+    episodes=8,
+    cmaes_generations=1,
+    cmaes_episodes=4,
+    transfer_budget=0.01,
+    transfer_generations=1,
+    transfer_episodes=4,
+)
+
+
+def test_family_is_seeded_and_reproducible() -> None:
+    a = [d.scenario.to_dict() for d in draw_split(6, split="heldout", seed=3)]
+    b = [d.scenario.to_dict() for d in draw_split(6, split="heldout", seed=3)]
+    assert a == b
+    # a draw does not depend on how many others are made, nor on the order
+    assert draw_scenario(4, split="heldout", seed=3).scenario.to_dict() == a[4]
+    assert draw_split(2, split="heldout", seed=3, start=4)[0].scenario.to_dict() == a[4]
+    # another seed or the other split gives other scenarios
+    other = [d.scenario.to_dict() for d in draw_split(6, split="heldout", seed=4)]
+    train = [d.scenario.to_dict() for d in draw_split(6, split="train", seed=3)]
+    for x, y, z in zip(a, other, train, strict=True):
+        assert x["sigma_links"] != y["sigma_links"]
+        assert x["sigma_links"] != z["sigma_links"]
+
+
+@pytest.mark.parametrize("split", ["train", "heldout"])
+def test_family_graphs_are_connected_and_in_range(split: str) -> None:
+    draws = draw_split(30, split=split, seed=0)
+    assert [d.kind for d in draws[:5]] == list(GRAPH_KINDS)
+    for d in draws:
+        sc = d.scenario
+        net = sc.build_network()
+        assert net.is_connected
+        assert N_MIN <= net.num_agents <= N_MAX
+        adj = np.asarray(net.adjacency(sparse=False)) > 0
+        links = {tuple(map(int, e)) for e in np.argwhere(np.triu(adj, 1))}
+        assert {(int(i), int(j)) for i, j, _ in sc.sigma_links} == links
+        sig = {(int(i), int(j)): s for i, j, s in sc.sigma_links}
+        noisy = set(d.noisy_links)
+        assert 1 <= len(noisy) <= 3
+        for link, s in sig.items():
+            lo, hi = NOISY_SIGMA_RANGE if link in noisy else SIGMA_RANGE
+            assert lo - 1e-4 <= s <= hi + 1e-4
+        assert sc.action_mode == "gain" and sc.noise == "channel" and sc.reward == "ms"
+        # the scenario file round-trips to the same graph and noise
+        again = resolve_scenario(json.loads(json.dumps(sc.to_dict())))
+        assert np.array_equal(
+            again.build_network().adjacency(sparse=False), net.adjacency(sparse=False)
+        )
+
+
+def test_family_refuses_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="split"):
+        draw_scenario(0, split="test")
+    with pytest.raises(ValueError, match="index"):
+        draw_scenario(-1)
+    with pytest.raises(ValueError, match="seed"):
+        draw_scenario(0, seed=1.5)  # type: ignore[arg-type]
+
+
+def _small_draw():
+    """The first held-out draw with N <= 8 (cheap exact optimum)."""
+    for d in draw_split(10, split="heldout", seed=0):
+        if d.scenario.num_agents <= 8:
+            return d
+    raise AssertionError("no small draw")
+
+
+def test_exact_anchors_match_the_moment_engine_optimiser() -> None:
+    sc = _small_draw().scenario
+    kstar, opt, r_k, r_o = exact_anchors(sc)
+    assert r_k == policy_expected_return(sc, kstar)
+    assert r_o == policy_expected_return(sc, opt)
+    assert r_o > r_k
+    # an independent optimiser of the same exact return (agents.baselines)
+    ref = exact_optimal_agent_gains(sc)
+    assert r_o == pytest.approx(ref.exact_value, rel=1e-3)
+    assert normalised_score(r_k, r_k, r_o) == 0.0
+    assert normalised_score(r_o, r_k, r_o) == 1.0
+    assert np.isnan(normalised_score(1.0, 2.0, 2.0))
+
+
+def test_transfer_law_at_kstar_theta_is_adaptive_kstar() -> None:
+    sc = _small_draw().scenario
+    law = LocalEstimateLaw(sc, THETA_KSTAR)
+    ref = AdaptiveKStar(sc, multi_agent=True, scope="local")
+    a = rollout(law, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
+    b = rollout(ref, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
+    np.testing.assert_allclose(a, b, rtol=1e-12)
+    with pytest.raises(ValueError, match="theta"):
+        LocalEstimateLaw(sc, [0.0, np.nan, 0.0])
+
+
+def test_config_is_validated() -> None:
+    for bad in (
+        {"heldout_draws": 0},
+        {"episodes": 1},
+        {"transfer_budget": -1.0},
+        {"train_draws": 0, "transfer_budget": 5.0},
+        {"seed": True},
+    ):
+        with pytest.raises(ValueError):
+            BenchmarkConfig(**bad).validate()
+
+
+def test_results_folder(tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    res = run_benchmark(TINY, out_dir=out)
+    for name in ("summary.json", "scores.csv", "table.md", "scores.png"):
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= {"config", "heldout_draws", "rows", "targets", "timings_seconds"}
+    assert summary["transfer"]["generations"] == 1
+    with open(out / "scores.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    names = list(dict.fromkeys(r["policy"] for r in rows))
+    assert len(rows) == TINY.heldout_draws * len(names)
+    assert {KSTAR, OPT, "best common gain", "CMA-ES per-agent"} <= set(names)
+    assert "learned local law (transfer)" in names
+    by = {(r["draw"], r["policy"]): r for r in res.rows}
+    for d in summary["heldout_draws"]:
+        assert by[(d["name"], KSTAR)]["score"] == 0.0
+        assert by[(d["name"], OPT)]["score"] == 1.0
+        # every draw's scenario file reloads as that scenario
+        sc = resolve_scenario(out / "draws" / f"{d['name']}.json")
+        assert sc.to_dict() == draw_scenario(d["index"], split="heldout").scenario.to_dict()
+    assert summary["rows"][KSTAR]["median"] == 0.0
+    assert summary["rows"][OPT]["cvar95"] == 1.0
+    # a folder holds one run
+    with pytest.raises(RunFolderError):
+        run_benchmark(TINY, out_dir=out)
+
+
+def test_cli_benchmark(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from training.cli import main
+
+    out = tmp_path / "b"
+    argv = [
+        "benchmark",
+        "--train-draws", "0",
+        "--heldout-draws", "1",
+        "--episodes", "4",
+        "--cmaes-generations", "0",
+        "--transfer-budget", "0",
+        "--out", str(out),
+    ]  # fmt: skip
+    assert main(argv) == 0
+    assert "k* (paper)" in capsys.readouterr().out
+    assert (out / "summary.json").is_file()
+    assert main(argv) == 2  # refused: the folder holds a run
