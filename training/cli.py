@@ -384,9 +384,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--env",
         default=None,
-        help="env id the learner trains on (default: the scenario's own); "
-        "consensus_env/GainTuning-v0 on a per-agent scenario with action_mode 'gain' "
-        "trains one central policy of all N gains",
+        help="env id the learner trains on (default: consensus_env/GainTuning-v0, one "
+        "central policy of all N gains with scaled PPO settings, on a per-agent scenario "
+        "with action_mode 'gain'; the scenario's own env otherwise); "
+        "consensus_env/NoisyConsensus-v0 trains the decentralised shared policy",
     )
     _add_overwrite(p)
     p.add_argument("--no-progress", action="store_true")

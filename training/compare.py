@@ -13,10 +13,13 @@ Scenarios (presets, also named by the letters a-d):
     Homogeneous ring, the paper's setting.  Baselines: k*, the small-gain
     choice, the exact-optimal constant gain and open-loop schedule.
 ``b`` / ``hetero_ring10``
-    Heterogeneous ``sigma_ji``; per-agent gains, learned through the ParallelEnv
-    (shared-parameter PPO, the default) or by one central policy that outputs
-    all ``N`` gains (``env="consensus_env/GainTuning-v0"``, the scenario's
-    ``action_mode="gain"``).  Baselines: k* at ``sigma_bar``, the exact-optimal
+    Heterogeneous ``sigma_ji``; per-agent gains, learned by default by one
+    central PPO policy that outputs all ``N`` gains (``GainTuning-v0``, the
+    scenario's ``action_mode="gain"``) with settings scaled from ``N`` and
+    the horizon (:mod:`training.scaled_hyperparams`); the decentralised
+    learners are options: shared-parameter PPO through the ParallelEnv
+    (``env="consensus_env/NoisyConsensus-v0"``) and MAPPO (``algo="mappo"``).
+    Baselines: k* at ``sigma_bar``, the exact-optimal
     common gain and the exact-optimal per-agent gains.
 ``c`` / ``unknown_sigma``
     ``sigma`` redrawn each episode from a range and never observed; ``log``
@@ -310,7 +313,9 @@ def compare(
     timesteps : int, optional
         Cap on PPO environment steps (default: the wall-time budget decides).
     hyperparams : path, optional
-        RL Zoo-format PPO file (default: the bundled one, ``training.hyperparams.default_file``).
+        RL Zoo-format PPO file (default: the scaled settings for a central learner of
+        per-agent gains, see ``env``; else the bundled file,
+        ``training.hyperparams.default_file``).
     algo : str
         Learner (:mod:`training.learners`): ``ppo`` (default), ``recurrent_ppo``,
         or, on the central env, ``sac``/``td3``.
@@ -325,10 +330,14 @@ def compare(
         refused (:func:`~training.rundir.claim_run_folder`). The scenario's
         name becomes one path component (:func:`~training.rundir.path_component`).
     env : str, optional
-        Env id the learner trains on (:func:`learner_env`): by default the
-        scenario's own; ``"consensus_env/GainTuning-v0"`` on a per-agent
-        scenario with ``action_mode="gain"`` trains one central policy of all
-        ``N`` gains (row ``"<learner> (central)"``).
+        Env id the learner trains on (:func:`learner_env`).  Default: on a
+        per-agent scenario with ``action_mode="gain"`` (and ``algo`` not
+        ``"mappo"``), ``"consensus_env/GainTuning-v0"``: one central policy of
+        all ``N`` gains (row ``"<learner> (central)"``; PPO with the settings
+        of :mod:`training.scaled_hyperparams` unless ``hyperparams`` is given,
+        written to ``ppo_scaled.yml``); elsewhere the scenario's own env.
+        ``"consensus_env/NoisyConsensus-v0"`` trains the decentralised shared
+        policy instead.
     """
     sc = _scenario(scenario)
     if budget <= 0:
@@ -336,6 +345,8 @@ def compare(
     if episodes < 2:
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {episodes}")
     env_id = learner_env(sc, env)
+    if env is None and sc.action_mode == "gain" and algo != "mappo":
+        env_id = GAIN_TUNING_ID  # the default learner of per-agent gains: central
     for extra in also:
         if extra != "cmaes":
             raise ValueError(f"unknown extra learner {extra!r}; expected 'cmaes'")
@@ -385,6 +396,12 @@ def _compare_in(
     env_id = env_id or learner_env(sc)
     # Whether the learner acts per agent (else one central policy of all gains).
     agent_env = env_id == NOISY_CONSENSUS_ID
+    if hyperparams is None and algo == "ppo" and multi and not agent_env:
+        from training.scaled_hyperparams import write_scaled_hyperparams
+
+        hyperparams = scaled = write_scaled_hyperparams(sc, out / "ppo_scaled.yml")
+    else:
+        scaled = None
     t0 = time.perf_counter()
     base = baselines(sc, segments=segments)
     t_base = time.perf_counter() - t0
@@ -484,6 +501,7 @@ def _compare_in(
     t_eval = time.perf_counter() - t2
     files = report.write(out)
     files += _extra_plots(report, sc, Path(res.out_dir), out, base, label)
+    files += [scaled] if scaled is not None else []
     summary = _summary(report, sc, res, [p.name for p in learned])
     summary.update(
         {

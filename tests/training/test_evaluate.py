@@ -101,7 +101,8 @@ def test_compare_end_to_end_tiny(tmp_path: Path, scenario: str) -> None:
     for name in ("table.md", "results.csv", "results.json", "summary.json", "disagreement.png"):
         assert (out / name).exists(), name
     names = [r["policy"] for r in res.report.rows]
-    assert "PPO" in names and "k* (paper)" in names
+    # the default learner: central PPO of all N gains on a per-agent scenario
+    assert ("PPO (central)" if scenario == "b" else "PPO") in names and "k* (paper)" in names
     assert any(c["against"].startswith("exact-optimal") for c in res.summary["comparisons"])
 
 
