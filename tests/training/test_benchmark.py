@@ -111,13 +111,15 @@ def test_exact_anchors_match_the_moment_engine_optimiser() -> None:
 
 def test_transfer_law_at_kstar_theta_is_adaptive_kstar() -> None:
     sc = _small_draw().scenario
-    law = LocalEstimateLaw(sc, THETA_KSTAR)
+    law = LocalEstimateLaw(sc, THETA_KSTAR, prior_sigma2=None)
     ref = AdaptiveKStar(sc, multi_agent=True, scope="local")
     a = rollout(law, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
     b = rollout(ref, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
     np.testing.assert_allclose(a, b, rtol=1e-12)
     with pytest.raises(ValueError, match="theta"):
-        LocalEstimateLaw(sc, [0.0, np.nan, 0.0])
+        LocalEstimateLaw(sc, [0.0, np.nan, 0.0, 0.0])
+    with pytest.raises(ValueError, match="prior_sigma2"):
+        LocalEstimateLaw(sc, THETA_KSTAR, prior_sigma2=-1.0)
 
 
 def test_config_is_validated() -> None:

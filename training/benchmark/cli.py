@@ -48,7 +48,7 @@ def add_benchmark(
         "minutes on 2 cores; run with OMP_NUM_THREADS=1 on a shared machine).",
     )
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="family and learner seed")
-    p.add_argument("--train-draws", type=_int_at_least(0), default=3)
+    p.add_argument("--train-draws", type=_int_at_least(0), default=5)
     p.add_argument("--heldout-draws", type=_int_at_least(1), default=6)
     p.add_argument("--episodes", type=_int_at_least(2), default=500)
     p.add_argument(
@@ -61,7 +61,7 @@ def add_benchmark(
     p.add_argument(
         "--transfer-budget",
         type=_seconds,
-        default=60.0,
+        default=90.0,
         help="seconds of training of the transfer law on the training split (0: no row)",
     )
     p.add_argument("--transfer-generations", type=_int_at_least(1), default=None)

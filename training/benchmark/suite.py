@@ -124,12 +124,12 @@ class BenchmarkConfig:
     """
 
     seed: int = 0
-    train_draws: int = 3
+    train_draws: int = 5
     heldout_draws: int = 6
     episodes: int = 500
     cmaes_generations: int = 12
     cmaes_episodes: int = 32
-    transfer_budget: float = 60.0
+    transfer_budget: float = 90.0
     transfer_generations: int | None = None
     transfer_episodes: int = 32
     adaptive_exact: bool = False

@@ -1,28 +1,33 @@
 """A decentralised gain law trained across the benchmark's training split.
 
 :class:`LocalEstimateLaw` is a per-agent feedback law on the agent's own
-noise estimate: agent ``i`` plays
+noise estimate and degree: agent ``i`` plays
 
-    k_i(t) = exp(theta_0 + theta_1 log khat_i(t) + theta_2 t / T),
+    log k_i(t) = theta_0 + theta_1 log khat_i(t) + theta_2 t / T + theta_3 log d_i,
     khat_i(t) = N / (2 (N - 1) sigma_hat_i^2(t)),
 
 clipped to the gain range and rising at most ``max_rise`` per step, with
-``sigma_hat_i^2`` the upper-confidence (``z = 2``) estimate from the
-agent's own links (:class:`agents.adaptive.NoiseEstimator`, ``scope="local"``
-of :class:`agents.adaptive.AdaptiveKStar`).  ``theta = (0, 1, 0)`` is
-adaptive k* (local).  The law reads only the agent's own link measurements,
-``N`` and the clock, so one ``theta`` plays any graph of any size.
+``d_i`` the agent's number of neighbours and ``sigma_hat_i^2`` the
+upper-confidence (``z = 2``) estimate from the agent's own links
+(:class:`agents.adaptive.NoiseEstimator`, ``scope="local"`` of
+:class:`agents.adaptive.AdaptiveKStar`).  While that estimate is
+undetermined (fewer than 10 link-intervals, or a standard error too large)
+the law uses the prior ``sigma_prior^2`` (default 1, the level of a very
+noisy link) in its place.  ``theta = (0, 1, 0, 0)`` without a prior is
+adaptive k* (local).  The law reads only the agent's own link
+measurements, its degree, ``N`` and the clock, so one ``theta`` plays any
+graph of any size.
 
 :func:`train_transfer_law` fits ``theta`` by CMA-ES (``cmaes``) on the
-training draws only: the fitness of a candidate is the mean, over the
-training draws, of its normalised score estimated on the generation's
-common-random-number episodes,
+training draws only.  The normalised score of a candidate on training draw
+``d`` is estimated on the generation's common-random-number episodes,
 
     s_d(theta) = (mean R_theta - mean R_k*) / (R_opt,d - R_k*,d),
 
 (paired against k* on the same episodes; the denominator is the exact gap
-between the exact per-agent optimum and k* of draw ``d``).  The learner
-never sees a held-out draw.
+between the exact per-agent optimum and k* of draw ``d``), and the fitness
+is ``mean_d s_d + min(0, min_d s_d)``: the mean, with a draw that loses to
+k* counted twice.  The learner never sees a held-out draw.
 """
 
 from __future__ import annotations
@@ -43,39 +48,58 @@ from training.evaluate import rollout
 __all__ = ["LocalEstimateLaw", "TransferResult", "train_transfer_law"]
 
 #: Search box of ``theta``.
-THETA_BOUNDS = np.array([[-3.0, 3.0], [0.0, 2.0], [-3.0, 3.0]])
+THETA_BOUNDS = np.array([[-3.0, 3.0], [0.0, 2.0], [-3.0, 3.0], [-2.0, 2.0]])
 #: ``theta`` of adaptive k* (local), the search's start.
-THETA_KSTAR = np.array([0.0, 1.0, 0.0])
+THETA_KSTAR = np.array([0.0, 1.0, 0.0, 0.0])
+#: Cap the estimator reports for an undetermined estimate.
+_CAP = 1e6
 
 
 class LocalEstimateLaw(AdaptiveKStar):
-    """``k_i = exp(theta_0 + theta_1 log khat_i + theta_2 t/T)`` (module docstring).
+    """``log k_i = theta_0 + theta_1 log khat_i + theta_2 t/T + theta_3 log d_i`` (module
+    docstring).
 
     Parameters
     ----------
     scenario : Scenario
         A per-agent scenario (``action_mode="gain"``) with scalar noise on
         independent channels (as :class:`~agents.adaptive.AdaptiveKStar`).
-    theta : array_like, shape (3,)
+    theta : array_like, shape (4,)
         Finite parameters.
+    prior_sigma2 : float or None
+        ``sigma^2`` used while an agent's estimate is undetermined; ``None``:
+        the estimator's cap (a gain at the bottom of the range, as adaptive k*).
     """
 
     def __init__(
-        self, scenario: Scenario, theta: Sequence[float], *, name: str = "learned local law"
+        self,
+        scenario: Scenario,
+        theta: Sequence[float],
+        *,
+        prior_sigma2: float | None = 1.0,
+        name: str = "learned local law",
     ) -> None:
         super().__init__(scenario, multi_agent=True, scope="local", name=name)
         th = np.asarray(theta, dtype=np.float64).reshape(-1)
-        if th.shape != (3,) or not np.all(np.isfinite(th)):
-            raise ValueError(f"theta must be 3 finite numbers, found {theta!r}")
+        if th.shape != (4,) or not np.all(np.isfinite(th)):
+            raise ValueError(f"theta must be 4 finite numbers, found {theta!r}")
+        if prior_sigma2 is not None and not (
+            isinstance(prior_sigma2, int | float) and 0 < prior_sigma2 < _CAP
+        ):
+            raise ValueError(f"prior_sigma2 must be a number in (0, {_CAP:g}) or None")
         self.theta = th
+        self.prior_sigma2 = prior_sigma2
+        self._log_degree = np.log(np.maximum(self.network.neighbor_counts, 1))
 
     def gains(self, ctx: StepContext) -> np.ndarray:
         self._observe(ctx)
-        s2 = self.estimator.agent_sigma2(self.confidence_z, min_units=self.min_units)
+        s2 = self.estimator.agent_sigma2(self.confidence_z, cap=_CAP, min_units=self.min_units)
+        if self.prior_sigma2 is not None:
+            s2 = np.where(s2 >= _CAP, self.prior_sigma2, s2)
         log_khat = np.log(self._kstar_factor) - np.log(np.maximum(s2, 1e-300))
         frac = (np.asarray(ctx.step, dtype=np.float64) / self.scenario.max_steps)[:, None]
-        a, b, c = self.theta
-        k = np.exp(np.clip(a + b * log_khat + c * frac, -50.0, 50.0))
+        a, b, c, d = self.theta
+        k = np.exp(np.clip(a + b * log_khat + c * frac + d * self._log_degree, -50.0, 50.0))
         return self._limit(self._clip(k), ctx)
 
 
@@ -181,7 +205,8 @@ def train_transfer_law(
         sols = []
         for _ in range(opt.population_size):
             x = opt.ask()
-            value = -float(np.mean(scores(x)))
+            sc_x = scores(x)
+            value = -float(np.mean(sc_x) + min(0.0, min(sc_x)))
             sols.append((x, value if np.isfinite(value) else 1e300))
         mean_scores = scores(opt.mean)
         opt.tell(sols)
