@@ -179,3 +179,19 @@ def test_cli_benchmark(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     assert "k* (paper)" in capsys.readouterr().out
     assert (out / "summary.json").is_file()
     assert main(argv) == 2  # refused: the folder holds a run
+
+
+@pytest.mark.slow
+def test_ray_trials_give_the_serial_scores(tmp_path: Path) -> None:
+    """One Tune trial per held-out draw reproduces the serial rows (about 1-2 min: Ray)."""
+    pytest.importorskip("ray")
+    cfg = BenchmarkConfig(
+        train_draws=0, heldout_draws=2, episodes=4, cmaes_generations=0, transfer_budget=0
+    )
+    serial = run_benchmark(cfg, out_dir=tmp_path / "serial")
+    on_ray = run_benchmark(cfg, out_dir=tmp_path / "ray", ray=True)
+    key = ("draw", "policy", "score", "score_mc", "tail_score", "exact_return")
+    assert [{k: r[k] for k in key} for r in on_ray.rows] == [
+        {k: r[k] for k in key} for r in serial.rows
+    ]
+    assert (tmp_path / "ray" / "scores.png").is_file()

@@ -71,6 +71,10 @@ def add_benchmark(
         action="store_true",
         help="add the adaptive exact-optimal row (slow for large N)",
     )
+    p.add_argument(
+        "--ray", action="store_true", help="run the held-out draws as Ray Tune trials, one each"
+    )
+    p.add_argument("--address", default=None, help="Ray cluster to join (with --ray)")
     p.add_argument("--out", type=Path, default=Path("results/benchmark"))
     p.add_argument(
         "--overwrite",
@@ -96,7 +100,11 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         transfer_episodes=args.transfer_episodes,
         adaptive_exact=args.adaptive_exact,
     )
-    res = run_benchmark(cfg, out_dir=args.out, overwrite=args.overwrite)
+    if args.address is not None and not args.ray:
+        raise ValueError("--address joins a Ray cluster: it needs --ray")
+    res = run_benchmark(
+        cfg, out_dir=args.out, overwrite=args.overwrite, ray=args.ray, address=args.address
+    )
     print((res.out_dir / "table.md").read_text())
     print(json.dumps(res.summary["targets"], indent=1, ensure_ascii=False))
     print(f"wrote {res.out_dir}")

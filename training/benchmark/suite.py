@@ -34,7 +34,8 @@ generations on each held-out draw: a learner that trains on the draw);
 ``adaptive k* (local σ̂_i)`` and, optionally, ``adaptive exact-optimal
 (σ̂)`` (:mod:`agents.adaptive`); ``learned local law (transfer)``
 (:mod:`training.benchmark.transfer`, trained on the training split only and
-played zero-shot on the held-out draws).
+played zero-shot on the held-out draws).  A larger suite runs its held-out
+draws on Ray Tune, one trial per draw (``ray=True``).
 
 Threads: the exact optimum of an ``N = 16`` draw is a few thousand dense
 ``256 x 256`` products; on a shared machine run with ``OMP_NUM_THREADS=1``
@@ -396,6 +397,8 @@ def run_benchmark(
     *,
     out_dir: Path = Path("results/benchmark"),
     overwrite: bool = False,
+    ray: bool = False,
+    address: str | None = None,
 ) -> BenchmarkResult:
     """Run the benchmark (module docstring) and write its results folder.
 
@@ -405,15 +408,21 @@ def run_benchmark(
     loadable with ``--scenario``), ``transfer/learning_curve.csv`` and
     ``cmaes/<draw>/learning_curve.csv``.  The folder is claimed with
     :func:`training.rundir.claim_run_folder` (kind ``"benchmark"``).
+
+    With ``ray`` the held-out draws run as Ray Tune trials, one per draw
+    (:mod:`training.benchmark.ray_suite`; ``address`` joins a cluster); the
+    scores are the serial run's (same seeds), the timings the trials' sums.
     """
     cfg = cfg or BenchmarkConfig()
     cfg.validate()
     out = Path(out_dir)
     with claim_run_folder(out, kind="benchmark", identity=asdict(cfg), overwrite=overwrite):
-        return _run_in(cfg, out)
+        return _run_in(cfg, out, ray, address)
 
 
-def _run_in(cfg: BenchmarkConfig, out: Path) -> BenchmarkResult:
+def _run_in(
+    cfg: BenchmarkConfig, out: Path, ray: bool = False, address: str | None = None
+) -> BenchmarkResult:
     t_start = time.perf_counter()
     train = draw_split(cfg.train_draws, split="train", seed=cfg.seed)
     heldout = draw_split(cfg.heldout_draws, split="heldout", seed=cfg.seed)
@@ -447,8 +456,15 @@ def _run_in(cfg: BenchmarkConfig, out: Path) -> BenchmarkResult:
         }
     rows: list[dict[str, Any]] = []
     timings: dict[str, float] = {"transfer_training": t_train}
-    for d in heldout:
-        r, t = _draw_rows(d, cfg, theta, out)
+    if ray:
+        from training.benchmark.ray_suite import score_draws_on_ray
+
+        per_draw = score_draws_on_ray(
+            [d.index for d in heldout], asdict(cfg), theta, out, address=address
+        )
+    else:
+        per_draw = [_draw_rows(d, cfg, theta, out) for d in heldout]
+    for r, t in per_draw:
         rows.extend(r)
         for k, v in t.items():
             timings[k] = timings.get(k, 0.0) + v

@@ -1,0 +1,103 @@
+"""The benchmark's held-out draws on Ray Tune: one trial per draw.
+
+:func:`score_draws_on_ray` runs the per-draw work of
+:func:`training.benchmark.suite.run_benchmark` (anchors, CMA-ES, every row's
+evaluation) as one Tune trial per held-out draw with one declared CPU, on a
+local Ray (``ray.init()``) or a cluster (``address``).  A trial rebuilds its
+draw from the family seed and index, so nothing but the settings travels to
+the workers, and it sends back its rows as JSON; the driver writes the
+results folder as in the serial run.  The CMA-ES learning curves of a Ray
+run stay in the trials' temporary folders (not in ``--out``).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["score_draws_on_ray"]
+
+
+def _trial(config: dict[str, Any]) -> None:
+    from ray import tune
+
+    from training.benchmark.family import draw_scenario
+    from training.benchmark.suite import BenchmarkConfig, _draw_rows
+
+    cfg = BenchmarkConfig(**config["cfg"])
+    draw = draw_scenario(int(config["index"]), split="heldout", seed=cfg.seed)
+    theta = None if config["theta"] is None else np.asarray(config["theta"], dtype=np.float64)
+    with tempfile.TemporaryDirectory() as tmp:
+        rows, timing = _draw_rows(draw, cfg, theta, Path(tmp))
+    tune.report({"index": int(config["index"]), "rows": json.dumps(rows), **timing})
+
+
+def score_draws_on_ray(
+    indices: Sequence[int],
+    cfg_dict: dict[str, Any],
+    theta: np.ndarray | None,
+    out: Path,
+    *,
+    address: str | None = None,
+    num_cpus: int | None = None,
+) -> list[tuple[list[dict[str, Any]], dict[str, float]]]:
+    """Rows and timings of held-out draws ``indices``, one Tune trial each, in order.
+
+    Raises
+    ------
+    ValueError
+        ``ray`` is not installed (the message names the extra).
+    RuntimeError
+        A trial failed (its error is named).
+    """
+    try:
+        import ray
+        from ray import tune
+    except ImportError:
+        raise ValueError('the Ray benchmark needs ray: pip install -e ".[ray]"') from None
+    started = False
+    if not ray.is_initialized():
+        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+        if address is None:
+            kwargs["num_cpus"] = num_cpus
+        else:
+            kwargs["address"] = address
+        ray.init(**kwargs)
+        started = True
+    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
+    tune_logger = logging.getLogger("ray.tune")
+    level = tune_logger.level
+    tune_logger.setLevel(logging.CRITICAL)
+    try:
+        space = {
+            "index": tune.grid_search([int(i) for i in indices]),
+            "cfg": dict(cfg_dict),
+            "theta": None if theta is None else [float(v) for v in theta],
+        }
+        tuner = tune.Tuner(
+            tune.with_resources(_trial, {"cpu": 1}),
+            param_space=space,
+            run_config=tune.RunConfig(
+                name="tune", storage_path=str((Path(out) / "ray").resolve()), verbose=0
+            ),
+        )
+        grid = tuner.fit()
+        if grid.errors:
+            raise RuntimeError(f"benchmark trials failed: {[str(e) for e in grid.errors]}")
+        found = {}
+        for res in grid:
+            m = res.metrics
+            timing = {k: float(m[k]) for k in ("anchors", "cmaes", "evaluation")}
+            found[int(m["index"])] = (json.loads(m["rows"]), timing)
+        return [found[int(i)] for i in indices]
+    finally:
+        tune_logger.setLevel(level)
+        if started:
+            ray.shutdown()
