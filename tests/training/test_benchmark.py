@@ -195,3 +195,20 @@ def test_ray_trials_give_the_serial_scores(tmp_path: Path) -> None:
         {k: r[k] for k in key} for r in serial.rows
     ]
     assert (tmp_path / "ray" / "scores.png").is_file()
+
+
+def test_ppo_row_is_the_default_learner_of_compare(tmp_path: Path) -> None:
+    cfg = BenchmarkConfig(
+        train_draws=0,
+        heldout_draws=1,
+        episodes=4,
+        cmaes_generations=0,
+        transfer_budget=0,
+        ppo_budget=0.5,
+    )
+    res = run_benchmark(cfg, out_dir=tmp_path / "b")
+    row = [r for r in res.rows if r["policy"] == "PPO (central, per draw)"]
+    assert len(row) == 1 and row[0]["row_kind"] == "learned" and not row[0]["open_loop"]
+    name = res.rows[0]["draw"]
+    assert (tmp_path / "b" / "ppo" / name / "ppo_scaled.yml").is_file()
+    assert np.isfinite(row[0]["score_mc"])

@@ -61,15 +61,27 @@ def add_benchmark(
     p.add_argument(
         "--transfer-budget",
         type=_seconds,
-        default=90.0,
-        help="seconds of training of the transfer law on the training split (0: no row)",
+        default=600.0,
+        help="cap in seconds on training the transfer law on the training split (0: no row)",
     )
-    p.add_argument("--transfer-generations", type=_int_at_least(1), default=None)
+    p.add_argument(
+        "--transfer-generations",
+        type=_int_at_least(0),
+        default=20,
+        help="CMA-ES generations of the transfer law (0: the budget alone decides)",
+    )
     p.add_argument("--transfer-episodes", type=_int_at_least(2), default=32)
     p.add_argument(
         "--adaptive-exact",
         action="store_true",
         help="add the adaptive exact-optimal row (slow for large N)",
+    )
+    p.add_argument(
+        "--ppo-budget",
+        type=_seconds,
+        default=0.0,
+        help="seconds of the default learner of compare (central PPO) on each held-out "
+        "draw (0: no row)",
     )
     p.add_argument(
         "--ray", action="store_true", help="run the held-out draws as Ray Tune trials, one each"
@@ -96,9 +108,10 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         cmaes_generations=args.cmaes_generations,
         cmaes_episodes=args.cmaes_episodes,
         transfer_budget=args.transfer_budget,
-        transfer_generations=args.transfer_generations,
+        transfer_generations=args.transfer_generations or None,
         transfer_episodes=args.transfer_episodes,
         adaptive_exact=args.adaptive_exact,
+        ppo_budget=args.ppo_budget,
     )
     if args.address is not None and not args.ray:
         raise ValueError("--address joins a Ray cluster: it needs --ray")

@@ -94,7 +94,7 @@ def score_draws_on_ray(
         found = {}
         for res in grid:
             m = res.metrics
-            timing = {k: float(m[k]) for k in ("anchors", "cmaes", "evaluation")}
+            timing = {k: float(m[k]) for k in ("anchors", "cmaes", "ppo", "evaluation")}
             found[int(m["index"])] = (json.loads(m["rows"]), timing)
         return [found[int(i)] for i in indices]
     finally:

@@ -34,7 +34,9 @@ generations on each held-out draw: a learner that trains on the draw);
 ``adaptive k* (local σ̂_i)`` and, optionally, ``adaptive exact-optimal
 (σ̂)`` (:mod:`agents.adaptive`); ``learned local law (transfer)``
 (:mod:`training.benchmark.transfer`, trained on the training split only and
-played zero-shot on the held-out draws).  A larger suite runs its held-out
+played zero-shot on the held-out draws); optionally ``PPO (central, per
+draw)``, the default learner of ``compare`` trained on each held-out draw
+(``ppo_budget``).  A larger suite runs its held-out
 draws on Ray Tune, one trial per draw (``ray=True``).
 
 Threads: the exact optimum of an ``N = 16`` draw is a few thousand dense
@@ -80,10 +82,11 @@ KSTAR, OPT, COMMON, CMAES = (
     "best common gain",
     "CMA-ES per-agent",
 )
-ADAPT_KSTAR, ADAPT_EXACT, TRANSFER = (
+ADAPT_KSTAR, ADAPT_EXACT, TRANSFER, PPO = (
     "adaptive k* (local σ̂_i)",
     "adaptive exact-optimal (σ̂)",
     "learned local law (transfer)",
+    "PPO (central, per draw)",
 )
 #: Row kinds: the targets apply to "learned" and "adaptive" rows.
 ROW_KIND = {
@@ -94,6 +97,7 @@ ROW_KIND = {
     ADAPT_KSTAR: "adaptive",
     ADAPT_EXACT: "adaptive",
     TRANSFER: "learned",
+    PPO: "learned",
 }
 
 
@@ -113,15 +117,22 @@ class BenchmarkConfig:
         CMA-ES per held-out draw: generations, episodes per generation (0
         generations: no CMA-ES row).
     transfer_budget : float
-        Seconds of CMA-ES for the transfer law on the training split (0: no
-        transfer row; needs ``train_draws >= 1``).
+        Cap in seconds on the CMA-ES of the transfer law on the training split
+        (0: no transfer row; needs ``train_draws >= 1``).
     transfer_generations : int, optional
-        Cap on the transfer law's generations.
+        Generations of the transfer law (default 20: a fixed count, so the
+        result does not depend on the machine's load; ``None``: the budget
+        alone decides).
     transfer_episodes : int
         Episodes per training draw and generation of the transfer law.
     adaptive_exact : bool
         Add the adaptive exact-optimal row (an L-BFGS-B solve per episode at
         two refreshes: slow for large ``N``).
+    ppo_budget : float
+        Seconds of PPO training on each held-out draw for the row of the
+        default learner of ``compare`` (central PPO of all ``N`` gains with
+        the settings of :mod:`training.scaled_hyperparams`; its best
+        checkpoint of a 512-episode evaluation every 200,000 steps); 0: no row.
     """
 
     seed: int = 0
@@ -130,10 +141,11 @@ class BenchmarkConfig:
     episodes: int = 500
     cmaes_generations: int = 12
     cmaes_episodes: int = 32
-    transfer_budget: float = 90.0
-    transfer_generations: int | None = None
+    transfer_budget: float = 600.0
+    transfer_generations: int | None = 20
     transfer_episodes: int = 32
     adaptive_exact: bool = False
+    ppo_budget: float = 0.0
 
     def validate(self) -> None:
         """Refuse bad settings (ValueError naming the field)."""
@@ -153,9 +165,11 @@ class BenchmarkConfig:
         integer("cmaes_episodes", 2)
         integer("transfer_generations", 1, none_ok=True)
         integer("transfer_episodes", 2)
+        for name in ("transfer_budget", "ppo_budget"):
+            b = getattr(self, name)
+            if isinstance(b, bool) or not isinstance(b, int | float) or not (0 <= b < 1e9):
+                raise ValueError(f"{name} must be a number of seconds >= 0, found {b!r}")
         b = self.transfer_budget
-        if isinstance(b, bool) or not isinstance(b, int | float) or not (b >= 0 and b < 1e9):
-            raise ValueError(f"transfer_budget must be a number of seconds >= 0, found {b!r}")
         if b > 0 and self.train_draws == 0:
             raise ValueError("transfer_budget > 0 needs train_draws >= 1 (it trains on them)")
         if not isinstance(self.adaptive_exact, bool):
@@ -245,10 +259,20 @@ def _draw_rows(
         policies.append(AdaptiveExact(sc, multi_agent=True, name=ADAPT_EXACT))
     if theta is not None:
         policies.append(LocalEstimateLaw(sc, theta, name=TRANSFER))
+    t3 = time.perf_counter()
+    if cfg.ppo_budget > 0:
+        policies.append(_train_ppo(sc, cfg, out / "ppo" / sc.name))
+    t_ppo = time.perf_counter() - t3
     t2 = time.perf_counter()
     runs = {
         p.name: rollout(
-            p, sc, episodes=cfg.episodes, seed=EVAL_SEED, num_envs=250, multi_agent=True
+            p,
+            sc,
+            episodes=cfg.episodes,
+            seed=EVAL_SEED,
+            num_envs=250,
+            # a central model of all N gains plays the central twin (same episodes)
+            multi_agent=getattr(p, "multi_agent", True),
         )
         for p in policies
     }
@@ -284,8 +308,37 @@ def _draw_rows(
                 "exact_opt": r_o,
             }
         )
-    timing = {"anchors": t_anchor, "cmaes": t_search, "evaluation": t_eval}
+    timing = {"anchors": t_anchor, "cmaes": t_search, "ppo": t_ppo, "evaluation": t_eval}
     return rows, timing
+
+
+def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> Policy:
+    """The default learner of ``compare`` on per-agent gains, trained on ``sc``."""
+    from training.compare import load_rl_policy
+    from training.envs import GAIN_TUNING_ID
+    from training.scaled_hyperparams import write_scaled_hyperparams
+    from training.train import TrainConfig, train
+
+    hp = write_scaled_hyperparams(sc, folder / "ppo_scaled.yml")
+    res = train(
+        TrainConfig(
+            algo="ppo",
+            env_id=GAIN_TUNING_ID,
+            scenario=sc.to_dict(),
+            out_dir=folder / "train",
+            total_timesteps=10**9,
+            budget_seconds=cfg.ppo_budget,
+            seed=cfg.seed,
+            hyperparams=hp,
+            eval_every=200_000,
+            eval_episodes=512,
+            checkpoint_every=10**12,
+            progress_bar=False,
+        )
+    )
+    return load_rl_policy(
+        res.best_model_path or res.model_path, res.vecnormalize_path, sc, name=PPO
+    )
 
 
 def _aggregate(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
