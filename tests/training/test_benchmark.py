@@ -111,7 +111,7 @@ def test_exact_anchors_match_the_moment_engine_optimiser() -> None:
 
 def test_transfer_law_at_kstar_theta_is_adaptive_kstar() -> None:
     sc = _small_draw().scenario
-    law = LocalEstimateLaw(sc, THETA_KSTAR, prior_sigma2=None)
+    law = LocalEstimateLaw(sc, THETA_KSTAR, prior_sigma2=None, cap_links=False)
     ref = AdaptiveKStar(sc, multi_agent=True, scope="local")
     a = rollout(law, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
     b = rollout(ref, sc, episodes=6, seed=5, num_envs=6, multi_agent=True).returns
@@ -212,3 +212,20 @@ def test_ppo_row_is_the_default_learner_of_compare(tmp_path: Path) -> None:
     name = res.rows[0]["draw"]
     assert (tmp_path / "b" / "ppo" / name / "ppo_scaled.yml").is_file()
     assert np.isfinite(row[0]["score_mc"])
+
+
+def test_transfer_law_cap_holds_the_noisiest_link_bound() -> None:
+    """With the cap, no agent's gain ever exceeds N / ((N-1) sigma_hat_max^2) of its links,
+    recomputed here from the estimator's per-link estimates."""
+    sc = _small_draw().scenario
+    law = LocalEstimateLaw(sc, [3.0, 0.0, 0.0, 0.0])  # exp(3) = 20: above the range
+    ro = rollout(law, sc, episodes=4, seed=1, num_envs=4, multi_agent=True)
+    free = rollout(
+        LocalEstimateLaw(sc, [3.0, 0.0, 0.0, 0.0], cap_links=False),
+        sc, episodes=4, seed=1, num_envs=4, multi_agent=True,
+    )  # fmt: skip
+    assert np.all(free.gains[:, 0] == sc.gain_range[1]) and free.diverged.all()
+    n = sc.num_agents
+    bound = n / ((n - 1) * 1.0)  # the prior sigma^2 = 1 while undetermined, at step 0
+    np.testing.assert_allclose(ro.gains[:, 0], bound, rtol=1e-5)  # float32 actions
+    assert np.all(ro.gains <= sc.gain_range[1]) and not ro.diverged.any()

@@ -348,6 +348,7 @@ def _aggregate(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
         s = np.array([r["score"] for r in mine], dtype=np.float64)
         t = np.array([r["tail_score"] for r in mine], dtype=np.float64)
         ci = np.array([r["score_ci95"] for r in mine], dtype=np.float64)
+        mc = np.array([r["score_mc"] for r in mine], dtype=np.float64)
         out[name] = {
             "row_kind": mine[0]["row_kind"],
             "draws": len(mine),
@@ -356,6 +357,8 @@ def _aggregate(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             "min": float(np.min(s)),
             "max": float(np.max(s)),
             "cvar95": cvar(s, 0.95),
+            "median_mc": float(np.median(mc)),
+            "min_mc": float(np.min(mc)),
             "draws_below_kstar": int(np.sum(s < 0)),
             "draws_below_kstar_significant": int(np.sum(s + ci < 0)),
             "worst_tail_score": float(np.min(t)),
@@ -394,14 +397,16 @@ def _table(agg: dict[str, dict[str, Any]], cfg: BenchmarkConfig, wall: float) ->
         f"Benchmark: {cfg.heldout_draws} held-out draws (family seed {cfg.seed}), "
         f"{cfg.episodes} common-random-number episodes each; wall time {wall:.0f} s.\n"
         "Normalised score: 0 = k*, 1 = exact per-agent optimum. Tail: (CVaR95 - "
-        "CVaR95 of k*) / gap, worst draw.\n\n"
-        "| row | kind | mean | median | range | CVaR95 (draws) | draws < k* | worst tail |\n"
-        "|---|---|---|---|---|---|---|---|\n"
+        "CVaR95 of k*) / gap, worst draw. MC: the score from the evaluation episodes alone "
+        "(open-loop rows are scored exactly; their MC score shows what the episodes saw).\n\n"
+        "| row | kind | mean | median | range | CVaR95 (draws) | draws < k* | MC median | "
+        "MC worst | worst tail |\n"
+        "|---|---|---|---|---|---|---|---|---|---|\n"
     )
     lines = [
-        f"| {n} | {a['row_kind']} | {a['mean']:.3f} | {a['median']:.3f} | "
-        f"[{a['min']:.3f}, {a['max']:.3f}] | {a['cvar95']:.3f} | {a['draws_below_kstar']} | "
-        f"{a['worst_tail_score']:.3f} |"
+        f"| {n} | {a['row_kind']} | {a['mean']:.3g} | {a['median']:.3f} | "
+        f"[{a['min']:.3g}, {a['max']:.3f}] | {a['cvar95']:.3g} | {a['draws_below_kstar']} | "
+        f"{a['median_mc']:.3f} | {a['min_mc']:.3g} | {a['worst_tail_score']:.3g} |"
         for n, a in agg.items()
     ]
     return head + "\n".join(lines) + "\n"

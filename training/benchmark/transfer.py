@@ -6,15 +6,17 @@ noise estimate and degree: agent ``i`` plays
     log k_i(t) = theta_0 + theta_1 log khat_i(t) + theta_2 t / T + theta_3 log d_i,
     khat_i(t) = N / (2 (N - 1) sigma_hat_i^2(t)),
 
-clipped to the gain range and rising at most ``max_rise`` per step, with
+capped at the per-agent small-gain bound ``N / ((N - 1) sigma_hat_max,i^2)``
+of the agent's noisiest link, clipped to the gain range and rising at most
+``max_rise`` per step, with
 ``d_i`` the agent's number of neighbours and ``sigma_hat_i^2`` the
 upper-confidence (``z = 2``) estimate from the agent's own links
 (:class:`agents.adaptive.NoiseEstimator`, ``scope="local"`` of
 :class:`agents.adaptive.AdaptiveKStar`).  While that estimate is
 undetermined (fewer than 10 link-intervals, or a standard error too large)
 the law uses the prior ``sigma_prior^2`` (default 1, the level of a very
-noisy link) in its place.  ``theta = (0, 1, 0, 0)`` without a prior is
-adaptive k* (local).  The law reads only the agent's own link
+noisy link) in its place.  ``theta = (0, 1, 0, 0)`` without a prior and
+without the cap is adaptive k* (local).  The law reads only the agent's own link
 measurements, its degree, ``N`` and the clock, so one ``theta`` plays any
 graph of any size.
 
@@ -69,6 +71,11 @@ class LocalEstimateLaw(AdaptiveKStar):
     prior_sigma2 : float or None
         ``sigma^2`` used while an agent's estimate is undetermined; ``None``:
         the estimator's cap (a gain at the bottom of the range, as adaptive k*).
+    cap_links : bool
+        Never above ``N / ((N - 1) sigma_hat_max,i^2)``, the per-agent
+        small-gain bound at the noisiest of the agent's links (each link's
+        upper-confidence estimate, the prior while undetermined), the bound
+        :class:`~agents.adaptive.AdaptiveExact` also keeps.
     """
 
     def __init__(
@@ -77,6 +84,7 @@ class LocalEstimateLaw(AdaptiveKStar):
         theta: Sequence[float],
         *,
         prior_sigma2: float | None = 1.0,
+        cap_links: bool = True,
         name: str = "learned local law",
     ) -> None:
         super().__init__(scenario, multi_agent=True, scope="local", name=name)
@@ -87,9 +95,14 @@ class LocalEstimateLaw(AdaptiveKStar):
             isinstance(prior_sigma2, int | float) and 0 < prior_sigma2 < _CAP
         ):
             raise ValueError(f"prior_sigma2 must be a number in (0, {_CAP:g}) or None")
+        if not isinstance(cap_links, bool):
+            raise ValueError(f"cap_links must be a bool, found {cap_links!r}")
         self.theta = th
         self.prior_sigma2 = prior_sigma2
+        self.cap_links = cap_links
         self._log_degree = np.log(np.maximum(self.network.neighbor_counts, 1))
+        inc = np.asarray(self.estimator._incidence)
+        self._own = inc > 0  # (N, L): agent i's links
 
     def gains(self, ctx: StepContext) -> np.ndarray:
         self._observe(ctx)
@@ -100,7 +113,17 @@ class LocalEstimateLaw(AdaptiveKStar):
         frac = (np.asarray(ctx.step, dtype=np.float64) / self.scenario.max_steps)[:, None]
         a, b, c, d = self.theta
         k = np.exp(np.clip(a + b * log_khat + c * frac + d * self._log_degree, -50.0, 50.0))
+        if self.cap_links:
+            k = np.minimum(k, self._link_cap())
         return self._limit(self._clip(k), ctx)
+
+    def _link_cap(self) -> np.ndarray:
+        """``N / ((N - 1) max_l sigma_hat_l^2)`` over agent ``i``'s links ``l``, shape (B, N)."""
+        link = self.estimator.link_sigma2(self.confidence_z, cap=_CAP)  # (B, L)
+        if self.prior_sigma2 is not None:
+            link = np.where(link >= _CAP, self.prior_sigma2, link)
+        worst = np.where(self._own[None], link[:, None, :], 0.0).max(axis=-1)
+        return 2.0 * self._kstar_factor / np.maximum(worst, 1e-300)
 
 
 @dataclass(frozen=True)
