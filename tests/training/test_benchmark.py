@@ -21,7 +21,7 @@ from training.benchmark.family import (
     SIGMA_RANGE,
 )
 from training.benchmark.suite import KSTAR, OPT, exact_anchors, normalised_score
-from training.benchmark.transfer import THETA_KSTAR, LocalEstimateLaw
+from training.benchmark.transfer import PRIOR_SIGMA2, THETA_KSTAR, LocalEstimateLaw
 from training.evaluate import rollout
 from training.rundir import RunFolderError
 
@@ -226,6 +226,6 @@ def test_transfer_law_cap_holds_the_noisiest_link_bound() -> None:
     )  # fmt: skip
     assert np.all(free.gains[:, 0] == sc.gain_range[1]) and free.diverged.all()
     n = sc.num_agents
-    bound = n / ((n - 1) * 1.0)  # the prior sigma^2 = 1 while undetermined, at step 0
+    bound = n / ((n - 1) * PRIOR_SIGMA2)  # the prior while undetermined, at step 0
     np.testing.assert_allclose(ro.gains[:, 0], bound, rtol=1e-5)  # float32 actions
     assert np.all(ro.gains <= sc.gain_range[1]) and not ro.diverged.any()

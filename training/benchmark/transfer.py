@@ -14,10 +14,11 @@ upper-confidence (``z = 2``) estimate from the agent's own links
 (:class:`agents.adaptive.NoiseEstimator`, ``scope="local"`` of
 :class:`agents.adaptive.AdaptiveKStar`).  While that estimate is
 undetermined (fewer than 10 link-intervals, or a standard error too large)
-the law uses the prior ``sigma_prior^2`` (default 1, the level of a very
-noisy link) in its place.  ``theta = (0, 1, 0, 0)`` without a prior and
-without the cap is adaptive k* (local).  The law reads only the agent's own link
-measurements, its degree, ``N`` and the clock, so one ``theta`` plays any
+the law uses the prior ``sigma_prior^2`` in its place (default ``1.5^2``,
+the noisiest link the benchmark's family draws: a conservative start).
+``theta = (0, 1, 0, 0)`` without a prior and without the cap is adaptive k*
+(local).  The law reads only the agent's own link measurements, its degree,
+``N`` and the clock, so one ``theta`` plays any
 graph of any size.
 
 :func:`train_transfer_law` fits ``theta`` by CMA-ES (``cmaes``) on the
@@ -53,6 +54,8 @@ __all__ = ["LocalEstimateLaw", "TransferResult", "train_transfer_law"]
 THETA_BOUNDS = np.array([[-3.0, 3.0], [0.0, 2.0], [-3.0, 3.0], [-2.0, 2.0]])
 #: ``theta`` of adaptive k* (local), the search's start.
 THETA_KSTAR = np.array([0.0, 1.0, 0.0, 0.0])
+#: ``sigma^2`` assumed while an estimate is undetermined (the family's noisiest link).
+PRIOR_SIGMA2 = 1.5**2
 #: Cap the estimator reports for an undetermined estimate.
 _CAP = 1e6
 
@@ -83,7 +86,7 @@ class LocalEstimateLaw(AdaptiveKStar):
         scenario: Scenario,
         theta: Sequence[float],
         *,
-        prior_sigma2: float | None = 1.0,
+        prior_sigma2: float | None = PRIOR_SIGMA2,
         cap_links: bool = True,
         name: str = "learned local law",
     ) -> None:
