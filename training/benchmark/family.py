@@ -57,6 +57,7 @@ __all__ = [
     "SIGMA_RANGE",
     "SPLITS",
     "Draw",
+    "describe",
     "draw_scenario",
     "draw_split",
 ]
