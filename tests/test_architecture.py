@@ -40,8 +40,9 @@ LAYERS: dict[str, int] = {
     "training/learners/": 11,
     "training/compare/": 12,
     "training/sweeps/": 13,
-    "training/cli.py": 14,
-    "training/__init__.py": 15,
+    "training/benchmark/": 14,
+    "training/cli.py": 15,
+    "training/__init__.py": 16,
 }
 
 
@@ -230,8 +231,8 @@ def test_a_back_arrow_and_an_unassigned_module_are_found(tmp_path: Path) -> None
     ("path", "layer"),
     [
         ("training/stats.py", 10),
-        ("training/cli.py", 14),
-        ("training/__init__.py", 15),
+        ("training/cli.py", 15),
+        ("training/__init__.py", 16),
         ("training/learners/sb3.py", 11),
         ("consensus_env/__init__.py", 8),
         ("consensus_env/sim/backends/ops.py", 2),

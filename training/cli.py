@@ -16,6 +16,10 @@ train
     ``NoisyConsensus-v0``, with checkpoints and ``--resume``.
 evaluate
     Any set of policies (baselines and saved models) on the same episodes.
+benchmark
+    Normalised scores (0 = k*, 1 = the exact per-agent optimum) of baselines
+    and learners on held-out random heterogeneous networks
+    (:mod:`training.benchmark`).
 sweep
     A grid of train+evaluate, Monte Carlo and verification runs from a YAML
     file, as Ray Tune trials, or an Optuna search of the grid (needs the
@@ -409,9 +413,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--env",
         default=None,
-        help="env id the learner trains on (default: the scenario's own); "
-        "consensus_env/GainTuning-v0 on a per-agent scenario with action_mode 'gain' "
-        "trains one central policy of all N gains",
+        help="env id the learner trains on (default: consensus_env/GainTuning-v0, one "
+        "central policy of all N gains with scaled PPO settings, on a per-agent scenario "
+        "with action_mode 'gain'; the scenario's own env otherwise); "
+        "consensus_env/NoisyConsensus-v0 trains the decentralised shared policy",
     )
     p.add_argument(
         "--resume",
@@ -543,6 +548,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_train(sub)
     _add_evaluate(sub)
     _add_sweep(sub)
+    from training.benchmark.cli import add_benchmark
+
+    add_benchmark(sub, _HelpFormatter)
     return parser
 
 
