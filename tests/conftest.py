@@ -2,31 +2,33 @@
 
 from __future__ import annotations
 
+import re
+import warnings
+from collections.abc import Callable
 from typing import Any
 
 import pytest
 
-#: PettingZoo's batteries (``parallel_api_test``, ``api_test``) check that
-#: ``reset`` takes an ``options`` keyword by passing this dummy option; the
-#: envs refuse unknown reset options with a ValueError.
-PETTINGZOO_PROBE = {"options": 1}
+#: The one warning PettingZoo's batteries may raise on these envs: they probe
+#: ``reset`` with the dummy option ``{"options": 1}``, which the env ignores
+#: with a warning naming it.
+PROBE_WARNING = r"reset\(options=\.\.\.\): ignoring unknown option\(s\) 'options'; it accepts none"
+
+
+def _run_unmodified(battery: Callable[..., Any], *args: Any, **kwargs: Any) -> None:
+    """Call a peer's battery exactly as a user would; fail on any warning but the probe's.
+
+    ``parallel_api_test`` reports dict-key problems as warnings, so every
+    warning is recorded and each must be the probe's (:data:`PROBE_WARNING`).
+    """
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        battery(*args, **kwargs)
+    other = [str(w.message) for w in caught if not re.search(PROBE_WARNING, str(w.message))]
+    assert not other, other
 
 
 @pytest.fixture
-def pz_battery() -> Any:
-    """Wrap a ParallelEnv for PettingZoo's batteries: drop exactly their probe option.
-
-    The wrapper checks that the env refuses the probe (``ValueError`` naming
-    it), then resets without it; every other call goes through unchanged.
-    """
-    from pettingzoo.utils.wrappers import BaseParallelWrapper
-
-    class SignatureProbe(BaseParallelWrapper):
-        def reset(self, seed: int | None = None, options: dict | None = None) -> tuple:
-            if options == PETTINGZOO_PROBE:
-                with pytest.raises(ValueError, match="unknown option"):
-                    self.env.reset(seed=seed, options=options)
-                options = None
-            return self.env.reset(seed=seed, options=options)
-
-    return SignatureProbe
+def run_unmodified() -> Callable[..., None]:
+    """:func:`_run_unmodified`: a peer's battery, called as written, warnings checked."""
+    return _run_unmodified

@@ -23,7 +23,7 @@ from consensus_env.constants import (
     GAIN_TUNING_MEASUREMENT_CLIP,
 )
 from consensus_env.envs.core import EpisodeBatch
-from consensus_env.envs.reset_options import check_reset_options
+from consensus_env.envs.reset_options import check_reset_options, warned_keys
 from consensus_env.envs.single_step import SingleEpisodeStep, unsupported
 from consensus_env.scenarios import Scenario, check_fields, resolve_scenario
 
@@ -413,12 +413,12 @@ class GainTuningEnv(gym.Env):
       every step of an episode that does not diverge gets exactly the reward
       it got before (the penalty replaces the reward of the diverging step
       only).  The SB3 adapters clip rewards to ``+-REWARD_BOUND`` (float32;
-      earlier: ``-inf`` and a crash), and ``reset`` refuses unknown options
-      (earlier: ignored or warned).  The id stays ``v0``: Gymnasium bumps the
-      version when a change may affect learning results, to keep published
-      results comparable; no build with the old reward was ever released,
-      and the old reward paid agents to diverge, so there is no ``v0`` worth
-      keeping beside a ``v1``.
+      earlier: ``-inf`` and a crash), and ``reset`` ignores unknown options
+      with a warning naming them (as Gymnasium's envs do).  The id stays
+      ``v0``: Gymnasium bumps the version when a change may affect learning
+      results, to keep published results comparable; no build with the old
+      reward was ever released, and the old reward paid agents to diverge,
+      so there is no ``v0`` worth keeping beside a ``v1``.
     * v0: initial version.
     """
 
@@ -461,7 +461,7 @@ class GainTuningEnv(gym.Env):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
-        check_reset_options("GainTuning-v0", options)
+        check_reset_options("GainTuning-v0", options, warned=warned_keys(self))
         eng = self._engine
         if self._fast is not None:
             self._fast.reset(self.np_random)

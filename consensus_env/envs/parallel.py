@@ -47,7 +47,7 @@ from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
 from consensus_env.envs.core import EpisodeBatch, StepOutcome
 from consensus_env.envs.observations import ObservationOptions, global_state, state_bounds
 from consensus_env.envs.registration import NOISY_CONSENSUS_ID, PARALLEL_ENVS
-from consensus_env.envs.reset_options import check_reset_options
+from consensus_env.envs.reset_options import check_reset_options, warned_keys
 from consensus_env.scenarios import Scenario, resolve_scenario
 
 __all__ = [
@@ -268,7 +268,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
       state, so blowing up could pay).  Every step of an episode that does
       not diverge gets exactly the reward it got before.
       ``SharedPolicyVecEnv`` clips rewards to ``+-REWARD_BOUND`` (float32),
-      and ``reset`` refuses unknown options (earlier: a warning).  The id
+      and ``reset`` ignores unknown options with a warning naming them.  The id
       stays ``v0`` for the reasons given in ``GainTuning-v0``'s history
       (never released with the old reward; the old reward paid agents to
       diverge).
@@ -380,10 +380,11 @@ class NoisyConsensusParallelEnv(ParallelEnv):
     ) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
         """Start an episode; ``seed`` reseeds ``np_random`` (else it continues).
 
-        There are no reset options: ``None`` or ``{}``; any key raises
-        ``ValueError`` naming it (a misspelt option is not silently ignored).
+        There are no reset options: ``None`` or ``{}``; any key is ignored
+        with a ``UserWarning`` naming it, once per key (PettingZoo's battery
+        probes ``reset`` with a dummy option).
         """
-        check_reset_options("NoisyConsensus-v0", options)
+        check_reset_options("NoisyConsensus-v0", options, warned=warned_keys(self))
         if seed is not None or self.np_random is None:
             self.np_random, self.np_random_seed = seeding.np_random(seed)
         self._batch.reset(np.array([0]), [self.np_random])

@@ -42,7 +42,7 @@ from consensus_env.envs.agent_batch import agent_batch_for
 from consensus_env.envs.observations import (
     global_state,
 )
-from consensus_env.envs.reset_options import check_reset_options
+from consensus_env.envs.reset_options import check_reset_options, warned_keys
 from consensus_env.envs.sb3 import float32_rewards
 from consensus_env.scenarios import Scenario
 
@@ -134,11 +134,11 @@ class SharedPolicyVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         """Reset every episode; returns observations of shape (B * N, obs_dim).
 
-        Takes no reset options: options set with ``set_options`` raise
-        ``ValueError`` naming them.
+        Takes no reset options: options set with ``set_options`` are ignored
+        with a ``UserWarning`` naming them (once per key).
         """
         for opts in self._options:
-            check_reset_options("SharedPolicyVecEnv", opts)
+            check_reset_options("SharedPolicyVecEnv", opts, warned=warned_keys(self))
         rngs = []
         for b, s in enumerate(self._env_seeds):
             if s is not None or self._rngs is None:

@@ -22,7 +22,7 @@ from consensus_env.envs.gain_tuning import (
     observe,
     zero_gains,
 )
-from consensus_env.envs.reset_options import check_reset_options
+from consensus_env.envs.reset_options import check_reset_options, warned_keys
 
 __all__ = ["GainTuningVectorEnv"]
 
@@ -183,7 +183,9 @@ class GainTuningVectorEnv(VectorEnv):
         if isinstance(seed, int | np.integer) and not isinstance(seed, bool):
             super().reset(seed=int(seed))
         seeds = self._seeds(seed)
-        options = check_reset_options("GainTuning-v0 vector env", options, ("reset_mask",))
+        options = check_reset_options(
+            "GainTuning-v0 vector env", options, ("reset_mask",), warned_keys(self)
+        )
         mask = options.pop("reset_mask", None)
         if mask is None:
             envs = np.arange(self.num_envs)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import warnings
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -77,36 +78,49 @@ def test_sb3_check_env_and_vec_check_nan(preset: str) -> None:
 
 
 # ------------------------------------------------------------- PettingZoo
-def test_parallel_env_refuses_the_battery_probe() -> None:
+PROBE_WARNING = r"reset\(options=\.\.\.\): ignoring unknown option\(s\) 'options'; it accepts none"
+
+
+def test_parallel_env_ignores_the_battery_probe_with_a_warning() -> None:
     env = noisy_consensus_v0.parallel_env(scenario="ring10", **short("ring10"))
-    with pytest.raises(
-        ValueError,
-        match=r"NoisyConsensus-v0 reset\(options=\.\.\.\): unknown option\(s\) 'options'",
-    ):
+    plain = noisy_consensus_v0.parallel_env(scenario="ring10", **short("ring10"))
+    with pytest.warns(UserWarning, match="NoisyConsensus-v0 " + PROBE_WARNING):
+        obs, _ = env.reset(seed=0, options={"options": 1})
+    ref, _ = plain.reset(seed=0)
+    assert all(np.array_equal(obs[a], ref[a]) for a in ref)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # once per key: the second probe is silent
         env.reset(seed=0, options={"options": 1})
 
 
-def test_parallel_api_test(preset: str, pz_battery: type) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # parallel_api_test reports key problems as warnings
-        env = noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
-        parallel_api_test(pz_battery(env), 40)
+def test_parallel_api_test(preset: str, run_unmodified: Any) -> None:
+    env = noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
+    run_unmodified(parallel_api_test, env, 40)
 
 
-def test_parallel_seed_test(preset: str) -> None:
-    parallel_seed_test(
-        functools.partial(noisy_consensus_v0.parallel_env, scenario=preset, **short(preset)), 20
+def test_parallel_seed_test(preset: str, run_unmodified: Any) -> None:
+    run_unmodified(
+        parallel_seed_test,
+        functools.partial(noisy_consensus_v0.parallel_env, scenario=preset, **short(preset)),
+        20,
     )
 
 
-def test_aec_api_test(preset: str, pz_battery: type) -> None:
-    env = noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
-    api_test(parallel_to_aec(pz_battery(env)), num_cycles=20)
+@pytest.mark.parametrize("form", ["parallel_to_aec", "env", "raw_env"])
+def test_aec_api_test(preset: str, form: str, run_unmodified: Any) -> None:
+    if form == "parallel_to_aec":
+        env = parallel_to_aec(noisy_consensus_v0.parallel_env(scenario=preset, **short(preset)))
+    else:
+        env = getattr(noisy_consensus_v0, form)(scenario=preset, **short(preset))
+    run_unmodified(api_test, env, num_cycles=20)
 
 
-def test_render_test(preset: str) -> None:
+def test_render_test(preset: str, run_unmodified: Any) -> None:
     # render_test drives the AEC form in every declared mode ("rgb_array", "human").
-    render_test(functools.partial(noisy_consensus_v0.env, scenario=preset, **short(preset, 3)))
+    run_unmodified(
+        render_test,
+        functools.partial(noisy_consensus_v0.env, scenario=preset, **short(preset, 3)),
+    )
 
 
 def test_rgb_frames_keep_one_size(preset: str) -> None:
@@ -129,8 +143,8 @@ class _PresetModule:
         self.env = functools.partial(noisy_consensus_v0.env, scenario=preset)
 
 
-def test_max_cycles_test(preset: str) -> None:
-    max_cycles_test(_PresetModule(preset))
+def test_max_cycles_test(preset: str, run_unmodified: Any) -> None:
+    run_unmodified(max_cycles_test, _PresetModule(preset))
 
 
 def test_max_cycles_sets_the_episode_length() -> None:
@@ -152,20 +166,12 @@ def test_max_cycles_sets_the_episode_length() -> None:
             noisy_consensus_v0.parallel_env(max_cycles=bad)
 
 
-def test_state_test(preset: str) -> None:
+def test_state_test(preset: str, run_unmodified: Any) -> None:
     from pettingzoo.test import state_test
 
     par = noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
-    par.reset(seed=0)
-    try:
-        par.state()
-    except NotImplementedError:
-        pytest.skip(
-            "NoisyConsensusParallelEnv.state() / state_space are not implemented on this "
-            "branch yet (the global-state work of the learning branch)"
-        )
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")
-        state_test(
-            parallel_to_aec(par), noisy_consensus_v0.parallel_env(scenario=preset, **short(preset))
-        )
+    run_unmodified(
+        state_test,
+        parallel_to_aec(par),
+        noisy_consensus_v0.parallel_env(scenario=preset, **short(preset)),
+    )

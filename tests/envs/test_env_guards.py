@@ -74,30 +74,64 @@ def test_non_real_actions_are_refused(action, error, message: str) -> None:
         env.step(action)
 
 
-def test_unknown_reset_options_are_refused_everywhere() -> None:
+def _same_obs(a: object, b: object) -> bool:
+    if isinstance(a, dict):
+        return all(np.array_equal(a[k], b[k]) for k in a)
+    return np.array_equal(a, b)
+
+
+def test_unknown_reset_options_warn_once_and_are_ignored_everywhere() -> None:
+    """Gymnasium's convention: an unknown option is ignored (here with a warning naming it)."""
+    import warnings
+
     from consensus_env.envs.sb3 import ConsensusVecEnv
     from consensus_env.envs.shared_policy import SharedPolicyVecEnv
 
     bad = {"garbage": 1}
-    msg = r"GainTuning-v0 reset\(options=\.\.\.\): unknown option\(s\) 'garbage'"
-    with pytest.raises(ValueError, match=msg):
-        GainTuningEnv("ring10", **SHORT).reset(seed=0, options=bad)
-    with pytest.raises(ValueError, match=r"'garbage'; accepted: \['reset_mask'\]"):
-        GainTuningVectorEnv(2, "ring10", **SHORT).reset(seed=0, options=bad)
-    with pytest.raises(ValueError, match=r"NoisyConsensus-v0 reset.*'garbage'; it accepts none"):
-        NoisyConsensusParallelEnv("hetero_ring10", **SHORT).reset(seed=0, options=bad)
+    cases = [
+        (
+            lambda: GainTuningEnv("ring10", **SHORT),
+            r"GainTuning-v0 reset\(options=\.\.\.\): ignoring unknown option\(s\) 'garbage'; "
+            r"it accepts none",
+        ),
+        (
+            lambda: GainTuningVectorEnv(2, "ring10", **SHORT),
+            r"'garbage'; accepted: \['reset_mask'\]",
+        ),
+        (
+            lambda: NoisyConsensusParallelEnv("hetero_ring10", **SHORT),
+            r"NoisyConsensus-v0 reset.*'garbage'; it accepts none",
+        ),
+    ]
+    for make, msg in cases:
+        env, twin = make(), make()
+        with pytest.warns(UserWarning, match=msg):
+            obs, _ = env.reset(seed=0, options=bad)
+        ref, _ = twin.reset(seed=0)
+        assert _same_obs(obs, ref)  # ignored: the same episode as without it
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # once per key and env
+            env.reset(seed=0, options=bad)
+        with pytest.warns(UserWarning, match="'other'"):  # a new key warns again
+            env.reset(seed=0, options={"other": 2, "garbage": 1})
     with pytest.raises(TypeError, match="options must be a dict or None, found list"):
         GainTuningEnv("ring10", **SHORT).reset(seed=0, options=["garbage"])
-    for venv in (
-        ConsensusVecEnv("ring10", 2, **SHORT),
-        SharedPolicyVecEnv("hetero_ring10", 2, **SHORT),
+    for make_venv in (
+        lambda: ConsensusVecEnv("ring10", 2, **SHORT),
+        lambda: SharedPolicyVecEnv("hetero_ring10", 2, **SHORT),
     ):
+        venv, twin = make_venv(), make_venv()
+        venv.seed(0)
+        twin.seed(0)
         venv.set_options(bad)
-        with pytest.raises(ValueError, match=r"unknown option.*'garbage'"):
-            venv.reset()
-    # The accepted forms still work.
-    GainTuningEnv("ring10", **SHORT).reset(seed=0, options={})
-    NoisyConsensusParallelEnv("hetero_ring10", **SHORT).reset(seed=0, options=None)
+        with pytest.warns(UserWarning, match=r"unknown option.*'garbage'"):
+            obs = venv.reset()
+        assert np.array_equal(obs, twin.reset())
+    # The accepted forms stay silent.
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        GainTuningEnv("ring10", **SHORT).reset(seed=0, options={})
+        NoisyConsensusParallelEnv("hetero_ring10", **SHORT).reset(seed=0, options=None)
 
 
 def test_function_noise_cannot_corrupt_the_state() -> None:

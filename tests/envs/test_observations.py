@@ -28,9 +28,9 @@ ALL = dict(share_reciprocal=True, link_stats=True, agent_id=True, degree_feature
     ],
 )
 @pytest.mark.parametrize("scenario", ["hetero_ring10", "hetero_star8"])
-def test_parallel_api_over_options(options, scenario, pz_battery):
+def test_parallel_api_over_options(options, scenario, run_unmodified):
     env = NoisyConsensusParallelEnv(scenario, **options, **FAST)
-    parallel_api_test(pz_battery(env), num_cycles=30)
+    run_unmodified(parallel_api_test, env, num_cycles=30)
     obs, _ = env.reset(seed=1)
     ab = env.agent_batch
     extra = ObservationOptions(**options).extra_dim(ab.max_degree, ab.num_agents)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import warnings
+from typing import Any
 
 import numpy as np
 import pytest
@@ -57,14 +57,12 @@ def split_obs(env: NoisyConsensusParallelEnv, obs: np.ndarray) -> dict[str, np.n
     ],
     ids=["hetero_ring10", "star_control", "local_log_2d", "resampled_graph"],
 )
-def test_parallel_api(config: dict, pz_battery: type) -> None:
-    with warnings.catch_warnings():
-        warnings.simplefilter("error")  # parallel_api_test reports dict-key problems as warnings
-        parallel_api_test(pz_battery(parallel_env(**config)), num_cycles=60)
+def test_parallel_api(config: dict, run_unmodified: Any) -> None:
+    run_unmodified(parallel_api_test, parallel_env(**config), num_cycles=60)
 
 
-def test_aec_api(pz_battery: type) -> None:
-    api_test(parallel_to_aec(pz_battery(parallel_env(horizon=1.0))), num_cycles=30)
+def test_aec_api(run_unmodified: Any) -> None:
+    run_unmodified(api_test, parallel_to_aec(parallel_env(horizon=1.0)), num_cycles=30)
     assert noisy_consensus_v0.raw_env().possible_agents == [f"agent_{i}" for i in range(10)]
 
 
