@@ -239,6 +239,6 @@ def test_bad_arguments_are_rejected(kwargs: dict, match: str) -> None:
         GainTuningEnv(**kwargs)
 
 
-def test_reset_rejects_options() -> None:
-    with pytest.raises(ValueError, match="options"):
+def test_reset_warns_on_unknown_options() -> None:
+    with pytest.warns(UserWarning, match=r"ignoring unknown option\(s\) 'x'"):
         GainTuningEnv().reset(seed=0, options={"x": 1})
