@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.errors import UnexpectedKeywordError, unexpected_keyword_text
 from consensus_env.network import TOPOLOGIES, Network, check_topology_params, make_network
 from consensus_env.noise import (
     COUPLINGS,
@@ -695,7 +696,9 @@ PRESETS: Mapping[str, Scenario] = _PresetTable(_PRESETS)
 del _PRESETS
 
 
-def check_fields(keys: Iterable[str], *, what: str = "scenario key(s)", extra: str = "") -> None:
+def check_fields(
+    keys: Iterable[str], *, what: str = "scenario key(s)", extra: str = "", keyword: bool = False
+) -> None:
     """Reject names that are not :class:`Scenario` fields.
 
     Parameters
@@ -707,17 +710,27 @@ def check_fields(keys: Iterable[str], *, what: str = "scenario key(s)", extra: s
         ``"environment argument(s)"``).
     extra : str
         Appended to the list of valid names (e.g. ``" (or render_mode)"``).
+    keyword : bool
+        The names are keyword arguments of a call (not keys of a file or
+        mapping): the error is then an :class:`~consensus_env.errors.UnexpectedKeywordError`
+        (a ``TypeError``, Python's convention, that is also a ``ValueError``)
+        with Python's wording, ``"got an unexpected keyword argument 'x'"``.
 
     Raises
     ------
     ValueError
         Naming the unknown keys and listing the valid ones.
+    UnexpectedKeywordError
+        The same, where ``keyword`` is true.
     """
     unknown = sorted(set(keys) - SCENARIO_FIELDS)
     if unknown:
-        raise ValueError(
-            f"unknown {what} {unknown}; valid keys are {sorted(SCENARIO_FIELDS)}{extra}"
-        )
+        valid = f"valid keys are {sorted(SCENARIO_FIELDS)}{extra}"
+        if keyword:
+            raise UnexpectedKeywordError(
+                f"unknown {what} {unknown}: {unexpected_keyword_text(unknown)}; {valid}"
+            )
+        raise ValueError(f"unknown {what} {unknown}; {valid}")
 
 
 def resolve_scenario(
@@ -754,9 +767,10 @@ def resolve_scenario(
     FileNotFoundError
         A scenario file path that does not exist.
     TypeError
-        ``scenario`` of another type.
+        ``scenario`` of another type, or an unknown keyword in ``overrides``
+        (:class:`~consensus_env.errors.UnexpectedKeywordError`, also a ValueError).
     """
-    check_fields(overrides)
+    check_fields(overrides, keyword=True)
     if isinstance(scenario, Scenario):
         base = scenario
     elif isinstance(scenario, Mapping):

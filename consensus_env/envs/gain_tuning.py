@@ -53,13 +53,16 @@ def make_scenario(scenario: Any = "ring10", **overrides: Any) -> Scenario:
     Raises
     ------
     ValueError
-        Unknown preset, unknown argument, bad value or malformed file.
+        Unknown preset, bad value or malformed file.
     FileNotFoundError
         A scenario file path that does not exist.
     TypeError
-        ``scenario`` of another type.
+        ``scenario`` of another type, or an unknown keyword argument
+        (:class:`~consensus_env.errors.UnexpectedKeywordError`, also a ValueError).
     """
-    check_fields(overrides, what="environment argument(s)", extra=" (or render_mode)")
+    check_fields(
+        overrides, what="environment argument(s)", extra=" (or render_mode)", keyword=True
+    )
     return resolve_scenario(scenario, **overrides)
 
 
