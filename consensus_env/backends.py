@@ -180,6 +180,17 @@ class TorchOps:
 
     name = "torch"
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the torch module (modules do not pickle); see :meth:`__setstate__`."""
+        state = dict(self.__dict__)
+        state.pop("torch", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore the attributes and import torch again (copies, pickles, subprocesses)."""
+        self.__dict__.update(state)
+        self.torch = _import_torch()
+
     def __init__(self, dtype: Any = None, device: Any = None) -> None:
         torch = _import_torch()
         self.torch = torch

@@ -164,6 +164,21 @@ class ConsensusSDE:
     relative states to the host and back (a warning says so).
     """
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The attributes less the compiled kernel (a numba dispatcher, rebuilt on load)."""
+        state = dict(self.__dict__)
+        if state.get("_kernel") is not None:
+            state["_kernel"] = True  # marker: reload with numba_kernel.load()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore the attributes; a numba SDE compiles (or loads) its kernel again."""
+        self.__dict__.update(state)
+        if self._kernel is True:
+            from consensus_env import numba_kernel
+
+            self._kernel = numba_kernel.load()
+
     def __init__(
         self,
         network: Network,

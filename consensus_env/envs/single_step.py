@@ -101,6 +101,22 @@ class SingleEpisodeStep:
         One episode on the numba back end (see :func:`unsupported`).
     """
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The attributes less the compiled kernel (a numba dispatcher, rebuilt on load).
+
+        A dispatcher pickled into a fresh process (``AsyncVectorEnv``,
+        ``SubprocVecEnv``) would compile against module globals that
+        :func:`~consensus_env.numba_kernel.load_episode` has not set there yet.
+        """
+        state = dict(self.__dict__)
+        state.pop("_kernel", None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """Restore the attributes and load the compiled kernel in this process."""
+        self.__dict__.update(state)
+        self._kernel = numba_kernel.load_episode()
+
     def __init__(self, engine: EpisodeBatch) -> None:
         why = unsupported(engine)
         if why is not None:
