@@ -93,6 +93,15 @@ def _positive_float(text: str) -> float:
     return v
 
 
+def _add_trust_pickles(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--trust-pickles",
+        action="store_true",
+        help="unpickle statistics and checkpoint files (vecnormalize.pkl, state.pkl) even when "
+        "no run.json of this tool lists their SHA-256; a crafted pickle runs code when loaded",
+    )
+
+
 def _add_overwrite(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--overwrite",
@@ -136,6 +145,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
     from consensus_env.scenarios import resolve_scenario
     from training.montecarlo import monte_carlo_summary, plot_disagreement
+    from training.outputs import atomic_write_text
     from training.rundir import claim_run_folder, json_safe
 
     console = Console()
@@ -152,7 +162,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
             seed=args.seed,
             **({} if args.max_steps is None else {"max_steps": args.max_steps}),
         )
-        (args.out / "summary.json").write_text(json.dumps(json_safe(summary), indent=2))
+        atomic_write_text(args.out / "summary.json", json.dumps(json_safe(summary), indent=2))
         plot_disagreement(res, summary, args.out / "disagreement.png")
     table = Table(title=f"simulate: {sc.name} ({summary['graph']})")
     table.add_column("quantity")
@@ -224,6 +234,7 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
         "hyperparameters must match)",
     )
     _add_overwrite(p)
+    _add_trust_pickles(p)
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_cmd_train)
 
@@ -249,6 +260,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         checkpoint_every=args.checkpoint_every,
         eval_every=args.eval_every,
         progress_bar=not args.no_progress,
+        trust_pickles=args.trust_pickles,
     )
     res = train(cfg, resume=args.resume, overwrite=args.overwrite)
     print(
@@ -267,7 +279,7 @@ POLICY_HELP = (
 )
 
 
-def _policy_from_spec(spec: str, sc):
+def _policy_from_spec(spec: str, sc, trust_pickles: bool = False):
     from agents import baselines as b
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
     from training.compare import is_multi_agent, load_rl_policy
@@ -276,7 +288,7 @@ def _policy_from_spec(spec: str, sc):
     if spec.startswith("safe:"):
         from agents.safety import SafetyLayer
 
-        inner = _policy_from_spec(spec[5:], sc)
+        inner = _policy_from_spec(spec[5:], sc, trust_pickles)
         # A central model of a per-agent scenario keeps its central actions.
         return SafetyLayer(inner, sc, multi_agent=getattr(inner, "multi_agent", multi))
     local = "local" if multi and sc.noise == "channel" else "central"
@@ -305,7 +317,9 @@ def _policy_from_spec(spec: str, sc):
         return load_mappo_policy(Path(spec.split(":", 1)[1]))
     if spec.startswith("model:"):
         path = Path(spec.split(":", 1)[1])
-        return load_rl_policy(path, path.parent / "vecnormalize.pkl", sc, name=path.stem)
+        return load_rl_policy(
+            path, path.parent / "vecnormalize.pkl", sc, name=path.stem, trust_pickles=trust_pickles
+        )
     raise ValueError(f"unknown policy {spec!r}; {POLICY_HELP}")
 
 
@@ -322,6 +336,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epsilon", type=_positive_float, default=1e-2)
     p.add_argument("--out", type=Path, default=Path("results/evaluate"))
     _add_overwrite(p)
+    _add_trust_pickles(p)
     p.set_defaults(func=_cmd_evaluate)
 
 
@@ -333,7 +348,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     from training.rundir import claim_run_folder
 
     sc = resolve_scenario(args.scenario)
-    policies = [_policy_from_spec(s, sc) for s in args.policies]
+    policies = [_policy_from_spec(s, sc, args.trust_pickles) for s in args.policies]
     ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
     with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):
         report = evaluate(

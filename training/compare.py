@@ -54,6 +54,7 @@ from consensus_env.extensions.returns import supports_exact_return
 from consensus_env.scenarios import Scenario
 from training.envs import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID, resolve_scenario
 from training.evaluate import EvaluationReport, evaluate, mean_ci
+from training.outputs import atomic_write_text
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
 from training.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
 from training.stats import bootstrap_ci
@@ -191,11 +192,19 @@ def adaptive_baselines(sc: Scenario) -> list[Policy]:
 
 
 def load_rl_policy(
-    model_path: Path, vecnormalize_path: Path | None, sc: Scenario, *, name: str = "PPO"
+    model_path: Path,
+    vecnormalize_path: Path | None,
+    sc: Scenario,
+    *,
+    name: str = "PPO",
+    trust_pickles: bool = False,
 ) -> SB3Policy:
     """A trained model (and its VecNormalize statistics) as a policy.
 
-    Model and statistics files are pickles: load only trusted files.
+    Model and statistics files are pickles: load only trusted files.  The
+    statistics (a plain pickle) are unpickled only when the ``run.json`` of
+    the run that wrote them lists their SHA-256, or ``trust_pickles``
+    (``--trust-pickles``) is set (:func:`training.outputs.check_pickle_trusted`).
     """
     import pickle
 
@@ -212,6 +221,9 @@ def load_rl_policy(
     meta_path = Path(model_path).parent / "policy.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
+        from training.outputs import check_pickle_trusted
+
+        check_pickle_trusted(vecnormalize_path, trust=trust_pickles)
         try:
             with open(vecnormalize_path, "rb") as fh:
                 vn = pickle.load(fh)
@@ -502,7 +514,7 @@ def _compare_in(
             "files": [_relative(f, out) for f in files],
         }
     )
-    (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
+    atomic_write_text(out / "summary.json", strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 

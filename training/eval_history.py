@@ -23,11 +23,12 @@ What SB3 lacks: its EvalCallback starts every ``learn`` with an empty log and
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from training.outputs import atomic_save, atomic_write_text
 
 __all__ = ["BEST_META", "make_eval_callback"]
 
@@ -99,12 +100,9 @@ def make_eval_callback(
             before = self.best_mean_reward
             cont = super()._on_step()
             if self.best_mean_reward > before:
-                tmp = out_dir / ".best_model.tmp.zip"
-                self.model.save(tmp)
-                os.replace(tmp, out_dir / "best_model.zip")
+                atomic_save(out_dir / "best_model.zip", self.model.save)
                 meta = {"mean_reward": self.best_mean_reward, "timesteps": self.num_timesteps}
-                (out_dir / f".{BEST_META}.tmp").write_text(json.dumps(meta))
-                os.replace(out_dir / f".{BEST_META}.tmp", out_dir / BEST_META)
+                atomic_write_text(out_dir / BEST_META, json.dumps(meta))
             return cont
 
     kwargs.pop("best_model_save_path", None)

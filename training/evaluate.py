@@ -33,6 +33,7 @@ episodes whose ``||delta||^2`` ever rose above its start.
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,7 @@ import numpy as np
 
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario
+from training.outputs import atomic_write_text
 from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 
@@ -326,18 +328,23 @@ class EvaluationReport:
         """Write ``table.md``, ``results.csv``, ``results.json`` and PNG plots."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table.md").write_text(
+        # Each file atomically: a full disk leaves the earlier file or none, never
+        # a truncated one in a folder that looks finished; results.json last.
+        atomic_write_text(
+            out / "table.md",
             f"Scenario `{self.scenario}`, {self.episodes} common-random-number episodes "
             f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n"
             + self.table()
             + "\nTails (returns are rewards: q10/q01 are the 90 %/99 % cost quantiles, "
-            "CVaR95 the mean of the worst 5 % of episodes).\n\n" + self.tail_table()
+            "CVaR95 the mean of the worst 5 % of episodes).\n\n" + self.tail_table(),
         )
-        with open(out / "results.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
-            writer.writeheader()
-            writer.writerows(self.rows)
-        (out / "results.json").write_text(
+        buf = io.StringIO(newline="")
+        writer = csv.DictWriter(buf, fieldnames=list(self.rows[0]))
+        writer.writeheader()
+        writer.writerows(self.rows)
+        atomic_write_text(out / "results.csv", buf.getvalue())
+        atomic_write_text(
+            out / "results.json",
             strict_json_dumps(
                 {
                     "scenario": self.scenario,
@@ -359,7 +366,7 @@ class EvaluationReport:
                 },
                 indent=2,
                 default=float,
-            )
+            ),
         )
         return [out / "table.md", out / "results.csv", out / "results.json", *_plots(self, out)]
 

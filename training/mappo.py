@@ -54,6 +54,7 @@ import numpy as np
 
 from agents.base import Policy, StepContext
 from consensus_env.scenarios import Scenario, resolve_scenario
+from training.outputs import atomic_save, atomic_write_text
 
 __all__ = [
     "MAPPOConfig",
@@ -531,7 +532,8 @@ def _train(cfg: MAPPOConfig) -> MAPPOResult:
         curve.add(frames * n_agents, time.perf_counter() - t0, rets)
         if rets.mean() > best:
             best = float(rets.mean())
-            torch.save({"actor": actor.state_dict(), "critic": critic.state_dict()}, best_path)
+            weights = {"actor": actor.state_dict(), "critic": critic.state_dict()}
+            atomic_save(best_path, lambda tmp: torch.save(weights, tmp))
 
     for data in collector:
         if eval_env is not None and frames >= next_eval:
@@ -578,7 +580,8 @@ def _train(cfg: MAPPOConfig) -> MAPPOResult:
         evaluate_now()  # the final weights
     wall = time.perf_counter() - t0
     model_path = out / "mappo.pt"
-    torch.save({"actor": actor.state_dict(), "critic": critic.state_dict()}, model_path)
+    weights = {"actor": actor.state_dict(), "critic": critic.state_dict()}
+    atomic_save(model_path, lambda tmp: torch.save(weights, tmp))
     meta = {
         "algo": "mappo",
         "env_kwargs": cfg.env_kwargs,
@@ -593,7 +596,7 @@ def _train(cfg: MAPPOConfig) -> MAPPOResult:
         "best_eval_mean": best if eval_env is not None else None,
         "config": {k: v for k, v in asdict(cfg).items() if k not in ("out_dir", "scenario")},
     }
-    (out / "policy.json").write_text(json.dumps(meta, indent=2, default=str))
+    atomic_write_text(out / "policy.json", json.dumps(meta, indent=2, default=str))
     chosen = best_path if eval_env is not None else model_path
     return MAPPOResult(out, chosen, frames, frames * n_agents, wall)
 
@@ -639,21 +642,53 @@ def load_mappo_policy(model_path: Path, *, name: str = "MAPPO") -> TorchRLPolicy
     model_path = Path(model_path)
     if not model_path.is_file():
         raise FileNotFoundError(f"MAPPO weights not found: {model_path}")
-    meta = json.loads((model_path.parent / "policy.json").read_text())
-    if meta.get("algo") != "mappo":
-        raise ValueError(f"{model_path.parent / 'policy.json'} is not a MAPPO run")
+    meta_path = model_path.parent / "policy.json"
+    if not meta_path.is_file():
+        raise FileNotFoundError(
+            f"{meta_path} not found: MAPPO weights need the policy.json beside them"
+        )
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{meta_path} is unreadable: {exc}") from None
+    if not isinstance(meta, dict) or meta.get("algo") != "mappo":
+        raise ValueError(f"{meta_path} is not a MAPPO run")
+    need = ("config", "obs_dim", "act_dim", "n_agents", "env_kwargs")
+    missing = [k for k in need if k not in meta]
+    if missing or not isinstance(meta["config"], dict):
+        raise ValueError(
+            f"{meta_path} lacks {missing or ['a config mapping']}; expected the policy.json "
+            "that train --algo mappo writes"
+        )
     known = MAPPOConfig.__annotations__
-    cfg = MAPPOConfig(**{k: v for k, v in meta["config"].items() if k in known})
-    actor, _ = _networks(
-        meta["obs_dim"],
-        meta["act_dim"],
-        meta["n_agents"],
-        cfg,
-        meta.get("state_dim", 0),
-        meta.get("neighbours"),
-    )
-    state = torch.load(model_path, map_location="cpu", weights_only=True)
-    actor.load_state_dict(state["actor"])
+    try:
+        cfg = MAPPOConfig(**{k: v for k, v in meta["config"].items() if k in known})
+        actor, _ = _networks(
+            meta["obs_dim"],
+            meta["act_dim"],
+            meta["n_agents"],
+            cfg,
+            meta.get("state_dim", 0),
+            meta.get("neighbours"),
+        )
+    except (TypeError, ValueError, RuntimeError) as exc:
+        raise ValueError(f"{meta_path} describes no valid MAPPO actor: {exc}") from None
+    try:
+        state = torch.load(model_path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises many types (UnpicklingError, RuntimeError, EOFError)
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ValueError(
+            f"MAPPO weights {model_path} are corrupt or not a weights file: {first}"
+        ) from None
+    if not isinstance(state, dict) or "actor" not in state:
+        raise ValueError(
+            f"MAPPO weights {model_path} hold no 'actor' (expected train --algo mappo's mappo.pt)"
+        )
+    try:
+        actor.load_state_dict(state["actor"])
+    except (RuntimeError, TypeError, KeyError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise ValueError(f"MAPPO weights {model_path} do not fit {meta_path}: {first}") from None
     return TorchRLPolicy(actor, meta["env_kwargs"], name=name)
 
 

@@ -16,14 +16,21 @@ The rules:
     and nothing is deleted. A mismatch is a :class:`RunFolderError` that
     lists the differing fields, and nothing in the folder changes.
   - ``overwrite=True`` (``--overwrite``): the folder must hold a
-    ``run.json`` (it is a consensus-env run folder); its contents are
-    deleted and the folder is claimed afresh. A folder without ``run.json``
-    is never emptied: this tool does not delete files it did not write.
+    ``run.json`` (it is a consensus-env run folder); the files and folders
+    that ``run.json`` lists as the run's (``files``: what the run wrote,
+    see :mod:`training.outputs`) are deleted and the folder is claimed
+    afresh.  Nothing else is deleted: a file the tool did not write (a
+    notebook saved beside the results) stays, and a folder without
+    ``run.json`` is never touched.
 
 * A lock (``.lock``, ``fcntl.flock``) is held while the run writes; a second
   writer gets a :class:`RunFolderError` naming the process that holds it.
   The operating system drops the lock when the process dies, so a crashed or
-  killed run never leaves a stale lock.
+  killed run never leaves a stale lock.  A refused claim leaves nothing
+  behind: the lock file and any folder it created go again.
+* While the folder is held, every file written through
+  :mod:`training.outputs` is listed in ``run.json`` as it is written (with
+  the SHA-256 of each pickle), so a crashed run's list is complete too.
 * Names that come from files (a scenario's or a sweep's ``name``) become one
   path component through :func:`path_component`; :func:`inside` checks that a
   path stays under its root.
@@ -44,6 +51,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from training import outputs
+
 __all__ = [
     "LOCK_NAME",
     "MARKER",
@@ -60,6 +69,8 @@ __all__ = [
 MARKER = "run.json"
 #: The lock file (never counted as content).
 LOCK_NAME = ".lock"
+#: The commands that take ``--resume`` (the others are only told of ``--overwrite``).
+RESUMABLE_KINDS = frozenset({"train", "sweep"})
 
 try:  # POSIX
     import fcntl
@@ -130,18 +141,59 @@ class RunFolder:
         resumed: bool,
         lock_fd: int | None,
         created: Path | None = None,
+        marker: dict[str, Any] | None = None,
     ) -> None:
         self.path = path
         self.run_id = run_id
         self.resumed = resumed
         self._fd = lock_fd
         self._created = created
+        self._marker = dict(marker or {"run_id": run_id})
+        self._marker.setdefault("files", [])
+        self._marker.setdefault("sha256", {})
+        self._before = {e.name for e in path.iterdir()} if lock_fd is not None else set()
+        if lock_fd is not None:
+            outputs._ACTIVE.append(self)
+
+    @property
+    def files(self) -> list[str]:
+        """The entries (paths relative to the folder) this run and its earlier parts wrote."""
+        return list(self._marker["files"])
+
+    def record(self, path: Path, *, digest: str | None = None) -> None:
+        """List ``path`` (inside the folder) in ``run.json``, with a pickle's SHA-256."""
+        rel = Path(path).absolute().relative_to(self.path.absolute()).as_posix()
+        files, hashes = self._marker["files"], self._marker["sha256"]
+        if rel in files and hashes.get(rel) == digest:
+            return
+        if rel not in files:
+            files.append(rel)
+        if digest is not None:
+            hashes[rel] = digest
+        else:
+            hashes.pop(rel, None)
+        _write_marker(self.path, self._marker)
+
+    def _list_new_entries(self) -> None:
+        if not self.path.is_dir():
+            return
+        listed = {Path(rel).parts[0] for rel in self._marker["files"]}
+        for entry in sorted(self.path.iterdir()):
+            name = entry.name
+            if name in self._before or name in listed or name in (MARKER, LOCK_NAME):
+                continue
+            if name.startswith(f".{MARKER}") or ".tmp-" in name:
+                continue
+            digest = None
+            if entry.is_file() and entry.suffix in outputs.PICKLE_SUFFIXES:
+                digest = outputs.sha256_of(entry)
+            self.record(entry, digest=digest)
 
     def _undo_claim(self) -> None:
         if self.resumed:
             return
-        names = {e.name for e in self.path.iterdir()}
-        if not names <= {MARKER, LOCK_NAME}:
+        names = {e.name for e in self.path.iterdir()} - self._before
+        if self._marker["files"] or not names <= {MARKER, LOCK_NAME}:
             return
         (self.path / MARKER).unlink(missing_ok=True)
         if self._created is not None:
@@ -158,7 +210,18 @@ class RunFolder:
                 here = here.parent
 
     def release(self) -> None:
-        """Drop the lock (the lock file stays; it is not content)."""
+        """List what the run added, then drop the lock (the lock file stays; it is not content).
+
+        Entries of the folder that were not there when it was claimed and
+        are not yet listed (outputs written by a library, such as
+        TensorBoard logs) are listed in ``run.json`` now.
+        """
+        if self in outputs._ACTIVE:
+            outputs._ACTIVE.remove(self)
+            try:
+                self._list_new_entries()
+            except OSError:  # a vanished folder or a full disk: keep what is listed
+                pass
         if self._fd is not None:
             if fcntl is not None:
                 fcntl.flock(self._fd, fcntl.LOCK_UN)
@@ -214,6 +277,47 @@ def _read_marker(path: Path, arg: str) -> dict[str, Any] | None:
     if not isinstance(data, dict) or "run_id" not in data:
         raise RunFolderError(f"{arg}: {marker} is not a run marker of consensus-env")
     return data
+
+
+def _write_marker(path: Path, data: Mapping[str, Any]) -> None:
+    tmp = path / f".{MARKER}.tmp"
+    tmp.write_text(json.dumps(dict(data), indent=2))
+    os.replace(tmp, path / MARKER)
+
+
+def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
+    """Delete the entries ``run.json`` lists as the run's; nothing else.
+
+    Emptied sub-folders of listed files go too; a listed path outside the
+    folder (a tampered ``run.json``) is refused.
+    """
+    listed = marker.get("files") or []
+    if not isinstance(listed, list) or not all(isinstance(x, str) for x in listed):
+        raise RunFolderError(f"{arg}: {path / MARKER} has a malformed 'files' list")
+    root = path.resolve()
+    parents: set[Path] = set()
+    for rel in listed:
+        target = path / rel
+        if target.is_symlink():
+            target.unlink()
+            continue
+        resolved = target.resolve()
+        if resolved == root or root not in resolved.parents:
+            raise RunFolderError(
+                f"{arg}: {path / MARKER} lists {rel!r}, outside {path}; nothing was deleted"
+            )
+    for rel in listed:
+        target = path / rel
+        if target.is_dir() and not target.is_symlink():
+            shutil.rmtree(target)
+        elif target.exists() or target.is_symlink():
+            target.unlink()
+        parents.update(p for p in (path / rel).parents if root in p.resolve().parents)
+    for parent in sorted(parents, key=lambda p: len(p.parts), reverse=True):
+        try:
+            parent.rmdir()  # only if empty
+        except OSError:
+            pass
 
 
 def _differences(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -286,11 +390,16 @@ def claim_run_folder(
         if candidate.exists():
             break
         created = candidate
+    lock_existed = (path / LOCK_NAME).exists()
     try:
         path.mkdir(parents=True, exist_ok=True)
         fd = _lock(path, arg)
     except PermissionError as exc:
+        _leave_nothing(path, created, lock_existed, None)
         raise RunFolderError(f"{arg}: cannot write to {path}: {exc.strerror}") from None
+    except BaseException:
+        _leave_nothing(path, created, True, None)
+        raise
     try:
         content = [e for e in path.iterdir() if e.name != LOCK_NAME]
         marker = _read_marker(path, arg) if content else None
@@ -307,35 +416,53 @@ def claim_run_folder(
                     f"--resume: {path} holds another run ({'; '.join(diff)}); resume with the "
                     "same settings or choose another --out"
                 )
-            return RunFolder(path, str(marker["run_id"]), True, fd)
+            return RunFolder(path, str(marker["run_id"]), True, fd, marker=marker)
         if content:
             if not overwrite:
+                hint = (
+                    "pass --resume to continue a run, --overwrite to replace it"
+                    if kind in RESUMABLE_KINDS
+                    else "pass --overwrite to replace it"
+                )
                 raise RunFolderError(
                     f"{arg}: {path} is not empty"
                     + (" (it holds an earlier run)" if marker else "")
-                    + "; pass --resume to continue a run, --overwrite to replace it, or choose "
-                    "another folder"
+                    + f"; {hint}, or choose another folder"
                 )
             if marker is None:
                 raise RunFolderError(
                     f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
                     "it is left alone, choose another folder"
                 )
-            for entry in content:
-                if entry.is_dir() and not entry.is_symlink():
-                    shutil.rmtree(entry)
-                else:
-                    entry.unlink()
+            _delete_listed(path, marker, arg)
         run_id = uuid.uuid4().hex[:12]
-        tmp = path / f".{MARKER}.tmp"
-        tmp.write_text(json.dumps({"kind": kind, "run_id": run_id, "identity": ident}, indent=2))
-        os.replace(tmp, path / MARKER)
-        return RunFolder(path, run_id, False, fd, created)
+        new = {"kind": kind, "run_id": run_id, "identity": ident, "files": [], "sha256": {}}
+        _write_marker(path, new)
+        return RunFolder(path, run_id, False, fd, created, marker=new)
     except BaseException:
+        _leave_nothing(path, created, lock_existed, fd)
+        raise
+
+
+def _leave_nothing(path: Path, created: Path | None, lock_existed: bool, fd: int | None) -> None:
+    """Undo a refused claim: drop the lock, and the lock file and folders it created."""
+    if fd is not None:
+        if not lock_existed:
+            (path / LOCK_NAME).unlink(missing_ok=True)  # still ours: we hold the lock
         if fcntl is not None:
             fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
-        raise
+    if created is None:
+        return
+    top, here = created.absolute(), path.absolute()
+    while True:
+        try:
+            here.rmdir()
+        except OSError:
+            break
+        if here == top:
+            break
+        here = here.parent
 
 
 def json_safe(value: Any) -> Any:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from training.outputs import atomic_save
 from training.stats import cvar
 
 __all__ = ["CURVE_FILE", "TAIL_MODEL", "TailTracker", "read_learning_curve", "tail_callback"]
@@ -82,7 +83,7 @@ class TailTracker:
             csv.writer(fh).writerow(row)
         if tail > self.best:
             self.best = tail
-            callback.model.save(self.out_dir / TAIL_MODEL)
+            atomic_save(self.out_dir / TAIL_MODEL, callback.model.save)
 
 
 def read_learning_curve(path: Path) -> dict[str, np.ndarray]:

@@ -43,6 +43,12 @@ import numpy as np
 from training.envs import ENV_IDS, make_sb3_env, resolve_scenario
 from training.eval_history import make_eval_callback
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
+from training.outputs import (
+    atomic_save,
+    atomic_write_bytes,
+    atomic_write_text,
+    check_pickle_trusted,
+)
 from training.progress import training_progress
 from training.rundir import claim_run_folder
 from training.selection import tail_callback
@@ -88,6 +94,10 @@ class TrainConfig:
         Show the progress bar.
     torch_threads : int
         ``torch.set_num_threads`` for the run (small MLPs are fastest on one).
+    trust_pickles : bool
+        On resume, unpickle the checkpoint's ``state.pkl``, ``vecnormalize.pkl``
+        and replay buffer even when ``run.json`` does not list their SHA-256
+        (``--trust-pickles``); by default such a file is refused.
     """
 
     algo: str = "ppo"
@@ -104,6 +114,7 @@ class TrainConfig:
     eval_episodes: int = 64
     progress_bar: bool = True
     torch_threads: int = 1
+    trust_pickles: bool = False
 
     def validate(self) -> None:
         """Reject unknown algorithms and env ids with a clear message."""
@@ -212,13 +223,15 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
 
     path = out_dir / "checkpoints" / f"step_{model.num_timesteps}"
     path.mkdir(parents=True, exist_ok=True)
-    model.save(path / "model.zip")
+    # Each file atomically (a full disk leaves no truncated file), ``done`` last:
+    # a checkpoint without ``done`` is never resumed from.
+    atomic_save(path / "model.zip", model.save)
     env = model.get_env()
     vn = _find_vecnormalize(env)
     if vn is not None:
-        vn.save(str(path / "vecnormalize.pkl"))
+        atomic_save(path / "vecnormalize.pkl", lambda tmp: vn.save(str(tmp)))
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        model.save_replay_buffer(path / "replay_buffer.pkl")
+        atomic_save(path / "replay_buffer.pkl", model.save_replay_buffer)
     state = {
         "num_timesteps": model.num_timesteps,
         "episode_num": model._episode_num,
@@ -236,9 +249,8 @@ def _save_checkpoint(model: Any, out_dir: Path) -> Path:
         "vecnormalize_returns": vn.returns.copy() if vn is not None else None,
         "env_layers": [_layer_state(layer) for layer in _env_layers(env)],
     }
-    with open(path / "state.pkl", "wb") as fh:
-        pickle.dump(state, fh)
-    (path / "done").write_text("ok")
+    atomic_write_bytes(path / "state.pkl", pickle.dumps(state))
+    atomic_write_text(path / "done", "ok")
     return path
 
 
@@ -254,8 +266,19 @@ def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
         raise ValueError(f"model file {path} is corrupt: not an SB3 zip archive")
     try:
         return _algo_class(algo).load(path, env=env, device="cpu", force_reset=False)
-    except (zipfile.BadZipFile, KeyError, EOFError, pickle.UnpicklingError, RuntimeError) as exc:
-        raise ValueError(f"model file {path} is corrupt or not a {algo} model: {exc}") from None
+    except (
+        zipfile.BadZipFile,
+        KeyError,
+        EOFError,
+        pickle.UnpicklingError,
+        RuntimeError,
+        AssertionError,  # SB3 asserts the archive's contents
+        AttributeError,  # another algorithm's model (policy.json naming the wrong one)
+        TypeError,
+        ValueError,
+    ) as exc:
+        why = str(exc) or type(exc).__name__
+        raise ValueError(f"model file {path} is corrupt or not a {algo} model: {why}") from None
 
 
 def env_kwargs(hp: dict[str, Any]) -> dict[str, Any]:
@@ -446,12 +469,13 @@ def _train_in(
                 f"hyperparameters rejected by {cls.__name__} ({cfg.hyperparams or 'bundled'}): "
                 f"{exc or type(exc).__name__}"
             ) from None
-        (out / "config.json").write_text(
+        atomic_write_text(
+            out / "config.json",
             json.dumps(
                 {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
                 default=str,
                 indent=2,
-            )
+            ),
         )
     callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds), *callbacks]
     best = None
@@ -484,7 +508,7 @@ def _train_in(
             tb_log_name=cfg.algo,
         )
     wall = time.perf_counter() - t0
-    model.save(out / "model.zip")
+    atomic_save(out / "model.zip", model.save)
     last = _checkpoints(out)
     if not last or int(last[-1].name.split("_")[1]) < model.num_timesteps:
         # The final state as a checkpoint too: ``--resume`` with more steps
@@ -494,9 +518,10 @@ def _train_in(
     norm = _find_vecnormalize(model.get_env())
     if norm is not None:
         vn = out / "vecnormalize.pkl"
-        norm.save(str(vn))
+        atomic_save(vn, lambda tmp: norm.save(str(tmp)))
     # What a player of the saved model needs besides the model and statistics.
-    (out / "policy.json").write_text(
+    atomic_write_text(
+        out / "policy.json",
         json.dumps(
             {
                 "algo": cfg.algo,
@@ -506,7 +531,7 @@ def _train_in(
                 "env_kwargs": env_kwargs(hp),
             },
             indent=2,
-        )
+        ),
     )
     return TrainResult(
         out_dir=out,
@@ -524,11 +549,14 @@ def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
     state_file = ck / "state.pkl"
     if not state_file.is_file():
         raise ValueError(f"checkpoint {ck} is incomplete: state.pkl missing")
+    for pkl in (state_file, ck / "vecnormalize.pkl", ck / "replay_buffer.pkl"):
+        if pkl.exists():
+            check_pickle_trusted(pkl, trust=cfg.trust_pickles)
     try:
         with open(state_file, "rb") as fh:
             state = pickle.load(fh)
-    except (pickle.UnpicklingError, EOFError) as exc:
-        raise ValueError(f"checkpoint {ck} is corrupt: {exc}") from None
+    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as exc:
+        raise ValueError(f"checkpoint file {state_file} is corrupt: {exc}") from None
     layers = _env_layers(env)
     if len(layers) != len(state["env_layers"]):
         raise ValueError(f"checkpoint {ck} was written for a different environment stack")
