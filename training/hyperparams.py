@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from consensus_env.safe_yaml import load_yaml_unique
+from consensus_env.safe_yaml import excerpt, load_yaml_unique
 
 __all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
 
@@ -60,7 +60,7 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
             tree = ast.parse(value.strip(), mode="eval").body
         except SyntaxError as exc:
             raise ValueError(
-                f"policy_kwargs is not a valid expression: {value!r} ({exc})"
+                f"policy_kwargs is not a valid expression: {excerpt(value)} ({exc})"
             ) from None
         if isinstance(tree, ast.Dict):
             out = {ast.literal_eval(k): v for k, v in zip(tree.keys, tree.values, strict=True)}
@@ -73,18 +73,20 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
             out = {kw.arg: kw.value for kw in tree.keywords}
         else:
             raise ValueError(
-                f"policy_kwargs must look like 'dict(key=value, ...)', found {value!r}"
+                f"policy_kwargs must look like 'dict(key=value, ...)', found {excerpt(value)}"
             )
         for key, node in list(out.items()):
             if isinstance(node, ast.AST):
                 out[key] = _literal_or_activation(node, value)
     else:
-        raise ValueError(f"policy_kwargs must be a mapping or a string, found {value!r}")
+        raise ValueError(f"policy_kwargs must be a mapping or a string, found {excerpt(value)}")
     act = out.get("activation_fn")
     if isinstance(act, str):
         name = act.split(".")[-1]
         if name not in _ACTIVATIONS:
-            raise ValueError(f"activation_fn must be one of nn.{_ACTIVATIONS}, found {act!r}")
+            raise ValueError(
+                f"activation_fn must be one of nn.{_ACTIVATIONS}, found {excerpt(act)}"
+            )
         out["activation_fn"] = getattr(nn, name)
     return out
 
@@ -101,7 +103,7 @@ def _literal_or_activation(node: ast.AST, text: str) -> Any:
     except ValueError:
         raise ValueError(
             f"policy_kwargs may hold only literals and nn.<Activation>, found "
-            f"{ast.unparse(node)!r} in {text!r}"
+            f"{excerpt(ast.unparse(node))} in {excerpt(text)}"
         ) from None
 
 
@@ -118,7 +120,7 @@ def _check_env_kwargs(path: Path, env_id: str, value: Any) -> None:
         raise ValueError(
             f"{path}: env_kwargs of {env_id!r} are not applied by this harness except the "
             f"observation options {list(OBSERVATION_OPTION_NAMES)} of {NOISY_CONSENSUS_ID}; "
-            f"put scenario fields in a scenario file (--scenario) instead, found {value!r}"
+            f"put scenario fields in a scenario file (--scenario) instead, found {excerpt(value)}"
         )
 
 
@@ -174,7 +176,9 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
         raise ValueError(f"{p} has no settings for env id {env_id!r}; it has {sorted(data)}")
     block = data[env_id]
     if not isinstance(block, dict):
-        raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
+        raise ValueError(
+            f"settings of {env_id!r} in {p} must be a mapping, found {excerpt(block)}"
+        )
     out = dict(block)
     if out.get("env_kwargs"):
         _check_env_kwargs(p, env_id, out["env_kwargs"])
@@ -183,12 +187,12 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
         try:
             total = float(raw)
         except (TypeError, ValueError):
-            raise ValueError(f"{p}: n_timesteps must be a number, found {raw!r}") from None
+            raise ValueError(f"{p}: n_timesteps must be a number, found {excerpt(raw)}") from None
         if not (np.isfinite(total) and 1 <= total <= 2**62):
-            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {raw!r}")
+            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {excerpt(raw)}")
         out["n_timesteps"] = int(total)
     if "n_envs" in out and (not isinstance(out["n_envs"], int) or out["n_envs"] < 1):
-        raise ValueError(f"n_envs must be a positive integer, found {out['n_envs']!r}")
+        raise ValueError(f"n_envs must be a positive integer, found {excerpt(out['n_envs'])}")
     out["policy_kwargs"] = parse_policy_kwargs(out.get("policy_kwargs"))
     if isinstance(out.get("normalize"), str):
         # RL Zoo writes e.g. normalize: "dict(norm_obs=True, norm_reward=False)".

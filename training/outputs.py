@@ -163,7 +163,7 @@ def check_pickle_trusted(path: str | os.PathLike, *, trust: bool = False) -> Non
         if listed is not None and listed == sha256_of(p):
             return
         why = (
-            "its SHA-256 differs from the one its run.json lists"
+            "its SHA-256 differs from the one its run.json lists (it is corrupt, or was replaced)"
             if listed is not None
             else f"{root / 'run.json'} does not list it"
         )
