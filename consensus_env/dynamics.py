@@ -498,6 +498,13 @@ class ConsensusSDE:
                 f"state must have shape (batch, N, n) = (batch, {net.num_agents}, {n}), "
                 f"found {tuple(x.shape)}"
             )
+        _check_real_array(x, "state")
+        if x.shape[0] == 0:
+            raise ValueError("state must hold at least one path (batch >= 1), found batch 0")
+        if drive is not None:
+            if not native:
+                drive = np.asarray(drive)
+            _check_real_array(drive, "drive")
         batch = x.shape[0]
         if stream:
             if normals.native != native:
@@ -771,6 +778,32 @@ class ConsensusSDE:
             drive=drive,
             measure=measure,
         )
+
+
+def _check_real_array(a: Any, what: str) -> None:
+    """Refuse complex, non-numeric and autograd-tracked inputs by name.
+
+    The integrator is real-valued (a complex state would lose its imaginary
+    part in the float working arrays) and writes into preallocated buffers
+    (``out=``), which autograd cannot differentiate.
+
+    Raises
+    ------
+    TypeError
+        ``a`` is complex or not numeric, or a torch tensor that requires grad.
+    """
+    if is_torch_tensor(a):
+        if a.is_complex():
+            raise TypeError(f"{what} must be a real tensor, found dtype {a.dtype}")
+        if a.requires_grad:
+            raise TypeError(
+                f"{what} is a tensor that requires grad; the integrator is not differentiable "
+                "(it writes in place): pass .detach() of it"
+            )
+        return
+    dt = np.asarray(a).dtype
+    if dt.kind not in "fiub":
+        raise TypeError(f"{what} must be real numbers, found dtype {dt}")
 
 
 def _all_finite(a: Any) -> bool:

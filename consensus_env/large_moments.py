@@ -83,6 +83,16 @@ class LargeGainOptimum:
     seconds: float
 
 
+def _whole_steps(steps: Any, *, minimum: int) -> int:
+    """``steps`` as an ``int >= minimum``; a fraction, a bool or a smaller number is refused."""
+    if isinstance(steps, bool) or not isinstance(steps, int | np.integer):
+        if not (isinstance(steps, float | np.floating) and float(steps).is_integer()):
+            raise ValueError(f"steps must be a whole number >= {minimum}, found {steps!r}")
+    if steps < minimum:
+        raise ValueError(f"steps must be a whole number >= {minimum}, found {steps!r}")
+    return int(steps)
+
+
 class SparseEMMoments:
     """Exact EM second moments, cost and adjoint gradient for per-agent scalar gains.
 
@@ -144,6 +154,8 @@ class SparseEMMoments:
         if x0 is None:
             return np.eye(n_ag) - np.full((n_ag, n_ag), 1.0 / n_ag)
         x = np.asarray(x0, dtype=np.float64)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("x0 must be finite, found NaN or inf")
         if x.shape == (n_ag, 1):
             x = x[None]
         if x.ndim != 3 or x.shape[1:] != (n_ag, 1):
@@ -201,13 +213,26 @@ class SparseEMMoments:
         return float(q.sum() / q.shape[0] ** 2)
 
     def moments(self, gain: Any, steps: int, x0: Any = None) -> tuple[np.ndarray, np.ndarray]:
-        """``E||delta_t||^2`` and ``E||avg_t - avg_0||^2`` for ``t = 0..steps``."""
+        """``E||delta_t||^2`` and ``E||avg_t - avg_0||^2`` for ``t = 0..steps``.
+
+        ``steps`` is a whole number ``>= 0``.  Once the chain overflows (a
+        gain far past the stable range) both moments are ``inf`` from that
+        step on, never ``nan`` (as :meth:`cost` returns ``J = inf``).
+        """
+        steps = _whole_steps(steps, minimum=0)
+        self._gains(gain)
         q = self.initial_moment(x0)
         msd, drift = [self.msd(q)], [self.drift(q)]
-        for _ in range(int(steps)):
-            q = self.step(q, gain)
-            msd.append(self.msd(q))
-            drift.append(self.drift(q))
+        with np.errstate(over="ignore", invalid="ignore"):
+            for t in range(steps):
+                q = self.step(q, gain)
+                if not np.isfinite(q).all():
+                    left = steps - t
+                    msd.extend([np.inf] * left)
+                    drift.extend([np.inf] * left)
+                    break
+                msd.append(self.msd(q))
+                drift.append(self.drift(q))
         return np.array(msd), np.array(drift)
 
     # --------------------------------------------------------- cost + grad
@@ -254,9 +279,14 @@ class SparseEMMoments:
             ``(segments, N)`` (``None`` without ``gradient``); ``J = inf`` if
             the chain overflows.
         """
-        steps = int(steps)
-        if steps < 1:
-            raise ValueError(f"steps must be >= 1, found {steps}")
+        steps = _whole_steps(steps, minimum=1)
+        for name, value in (
+            ("terminal_weight", terminal_weight),
+            ("consensus_weight", consensus_weight),
+            ("gain_penalty", gain_penalty),
+        ):
+            if isinstance(value, bool) or not np.isfinite(np.float64(value)):
+                raise ValueError(f"{name} must be a finite number, found {value!r}")
         sched = self._schedule(gain, steps)
         n_seg = sched.shape[0]
         per = steps // n_seg

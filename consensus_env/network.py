@@ -175,6 +175,16 @@ class Network:
         data = a.data
         if not np.all(np.isfinite(data)):
             raise ValueError("adjacency contains NaN or inf entries")
+        with np.errstate(over="ignore"):
+            # Gershgorin: every Laplacian eigenvalue is <= 2 max_i d_i; past the
+            # float range the spectrum would be inf or NaN.
+            top = 2.0 * float(np.max(np.abs(a).sum(axis=1))) if a.nnz else 0.0
+        if not np.isfinite(top):
+            raise ValueError(
+                "adjacency weights are too large: twice the largest weighted degree "
+                f"(sum of a row, largest entry {float(np.max(np.abs(data))):.3g}) is past the "
+                "float range, so the Laplacian spectrum cannot be computed; rescale the weights"
+            )
         if np.any(data < 0):
             i, j = a.nonzero()
             bad = [(int(r), int(c)) for r, c, v in zip(i, j, data, strict=True) if v < 0][:5]

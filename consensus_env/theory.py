@@ -326,7 +326,12 @@ def small_gain_bound(
     """Upper end ``N / ((N-1) sigma_bar^2)`` of the gain range of Theorem 3.2 (``inf`` if 0)."""
     bound = bind_noise(network, noise, state_dim)
     big_n = network.num_agents
-    return np.inf if bound.sigma_bar == 0 else big_n / ((big_n - 1) * bound.sigma_bar**2)
+    if bound.sigma_bar == 0:
+        return np.inf
+    denom = (big_n - 1) * bound.sigma_bar**2
+    # sigma_bar**2 underflows to 0 below about 1e-162: the bound is then past
+    # the float range, inf as for sigma_bar = 0.
+    return np.inf if denom == 0 else big_n / denom
 
 
 def k_star_sigma_bar(
@@ -537,7 +542,14 @@ def k_star(network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1)
         intensity="homogeneous",
     )
     big_n = network.num_agents
-    return big_n / (2 * (big_n - 1) * sigma**2)
+    denom = 2 * (big_n - 1) * sigma**2
+    k = big_n / denom if denom > 0 else np.inf
+    if not np.isfinite(k):
+        raise ValueError(
+            f"the k* remark (Corollary 4.1): sigma = {sigma!r} is so small that "
+            "k* = N / (2 (N-1) sigma^2) is past the float range"
+        )
+    return k
 
 
 def steady_state_coefficient(
