@@ -138,6 +138,12 @@ def sample_lyapunov_exponent(
     h = interval / substeps
     n_int = max(1, round(horizon / interval))
     n_burn = round(burn / interval)
+    if n_burn >= n_int:
+        raise ValueError(
+            f"burn_in = {burn} rounds to {n_burn} renormalisation intervals of {interval}, "
+            f"which leaves none of the {n_int} in horizon = {horizon} to average; lower "
+            "burn_in or lengthen the horizon"
+        )
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
     # No batch axis here: (N,) / (N, n, n) are per agent (consensus_env.gains'
     # shape rule), handed to the batched integrator as (1, N) / (1, N, n, n).

@@ -58,6 +58,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.constants import NAMED_TOPOLOGY_MAX_AGENTS
 from consensus_env.errors import UnexpectedKeywordError, unexpected_keyword_text
 from consensus_env.network import TOPOLOGIES, Network, check_topology_params, make_network
 from consensus_env.noise import (
@@ -117,7 +118,10 @@ def _number(key: str, value: Any, *, low: float | None = None, strict: bool = Fa
             )
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         _fail(key, "a number", value)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        _fail(key, "a finite number", f"an integer of {len(str(abs(int(value))))} digits")
     if not math.isfinite(v):
         _fail(key, "a finite number", value)
     if low is not None and (v < low or (strict and v == low)):
@@ -357,12 +361,17 @@ class Scenario:
         _integer("substeps", self.substeps, 1)
         _choice("init", self.init, INIT_KINDS)
         _number("init_scale", self.init_scale, low=0.0, strict=True)
+        if float(self.init_scale) > SCALE_LIMIT:
+            # The squared disagreement of the start state must stay finite.
+            _fail("init_scale", f"a number <= {SCALE_LIMIT:g}", self.init_scale)
         if self.init == "fixed":
             s = np.asarray(self.init_state, dtype=float) if self.init_state else None
             if s is None or s.ndim != 2 or s.shape[1] != self.state_dim:
                 _fail("init_state", f"an (N, {self.state_dim}) list for init='fixed'", s)
             if not np.all(np.isfinite(s)):
                 _fail("init_state", "finite entries", self.init_state)
+            if np.max(np.abs(s)) > SCALE_LIMIT:
+                _fail("init_state", f"entries of magnitude <= {SCALE_LIMIT:g}", "larger entries")
         for key in ("gain_low", "gain_high"):
             if getattr(self, key) is not None:
                 _number(key, getattr(self, key))
@@ -459,9 +468,22 @@ class Scenario:
             check_topology_params(self.graph, params)
         except TypeError as exc:
             raise ValueError(f"scenario field 'graph_params': {exc}") from None
+        for key, value in params.items():
+            # A huge integer (hundreds of digits) would overflow float arithmetic
+            # long before a graph of it could be built.
+            if isinstance(value, int | np.integer) and abs(int(value)) > 10**18:
+                digits = len(str(abs(int(value))))
+                _fail(f"graph_params {key}", "an integer of at most 18 digits", f"{digits} digits")
         for key, low in (("num_agents", 2), ("rows", 1), ("cols", 1)):
             if key in params:
                 _integer(f"graph_params {key}", params[key], low)
+        n_agents = self.num_agents
+        if n_agents > NAMED_TOPOLOGY_MAX_AGENTS:
+            _fail(
+                "graph_params",
+                f"at most {NAMED_TOPOLOGY_MAX_AGENTS} agents for a named topology",
+                f"{n_agents} agents",
+            )
         takes_seed = "seed" in inspect.signature(TOPOLOGIES[self.graph]).parameters
         if takes_seed and not self.resample_graph and params.get("seed") is None:
             _fail(

@@ -92,3 +92,37 @@ def test_sparse_moments_steps_and_overflow() -> None:
     for name in ("terminal_weight", "consensus_weight", "gain_penalty"):
         with pytest.raises(ValueError, match=f"{name} must be a finite number"):
             m.cost(1.0, 10, **{name: float("nan")})
+
+
+def test_lyapunov_burn_in_that_leaves_nothing_to_average() -> None:
+    from consensus_env.lyapunov import sample_lyapunov_exponent
+
+    with pytest.raises(ValueError, match="leaves none of the 2 in horizon"):
+        sample_lyapunov_exponent(NET, NOISE, 1.0, horizon=1, interval=0.5, burn_in=0.9, paths=4)
+    est = sample_lyapunov_exponent(
+        NET, NOISE, 1.0, horizon=1, interval=0.5, burn_in=0.4, paths=4, check_step=False
+    )
+    assert np.isfinite(est.exponent)
+
+
+def test_scenario_numbers_past_the_float_range() -> None:
+    from consensus_env.scenarios import resolve_scenario
+
+    huge = int("9" * 400)
+    with pytest.raises(ValueError, match=r"graph_params num_agents.*at most 18 digits.*400"):
+        resolve_scenario({"preset": "ring10", "graph_params": {"num_agents": huge}})
+    with pytest.raises(ValueError, match="at most 1000000 agents"):
+        resolve_scenario({"preset": "ring10", "graph_params": {"num_agents": 10**7}})
+    with pytest.raises(ValueError, match=r"'sigma'.*an integer of 400 digits"):
+        resolve_scenario("ring10", sigma=huge)
+    with pytest.raises(ValueError, match=r"'init_scale': expected a number <= 1e\+100"):
+        resolve_scenario("ring10", init_scale=1e200)
+
+
+def test_a_large_init_scale_keeps_the_env_finite() -> None:
+    from consensus_env.envs.gain_tuning import GainTuningEnv
+
+    env = GainTuningEnv("ring10", init_scale=1e100, horizon=0.5)
+    env.reset(seed=0)
+    _, reward, _, _, info = env.step(env.action_space.sample())
+    assert np.isfinite(info["delta_sq"]).all() and np.isfinite(reward)

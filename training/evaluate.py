@@ -52,6 +52,19 @@ __all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout
 Z95 = 1.959963984540054
 
 
+def _bracket(low: float, high: float, fmt: str) -> str:
+    """``[low, high]``, or a note when the interval is undefined (one episode)."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "(no CI: too few episodes)"
+    return f"[{low:{fmt}}, {high:{fmt}}]"
+
+
+def _csv_cell(value: Any) -> Any:
+    if isinstance(value, float | np.floating) and np.isnan(value):
+        return ""
+    return value
+
+
 @dataclass
 class PolicyRollouts:
     """Per-episode records of one policy.
@@ -316,8 +329,8 @@ class EvaluationReport:
             "P(‖δ‖² ever > start) |\n|---|---|---|---|---|---|---|---|\n"
         )
         lines = [
-            f"| {r['policy']} | [{r['return_boot_low']:.4f}, {r['return_boot_high']:.4f}] | "
-            f"[{r['paired_boot_low']:+.4f}, {r['paired_boot_high']:+.4f}] | "
+            f"| {r['policy']} | {_bracket(r['return_boot_low'], r['return_boot_high'], '.4f')} | "
+            f"{_bracket(r['paired_boot_low'], r['paired_boot_high'], '+.4f')} | "
             f"{r['return_median']:.4f} | {r['return_q10']:.4f} | {r['return_q01']:.4f} | "
             f"{r['return_cvar95']:.4f} | {100 * r['exceed_start_fraction']:.1f}% |"
             for r in self.rows
@@ -341,7 +354,8 @@ class EvaluationReport:
         buf = io.StringIO(newline="")
         writer = csv.DictWriter(buf, fieldnames=list(self.rows[0]))
         writer.writeheader()
-        writer.writerows(self.rows)
+        # An undefined entry (a CI of one episode) is empty, as results.json's null.
+        writer.writerows({k: _csv_cell(v) for k, v in r.items()} for r in self.rows)
         atomic_write_text(out / "results.csv", buf.getvalue())
         atomic_write_text(
             out / "results.json",

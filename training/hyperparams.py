@@ -30,7 +30,7 @@ import yaml
 
 from consensus_env.safe_yaml import excerpt, load_yaml_unique
 
-__all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs"]
+__all__ = ["ALGORITHMS", "check_learning_settings", "load_hyperparams", "parse_policy_kwargs"]
 
 #: Algorithms ``consensus-env train`` knows (see :mod:`training.learners`).
 ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
@@ -197,4 +197,59 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
     if isinstance(out.get("normalize"), str):
         # RL Zoo writes e.g. normalize: "dict(norm_obs=True, norm_reward=False)".
         out["normalize"] = parse_policy_kwargs(out["normalize"])
+    check_learning_settings(out, f"{p}: ")
     return out
+
+
+def _in_range(where: str, name: str, value: Any, low: float, high: float, open_low: bool) -> None:
+    ok = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
+    ok = ok and bool(np.isfinite(value)) and (value > low if open_low else value >= low)
+    if not (ok and value <= high):
+        lo = f"({low}" if open_low else f"[{low}"
+        raise ValueError(
+            f"{where}{name} must be a number in {lo}, {high}], found {excerpt(value)}"
+        )
+
+
+def check_learning_settings(hp: dict[str, Any], where: str = "") -> None:
+    """Refuse settings that SB3 accepts but that train nonsense without a word.
+
+    ``gamma`` and ``gae_lambda`` in ``[0, 1]`` (a discount above 1 sums a
+    growing series); ``normalize``'s ``clip_obs`` / ``clip_reward`` ``> 0``
+    (``clip_obs = -1`` turns every observation into ``-1``), its ``gamma`` in
+    ``[0, 1]`` and ``epsilon > 0``; ``policy_kwargs``' ``net_arch`` layers
+    positive integers (a layer of width 0 or -5 is no network), as a list or
+    as ``dict(pi=[...], vf=[...], qf=[...])``.
+
+    Raises
+    ------
+    ValueError
+        Naming the setting, the range and the value found.
+    """
+    for name in ("gamma", "gae_lambda"):
+        if name in hp:
+            _in_range(where, name, hp[name], 0.0, 1.0, False)
+    norm = hp.get("normalize")
+    if isinstance(norm, dict):
+        for name in ("clip_obs", "clip_reward", "epsilon"):
+            if name in norm:
+                _in_range(where, f"normalize {name}", norm[name], 0.0, np.inf, True)
+        if "gamma" in norm:
+            _in_range(where, "normalize gamma", norm["gamma"], 0.0, 1.0, False)
+    arch = (hp.get("policy_kwargs") or {}).get("net_arch")
+    if arch is None:
+        return
+    layers = (
+        {"net_arch": arch}
+        if not isinstance(arch, dict)
+        else {f"net_arch {k}": v for k, v in arch.items()}
+    )
+    for name, widths in layers.items():
+        good = isinstance(widths, list | tuple) and all(
+            isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
+        )
+        if not good:
+            raise ValueError(
+                f"{where}policy_kwargs {name} must be a list of layer widths (integers >= 1), "
+                f"found {excerpt(widths)}"
+            )

@@ -56,6 +56,12 @@ def monte_carlo_summary(
     bound = noise.bind(net, sc.state_dim)
     kstar = k_star_sigma_bar(net, bound, sc.state_dim)
     if gain is None or gain == "k_star":
+        if not np.isfinite(kstar):
+            raise ValueError(
+                f"the default gain k* = N / (2 (N-1) sigma_bar^2) is infinite for sigma_bar = "
+                f"{bound.sigma_bar:g} (noise-free scenario {sc.name!r}); give a gain "
+                "(--gain) or a sigma > 0"
+            )
         gain = kstar
     elif gain == "small_gain":
         gain = small_gain_policy(sc).gain
