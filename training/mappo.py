@@ -615,12 +615,39 @@ class TorchRLPolicy(Policy):
     #: It acts on the per-agent env (``evaluate`` checks it against the scenario).
     multi_agent = True
 
-    def __init__(self, actor: Any, observation_options: dict[str, Any], name: str = "MAPPO"):
+    def __init__(
+        self,
+        actor: Any,
+        observation_options: dict[str, Any],
+        name: str = "MAPPO",
+        *,
+        obs_dim: int | None = None,
+        n_agents: int | None = None,
+        source: Path | None = None,
+    ):
         self.actor = actor
         self.observation_options = {
             k: v for k, v in observation_options.items() if k != "reward_scope"
         }
         self.name = name
+        # What the actor was trained on: an observation of another length (another
+        # graph's degree) would fail deep inside the network; the GNN actor also
+        # fixes the number of agents.
+        self._obs_dim, self._n_agents, self._source = obs_dim, n_agents, source
+
+    def _check_fits(self, shape: tuple[int, ...]) -> None:
+        want_d, want_n = self._obs_dim, self._n_agents
+        if (want_d is None or shape[-1] == want_d) and (want_n is None or shape[-2] == want_n):
+            return
+        trained = f"observations of length {want_d}" + (
+            f" from {want_n} agents" if want_n is not None else ""
+        )
+        raise ValueError(
+            f"MAPPO weights {self._source or self.name} were trained on {trained}; this "
+            f"scenario gives {shape[-2]} agents with observations of length {shape[-1]} "
+            "(another graph or observation options): evaluate it on the scenario it was "
+            "trained on"
+        )
 
     def act(self, obs: np.ndarray, ctx: StepContext) -> np.ndarray:
         import torch
@@ -628,6 +655,7 @@ class TorchRLPolicy(Policy):
         from torchrl.envs.utils import ExplorationType, set_exploration_type
 
         o = torch.as_tensor(np.asarray(obs, dtype=np.float32))
+        self._check_fits(tuple(o.shape))
         td = TensorDict({("agent", "observation"): o}, batch_size=o.shape[:1])
         with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
             out = self.actor(td)
@@ -689,7 +717,14 @@ def load_mappo_policy(model_path: Path, *, name: str = "MAPPO") -> TorchRLPolicy
     except (RuntimeError, TypeError, KeyError) as exc:
         first = str(exc).strip().splitlines()[0]
         raise ValueError(f"MAPPO weights {model_path} do not fit {meta_path}: {first}") from None
-    return TorchRLPolicy(actor, meta["env_kwargs"], name=name)
+    return TorchRLPolicy(
+        actor,
+        meta["env_kwargs"],
+        name=name,
+        obs_dim=int(meta["obs_dim"]),
+        n_agents=int(meta["n_agents"]) if meta.get("neighbours") is not None else None,
+        source=model_path,
+    )
 
 
 def run_mappo_cli(args: Any) -> int:

@@ -285,3 +285,16 @@ def test_a_corrupt_state_pickle_is_named(trained: Path, tmp_path: Path) -> None:
     (run / "model.zip").unlink()
     with pytest.raises(ValueError, match=r"state\.pkl is corrupt"):
         train(cfg, resume=True)
+
+
+def test_a_model_whose_policy_json_names_another_algorithm(trained: Path, tmp_path: Path) -> None:
+    from consensus_env.scenarios import get_scenario
+    from training.compare import load_rl_policy
+
+    copy = tmp_path / "sac"
+    copy.mkdir()
+    shutil.copy(trained / "model.zip", copy / "model.zip")
+    meta = json.loads((trained / "policy.json").read_text())
+    (copy / "policy.json").write_text(json.dumps({**meta, "algo": "sac", "normalize": False}))
+    with pytest.raises(ValueError, match=r"model file .*sac/model\.zip is corrupt or not a sac"):
+        load_rl_policy(copy / "model.zip", None, get_scenario("ring10", **FAST))

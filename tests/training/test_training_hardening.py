@@ -83,3 +83,27 @@ def test_evaluate_one_episode_writes_no_nan(tmp_path: Path) -> None:
     assert rows[1]["return_ci"] == ""  # undefined, as results.json's null
     data = json.loads((out / "results.json").read_text())
     assert data["policies"][1]["return_ci"] is None
+
+
+def test_mappo_weights_on_another_graph_are_refused_by_name(tmp_path: Path) -> None:
+    pytest.importorskip("torchrl")
+    from consensus_env.scenarios import get_scenario
+    from training.evaluate import rollout
+    from training.mappo import MAPPOConfig, load_mappo_policy, train_mappo
+
+    fast = dict(horizon=0.5, control_interval=0.1, substeps=5)
+    tiny = dict(
+        total_frames=50,
+        num_envs=5,
+        frames_per_batch=50,
+        minibatch_size=25,
+        num_epochs=1,
+        eval_every=0,
+    )
+    sc = get_scenario("hetero_ring10", **fast)
+    res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path / "m", **tiny))
+    pol = load_mappo_policy(res.model_path)
+    rollout(pol, sc, episodes=2, seed=0, multi_agent=True)  # its own scenario plays
+    other = get_scenario("hetero_star8", **fast)  # another degree: another observation length
+    with pytest.raises(ValueError, match=r"mappo\.pt were trained on observations of length"):
+        rollout(pol, other, episodes=2, seed=0, multi_agent=True)
