@@ -439,6 +439,9 @@ def run_sweep(
             raise ValueError(f"seed (--search-seed) must be an integer >= 0, found {seed!r}")
     if executor == "ray":
         require_ray()
+        from training.sweep_resources import check_address
+
+        check_address(address)  # before the folder is claimed: nothing is written
     if out_dir is not None:
         out = Path(out_dir)
     else:  # the name comes from a file: one path component, never a path

@@ -222,6 +222,14 @@ def tune_execute(
             kwargs["address"] = address
         ray.init(**kwargs)
         started = True
+    from training.sweep_resources import check_cluster_fits, cluster_nodes
+
+    try:  # a request no node can satisfy would be queued forever
+        check_cluster_fits(spec.runs if search != "grid" else pending, cluster_nodes())
+    except ValueError:
+        if started:
+            ray.shutdown()
+        raise
     # Tune's console output (experiment tables, per-trial results, tracebacks of
     # failed trials) would bury the sweep's own bar and table; every trial's
     # outcome, traceback included, is in its run folder and in Tune's experiment.
