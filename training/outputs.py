@@ -39,7 +39,7 @@ PICKLE_SUFFIXES = (".pkl", ".pickle")
 
 
 class _Recorder(Protocol):
-    path: Path
+    root: Path
 
     def record(self, path: Path, *, digest: str | None = None) -> None: ...
 
@@ -70,12 +70,10 @@ def record_output(path: str | os.PathLike, *, is_dir: bool = False) -> None:
     outer run lists the inner folder as a whole when it ends.
     """
     p = Path(path).absolute()
-    holders = [
-        f for f in _ACTIVE if Path(f.path).absolute() in p.parents and p != Path(f.path).absolute()
-    ]
+    holders = [f for f in _ACTIVE if f.root in p.parents]
     if not holders:
         return
-    folder = max(holders, key=lambda f: len(Path(f.path).absolute().parts))
+    folder = max(holders, key=lambda f: len(f.root.parts))
     digest = None
     if not is_dir and p.suffix in PICKLE_SUFFIXES and p.is_file():
         digest = sha256_of(p)

@@ -144,6 +144,8 @@ class RunFolder:
         marker: dict[str, Any] | None = None,
     ) -> None:
         self.path = path
+        #: ``path`` made absolute at the claim (a later ``chdir`` does not move it).
+        self.root = path.absolute()
         self.run_id = run_id
         self.resumed = resumed
         self._fd = lock_fd
@@ -162,7 +164,7 @@ class RunFolder:
 
     def record(self, path: Path, *, digest: str | None = None) -> None:
         """List ``path`` (inside the folder) in ``run.json``, with a pickle's SHA-256."""
-        rel = Path(path).absolute().relative_to(self.path.absolute()).as_posix()
+        rel = Path(path).absolute().relative_to(self.root).as_posix()
         files, hashes = self._marker["files"], self._marker["sha256"]
         if rel in files and hashes.get(rel) == digest:
             return
