@@ -23,6 +23,7 @@ PACKAGES = ("consensus_env", "agents", "training")
 #: docs/architecture.md, which test_the_documented_table_is_this_one compares.
 LAYERS: dict[str, int] = {
     "consensus_env/constants.py": 0,
+    "consensus_env/errors.py": 0,
     "consensus_env/safe_yaml.py": 0,
     "consensus_env/lazy.py": 0,
     "consensus_env/plotting.py": 0,

@@ -33,6 +33,7 @@ episodes whose ``||delta||^2`` ever rose above its start.
 from __future__ import annotations
 
 import csv
+import io
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,12 +44,26 @@ import numpy as np
 from agents.base import Policy, StepContext
 from consensus_env.plotting import label_axes, save_figure
 from consensus_env.scenario.spec import Scenario
+from training.outputs import atomic_write_text
 from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 
 __all__ = ["EvaluationReport", "PolicyRollouts", "evaluate", "mean_ci", "rollout"]
 
 Z95 = 1.959963984540054
+
+
+def _bracket(low: float, high: float, fmt: str) -> str:
+    """``[low, high]``, or a note when the interval is undefined (one episode)."""
+    if not (np.isfinite(low) and np.isfinite(high)):
+        return "(no CI: too few episodes)"
+    return f"[{low:{fmt}}, {high:{fmt}}]"
+
+
+def _csv_cell(value: Any) -> Any:
+    if isinstance(value, float | np.floating) and np.isnan(value):
+        return ""
+    return value
 
 
 @dataclass
@@ -320,8 +335,8 @@ class EvaluationReport:
             "P(‖δ‖² ever > start) |\n|---|---|---|---|---|---|---|---|\n"
         )
         lines = [
-            f"| {r['policy']} | [{r['return_boot_low']:.4f}, {r['return_boot_high']:.4f}] | "
-            f"[{r['paired_boot_low']:+.4f}, {r['paired_boot_high']:+.4f}] | "
+            f"| {r['policy']} | {_bracket(r['return_boot_low'], r['return_boot_high'], '.4f')} | "
+            f"{_bracket(r['paired_boot_low'], r['paired_boot_high'], '+.4f')} | "
             f"{r['return_median']:.4f} | {r['return_q10']:.4f} | {r['return_q01']:.4f} | "
             f"{r['return_cvar95']:.4f} | {100 * r['exceed_start_fraction']:.1f}% |"
             for r in self.rows
@@ -332,18 +347,24 @@ class EvaluationReport:
         """Write ``table.md``, ``results.csv``, ``results.json`` and PNG plots."""
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        (out / "table.md").write_text(
+        # Each file atomically: a full disk leaves the earlier file or none, never
+        # a truncated one in a folder that looks finished; results.json last.
+        atomic_write_text(
+            out / "table.md",
             f"Scenario `{self.scenario}`, {self.episodes} common-random-number episodes "
             f"(seeds {self.seed}..{self.seed + self.episodes - 1}).\n\n"
             + self.table()
             + "\nTails (returns are rewards: q10/q01 are the 90 %/99 % cost quantiles, "
-            "CVaR95 the mean of the worst 5 % of episodes).\n\n" + self.tail_table()
+            "CVaR95 the mean of the worst 5 % of episodes).\n\n" + self.tail_table(),
         )
-        with open(out / "results.csv", "w", newline="") as fh:
-            writer = csv.DictWriter(fh, fieldnames=list(self.rows[0]))
-            writer.writeheader()
-            writer.writerows(self.rows)
-        (out / "results.json").write_text(
+        buf = io.StringIO(newline="")
+        writer = csv.DictWriter(buf, fieldnames=list(self.rows[0]))
+        writer.writeheader()
+        # An undefined entry (a CI of one episode) is empty, as results.json's null.
+        writer.writerows({k: _csv_cell(v) for k, v in r.items()} for r in self.rows)
+        atomic_write_text(out / "results.csv", buf.getvalue())
+        atomic_write_text(
+            out / "results.json",
             strict_json_dumps(
                 {
                     "scenario": self.scenario,
@@ -365,7 +386,7 @@ class EvaluationReport:
                 },
                 indent=2,
                 default=float,
-            )
+            ),
         )
         return [out / "table.md", out / "results.csv", out / "results.json", *_plots(self, out)]
 

@@ -28,9 +28,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from consensus_env.safe_yaml import load_yaml_unique
+from consensus_env.safe_yaml import excerpt, load_yaml_unique
 
-__all__ = ["ALGORITHMS", "load_hyperparams", "parse_policy_kwargs", "read_settings"]
+__all__ = [
+    "ALGORITHMS",
+    "check_learning_settings",
+    "load_hyperparams",
+    "parse_policy_kwargs",
+    "read_settings",
+]
 
 #: Algorithms ``consensus-env train`` knows (see :mod:`training.learners.registry`).
 ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
@@ -60,7 +66,7 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
             tree = ast.parse(value.strip(), mode="eval").body
         except SyntaxError as exc:
             raise ValueError(
-                f"policy_kwargs is not a valid expression: {value!r} ({exc})"
+                f"policy_kwargs is not a valid expression: {excerpt(value)} ({exc})"
             ) from None
         if isinstance(tree, ast.Dict):
             out = {ast.literal_eval(k): v for k, v in zip(tree.keys, tree.values, strict=True)}
@@ -73,18 +79,20 @@ def parse_policy_kwargs(value: Any) -> dict[str, Any]:
             out = {kw.arg: kw.value for kw in tree.keywords}
         else:
             raise ValueError(
-                f"policy_kwargs must look like 'dict(key=value, ...)', found {value!r}"
+                f"policy_kwargs must look like 'dict(key=value, ...)', found {excerpt(value)}"
             )
         for key, node in list(out.items()):
             if isinstance(node, ast.AST):
                 out[key] = _literal_or_activation(node, value)
     else:
-        raise ValueError(f"policy_kwargs must be a mapping or a string, found {value!r}")
+        raise ValueError(f"policy_kwargs must be a mapping or a string, found {excerpt(value)}")
     act = out.get("activation_fn")
     if isinstance(act, str):
         name = act.split(".")[-1]
         if name not in _ACTIVATIONS:
-            raise ValueError(f"activation_fn must be one of nn.{_ACTIVATIONS}, found {act!r}")
+            raise ValueError(
+                f"activation_fn must be one of nn.{_ACTIVATIONS}, found {excerpt(act)}"
+            )
         out["activation_fn"] = getattr(nn, name)
     return out
 
@@ -101,7 +109,7 @@ def _literal_or_activation(node: ast.AST, text: str) -> Any:
     except ValueError:
         raise ValueError(
             f"policy_kwargs may hold only literals and nn.<Activation>, found "
-            f"{ast.unparse(node)!r} in {text!r}"
+            f"{excerpt(ast.unparse(node))} in {excerpt(text)}"
         ) from None
 
 
@@ -118,7 +126,7 @@ def _check_env_kwargs(path: Path, env_id: str, value: Any) -> None:
         raise ValueError(
             f"{path}: env_kwargs of {env_id!r} are not applied by this harness except the "
             f"observation options {list(OBSERVATION_OPTION_NAMES)} of {NOISY_CONSENSUS_ID}; "
-            f"put scenario fields in a scenario file (--scenario) instead, found {value!r}"
+            f"put scenario fields in a scenario file (--scenario) instead, found {excerpt(value)}"
         )
 
 
@@ -170,7 +178,9 @@ def read_settings(
         raise ValueError(f"{p} has no settings for env id {env_id!r}; it has {sorted(data)}")
     block = data[env_id]
     if not isinstance(block, dict):
-        raise ValueError(f"settings of {env_id!r} in {p} must be a mapping, found {block!r}")
+        raise ValueError(
+            f"settings of {env_id!r} in {p} must be a mapping, found {excerpt(block)}"
+        )
     return p, dict(block)
 
 
@@ -203,14 +213,69 @@ def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> 
         try:
             total = float(raw)
         except (TypeError, ValueError):
-            raise ValueError(f"{p}: n_timesteps must be a number, found {raw!r}") from None
+            raise ValueError(f"{p}: n_timesteps must be a number, found {excerpt(raw)}") from None
         if not (np.isfinite(total) and 1 <= total <= 2**62):
-            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {raw!r}")
+            raise ValueError(f"{p}: n_timesteps must be in [1, 2**62], found {excerpt(raw)}")
         out["n_timesteps"] = int(total)
     if "n_envs" in out and (not isinstance(out["n_envs"], int) or out["n_envs"] < 1):
-        raise ValueError(f"n_envs must be a positive integer, found {out['n_envs']!r}")
+        raise ValueError(f"n_envs must be a positive integer, found {excerpt(out['n_envs'])}")
     out["policy_kwargs"] = parse_policy_kwargs(out.get("policy_kwargs"))
     if isinstance(out.get("normalize"), str):
         # RL Zoo writes e.g. normalize: "dict(norm_obs=True, norm_reward=False)".
         out["normalize"] = parse_policy_kwargs(out["normalize"])
+    check_learning_settings(out, f"{p}: ")
     return out
+
+
+def _in_range(where: str, name: str, value: Any, low: float, high: float, open_low: bool) -> None:
+    ok = not isinstance(value, bool) and isinstance(value, int | float | np.integer | np.floating)
+    ok = ok and bool(np.isfinite(value)) and (value > low if open_low else value >= low)
+    if not (ok and value <= high):
+        lo = f"({low}" if open_low else f"[{low}"
+        raise ValueError(
+            f"{where}{name} must be a number in {lo}, {high}], found {excerpt(value)}"
+        )
+
+
+def check_learning_settings(hp: dict[str, Any], where: str = "") -> None:
+    """Refuse settings that SB3 accepts but that train nonsense without a word.
+
+    ``gamma`` and ``gae_lambda`` in ``[0, 1]`` (a discount above 1 sums a
+    growing series); ``normalize``'s ``clip_obs`` / ``clip_reward`` ``> 0``
+    (``clip_obs = -1`` turns every observation into ``-1``), its ``gamma`` in
+    ``[0, 1]`` and ``epsilon > 0``; ``policy_kwargs``' ``net_arch`` layers
+    positive integers (a layer of width 0 or -5 is no network), as a list or
+    as ``dict(pi=[...], vf=[...], qf=[...])``.
+
+    Raises
+    ------
+    ValueError
+        Naming the setting, the range and the value found.
+    """
+    for name in ("gamma", "gae_lambda"):
+        if name in hp:
+            _in_range(where, name, hp[name], 0.0, 1.0, False)
+    norm = hp.get("normalize")
+    if isinstance(norm, dict):
+        for name in ("clip_obs", "clip_reward", "epsilon"):
+            if name in norm:
+                _in_range(where, f"normalize {name}", norm[name], 0.0, np.inf, True)
+        if "gamma" in norm:
+            _in_range(where, "normalize gamma", norm["gamma"], 0.0, 1.0, False)
+    arch = (hp.get("policy_kwargs") or {}).get("net_arch")
+    if arch is None:
+        return
+    layers = (
+        {"net_arch": arch}
+        if not isinstance(arch, dict)
+        else {f"net_arch {k}": v for k, v in arch.items()}
+    )
+    for name, widths in layers.items():
+        good = isinstance(widths, list | tuple) and all(
+            isinstance(w, int) and not isinstance(w, bool) and w >= 1 for w in widths
+        )
+        if not good:
+            raise ValueError(
+                f"{where}policy_kwargs {name} must be a list of layer widths (integers >= 1), "
+                f"found {excerpt(widths)}"
+            )

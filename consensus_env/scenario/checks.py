@@ -53,7 +53,10 @@ def number(key: str, value: Any, *, low: float | None = None, strict: bool = Fal
             )
     if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
         fail(key, "a number", value)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:  # an integer of hundreds of digits
+        fail(key, "a finite number", f"an integer of {len(str(abs(int(value))))} digits")
     if not math.isfinite(v):
         fail(key, "a finite number", value)
     if low is not None and (v < low or (strict and v == low)):

@@ -58,6 +58,8 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.constants import NAMED_TOPOLOGY_MAX_AGENTS
+from consensus_env.errors import UnexpectedKeywordError, unexpected_keyword_text
 from consensus_env.model.network import TOPOLOGIES, Network, check_topology_params, make_network
 from consensus_env.model.noise import (
     COUPLINGS,
@@ -301,12 +303,17 @@ class Scenario:
         integer("substeps", self.substeps, 1)
         choice("init", self.init, INIT_KINDS)
         number("init_scale", self.init_scale, low=0.0, strict=True)
+        if float(self.init_scale) > SCALE_LIMIT:
+            # The squared disagreement of the start state must stay finite.
+            fail("init_scale", f"a number <= {SCALE_LIMIT:g}", self.init_scale)
         if self.init == "fixed":
             s = np.asarray(self.init_state, dtype=float) if self.init_state else None
             if s is None or s.ndim != 2 or s.shape[1] != self.state_dim:
                 fail("init_state", f"an (N, {self.state_dim}) list for init='fixed'", s)
             if not np.all(np.isfinite(s)):
                 fail("init_state", "finite entries", self.init_state)
+            if np.max(np.abs(s)) > SCALE_LIMIT:
+                fail("init_state", f"entries of magnitude <= {SCALE_LIMIT:g}", "larger entries")
         for key in ("gain_low", "gain_high"):
             if getattr(self, key) is not None:
                 number(key, getattr(self, key))
@@ -399,9 +406,22 @@ class Scenario:
             check_topology_params(self.graph, params)
         except TypeError as exc:
             raise ValueError(f"scenario field 'graph_params': {exc}") from None
+        for key, value in params.items():
+            # A huge integer (hundreds of digits) would overflow float arithmetic
+            # long before a graph of it could be built.
+            if isinstance(value, int | np.integer) and abs(int(value)) > 10**18:
+                digits = len(str(abs(int(value))))
+                fail(f"graph_params {key}", "an integer of at most 18 digits", f"{digits} digits")
         for key, low in (("num_agents", 2), ("rows", 1), ("cols", 1)):
             if key in params:
                 integer(f"graph_params {key}", params[key], low)
+        n_agents = self.num_agents
+        if n_agents > NAMED_TOPOLOGY_MAX_AGENTS:
+            fail(
+                "graph_params",
+                f"at most {NAMED_TOPOLOGY_MAX_AGENTS} agents for a named topology",
+                f"{n_agents} agents",
+            )
         takes_seed = "seed" in inspect.signature(TOPOLOGIES[self.graph]).parameters
         if takes_seed and not self.resample_graph and params.get("seed") is None:
             fail(
@@ -636,7 +656,9 @@ PRESETS: Mapping[str, Scenario] = _PresetTable(_PRESETS)
 del _PRESETS
 
 
-def check_fields(keys: Iterable[str], *, what: str = "scenario key(s)", extra: str = "") -> None:
+def check_fields(
+    keys: Iterable[str], *, what: str = "scenario key(s)", extra: str = "", keyword: bool = False
+) -> None:
     """Reject names that are not :class:`Scenario` fields.
 
     Parameters
@@ -648,17 +670,27 @@ def check_fields(keys: Iterable[str], *, what: str = "scenario key(s)", extra: s
         ``"environment argument(s)"``).
     extra : str
         Appended to the list of valid names (e.g. ``" (or render_mode)"``).
+    keyword : bool
+        The names are keyword arguments of a call (not keys of a file or
+        mapping): the error is then an :class:`~consensus_env.errors.UnexpectedKeywordError`
+        (a ``TypeError``, Python's convention, that is also a ``ValueError``)
+        with Python's wording, ``"got an unexpected keyword argument 'x'"``.
 
     Raises
     ------
     ValueError
         Naming the unknown keys and listing the valid ones.
+    UnexpectedKeywordError
+        The same, where ``keyword`` is true.
     """
     unknown = sorted(set(keys) - SCENARIO_FIELDS)
     if unknown:
-        raise ValueError(
-            f"unknown {what} {unknown}; valid keys are {sorted(SCENARIO_FIELDS)}{extra}"
-        )
+        valid = f"valid keys are {sorted(SCENARIO_FIELDS)}{extra}"
+        if keyword:
+            raise UnexpectedKeywordError(
+                f"unknown {what} {unknown}: {unexpected_keyword_text(unknown)}; {valid}"
+            )
+        raise ValueError(f"unknown {what} {unknown}; {valid}")
 
 
 def resolve_scenario(
@@ -695,9 +727,10 @@ def resolve_scenario(
     FileNotFoundError
         A scenario file path that does not exist.
     TypeError
-        ``scenario`` of another type.
+        ``scenario`` of another type, or an unknown keyword in ``overrides``
+        (:class:`~consensus_env.errors.UnexpectedKeywordError`, also a ValueError).
     """
-    check_fields(overrides)
+    check_fields(overrides, keyword=True)
     if isinstance(scenario, Scenario):
         base = scenario
     elif isinstance(scenario, Mapping):

@@ -61,6 +61,7 @@ from training.env_factory import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID, re
 from training.evaluate import EvaluationReport, evaluate, mean_ci
 from training.learners.sb3 import TrainConfig, TrainResult, load_checkpoint_model, train
 from training.learners.selection import CURVE_FILE, TAIL_MODEL, read_learning_curve
+from training.outputs import atomic_write_text
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
 from training.stats import bootstrap_ci
 
@@ -196,11 +197,19 @@ def adaptive_baselines(sc: Scenario) -> list[Policy]:
 
 
 def load_rl_policy(
-    model_path: Path, vecnormalize_path: Path | None, sc: Scenario, *, name: str = "PPO"
+    model_path: Path,
+    vecnormalize_path: Path | None,
+    sc: Scenario,
+    *,
+    name: str = "PPO",
+    trust_pickles: bool = False,
 ) -> SB3Policy:
     """A trained model (and its VecNormalize statistics) as a policy.
 
-    Model and statistics files are pickles: load only trusted files.
+    Model and statistics files are pickles: load only trusted files.  The
+    statistics (a plain pickle) are unpickled only when the ``run.json`` of
+    the run that wrote them lists their SHA-256, or ``trust_pickles``
+    (``--trust-pickles``) is set (:func:`training.outputs.check_pickle_trusted`).
     """
     import pickle
 
@@ -217,6 +226,9 @@ def load_rl_policy(
     meta_path = Path(model_path).parent / "policy.json"
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     if vecnormalize_path is not None and Path(vecnormalize_path).exists():
+        from training.outputs import check_pickle_trusted
+
+        check_pickle_trusted(vecnormalize_path, trust=trust_pickles)
         try:
             with open(vecnormalize_path, "rb") as fh:
                 vn = pickle.load(fh)
@@ -522,7 +534,7 @@ def _compare_in(
             "files": [_relative(f, out) for f in files],
         }
     )
-    (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
+    atomic_write_text(out / "summary.json", strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
 
 
