@@ -175,25 +175,34 @@ def adaptive_baselines(sc: Scenario) -> list[Policy]:
     Heterogeneous per-agent scenarios get ``adaptive k*`` at each agent's local
     estimate and the adaptive exact-optimal per-agent gains; scenarios with an
     unknown ``sigma`` get ``adaptive k*`` and the adaptive exact-optimal gain at
-    the pooled estimate.  None where the estimator does not apply (symmetric
-    coupling, nonlinear or matrix noise, redrawn graphs).
+    the pooled estimate.  Each is preceded by the certified adaptive ``k*``
+    (:class:`~agents.adaptive_certified.CertifiedAdaptiveKStar`: it moves from
+    the conservative ``k*`` only as the estimate's confidence allows, inside the
+    closed-loop certificate) where it applies.  None where the estimator does
+    not apply (symmetric coupling, nonlinear or matrix noise, redrawn graphs).
     """
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
+    from agents.adaptive_certified import CertifiedAdaptiveKStar
 
     multi = is_multi_agent(sc)
     hetero = multi and sc.noise == "channel"
     if not (hetero or sc.sigma_range is not None):
         return []
+    scope = "local" if hetero else "central"
+    try:
+        certified = [CertifiedAdaptiveKStar(sc, multi_agent=multi, scope=scope)]
+    except ValueError:
+        certified = []
     try:
         if multi:
-            scope = "local" if hetero else "central"
             return [
+                *certified,
                 AdaptiveKStar(sc, multi_agent=True, scope=scope),
                 AdaptiveExact(sc, multi_agent=True),
             ]
-        return [AdaptiveKStar(sc), AdaptiveExact(sc)]
+        return [*certified, AdaptiveKStar(sc), AdaptiveExact(sc)]
     except ValueError:
-        return []
+        return certified
 
 
 def load_rl_policy(
