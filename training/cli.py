@@ -170,9 +170,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     overrides = {} if args.sigma is None else {"sigma": args.sigma}
     sc = resolve_scenario(args.scenario, **overrides)
     ident = {k: getattr(args, k) for k in ("scenario", "sigma", "gain", "paths", "horizon", "dt")}
-    with claim_run_folder(
-        args.out, kind="simulate", identity=ident, overwrite=args.overwrite, resumable=False
-    ):
+    with claim_run_folder(args.out, kind="simulate", identity=ident, overwrite=args.overwrite):
         summary, res = monte_carlo_summary(
             sc,
             args.gain,
@@ -212,9 +210,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from training.rundir import claim_run_folder
 
     ident = {"quick": args.quick, "seed": args.seed}
-    with claim_run_folder(
-        args.out, kind="verify", identity=ident, overwrite=args.overwrite, resumable=False
-    ):
+    with claim_run_folder(args.out, kind="verify", identity=ident, overwrite=args.overwrite):
         run_verification(args.out, quick=args.quick, seed=args.seed)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
@@ -381,9 +377,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     sc = resolve_scenario(args.scenario)
     policies = [_policy_from_spec(s, sc, args.trust_pickles) for s in args.policies]
     ident = {k: getattr(args, k) for k in ("scenario", "policies", "episodes", "seed", "epsilon")}
-    with claim_run_folder(
-        args.out, kind="evaluate", identity=ident, overwrite=args.overwrite, resumable=False
-    ):
+    with claim_run_folder(args.out, kind="evaluate", identity=ident, overwrite=args.overwrite):
         report = evaluate(
             policies,
             sc,

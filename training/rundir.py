@@ -343,7 +343,7 @@ def claim_run_folder(
     resume: bool = False,
     overwrite: bool = False,
     arg: str = "--out",
-    resumable: bool = True,
+    resumable: bool | None = None,
 ) -> RunFolder:
     """Claim ``path`` for one run; see the module docstring.
 
@@ -360,9 +360,10 @@ def claim_run_folder(
         Continue the run in ``path`` / replace it (mutually exclusive).
     arg : str
         The argument named in error messages.
-    resumable : bool
-        Whether the command has ``--resume`` (a refusal names only the
-        options the command has).
+    resumable : bool, optional
+        Whether the command has ``--resume``; default: ``kind`` is one of
+        :data:`RESUMABLE_KINDS`.  A refusal names only the options the
+        command has.
 
     Returns
     -------
@@ -427,7 +428,7 @@ def claim_run_folder(
             if not overwrite:
                 hint = (
                     "pass --resume to continue it, --overwrite to replace it"
-                    if resumable and kind in RESUMABLE_KINDS
+                    if (kind in RESUMABLE_KINDS if resumable is None else resumable)
                     else "pass --overwrite to replace it"
                 )
                 raise RunFolderError(

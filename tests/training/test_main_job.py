@@ -71,7 +71,8 @@ def test_a_refusal_names_only_options_the_command_has(tmp_path: Path) -> None:
     from training.rundir import RunFolderError, claim_run_folder
 
     (tmp_path / "user.txt").write_text("mine")
-    with pytest.raises(RunFolderError) as err:
-        with claim_run_folder(tmp_path, kind="evaluate", identity={}, resumable=False):
-            pass
-    assert "--resume" not in str(err.value) and "--overwrite" in str(err.value)
+    for kind, resumable in (("evaluate", False), ("compare", True)):
+        with pytest.raises(RunFolderError) as err:
+            with claim_run_folder(tmp_path, kind=kind, identity={}):
+                pass
+        assert ("--resume" in str(err.value)) is resumable and "--overwrite" in str(err.value)
