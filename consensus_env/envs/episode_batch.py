@@ -122,9 +122,13 @@ class EpisodeBatch:
         )
         # Link failures, a leader, delay, discrete-time channel factors (off by default).
         self._open = OpenProblemIntervals(sc, template, b) if has_open_problem_fields(sc) else None
-        if self._open is not None and self._open.p_up is not None and backend == "numba":
+        if (
+            self._open is not None
+            and self._open.p_up is not None
+            and not self._sde.ops.supports_channel_weight
+        ):
             raise ValueError(
-                f"scenario {sc.name!r} has link_failure, which backend='numba' does not apply "
+                f"scenario {sc.name!r} has link_failure, which backend={backend!r} does not apply "
                 "(no channel weights); use backend='numpy' or 'torch'"
             )
         e = template.num_channels

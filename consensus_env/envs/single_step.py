@@ -50,7 +50,7 @@ def unsupported(engine: EpisodeBatch) -> str | None:
     sc = engine.scenario
     if engine.num_envs != 1:
         return "more than one episode"
-    if engine.sde_of(0).backend != "numba":
+    if not engine.sde_of(0).ops.compiled_interval_kernel:
         return f"backend {engine.sde_of(0).backend!r} (the fused step is compiled with numba)"
     if engine.dtype != np.float64:
         return f"dtype {engine.dtype}"

@@ -23,7 +23,8 @@ import numpy as np
 from consensus_env.model.gains import parse_gain
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
-from consensus_env.sim.dynamics import ConsensusSDE, disagreement
+from consensus_env.sim.results import disagreement
+from consensus_env.sim.sde import ConsensusSDE
 
 __all__ = ["LyapunovEstimate", "sample_lyapunov_exponent"]
 
@@ -121,44 +122,10 @@ def sample_lyapunov_exponent(
             "renormalisation needs linear noise f_ji(x) = Sigma_ji x (the delta dynamics "
             "must be homogeneous); found a nonlinear intensity function"
         )
-    if not (horizon > 0 and dt > 0 and interval >= dt):
-        raise ValueError("need horizon > 0, dt > 0 and interval >= dt")
-    burn = horizon / 10 if burn_in is None else float(burn_in)
-    if not 0 <= burn < horizon:
-        raise ValueError(f"burn_in must lie in [0, horizon), found {burn}")
-    substeps = max(1, round(interval / dt))
-    h = interval / substeps
-    n_int = max(1, round(horizon / interval))
-    n_burn = round(burn / interval)
-    if n_burn >= n_int:
-        raise ValueError(
-            f"burn_in = {burn} rounds to {n_burn} renormalisation intervals of {interval}, "
-            f"which leaves none of the {n_int} in horizon = {horizon} to average; lower "
-            "burn_in or lengthen the horizon"
-        )
+    substeps, h, n_int, n_burn, burn = _schedule(horizon, dt, interval, burn_in)
     rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
-    # No batch axis here: (N,) / (N, n, n) are per agent (consensus_env.model.gains'
-    # shape rule), handed to the batched integrator as (1, N) / (1, N, n, n).
-    form, value = parse_gain(gain, gain_matrix, num_agents=network.num_agents, state_dim=state_dim)
-    g, gm = (value, None) if gain is not None else (None, value)
-    if form == "agent":
-        g = value[None]
-    elif form == "agent_matrix":
-        gm = value[None]
-    x = disagreement(rng.standard_normal((paths, network.num_agents, state_dim)))
-    x /= np.sqrt((x**2).sum(axis=(1, 2)))[:, None, None]
-    logs = np.zeros(paths)
-    for it in range(n_int):
-        res = sde.step(x, interval, substeps, rng, gain=g, gain_matrix=gm)
-        if res.diverged.any():
-            raise FloatingPointError(
-                "a path overflowed within one renormalisation interval; reduce interval"
-            )
-        d = disagreement(res.state)
-        norm = np.sqrt((d**2).sum(axis=(1, 2)))
-        if it >= n_burn:
-            logs += np.log(norm)
-        x = d / norm[:, None, None]
+    g, gm = _system_gain(network, state_dim, gain, gain_matrix)
+    logs = _renormalised_logs(sde, rng, paths, interval, substeps, n_int, n_burn, g, gm)
     per_path = logs / ((n_int - n_burn) * interval)
     est = float(per_path.mean())
     se = float(per_path.std(ddof=1) / np.sqrt(paths)) if paths > 1 else np.inf
@@ -189,3 +156,69 @@ def sample_lyapunov_exponent(
         burn_in=n_burn * interval,
         half_step=half,
     )
+
+
+def _schedule(
+    horizon: float, dt: float, interval: float, burn_in: float | None
+) -> tuple[int, float, int, int, float]:
+    """``(substeps, h, intervals, burn-in intervals, burn_in)`` of a run, checked."""
+    if not (horizon > 0 and dt > 0 and interval >= dt):
+        raise ValueError("need horizon > 0, dt > 0 and interval >= dt")
+    burn = horizon / 10 if burn_in is None else float(burn_in)
+    if not 0 <= burn < horizon:
+        raise ValueError(f"burn_in must lie in [0, horizon), found {burn}")
+    substeps = max(1, round(interval / dt))
+    h = interval / substeps
+    n_int = max(1, round(horizon / interval))
+    n_burn = round(burn / interval)
+    if n_burn >= n_int:
+        raise ValueError(
+            f"burn_in = {burn} rounds to {n_burn} renormalisation intervals of {interval}, "
+            f"which leaves none of the {n_int} in horizon = {horizon} to average; lower "
+            "burn_in or lengthen the horizon"
+        )
+    return substeps, h, n_int, n_burn, burn
+
+
+def _system_gain(network: Network, state_dim: int, gain: Any, gain_matrix: Any) -> tuple[Any, Any]:
+    """One system's gain for the batched integrator: ``(N,)`` / ``(N, n, n)`` are per
+    agent here (no batch axis, :mod:`consensus_env.model.gains`' shape rule), handed
+    on as ``(1, N)`` / ``(1, N, n, n)``."""
+    form, value = parse_gain(gain, gain_matrix, num_agents=network.num_agents, state_dim=state_dim)
+    g, gm = (value, None) if gain is not None else (None, value)
+    if form == "agent":
+        g = value[None]
+    elif form == "agent_matrix":
+        gm = value[None]
+    return g, gm
+
+
+def _renormalised_logs(
+    sde: ConsensusSDE,
+    rng: np.random.Generator,
+    paths: int,
+    interval: float,
+    substeps: int,
+    n_int: int,
+    n_burn: int,
+    g: Any,
+    gm: Any,
+) -> np.ndarray:
+    """``sum log||delta||`` per path over the intervals after burn-in, ``delta``
+    renormalised to unit norm (average removed) after every interval."""
+    net, n = sde.network, sde.state_dim
+    x = disagreement(rng.standard_normal((paths, net.num_agents, n)))
+    x /= np.sqrt((x**2).sum(axis=(1, 2)))[:, None, None]
+    logs = np.zeros(paths)
+    for it in range(n_int):
+        res = sde.step(x, interval, substeps, rng, gain=g, gain_matrix=gm)
+        if res.diverged.any():
+            raise FloatingPointError(
+                "a path overflowed within one renormalisation interval; reduce interval"
+            )
+        d = disagreement(res.state)
+        norm = np.sqrt((d**2).sum(axis=(1, 2)))
+        if it >= n_burn:
+            logs += np.log(norm)
+        x = d / norm[:, None, None]
+    return logs

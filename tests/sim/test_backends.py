@@ -16,7 +16,7 @@ import sys
 import numpy as np
 import pytest
 
-import consensus_env.sim.dynamics as dynamics
+import consensus_env.sim.layouts as layouts
 from consensus_env.exact.dense import em_second_moment
 from consensus_env.model.network import make_network
 from consensus_env.model.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
@@ -27,7 +27,7 @@ torch = pytest.importorskip("torch")
 
 @pytest.fixture(params=["dense", "sparse"])
 def layout(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
-    monkeypatch.setattr(dynamics, "DENSE_AGENTS", 10**6 if request.param == "dense" else 0)
+    monkeypatch.setattr(layouts, "DENSE_AGENTS", 10**6 if request.param == "dense" else 0)
     return request.param
 
 

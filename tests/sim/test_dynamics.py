@@ -15,7 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import consensus_env.sim.dynamics as dynamics
+import consensus_env.sim.layouts as layouts
 from consensus_env.model.network import Network, make_network
 from consensus_env.model.noise import ChannelNoise, FunctionNoise, HomogeneousNoise, MatrixNoise
 from consensus_env.sim.dynamics import ConsensusSDE, disagreement, simulate
@@ -106,7 +106,7 @@ def em_moment_oracle(a, gs, x0, h, steps):
 @pytest.fixture(params=["dense", "sparse"])
 def layout(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> str:
     """Run a test with the batch-major dense layout and the agent-major sparse one."""
-    monkeypatch.setattr(dynamics, "DENSE_AGENTS", 10**6 if request.param == "dense" else 0)
+    monkeypatch.setattr(layouts, "DENSE_AGENTS", 10**6 if request.param == "dense" else 0)
     return request.param
 
 
