@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.exact.dense import MomentEngine
+from consensus_env.exact.engine import MomentEngine
 
 __all__ = ["em_sequence_cost"]
 

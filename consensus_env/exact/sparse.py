@@ -51,6 +51,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from consensus_env.exact.optimise import minimise_gains
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel, bind_noise
 
@@ -367,7 +368,6 @@ class SparseEMMoments:
         cost's gain argument and ``reduce`` the cost's gradient back) uses the
         adjoint gradient.
         """
-        from consensus_env.exact.dense import minimise_gains
 
         lo, hi = bounds if bounds is not None else self.default_bounds()
         t0, count = time.perf_counter(), [0]
