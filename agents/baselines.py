@@ -46,6 +46,7 @@ import numpy as np
 from agents.base import AgentGains, ConstantGain, GainSchedule, OracleGain
 from consensus_env.constants import TINY
 from consensus_env.exact.dense import GainOptimum, MomentEngine, minimise_gains
+from consensus_env.exact.returns import em_schedule_return
 from consensus_env.exact.schedule_gradient import em_sequence_cost
 from consensus_env.model.network import Network
 from consensus_env.scenario.open_problem_fields import has_open_problem_fields
@@ -186,28 +187,7 @@ def exact_expected_return(
     # the env's effort: squared gain of each step averaged over agents, summed in order
     per_step = np.mean((ks**2).reshape(ks.shape[0], -1), axis=1)
     effort = scenario.effort_weight * float(sum(per_step.tolist()))
-    if eng.dense:
-        # One matrix per distinct gain for a whole control interval.
-        w_msd, w_drift = eng.readouts()
-        weight = w_msd + scenario.drift_weight * w_drift
-        vec = q.ravel()
-        ops: dict[bytes, np.ndarray] = {}
-        total = 0.0
-        for k in ks:
-            key = np.atleast_1d(k).tobytes()
-            if key not in ops:
-                ops[key] = eng.em_interval_operator(k, scenario.dt, scenario.substeps)
-            vec = ops[key] @ vec
-            total -= float(weight @ vec)
-            if not np.isfinite(total):
-                return -np.inf
-        return total - effort
-    total = 0.0
-    for k in ks:
-        moments, q = eng.em_propagate(eng.gains(k), q, scenario.dt, scenario.substeps)
-        total -= moments.msd[-1] + scenario.drift_weight * moments.drift_ms[-1]
-        if not np.isfinite(total):
-            return -np.inf
+    total = em_schedule_return(eng, q, scenario.drift_weight, scenario.dt, scenario.substeps, ks)
     return float(total) - effort
 
 

@@ -7,7 +7,7 @@ averaged over ``sigma``,
     J(k_1..k_K) = E_sigma[ E[R | sigma] ] = (1/(b-a)) int_a^b E[R | sigma] d sigma,
 
 and for the ``ms`` reward each ``E[R | sigma]`` is exact (the moment
-recursion (EM), :class:`~agents.adaptive.ExactAgentReturn`).  The integral
+recursion (EM), :class:`~agents.exact_return.ExactAgentReturn`).  The integral
 is a Gauss-Legendre quadrature over ``sigma`` (``nodes`` points; the
 integrand is smooth in ``sigma`` for stable gains).  This is the bar a
 closed-loop policy has to clear: it sees measurements from which ``sigma``
@@ -19,8 +19,8 @@ from __future__ import annotations
 import numpy as np
 from scipy import optimize
 
-from agents.adaptive import ExactAgentReturn
 from agents.base import ConstantGain, GainSchedule
+from agents.exact_return import ExactAgentReturn, best_log_gain
 from consensus_env.scenario.spec import Scenario
 
 __all__ = ["averaged_return", "exact_optimal_averaged_schedule"]
@@ -42,19 +42,11 @@ def averaged_return(
     ks = np.asarray(schedule, dtype=np.float64)
     e = exact.network.num_channels
     total = 0.0
-    with np.errstate(over="ignore", invalid="ignore"):
-        for s, w in zip(sigmas, weights, strict=True):
-            ops: dict[float, np.ndarray] = {}
-            vec = exact.q0
-            ret = 0.0
-            for k in ks:
-                if k not in ops:
-                    ops[k] = exact.interval_operator(k, np.full(e, s * s))
-                vec = ops[k] @ vec
-                ret -= float(exact.weight @ vec)
-            if not np.isfinite(ret):
-                return -np.inf
-            total += w * ret
+    for s, w in zip(sigmas, weights, strict=True):
+        ret = exact.schedule_return(ks, np.full(e, s * s))
+        if not np.isfinite(ret):
+            return -np.inf
+        total += w * ret
     effort = sc.effort_weight * float(np.sum(ks**2))
     return total - effort
 
@@ -85,15 +77,7 @@ def exact_optimal_averaged_schedule(
         r = averaged_return(exact, ks, sig, w)
         return float(np.log(-r)) if np.isfinite(r) and r < 0 else 1e3
 
-    zs = np.linspace(np.log(lo), np.log(hi), 25)
-    vals = [cost(np.full(steps, np.exp(z))) for z in zs]
-    i = int(np.argmin(vals))
-    res = optimize.minimize_scalar(
-        lambda z: cost(np.full(steps, np.exp(z))),
-        bounds=(zs[max(i - 1, 0)], zs[min(i + 1, zs.size - 1)]),
-        method="bounded",
-    )
-    z_const = float(res.x) if res.fun <= vals[i] else float(zs[i])
+    z_const = best_log_gain(lambda z: cost(np.full(steps, np.exp(z))), lo, hi)[0]
     const = ConstantGain(scenario, float(np.exp(z_const)), name="exact-optimal constant (σ-avg)")
     const.exact_value = averaged_return(exact, np.full(steps, const.gain), sig, w)
     segments = max(1, min(int(segments), steps))

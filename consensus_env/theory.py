@@ -85,35 +85,81 @@ class Condition:
 
 
 # ----------------------------------------------------------------- checks
-def _assume(
+@dataclass(frozen=True)
+class Assumptions:
+    """A theorem's standing assumptions (checked in this order by :func:`_setting`).
+
+    Attributes
+    ----------
+    coupling : {"independent", "symmetric"} or None
+        Assumption 2.2 (independent ``w_ji``) or Assumption 4.1 (``w_ji = w_ij``).
+    intensity : {"linear", "scalar", "homogeneous"} or None
+        ``f_ji(x) = Sigma_ji x``; ``f_ji(x) = sigma_ji x``; ``f_ji(x) = sigma x``.
+    connected : bool
+        The graph is connected (``l_2(L) > 0``).
+    """
+
+    coupling: str | None = None
+    intensity: str | None = None
+    connected: bool = False
+
+
+_ANY = Assumptions()
+_LINEAR = Assumptions(intensity="linear")
+_INDEPENDENT = Assumptions(coupling="independent")
+_INDEPENDENT_CONNECTED = Assumptions(coupling="independent", connected=True)
+_INDEPENDENT_LINEAR = Assumptions("independent", "linear", connected=True)
+_INDEPENDENT_SCALAR = Assumptions("independent", "scalar", connected=True)
+_INDEPENDENT_HOMOGENEOUS = Assumptions("independent", "homogeneous")
+_INDEPENDENT_HOMOGENEOUS_CONNECTED = Assumptions("independent", "homogeneous", connected=True)
+_SYMMETRIC_SCALAR = Assumptions("symmetric", "scalar")
+_SYMMETRIC_HOMOGENEOUS = Assumptions("symmetric", "homogeneous", connected=True)
+
+
+@dataclass(frozen=True)
+class Setting:
+    """One theorem's parsed setting: the network, the bound noise and its intensities.
+
+    Attributes
+    ----------
+    network : Network
+    bound : BoundNoise
+    state_dim : int
+    theorem : str
+        Named in every error message.
+    intensities : ndarray, float or None
+        ``Sigma_ji`` (E, n, n) for ``"linear"``, ``sigma_ji`` (E,) for
+        ``"scalar"``, ``sigma`` for ``"homogeneous"``, else ``None``.
+    """
+
+    network: Network
+    bound: BoundNoise
+    state_dim: int
+    theorem: str
+    intensities: Any = None
+
+    @property
+    def num_agents(self) -> int:
+        """``N``."""
+        return self.network.num_agents
+
+    def gain_matrix(self, gain: Any) -> np.ndarray:
+        """The common gain ``K`` (n, n) (:func:`~consensus_env.model.gains.common_gain_matrix`)."""
+        return common_gain_matrix(gain, self.state_dim)
+
+    def scalar_gain(self, gain: Any) -> float:
+        """``k`` of a gain ``K = k I_n``, else a ``ValueError`` naming the theorem."""
+        return common_scalar_gain(gain, self.state_dim, self.theorem)
+
+
+def _setting(
     network: Network,
     noise: NoiseModel | BoundNoise,
     state_dim: int,
     theorem: str,
-    *,
-    coupling: str | None = None,
-    intensity: str | None = None,
-    connected: bool = False,
-) -> tuple[BoundNoise, Any]:
-    """Bind ``noise`` and check a theorem's standing assumptions, in one order.
-
-    Parameters
-    ----------
-    theorem : str
-        Named in every error message.
-    coupling : {"independent", "symmetric"}, optional
-        Assumption 2.2 (independent ``w_ji``) or Assumption 4.1 (``w_ji = w_ij``).
-    intensity : {"linear", "scalar", "homogeneous"}, optional
-        ``f_ji(x) = Sigma_ji x``; ``f_ji(x) = sigma_ji x``; ``f_ji(x) = sigma x``.
-    connected : bool
-        The graph is connected (``l_2(L) > 0``).
-
-    Returns
-    -------
-    bound : BoundNoise
-    intensities : ndarray, float or None
-        ``Sigma_ji`` (E, n, n) for ``"linear"``, ``sigma_ji`` (E,) for
-        ``"scalar"``, ``sigma`` for ``"homogeneous"``, else ``None``.
+    assumptions: Assumptions = _ANY,
+) -> Setting:
+    """Bind ``noise`` and check a theorem's standing ``assumptions``, in one order.
 
     Raises
     ------
@@ -122,6 +168,11 @@ def _assume(
     TypeError
         A nonlinear ``f`` where ``"linear"`` is assumed, or bad argument types.
     """
+    coupling, intensity, connected = (
+        assumptions.coupling,
+        assumptions.intensity,
+        assumptions.connected,
+    )
     bound = bind_noise(network, noise, state_dim)
     if coupling is not None:
         _coupling(bound, coupling, theorem)
@@ -136,7 +187,7 @@ def _assume(
         raise ValueError(f"unknown intensity assumption {intensity!r}")
     if connected:
         _connected(network, theorem)
-    return bound, values
+    return Setting(network, bound, state_dim, theorem, values)
 
 
 def _spectrum(network: Network) -> Any:
@@ -214,14 +265,14 @@ def psi_f(
     Section III, before Theorem 3.1.  Uses only the growth bound ``sigma_bar``
     of Assumption 2.1, so it applies to nonlinear ``f_ji``.
     """
-    bound = bind_noise(network, noise, state_dim)
+    st = _setting(network, noise, state_dim, "Psi^f_L(K)")
     lam, _ = _spec(network)
-    kmat = common_gain_matrix(gain, state_dim)
-    big_n = network.num_agents
+    kmat = st.gain_matrix(gain)
+    big_n = st.num_agents
     knorm = float(np.linalg.norm(kmat, 2))
     lam0 = np.diag(lam)
     return np.kron(lam0, 0.5 * (kmat + kmat.T)) - (big_n - 1) / big_n * knorm**2 * (
-        bound.sigma_bar**2
+        st.bound.sigma_bar**2
     ) * np.kron(lam0, np.eye(state_dim))
 
 
@@ -273,12 +324,11 @@ def theorem_3_1(
         Symmetric coupling (the theorem assumes Assumption 2.2) or a
         disconnected graph.
     """
-    bound, _ = _assume(
-        network, noise, state_dim, "Theorem 3.1", coupling="independent", connected=True
-    )
+    st = _setting(network, noise, state_dim, "Theorem 3.1", _INDEPENDENT_CONNECTED)
+    bound = st.bound
     lam_min = float(_sym_eig(psi_f(network, bound, gain, state_dim)).min())
-    kmat = common_gain_matrix(gain, state_dim)
-    big_n = network.num_agents
+    kmat = st.gain_matrix(gain)
+    big_n = st.num_agents
     lam_n = _spectrum(network).lambdaN
     ok = lam_min > 0
     ss = (
@@ -306,10 +356,9 @@ def small_gain_condition(
     ValueError
         ``K`` not of the form ``k I_n``, symmetric coupling, disconnected graph.
     """
-    bound, _ = _assume(
-        network, noise, state_dim, "Theorem 3.2", coupling="independent", connected=True
-    )
-    k = common_scalar_gain(gain, state_dim, "Theorem 3.2")
+    st = _setting(network, noise, state_dim, "Theorem 3.2", _INDEPENDENT_CONNECTED)
+    bound = st.bound
+    k = st.scalar_gain(gain)
     upper = small_gain_bound(network, bound, state_dim)
     margin = min(k, upper - k)
     return Condition(
@@ -382,8 +431,9 @@ def phi_k(
     TypeError
         Nonlinear ``f_ji``.
     """
-    _, sig = _assume(network, noise, state_dim, "Theorem 4.1", intensity="linear")
-    kmat = common_gain_matrix(gain, state_dim)
+    st = _setting(network, noise, state_dim, "Theorem 4.1", _LINEAR)
+    sig = st.intensities
+    kmat = st.gain_matrix(gain)
     rb = reduced_channel_matrices(network)
     left = np.matmul(rb.transpose(0, 2, 1), rb)
     right = np.matmul(np.matmul(sig.transpose(0, 2, 1), kmat.T @ kmat), sig)
@@ -446,19 +496,12 @@ def theorem_4_1(
     ValueError
         Symmetric coupling, disconnected graph.
     """
-    bound, _ = _assume(
-        network,
-        noise,
-        state_dim,
-        "Theorem 4.1",
-        coupling="independent",
-        intensity="linear",
-        connected=True,
-    )
+    st = _setting(network, noise, state_dim, "Theorem 4.1", _INDEPENDENT_LINEAR)
+    bound = st.bound
     ev = _sym_eig(psi_k(network, bound, gain, state_dim))
     phimax = float(_sym_eig(phi_k(network, bound, gain, state_dim)).max())
     lo, hi = float(ev.min()), float(ev.max())
-    big_n = network.num_agents
+    big_n = st.num_agents
     ss = phimax * delta0_sq / (big_n * (big_n - 1) * lo) if lo > 0 else np.inf
     cond = Condition("Theorem 4.1: Psi_K > 0", lo > 0, lo, {"lambda_min": lo, "lambda_max": hi})
     return Theorem41(cond, lo, hi, phimax, float(ss))
@@ -476,17 +519,10 @@ def theorem_4_2(
     necessary : Condition
         ``0 < k < N / (sigma_min^2 (N-1))`` (claimed necessary for m.s. consensus).
     """
-    _, sig = _assume(
-        network,
-        noise,
-        state_dim,
-        "Theorem 4.2",
-        coupling="independent",
-        intensity="scalar",
-        connected=True,
-    )
-    k = common_scalar_gain(gain, state_dim, "Theorem 4.2")
-    big_n = network.num_agents
+    st = _setting(network, noise, state_dim, "Theorem 4.2", _INDEPENDENT_SCALAR)
+    sig = st.intensities
+    k = st.scalar_gain(gain)
+    big_n = st.num_agents
     out = []
     for label, s in (("sufficient", float(sig.max())), ("necessary", float(sig.min()))):
         upper = np.inf if s == 0 else big_n / (s**2 * (big_n - 1))
@@ -509,17 +545,10 @@ def corollary_4_1(
 
     Homogeneous ``f_ji(x) = sigma x``, ``K = k I_n``, Assumption 2.2.
     """
-    _, sigma = _assume(
-        network,
-        noise,
-        state_dim,
-        "Corollary 4.1",
-        coupling="independent",
-        intensity="homogeneous",
-        connected=True,
-    )
-    k = common_scalar_gain(gain, state_dim, "Corollary 4.1")
-    big_n = network.num_agents
+    st = _setting(network, noise, state_dim, "Corollary 4.1", _INDEPENDENT_HOMOGENEOUS_CONNECTED)
+    sigma = st.intensities
+    k = st.scalar_gain(gain)
+    big_n = st.num_agents
     upper = big_n / (sigma**2 * (big_n - 1))
     m = min(k, upper - k)
     return Condition(
@@ -533,15 +562,11 @@ def k_star(network: Network, noise: NoiseModel | BoundNoise, state_dim: int = 1)
     The gain maximising ``lambda_min(Psi_K)`` (the m.s. rate *bound*) over
     ``K = k I_n`` for homogeneous independent channels.
     """
-    _, sigma = _assume(
-        network,
-        noise,
-        state_dim,
-        "the k* remark (Corollary 4.1)",
-        coupling="independent",
-        intensity="homogeneous",
+    st = _setting(
+        network, noise, state_dim, "the k* remark (Corollary 4.1)", _INDEPENDENT_HOMOGENEOUS
     )
-    big_n = network.num_agents
+    sigma = st.intensities
+    big_n = st.num_agents
     denom = 2 * (big_n - 1) * sigma**2
     k = big_n / denom if denom > 0 else np.inf
     if not np.isfinite(k):
@@ -561,16 +586,16 @@ def steady_state_coefficient(
     in the setting of Corollary 4.1, so that eq. (8) reads
     ``E||x* - avg x(0)||^2 <= coefficient ||delta(0)||^2``.
     """
-    _, sigma = _assume(
+    st = _setting(
         network,
         noise,
         state_dim,
         "the steady-state remark (Corollary 4.1)",
-        coupling="independent",
-        intensity="homogeneous",
+        _INDEPENDENT_HOMOGENEOUS,
     )
+    sigma = st.intensities
     k = common_scalar_gain(gain, state_dim, "the steady-state remark")
-    big_n = network.num_agents
+    big_n = st.num_agents
     spec = _spectrum(network)
     denom = big_n * (big_n - (big_n - 1) * sigma**2 * k) * spec.lambda2
     return float(sigma**2 * k * spec.lambdaN / denom) if denom > 0 and k > 0 else np.inf
@@ -594,17 +619,16 @@ def asymptotic_steady_state_bound(
         ``lambda2``, ``lambdaN``, ``max_degree``, ``diameter``,
         ``lambda2_claimed_lower = 4/diam``, ``lambda2_abreu_lower = 4/(N diam)``.
     """
-    _, sigma = _assume(
+    st = _setting(
         network,
         noise,
         state_dim,
         "the asymptotic remark (Corollary 4.1)",
-        coupling="independent",
-        intensity="homogeneous",
-        connected=True,
+        _INDEPENDENT_HOMOGENEOUS_CONNECTED,
     )
+    sigma = st.intensities
     k = common_scalar_gain(gain, state_dim, "the asymptotic remark")
-    big_n = network.num_agents
+    big_n = st.num_agents
     d = network.max_degree
     diam = float(nx.diameter(network.to_networkx()))
     denom = 2 * big_n**2 * (1 - (big_n - 1) * sigma**2 * k / big_n)
@@ -672,16 +696,9 @@ def mu(
     ValueError
         Symmetric coupling (assumptions of Theorem 4.1), disconnected graph.
     """
-    bound, _ = _assume(
-        network,
-        noise,
-        state_dim,
-        "Theorem 4.3",
-        coupling="independent",
-        intensity="linear",
-        connected=True,
-    )
-    kmat = common_gain_matrix(gain, state_dim)
+    st = _setting(network, noise, state_dim, "Theorem 4.3", _INDEPENDENT_LINEAR)
+    bound = st.bound
+    kmat = st.gain_matrix(gain)
     psi = psi_k(network, bound, gain, state_dim)
     psi = 0.5 * (psi + psi.T)
     ms = _noise_blocks(network, bound, kmat)
@@ -717,10 +734,9 @@ def lambda_k(
     network: Network, noise: NoiseModel | BoundNoise, gain: Any, state_dim: int = 1
 ) -> float:
     """``lambda_K`` of the remark after Theorem 4.3 (certified: claimed ``mu >= lambda_K``)."""
-    bound, _ = _assume(
-        network, noise, state_dim, "the remark after Theorem 4.3", coupling="independent"
-    )
-    kmat = common_gain_matrix(gain, state_dim)
+    st = _setting(network, noise, state_dim, "the remark after Theorem 4.3", _INDEPENDENT)
+    bound = st.bound
+    kmat = st.gain_matrix(gain)
     ms = _noise_blocks(network, bound, kmat)
     msym = ms + ms.transpose(0, 2, 1)
     hat = np.array([np.abs(np.linalg.eigvals(m)).min() for m in msym])
@@ -730,14 +746,13 @@ def lambda_k(
 def _symmetric_setting(
     network: Network, noise: NoiseModel | BoundNoise, gain: Any, state_dim: int, theorem: str
 ) -> tuple[BoundNoise, np.ndarray, np.ndarray]:
-    bound, sig = _assume(
-        network, noise, state_dim, theorem, coupling="symmetric", intensity="scalar"
-    )
+    st = _setting(network, noise, state_dim, theorem, _SYMMETRIC_SCALAR)
+    bound, sig = st.bound, st.intensities
     if np.any(sig <= 0):
         raise ValueError(f"{theorem} assumes sigma_ji > 0")
     if not np.allclose(sig, sig[network.reverse_channels()]):
         raise ValueError(f"{theorem} assumes symmetric intensities sigma_ji = sigma_ij")
-    kmat = common_gain_matrix(gain, state_dim)
+    kmat = st.gain_matrix(gain)
     if not np.allclose(kmat, kmat.T):
         raise ValueError(f"{theorem} assumes a symmetric gain matrix K")
     _connected(network, theorem)
@@ -817,16 +832,9 @@ def corollary_4_2(
     ``-(k + k^2 sigma^2/2) l_N <= ell <= -(k + k^2 sigma^2/2) l_2``, LIL
     coefficient ``|k| sigma l_N``.  Homogeneous ``sigma``, Assumption 4.1, ``K = k I_n``.
     """
-    _, sigma = _assume(
-        network,
-        noise,
-        state_dim,
-        "Corollary 4.2",
-        coupling="symmetric",
-        intensity="homogeneous",
-        connected=True,
-    )
-    k = common_scalar_gain(gain, state_dim, "Corollary 4.2")
+    st = _setting(network, noise, state_dim, "Corollary 4.2", _SYMMETRIC_HOMOGENEOUS)
+    sigma = st.intensities
+    k = st.scalar_gain(gain)
     c = k + k**2 * sigma**2 / 2
     spec = _spectrum(network)
     cond = Condition("Corollary 4.2: k + k^2 sigma^2/2 > 0", c > 0, float(c), {"k": k})

@@ -63,7 +63,25 @@ from consensus_env.model.noise import BoundNoise, NoiseModel
 #: Memory kept by one engine for interval operators of recursion (EM) (bytes).
 INTERVAL_CACHE_BYTES = 64 * 2**20
 
-__all__ = ["INTERVAL_CACHE_BYTES", "MomentEngine", "cached_engine"]
+__all__ = ["INTERVAL_CACHE_BYTES", "MomentEngine", "cached_engine", "em_interval_matrix"]
+
+
+def em_interval_matrix(
+    d: np.ndarray, left: np.ndarray, right: np.ndarray, both: np.ndarray, substeps: int
+) -> np.ndarray:
+    """``substeps`` steps of ``vec Q -> (I + r_1 o left + r_2 o right + (r_1 r_2) o both) vec Q``.
+
+    ``d`` is the gain of each state coordinate (``k_i`` repeated ``n`` times);
+    ``r_1``, ``r_2`` the gain of the row and of the column index of ``Q``
+    (row scalings of the gain-free one-step parts, see
+    :meth:`MomentEngine.em_unit_operators`).
+    """
+    d_full = d.size
+    r1 = np.repeat(d, d_full)  # k of the row index of Q
+    r2 = np.tile(d, d_full)  # k of the column index of Q
+    step = r1[:, None] * left + r2[:, None] * right + (r1 * r2)[:, None] * both
+    step[np.diag_indices_from(step)] += 1.0
+    return np.linalg.matrix_power(step, int(substeps))
 
 
 def _kron_gen(a: np.ndarray, g: np.ndarray) -> np.ndarray:
@@ -429,14 +447,8 @@ class MomentEngine:
         if cached is not None:
             self._intervals[ikey] = cached  # most recent last
             return cached
-        d_full = self.D
         left, right, both = self.em_unit_operators(h)
-        d = np.repeat(k, self.n)
-        r1 = np.repeat(d, d_full)  # k of the row index of Q
-        r2 = np.tile(d, d_full)  # k of the column index of Q
-        step = r1[:, None] * left + r2[:, None] * right + (r1 * r2)[:, None] * both
-        step[np.diag_indices_from(step)] += 1.0
-        out = np.linalg.matrix_power(step, int(substeps))
+        out = em_interval_matrix(np.repeat(k, self.n), left, right, both, substeps)
         out.setflags(write=False)
         self._intervals[ikey] = out
         self._interval_bytes += out.nbytes

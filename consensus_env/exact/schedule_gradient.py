@@ -104,9 +104,37 @@ def em_sequence_cost(
     per_agent = np.broadcast_to(ks.reshape(ks.shape[0], -1), (ks.shape[0], big_n))
     agent = np.repeat(np.arange(big_n), n)  # agent of each index of the state
     row_agent, col_agent = agent[ia], agent[ib]  # of Q_ab's row a and column b
-    size = rows.size
-    steps = per_agent.shape[0]
-    cache: dict[bytes, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+    ops = _step_operators(per_agent, row_agent, col_agent, left, right, both)
+    with np.errstate(over="ignore", invalid="ignore"):
+        traj, total = _forward(ops, v0, w, p)
+        effort = effort_weight * float(np.sum(np.mean(per_agent**2, axis=1)))
+        if not np.isfinite(total):
+            return np.inf, np.zeros(ks.shape)
+        corr = np.matmul(_adjoint(ops, w, p).transpose(0, 2, 1), traj[:, :p])
+        grad = _gradient(corr, ops, (left, right, both), row_agent, col_agent, big_n)
+        if not np.all(np.isfinite(grad)):
+            return np.inf, np.zeros(ks.shape)
+    grad += effort_weight * 2.0 * per_agent / big_n
+    value = total + effort
+    if ks.ndim == 1:
+        return value, grad.sum(axis=1)
+    return value, grad
+
+
+_StepOperator = tuple[np.ndarray, np.ndarray, np.ndarray]
+
+
+def _step_operators(
+    per_agent: np.ndarray,
+    row_agent: np.ndarray,
+    col_agent: np.ndarray,
+    left: np.ndarray,
+    right: np.ndarray,
+    both: np.ndarray,
+) -> list[_StepOperator]:
+    """Per control step: the one-step matrix ``S_t = I + r_1 o left + r_2 o right +
+    (r_1 r_2) o both`` and the row and column gains ``(r_1, r_2)`` (one per distinct gain)."""
+    cache: dict[bytes, _StepOperator] = {}
     ops = []
     for k in per_agent:
         key = k.tobytes()
@@ -116,48 +144,63 @@ def em_sequence_cost(
             s[np.diag_indices_from(s)] += 1.0
             cache[key] = (s, r1, r2)
         ops.append(cache[key])
-    traj = np.empty((steps, p + 1, size))  # u_{t,j}, j = 0..p
+    return ops
+
+
+def _forward(
+    ops: list[_StepOperator], v0: np.ndarray, w: np.ndarray, p: int
+) -> tuple[np.ndarray, float]:
+    """The forward sweep: ``u_{t,j}`` (T, p + 1, m) and ``sum_t w . u_{t,p}``."""
+    traj = np.empty((len(ops), p + 1, v0.size))  # u_{t,j}, j = 0..p
     v = v0
     total = 0.0
-    with np.errstate(over="ignore", invalid="ignore"):
-        for t in range(steps):
-            s = ops[t][0]
-            traj[t, 0] = v
-            for j in range(p):
-                v = s @ v
-                traj[t, j + 1] = v
-            total += float(w @ v)
-        effort = effort_weight * float(np.sum(np.mean(per_agent**2, axis=1)))
-        if not np.isfinite(total):
-            return np.inf, np.zeros(ks.shape)
-        lam = np.empty((steps, p, size))  # lambda_{t,j+1}, j = 0..p-1
-        lam_next = np.zeros(size)  # lambda_{t+1,0}
-        for t in range(steps - 1, -1, -1):
-            s = ops[t][0]
-            cur = w + lam_next
-            for j in range(p - 1, -1, -1):
-                lam[t, j] = cur
-                cur = cur @ s
-            lam_next = cur
-        # sum_j lambda_{t,j+1} (r o B) u_{t,j} = sum_r r_r sum_s B_rs C_t,rs with
-        # C_t = sum_j lambda_{t,j+1}^T u_{t,j}: one batched product for all steps.
-        corr = np.matmul(lam.transpose(0, 2, 1), traj[:, :p])  # (T, size, size)
-        s_l = np.sum(corr * left, axis=2)
-        s_r = np.sum(corr * right, axis=2)
-        s_b = np.sum(corr * both, axis=2)
-        r1s = np.stack([op[1] for op in ops])
-        r2s = np.stack([op[2] for op in ops])
-        x_row = s_l + r2s * s_b  # (T, size): derivative through the row gain
-        x_col = s_r + r1s * s_b
-        onehot = np.eye(big_n)
-        grad = x_row @ onehot[row_agent] + x_col @ onehot[col_agent]
-        if not np.all(np.isfinite(grad)):
-            return np.inf, np.zeros(ks.shape)
-    grad += effort_weight * 2.0 * per_agent / big_n
-    value = total + effort
-    if ks.ndim == 1:
-        return value, grad.sum(axis=1)
-    return value, grad
+    for t, op in enumerate(ops):
+        s = op[0]
+        traj[t, 0] = v
+        for j in range(p):
+            v = s @ v
+            traj[t, j + 1] = v
+        total += float(w @ v)
+    return traj, total
+
+
+def _gradient(
+    corr: np.ndarray,
+    ops: list[_StepOperator],
+    parts: tuple[np.ndarray, np.ndarray, np.ndarray],
+    row_agent: np.ndarray,
+    col_agent: np.ndarray,
+    big_n: int,
+) -> np.ndarray:
+    """``dJ/dk_{t,i}`` (T, N) without the effort term, from ``C_t = sum_j
+    lambda_{t,j+1}^T u_{t,j}`` (``corr``, (T, m, m)): ``sum_j lambda_{t,j+1} (r o B)
+    u_{t,j} = sum_r r_r sum_s B_rs C_t,rs`` for each gain-scaled part ``B``."""
+    left, right, both = parts
+    s_l = np.sum(corr * left, axis=2)
+    s_r = np.sum(corr * right, axis=2)
+    s_b = np.sum(corr * both, axis=2)
+    r1s = np.stack([op[1] for op in ops])
+    r2s = np.stack([op[2] for op in ops])
+    x_row = s_l + r2s * s_b  # (T, size): derivative through the row gain
+    x_col = s_r + r1s * s_b
+    onehot = np.eye(big_n)
+    return x_row @ onehot[row_agent] + x_col @ onehot[col_agent]
+
+
+def _adjoint(ops: list[_StepOperator], w: np.ndarray, p: int) -> np.ndarray:
+    """The backward sweep: ``lambda_{t,j+1}`` (T, p, m), with ``lambda_{T,0} = 0`` and
+    ``lambda_{t,p} = w + lambda_{t+1,0}``."""
+    steps = len(ops)
+    lam = np.empty((steps, p, w.size))  # lambda_{t,j+1}, j = 0..p-1
+    lam_next = np.zeros(w.size)  # lambda_{t+1,0}
+    for t in range(steps - 1, -1, -1):
+        s = ops[t][0]
+        cur = w + lam_next
+        for j in range(p - 1, -1, -1):
+            lam[t, j] = cur
+            cur = cur @ s
+        lam_next = cur
+    return lam
 
 
 def _power_with_derivative(s: np.ndarray, ds: np.ndarray, p: int) -> tuple[np.ndarray, np.ndarray]:

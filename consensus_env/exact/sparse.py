@@ -281,14 +281,41 @@ class SparseEMMoments:
             if isinstance(value, bool) or not np.isfinite(np.float64(value)):
                 raise ValueError(f"{name} must be a finite number, found {value!r}")
         sched = self._schedule(gain, steps)
-        n_seg = sched.shape[0]
-        per = steps // n_seg
-        h, n_ag, lap = self.h, self.N, self.L
-        ri, rj, si, sj, w = self._ri, self._rj, self._si, self._sj, self._w
+        per = steps // sched.shape[0]
+        w = self._w
         phis = [self._phi(k) for k in sched]
-        kks = [w * k[ri] * k[rj] for k in sched]  # a_e sigma_e a_f sigma_f k_i k_i'
-        q = self.initial_moment(x0)
-        stored: list[tuple[np.ndarray, np.ndarray]] = []  # (Phi Q_t)^T, s(Q_t)
+        kks = [w * k[self._ri] * k[self._rj] for k in sched]  # a_e sigma_e a_f sigma_f k_i k_i'
+        stored: list[tuple[np.ndarray, np.ndarray]] | None = [] if gradient else None
+        running, q = self._forward(phis, kks, per, steps, self.initial_moment(x0), stored)
+        if q is None:
+            return np.inf, (np.full(sched.shape, np.nan) if gradient else None)
+        value = (
+            running
+            + terminal_weight * self.msd(q)
+            + consensus_weight * self.drift(q)
+            + gain_penalty * self.h * per * float(np.sum(np.mean(sched**2, axis=1)))
+        )
+        if stored is None:
+            return float(value), None
+        n_ag = self.N
+        lam = terminal_weight * (np.eye(n_ag) - 1.0 / n_ag) + consensus_weight / n_ag**2
+        grad = self._adjoint_gradient(sched, phis, kks, per, stored, lam)
+        grad += gain_penalty * self.h * per * 2.0 * sched / n_ag
+        return float(value), (grad if np.ndim(gain) == 2 else grad[0])
+
+    def _forward(
+        self,
+        phis: list[sp.csr_matrix],
+        kks: list[np.ndarray],
+        per: int,
+        steps: int,
+        q: np.ndarray,
+        stored: list[tuple[np.ndarray, np.ndarray]] | None,
+    ) -> tuple[float, np.ndarray | None]:
+        """The chain ``Q_0..Q_S`` with the running cost ``h sum_{t<S} E||delta_t||^2``;
+        ``((Phi Q_t)^T, s(Q_t))`` of every step appended to ``stored`` (for the
+        adjoint sweep).  ``Q_S`` is ``None`` if the chain overflows."""
+        h, ri, rj, si, sj = self.h, self._ri, self._rj, self._si, self._sj
         running = 0.0
         with np.errstate(over="ignore", invalid="ignore"):
             for t in range(steps):
@@ -297,27 +324,32 @@ class SparseEMMoments:
                 # Q symmetric: Phi Q Phi^T = Phi (Phi Q)^T, both products on C-ordered arrays
                 y_t = np.ascontiguousarray((phi @ q).T)
                 pair = q[si, sj] - q[si, rj] - q[ri, sj] + q[ri, rj]
-                if gradient:
+                if stored is not None:
                     stored.append((y_t, pair))
                 q = phi @ y_t
                 np.add.at(q, (ri, rj), h * kk * pair)  # + h D M(Q) D
                 if not np.isfinite(q).all():
-                    return np.inf, (np.full(sched.shape, np.nan) if gradient else None)
-        value = (
-            running
-            + terminal_weight * self.msd(q)
-            + consensus_weight * self.drift(q)
-            + gain_penalty * h * per * float(np.sum(np.mean(sched**2, axis=1)))
-        )
-        if not gradient:
-            return float(value), None
-        # Adjoint sweep: Lambda_S = w_T (I - J) + w_c 11^T / N^2,
-        # Lambda_t = C_t + F_t^*(Lambda_{t+1}).
-        lam = terminal_weight * (np.eye(n_ag) - 1.0 / n_ag) + consensus_weight / n_ag**2
+                    return running, None
+        return running, q
+
+    def _adjoint_gradient(
+        self,
+        sched: np.ndarray,
+        phis: list[sp.csr_matrix],
+        kks: list[np.ndarray],
+        per: int,
+        stored: list[tuple[np.ndarray, np.ndarray]],
+        lam: np.ndarray,
+    ) -> np.ndarray:
+        """``dJ/dk`` without the penalty term by the adjoint sweep from
+        ``Lambda_S = lam`` (``w_T (I - J) + w_c 11^T / N^2``):
+        ``Lambda_t = C_t + F_t^*(Lambda_{t+1})``."""
+        h, n_ag, lap = self.h, self.N, self.L
+        ri, rj, si, sj, w = self._ri, self._rj, self._si, self._sj, self._w
         grad = np.zeros(sched.shape)
         phis_t = [phi.T.tocsr() for phi in phis]
         diag = np.arange(n_ag)
-        for t in range(steps - 1, -1, -1):
+        for t in range(len(stored) - 1, -1, -1):
             seg = t // per
             k, kk, g = sched[seg], kks[seg], grad[seg]
             y_t, pair = stored[t]
@@ -339,8 +371,7 @@ class SparseEMMoments:
             new[diag, diag] += h
             new -= h / n_ag
             lam = new
-        grad += gain_penalty * h * per * 2.0 * sched / n_ag
-        return float(value), (grad if np.ndim(gain) == 2 else grad[0])
+        return grad
 
     # ---------------------------------------------------------- optimisers
     def default_bounds(self) -> tuple[float, float]:

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.exact.returns import accumulated_return
 from consensus_env.open_problems.delay import DelayedConsensus
 from consensus_env.open_problems.discrete import DiscreteConsensus
 from consensus_env.open_problems.leader import LeaderTracking
@@ -179,11 +180,5 @@ def open_problem_expected_return(sc: Any, schedule: Any) -> float | None:
             _CACHE.clear()
         _CACHE[key] = _model(sc)
     v, step, w = _CACHE[key]
-    total = 0.0
-    with np.errstate(over="ignore", invalid="ignore"):
-        for k in ks:
-            v = step(float(k), v)
-            total -= float(w @ v)
-            if not np.isfinite(total):
-                return -math.inf
+    total = accumulated_return(v, lambda k, v: step(float(k), v), w, ks)
     return total - sc.effort_weight * float(np.sum(ks**2))
