@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from consensus_env.exact.bisection import stability_edge
-from consensus_env.exact.engine import cached_engine
+from consensus_env.exact.engine import MomentEngine, cached_engine
 from consensus_env.exact.optimise import CostSpec, default_gain_bounds, optimise_gains
 from consensus_env.exact.results import GainOptimum
 from consensus_env.model.network import Network
@@ -26,27 +26,30 @@ from consensus_env.model.noise import BoundNoise, NoiseModel
 __all__ = ["ms_gain_threshold", "optimal_agent_gains", "optimal_constant_gain", "optimal_schedule"]
 
 _COST_KEYWORDS = frozenset(f.name for f in dataclasses.fields(CostSpec)) - {"objective"}
+_OPTIONS = _COST_KEYWORDS | {"state_dim", "bounds"}
 
 
-def cost_spec(function: str, objective: str, cost: dict[str, Any]) -> CostSpec:
-    """The :class:`CostSpec` of ``objective`` and the cost keywords of ``function``."""
-    unknown = sorted(set(cost) - _COST_KEYWORDS)
+def _request(
+    function: str, network: Network, noise: Any, objective: str, options: dict[str, Any]
+) -> tuple[MomentEngine, CostSpec, tuple[float, float] | None]:
+    """The engine, the :class:`CostSpec` and the bounds of one call of ``function``.
+
+    ``options`` holds ``state_dim`` (default 1), ``bounds`` (default
+    :func:`~consensus_env.exact.optimise.default_gain_bounds`) and the cost
+    keywords (the fields of :class:`CostSpec` other than ``objective``).
+    """
+    unknown = sorted(set(options) - _OPTIONS)
     if unknown:
         raise TypeError(
-            f"{function}() got unexpected keyword arguments {unknown}; the cost keywords are "
-            f"{sorted(_COST_KEYWORDS)}"
+            f"{function}() got unexpected keyword arguments {unknown}; it takes {sorted(_OPTIONS)}"
         )
-    return CostSpec(objective=objective, **cost)
+    cost = {k: v for k, v in options.items() if k in _COST_KEYWORDS}
+    eng = cached_engine(network, noise, options.get("state_dim", 1))
+    return eng, CostSpec(objective=objective, **cost), options.get("bounds")
 
 
 def optimal_constant_gain(
-    network: Network,
-    noise: NoiseModel | BoundNoise,
-    *,
-    objective: str = "rate",
-    state_dim: int = 1,
-    bounds: tuple[float, float] | None = None,
-    **cost: Any,
+    network: Network, noise: NoiseModel | BoundNoise, *, objective: str = "rate", **options: Any
 ) -> GainOptimum:
     """Best constant scalar gain ``K = k I_n`` from the exact moments.
 
@@ -59,14 +62,13 @@ def optimal_constant_gain(
         ``consensus_weight`` for the consensus-value error term);
         ``"consensus_error"``: minimise ``int_0^inf E||delta||^2 dt +
         consensus_weight E||x* - avg x(0)||^2`` (infinite horizon).
-    bounds : (lo, hi), optional
-        Search interval (default :func:`~consensus_env.exact.optimise.default_gain_bounds`).
-    **cost
-        ``horizon`` (default 10), ``x0``, ``terminal_weight``, ``consensus_weight``,
-        ``gain_penalty`` (:class:`~consensus_env.exact.optimise.CostSpec`).
+    **options
+        ``state_dim`` (default 1); ``bounds``, the search interval (default
+        :func:`~consensus_env.exact.optimise.default_gain_bounds`); the cost
+        keywords ``horizon`` (default 10), ``x0``, ``terminal_weight``,
+        ``consensus_weight``, ``gain_penalty`` (:class:`~consensus_env.exact.optimise.CostSpec`).
     """
-    eng = cached_engine(network, noise, state_dim)
-    spec = cost_spec("optimal_constant_gain", objective, cost)
+    eng, spec, bounds = _request("optimal_constant_gain", network, noise, objective, options)
     return optimise_gains(eng, spec, form="constant", bounds=bounds)
 
 
@@ -76,30 +78,22 @@ def optimal_schedule(
     *,
     horizon: float,
     segments: int,
-    state_dim: int = 1,
-    bounds: tuple[float, float] | None = None,
-    **cost: Any,
+    **options: Any,
 ) -> GainOptimum:
     """Best open-loop piecewise-constant scalar schedule ``k_1..k_S`` (equal segments).
 
     Minimises the exact cost of
     :meth:`~consensus_env.exact.engine.MomentEngine.schedule_cost` over ``horizon``
     (L-BFGS-B from the best constant gain); ``value`` is the optimal cost.
-    ``**cost`` as for :func:`optimal_constant_gain`.
+    ``**options`` as for :func:`optimal_constant_gain`.
     """
-    eng = cached_engine(network, noise, state_dim)
-    spec = cost_spec("optimal_schedule", "cost", {"horizon": horizon, **cost})
+    options = {**options, "horizon": horizon}
+    eng, spec, bounds = _request("optimal_schedule", network, noise, "cost", options)
     return optimise_gains(eng, spec, form="schedule", segments=segments, bounds=bounds)
 
 
 def optimal_agent_gains(
-    network: Network,
-    noise: NoiseModel | BoundNoise,
-    *,
-    objective: str = "rate",
-    state_dim: int = 1,
-    bounds: tuple[float, float] | None = None,
-    **cost: Any,
+    network: Network, noise: NoiseModel | BoundNoise, *, objective: str = "rate", **options: Any
 ) -> GainOptimum:
     """Best constant per-agent gains ``K_i = k_i I_n`` (L-BFGS-B from the best common gain).
 
@@ -111,13 +105,12 @@ def optimal_agent_gains(
     ----------
     objective : {"rate", "cost"}
         Maximise the exact m.s. decay rate, or minimise the finite-horizon cost.
-    **cost
+    **options
         As for :func:`optimal_constant_gain`.
     """
     if objective not in ("rate", "cost"):
         raise ValueError(f"objective must be 'rate' or 'cost', found {objective!r}")
-    eng = cached_engine(network, noise, state_dim)
-    spec = cost_spec("optimal_agent_gains", objective, cost)
+    eng, spec, bounds = _request("optimal_agent_gains", network, noise, objective, options)
     return optimise_gains(eng, spec, form="agents", bounds=bounds)
 
 
