@@ -51,9 +51,9 @@ import scipy.sparse.linalg as spla
 from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
-from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
+from consensus_env.open_problems.base import OpenProblemModel, check_positive, disagreement_sq
+from consensus_env.open_problems.operators import spectral_radius
 from consensus_env.open_problems.paths import DisagreementPaths
-from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = ["DelayRun", "DelayedConsensus", "check_delay", "delay_tradeoff", "noise_free_limit"]
 
@@ -80,7 +80,7 @@ class DelayRun(DisagreementPaths):
     disagreement: np.ndarray
 
 
-class DelayedConsensus:
+class DelayedConsensus(OpenProblemModel):
     """The delayed chain of the module docstring.
 
     Parameters
@@ -106,14 +106,10 @@ class DelayedConsensus:
         h: float = 0.05,
         state_dim: int = 1,
     ) -> None:
-        bound = bind_connected(network, noise, state_dim, model="delayed consensus")
+        self._bind(network, noise, state_dim, model="delayed consensus")
         self.tau = check_delay(tau)
-        if not (isinstance(h, int | float) and math.isfinite(h) and h > 0):
-            raise ValueError(f"h must be a finite number > 0, found {h!r}")
-        self.h = float(h)
-        self.network, self.n = network, int(state_dim)
-        self.noise = bound
-        self.ops = unit_operators(network, self.noise)
+        self.h = check_positive("h", h)
+        self.ops = self.unit_operators()
         self.d = self.ops.d
         self.dim = (self.tau + 1) * self.d
 
@@ -129,17 +125,9 @@ class DelayedConsensus:
         record_every: int = 1,
     ) -> DelayRun:
         """Monte Carlo: the integrator's step on the delayed state, added to the current one."""
-        rng = np.random.default_rng(seed)
-        net = self.network
-        sde = ConsensusSDE(net, self.noise, self.n)
-        shape = (paths, net.num_agents, self.n)
-        x = (
-            rng.standard_normal(shape)
-            if x0 is None
-            else np.broadcast_to(np.asarray(x0, float), shape).copy()
-        )
+        rng, sde, x = self._start(paths, x0, seed)
         hist = [x] * (self.tau + 1)  # hist[-1] = x(t), hist[0] = x(t - tau)
-        rec, dis = [0], [_msd(x)]
+        rec, dis = [0], [disagreement_sq(x)]
         for t in range(1, int(steps) + 1):
             z = sde.draw_normals(rng, paths, 1)
             old = hist[0]
@@ -148,7 +136,7 @@ class DelayedConsensus:
             hist = [*hist[1:], new]
             if t % record_every == 0 or t == steps:
                 rec.append(t)
-                dis.append(_msd(new))
+                dis.append(disagreement_sq(new))
         return DelayRun(np.asarray(rec), np.stack(dis, axis=1))
 
     # -------------------------------------------------------------- moments
@@ -177,12 +165,7 @@ class DelayedConsensus:
     def initial_moment(self, x0: Any = None) -> np.ndarray:
         """``S(0)`` for a constant history: i.i.d. standard normal states (``P_0 = I``)
         or a given (N, n) state."""
-        if x0 is None:
-            p0 = np.eye(self.d)
-        else:
-            basis = np.kron(self.network.spectrum().phi, np.eye(self.n))
-            z = basis.T @ np.asarray(x0, dtype=np.float64).reshape(-1)
-            p0 = np.outer(z, z)
+        p0 = self.initial_disagreement(x0)
         return np.kron(np.ones((self.tau + 1, self.tau + 1)), p0)
 
     def second_moment(self, k: float, steps: int, x0: Any = None) -> np.ndarray:
@@ -217,8 +200,7 @@ class DelayedConsensus:
     def threshold(self, rtol: float = 1e-6) -> float:
         """First gain ``k_c`` at which m.s. stability is lost (doubling scan from the
         noise-free limit's 1/64, then bisection)."""
-        lam_max = float(self.network.spectrum().eigenvalues[-1])
-        top = 2.0 * math.cos(self.tau * math.pi / (2 * self.tau + 1)) / (self.h * lam_max)
+        top = noise_free_limit(self.network, self.tau, self.h)
         return stability_edge(lambda k: self.spectral_radius(k) < 1.0, 0.0, top / 64.0, rtol=rtol)
 
     def optimal_gain(self, k_c: float | None = None) -> tuple[float, float]:
@@ -260,7 +242,3 @@ def delay_tradeoff(
             }
         )
     return rows
-
-
-def _msd(x: np.ndarray) -> np.ndarray:
-    return ((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=(1, 2))

@@ -81,10 +81,10 @@ from consensus_env.exact.bisection import stability_edge
 from consensus_env.exact.dense import MomentEngine
 from consensus_env.model.network import Network
 from consensus_env.model.noise import HomogeneousNoise, _check_coupling
+from consensus_env.open_problems.base import OpenProblemModel, disagreement_sq
 from consensus_env.open_problems.laws import ChannelLaw, make_law
 from consensus_env.open_problems.operators import UnitOperators, spectral_radius, unit_operators
 from consensus_env.open_problems.paths import DisagreementPaths
-from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = [
     "DiscreteConsensus",
@@ -115,7 +115,7 @@ class DiscreteRun(DisagreementPaths):
     disagreement: np.ndarray
 
 
-class DiscreteConsensus:
+class DiscreteConsensus(OpenProblemModel):
     """The discrete-time chain of the module docstring.
 
     Parameters
@@ -145,7 +145,7 @@ class DiscreteConsensus:
         self.network = network
         self.law = make_law(law)
         self.coupling = _check_coupling(coupling)
-        self.state_dim = int(state_dim)
+        self.state_dim = self.n = int(state_dim)
         self.noise = HomogeneousNoise(self.law.relative_std, coupling).bind(network, state_dim)
         self.N = network.num_agents
         self._ops: UnitOperators | None = None
@@ -168,7 +168,7 @@ class DiscreteConsensus:
                     f"the dense step operator needs ((N - 1) n)^2 <= {DISCRETE_DENSE_LIMIT}, "
                     f"found {d * d}"
                 )
-            self._ops = unit_operators(self.network, self.noise)
+            self._ops = self.unit_operators()
         return self._ops
 
     # --------------------------------------------------------- simulation
@@ -192,16 +192,10 @@ class DiscreteConsensus:
         for name, val in (("steps", steps), ("paths", paths), ("record_every", record_every)):
             if isinstance(val, bool) or not isinstance(val, int | np.integer) or val < 1:
                 raise ValueError(f"{name} must be a positive integer, found {val!r}")
-        rng = np.random.default_rng(seed)
-        sde = ConsensusSDE(self.network, self.noise, self.state_dim)
-        n = self.state_dim
-        if x0 is None:
-            x = rng.standard_normal((paths, self.N, n))
-        else:
-            x = np.broadcast_to(np.asarray(x0, dtype=np.float64), (paths, self.N, n)).copy()
+        rng, sde, x = self._start(paths, x0, seed)
         k = self.gain(eps)
         rec = [0]
-        dis = [_msd(x)]
+        dis = [disagreement_sq(x)]
         t = 0
         while t < steps:
             m = min(record_every, steps - t)
@@ -209,7 +203,7 @@ class DiscreteConsensus:
             x = sde.integrate(x, float(m), z, gain=k).state
             t += m
             rec.append(t)
-            dis.append(_msd(x))
+            dis.append(disagreement_sq(x))
         return DiscreteRun(steps=np.asarray(rec), disagreement=np.stack(dis, axis=1))
 
     # ------------------------------------------------------------- moments
@@ -252,10 +246,6 @@ class DiscreteConsensus:
             options={"xatol": 1e-9 * top},
         )
         return float(res.x), float(-res.fun)
-
-
-def _msd(x: np.ndarray) -> np.ndarray:
-    return ((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=(1, 2))
 
 
 def two_agent_threshold(law: ChannelLaw | dict, coupling: str = "independent") -> float:

@@ -47,9 +47,9 @@ import scipy.linalg as sla
 from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
-from consensus_env.open_problems.operators import UnitOperators, bind_connected, unit_matrices
-from consensus_env.open_problems.paths import path_mean, path_se
-from consensus_env.sim.dynamics import ConsensusSDE
+from consensus_env.open_problems.base import OpenProblemModel
+from consensus_env.open_problems.operators import UnitOperators, unit_matrices
+from consensus_env.open_problems.paths import mean_over_paths, se_over_paths
 
 __all__ = ["LeaderRun", "LeaderTracking"]
 
@@ -61,15 +61,8 @@ class LeaderRun:
     times: np.ndarray
     error: np.ndarray
 
-    @property
-    def mse(self) -> np.ndarray:
-        """Monte Carlo ``E||e(t)||^2``."""
-        return path_mean(self.error)
-
-    @property
-    def mse_se(self) -> np.ndarray:
-        """Its standard error."""
-        return path_se(self.error)
+    mse = mean_over_paths("error", "Monte Carlo ``E||e(t)||^2``.")
+    mse_se = se_over_paths("error", "Its standard error.")
 
 
 def _check_leader(leader: Any, num_agents: int) -> int:
@@ -82,7 +75,7 @@ def _check_leader(leader: Any, num_agents: int) -> int:
     return int(leader)
 
 
-class LeaderTracking:
+class LeaderTracking(OpenProblemModel):
     """Leader-follower tracking model (module docstring).
 
     Parameters
@@ -108,11 +101,9 @@ class LeaderTracking:
         velocity: Any = 0.0,
         state_dim: int = 1,
     ) -> None:
-        bound = bind_connected(network, noise, state_dim, model="leader tracking")
-        self.network = network
-        self.N, self.n = network.num_agents, int(state_dim)
+        self._bind(network, noise, state_dim, model="leader tracking")
+        self.N = network.num_agents
         self.leader = _check_leader(leader, self.N)
-        self.noise = bound
         v = np.broadcast_to(np.asarray(velocity, dtype=np.float64), (self.n,)).copy()
         if not np.all(np.isfinite(v)):
             raise ValueError(f"velocity must be finite, found {velocity!r}")
@@ -153,13 +144,7 @@ class LeaderTracking:
 
         Initial states i.i.d. standard normal unless ``x0`` (N, n) is given.
         """
-        rng = np.random.default_rng(seed)
-        sde = ConsensusSDE(self.network, self.noise, self.n)
-        x = (
-            rng.standard_normal((paths, self.N, self.n))
-            if x0 is None
-            else np.broadcast_to(np.asarray(x0, float), (paths, self.N, self.n)).copy()
-        )
+        rng, sde, x = self._start(paths, x0, seed)
         steps = max(1, round(horizon / dt))
         gains = np.tile(self.agent_gains(k), (paths, 1))
         drive = np.zeros((paths, self.N, self.n))

@@ -59,9 +59,9 @@ import scipy.sparse.linalg as spla
 from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
-from consensus_env.open_problems.operators import bind_connected, spectral_radius, unit_operators
+from consensus_env.open_problems.base import OpenProblemModel, check_positive, disagreement_sq
+from consensus_env.open_problems.operators import spectral_radius
 from consensus_env.open_problems.paths import DisagreementPaths
-from consensus_env.sim.dynamics import ConsensusSDE
 
 __all__ = ["MAX_LINKS", "LinkFailureRun", "LinkFailures"]
 
@@ -92,7 +92,7 @@ class LinkFailureRun(DisagreementPaths):
     up_fraction: np.ndarray
 
 
-class LinkFailures:
+class LinkFailures(OpenProblemModel):
     """Consensus over randomly failing links (module docstring).
 
     Parameters
@@ -126,12 +126,9 @@ class LinkFailures:
         substeps: int = 10,
         state_dim: int = 1,
     ) -> None:
-        bound = bind_connected(
+        self._bind(
             network, noise, state_dim, model="link-failure consensus (on the graph of all links)"
         )
-        self.network = network
-        self.n = int(state_dim)
-        self.noise = bound
         self.p = _probability("p (link-up probability)", p)
         if recover is None:
             self.recover, self.fail = self.p, 1.0 - self.p
@@ -144,11 +141,10 @@ class LinkFailures:
                     f"recover (1 - p) / p = {self.fail:g} <= 1"
                 )
             self.fail = min(self.fail, 1.0)
-        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt must be a finite number > 0, found {dt!r}")
+        self.dt = check_positive("dt", dt)
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be a positive integer, found {substeps!r}")
-        self.dt, self.substeps = float(dt), int(substeps)
+        self.substeps = int(substeps)
         self.M = network.num_links
         self._per_link: tuple[np.ndarray, np.ndarray] | None = None
 
@@ -189,22 +185,15 @@ class LinkFailures:
         ``x0`` (N, n) is given), then per interval the link states
         ``(paths, M)`` and the normals ``(substeps, paths, C)``.
         """
-        rng = np.random.default_rng(seed)
+        rng, sde, x = self._start(paths, x0, seed)
         net = self.network
-        sde = ConsensusSDE(net, self.noise, self.n)
-        shape = (paths, net.num_agents, self.n)
-        x = (
-            rng.standard_normal(shape)
-            if x0 is None
-            else np.broadcast_to(np.asarray(x0, float), shape).copy()
-        )
-        dis, frac, up = [_msd(x)], [], None
+        dis, frac, up = [disagreement_sq(x)], [], None
         for _ in range(int(intervals)):
             up = self.draw_links(rng, up, paths)
             weight = up[:, net.channel_link].astype(np.float64)
             z = sde.draw_normals(rng, paths, self.substeps)
             x = sde.integrate(x, self.dt, z, gain=k, channel_weight=weight).state
-            dis.append(_msd(x))
+            dis.append(disagreement_sq(x))
             frac.append(up.mean(axis=1))
         times = self.dt * np.arange(int(intervals) + 1)
         return LinkFailureRun(times, np.stack(dis, axis=1), np.stack(frac, axis=1))
@@ -219,15 +208,9 @@ class LinkFailures:
                     f"exact link-failure moments enumerate 2^M modes: M <= MAX_LINKS = "
                     f"{MAX_LINKS} links, found M = {self.M}"
                 )
-            net = self.network
-            basis = np.kron(net.spectrum().phi, np.eye(self.n))
+            links, basis = self.network.channel_link, self.disagreement_basis()
             ops = [
-                unit_operators(
-                    net,
-                    self.noise,
-                    channel_weight=(net.channel_link == link).astype(float),
-                    basis=basis,
-                )
+                self.unit_operators(channel_weight=(links == link).astype(float), basis=basis)
                 for link in range(self.M)
             ]
             d = ops[0].d
@@ -282,13 +265,8 @@ class LinkFailures:
         return q.reshape(y.shape)
 
     def _initial(self, x0: Any) -> np.ndarray:
-        net, n = self.network, self.n
-        basis = np.kron(net.spectrum().phi, np.eye(n))
-        if x0 is None:
-            return np.eye(basis.shape[1]).ravel()
-        x = np.asarray(x0, dtype=np.float64).reshape(net.num_agents * n)
-        z = basis.T @ x
-        return np.outer(z, z).ravel()
+        """``vec`` of :meth:`initial_disagreement`."""
+        return self.initial_disagreement(x0).ravel()
 
     def second_moment(
         self, k: float, intervals: int, x0: Any = None, *, exact: bool = False
@@ -359,7 +337,3 @@ def _expm(a: np.ndarray) -> np.ndarray:
     for _ in range(s):
         out = out @ out
     return out
-
-
-def _msd(x: np.ndarray) -> np.ndarray:
-    return ((x - x.mean(axis=1, keepdims=True)) ** 2).sum(axis=(1, 2))
