@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.model.network import Network
+from consensus_env.model.noise import NoiseModel
 from consensus_env.open_problems.delay import DelayedConsensus
 from consensus_env.open_problems.discrete import DiscreteConsensus
 from consensus_env.open_problems.leader import LeaderTracking
@@ -67,66 +69,83 @@ def supports_exact_return(sc: Any) -> bool:
     )
 
 
-def _model(sc: Any) -> tuple[np.ndarray, Callable[[float, np.ndarray], np.ndarray], np.ndarray]:
+Model = tuple[np.ndarray, Callable[[float, np.ndarray], np.ndarray], np.ndarray]
+
+
+def _model(sc: Any) -> Model:
     """``(initial state, one-interval map (k, state) -> state, readout weights)``."""
     net, noise = sc.build_network(), sc.build_noise()
-    n, field = sc.state_dim, _fields(sc)[0]
-    d = (net.num_agents - 1) * n
-    p0 = (np.eye(d) / d).ravel()
-    w = np.eye(d).ravel()
-    if field == "channel_law":
-        dc = DiscreteConsensus(net, dict(sc.channel_law), coupling=sc.coupling, state_dim=n)
-        ops = dc.operators
-        mats: dict[float, np.ndarray] = {}
+    field = _fields(sc)[0]
+    d = (net.num_agents - 1) * sc.state_dim
+    return _BUILDERS[field](sc, net, noise, d)
 
-        def step(k: float, v: np.ndarray) -> np.ndarray:
-            if k not in mats:
-                mats[k] = np.linalg.matrix_power(ops.em_step(k, 1.0), sc.substeps)
-            return mats[k] @ v
 
-        return p0, step, w
-    if field == "link_failure":
-        lf = LinkFailures(
-            net,
-            noise,
-            float(sc.link_failure["p"]),
-            recover=sc.link_failure.get("recover"),
-            dt=sc.control_interval,
-            substeps=sc.substeps,
-            state_dim=n,
-        )
-        mats = {}
-        if lf.is_iid:
+def _cached_step(make: Callable[[float], np.ndarray]) -> Callable[[float, np.ndarray], np.ndarray]:
+    """``(k, v) -> make(k) @ v`` with the matrices kept by gain."""
+    mats: dict[float, np.ndarray] = {}
 
-            def step(k: float, v: np.ndarray) -> np.ndarray:
-                if k not in mats:
-                    mats[k] = lf.averaged_operator(k)
-                return mats[k] @ v
+    def step(k: float, v: np.ndarray) -> np.ndarray:
+        if k not in mats:
+            mats[k] = make(k)
+        return mats[k] @ v
 
-            return p0, step, w
-        pi = lf.stationary()
+    return step
 
-        def step(k: float, v: np.ndarray) -> np.ndarray:
-            if k not in mats:
-                mats.clear()
-                mats[k] = lf.interval_operators(k)
-            tm = mats[k]
-            return lf._mix(np.einsum("mpq,mq->mp", tm, v.reshape(tm.shape[0], -1))).ravel()
 
-        return (pi[:, None] * p0[None, :]).ravel(), step, np.tile(w, pi.size)
-    if field == "delay_steps":
-        dl = DelayedConsensus(net, noise, sc.delay_steps, h=sc.dt, state_dim=n)
-        s0 = np.kron(np.ones((dl.tau + 1, dl.tau + 1)), np.eye(d) / d)
-        wd = np.zeros((dl.dim, dl.dim))
-        wd[:d, :d] = np.eye(d)
+def _discrete_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
+    """``substeps`` steps of the discrete chain's moment map ``M`` per interval."""
+    dc = DiscreteConsensus(net, dict(sc.channel_law), coupling=sc.coupling, state_dim=sc.state_dim)
+    ops = dc.operators
+    step = _cached_step(lambda k: np.linalg.matrix_power(ops.em_step(k, 1.0), sc.substeps))
+    return (np.eye(d) / d).ravel(), step, np.eye(d).ravel()
 
-        def step(k: float, v: np.ndarray) -> np.ndarray:
-            s = v.reshape(dl.dim, dl.dim)
-            for _ in range(sc.substeps):
-                s = dl._apply(k, s)
-            return s.ravel()
 
-        return s0.ravel(), step, wd.ravel()
+def _link_failure_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
+    """The averaged (i.i.d.) or mode-conditioned (Markov) interval operators."""
+    lf = LinkFailures(
+        net,
+        noise,
+        float(sc.link_failure["p"]),
+        recover=sc.link_failure.get("recover"),
+        dt=sc.control_interval,
+        substeps=sc.substeps,
+        state_dim=sc.state_dim,
+    )
+    p0, w = (np.eye(d) / d).ravel(), np.eye(d).ravel()
+    if lf.is_iid:
+        return p0, _cached_step(lf.averaged_operator), w
+    pi = lf.stationary()
+    mats: dict[float, np.ndarray] = {}
+
+    def step(k: float, v: np.ndarray) -> np.ndarray:
+        if k not in mats:
+            mats.clear()
+            mats[k] = lf.interval_operators(k)
+        tm = mats[k]
+        return lf._mix(np.einsum("mpq,mq->mp", tm, v.reshape(tm.shape[0], -1))).ravel()
+
+    return (pi[:, None] * p0[None, :]).ravel(), step, np.tile(w, pi.size)
+
+
+def _delay_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
+    """``substeps`` steps of the augmented-state moment map."""
+    dl = DelayedConsensus(net, noise, sc.delay_steps, h=sc.dt, state_dim=sc.state_dim)
+    s0 = np.kron(np.ones((dl.tau + 1, dl.tau + 1)), np.eye(d) / d)
+    wd = np.zeros((dl.dim, dl.dim))
+    wd[:d, :d] = np.eye(d)
+
+    def step(k: float, v: np.ndarray) -> np.ndarray:
+        s = v.reshape(dl.dim, dl.dim)
+        for _ in range(sc.substeps):
+            s = dl._apply(k, s)
+        return s.ravel()
+
+    return s0.ravel(), step, wd.ravel()
+
+
+def _leader_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
+    """The tracking error's augmented EM recursion, read out as ``||delta||^2``."""
+    n = sc.state_dim
     lt = LeaderTracking(
         net, noise, int(sc.leader["agent"]), velocity=sc.leader.get("velocity", 0.0), state_dim=n
     )
@@ -158,6 +177,14 @@ def _model(sc: Any) -> tuple[np.ndarray, Callable[[float, np.ndarray], np.ndarra
     if not np.any(lt.velocity):
         s0[-1, -1] = 0.0  # the constant component never enters
     return s0.ravel(), step, wl.ravel()
+
+
+_BUILDERS: dict[str, Callable[[Any, Network, NoiseModel, int], Model]] = {
+    "channel_law": _discrete_model,
+    "link_failure": _link_failure_model,
+    "delay_steps": _delay_model,
+    "leader": _leader_model,
+}
 
 
 def open_problem_expected_return(sc: Any, schedule: Any) -> float | None:

@@ -8,10 +8,14 @@ case (a row of the report).  No verdict is written by hand.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["LOOSE_RATIO", "RELATIONS", "Z_FAIL", "Check", "CheckList", "judge"]
+__all__ = ["LOOSE_RATIO", "RELATIONS", "Z_FAIL", "Adder", "Check", "CheckList", "judge"]
+
+#: What a check recipe is handed to record a claim: :meth:`CheckList.add`.
+Adder = Callable[..., None]
 
 #: Relations a check can assert between measured and predicted values.
 RELATIONS = ("upper", "lower", "equal", "bool")

@@ -8,14 +8,14 @@ and hands the numbers to ``add`` (:meth:`~consensus_env.verify.judge.CheckList.a
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import numpy as np
 
 from consensus_env import theory as th
 from consensus_env.exact import dense as mom
+from consensus_env.model.noise import BoundNoise
 from consensus_env.sim.dynamics import simulate
 from consensus_env.verify.cases import Case
+from consensus_env.verify.judge import Adder
 
 __all__ = [
     "check_kstar",
@@ -23,8 +23,6 @@ __all__ = [
     "check_nonlinear_ms_bound",
     "check_rates_and_errors",
 ]
-
-Adder = Callable[..., None]
 
 
 def check_ms_thresholds(case: Case, add: Adder) -> None:
@@ -135,110 +133,140 @@ def check_rates_and_errors(case: Case, gain: float, label: str, add: Adder, seed
         return
     t41 = th.theorem_4_1(net, bound, gain, n, d0)
     if st.stable or t41.condition.holds:
+        _check_rate_sandwich(eng, kmat, st.rate, t41, x0, d0, where, add)
+    if t41.condition.holds and st.stable:
+        cve = eng.consensus_value_error(kmat, x0)
+        _check_steady_state(case, bound, gain, cve, t41, x0, d0, where, add)
+
+
+def _check_rate_sandwich(
+    eng: mom.MomentEngine,
+    kmat: np.ndarray,
+    rate: float,
+    t41: th.Theorem41,
+    x0: np.ndarray,
+    d0: float,
+    where: str,
+    add: Adder,
+) -> None:
+    """Thm 4.1 (7): the exact rate and ``E||delta(t)||^2`` between the two exponentials."""
+    add(
+        "Thm 4.1 (7): m.s. rate <= lambda_max(Psi_K)",
+        "Thm 4.1 eq. (7) lower",
+        where,
+        "upper",
+        t41.lambda_max,
+        rate,
+        0.0,
+        "exact spectral abscissa",
+    )
+    if t41.condition.holds:
         add(
-            "Thm 4.1 (7): m.s. rate <= lambda_max(Psi_K)",
-            "Thm 4.1 eq. (7) lower",
+            "Thm 4.1 (7): m.s. rate >= lambda_min(Psi_K)",
+            "Thm 4.1 eq. (7) upper",
             where,
-            "upper",
-            t41.lambda_max,
-            st.rate,
+            "lower",
+            t41.lambda_min,
+            rate,
             0.0,
             "exact spectral abscissa",
         )
-        if t41.condition.holds:
-            add(
-                "Thm 4.1 (7): m.s. rate >= lambda_min(Psi_K)",
-                "Thm 4.1 eq. (7) upper",
-                where,
-                "lower",
-                t41.lambda_min,
-                st.rate,
-                0.0,
-                "exact spectral abscissa",
-            )
-        times = np.linspace(0.05, 3.0, 30) / max(t41.lambda_max, 1e-3)
-        exact = eng.msd(kmat, times, x0)
+    times = np.linspace(0.05, 3.0, 30) / max(t41.lambda_max, 1e-3)
+    exact = eng.msd(kmat, times, x0)
+    add(
+        "Thm 4.1 (7): E||delta(t)||^2 >= ||delta0||^2 e^{-lambda_max t} (worst t)",
+        "Thm 4.1 eq. (7) lower",
+        where,
+        "lower",
+        1.0,
+        float(np.min(exact / t41.lower(times, d0))),
+        0.0,
+        "exact E||delta(t)||^2 / bound",
+    )
+    if t41.condition.holds:
         add(
-            "Thm 4.1 (7): E||delta(t)||^2 >= ||delta0||^2 e^{-lambda_max t} (worst t)",
-            "Thm 4.1 eq. (7) lower",
+            "Thm 4.1 (7): E||delta(t)||^2 <= ||delta0||^2 e^{-lambda_min t} (worst t)",
+            "Thm 4.1 eq. (7) upper",
             where,
-            "lower",
+            "upper",
             1.0,
-            float(np.min(exact / t41.lower(times, d0))),
+            float(np.max(exact / t41.upper(times, d0))),
             0.0,
             "exact E||delta(t)||^2 / bound",
         )
-        if t41.condition.holds:
-            add(
-                "Thm 4.1 (7): E||delta(t)||^2 <= ||delta0||^2 e^{-lambda_min t} (worst t)",
-                "Thm 4.1 eq. (7) upper",
-                where,
-                "upper",
-                1.0,
-                float(np.max(exact / t41.upper(times, d0))),
-                0.0,
-                "exact E||delta(t)||^2 / bound",
-            )
-    if t41.condition.holds and st.stable:
-        cve = eng.consensus_value_error(kmat, x0)
+
+
+def _check_steady_state(
+    case: Case,
+    bound: BoundNoise,
+    gain: float,
+    cve: float,
+    t41: th.Theorem41,
+    x0: np.ndarray,
+    d0: float,
+    where: str,
+    add: Adder,
+) -> None:
+    """Thm 4.1 (8) against the exact ``E||x* - avg x(0)||^2`` (``cve``), and its remarks."""
+    net, n = case.network, case.state_dim
+    add(
+        "Thm 4.1 (8): E||x*-avg x(0)||^2 <= lambda_max(Phi)/(N(N-1)lambda_min(Psi))||d0||^2",
+        "Thm 4.1 eq. (8)",
+        where,
+        "upper",
+        t41.steady_state_bound,
+        cve,
+        0.0,
+        "exact moments",
+    )
+    if bound.is_homogeneous:
+        coef = th.steady_state_coefficient(net, bound, gain, n)
         add(
-            "Thm 4.1 (8): E||x*-avg x(0)||^2 <= lambda_max(Phi)/(N(N-1)lambda_min(Psi))||d0||^2",
-            "Thm 4.1 eq. (8)",
+            "Remark after Cor 4.1: closed form of the (8) coefficient",
+            "Remark (steady state)",
+            where,
+            "equal",
+            coef * d0,
+            t41.steady_state_bound,
+            0.0,
+            "algebra vs eigenvalues",
+        )
+        asy = th.asymptotic_steady_state_bound(net, bound, gain, n)
+        add(
+            "Remark (asymptotics): E||x*-avg||^2 <= s^2 k d(N-1)/(2N^2(1-(N-1)s^2 k/N)) d0^2",
+            "Remark (degree/diameter)",
             where,
             "upper",
-            t41.steady_state_bound,
+            asy["coefficient"] * d0,
             cve,
             0.0,
             "exact moments",
         )
-        if bound.is_homogeneous:
-            coef = th.steady_state_coefficient(net, bound, gain, n)
-            add(
-                "Remark after Cor 4.1: closed form of the (8) coefficient",
-                "Remark (steady state)",
-                where,
-                "equal",
-                coef * d0,
-                t41.steady_state_bound,
-                0.0,
-                "algebra vs eigenvalues",
-            )
-            asy = th.asymptotic_steady_state_bound(net, bound, gain, n)
-            add(
-                "Remark (asymptotics): E||x*-avg||^2 <= s^2 k d(N-1)/(2N^2(1-(N-1)s^2 k/N)) d0^2",
-                "Remark (degree/diameter)",
-                where,
-                "upper",
-                asy["coefficient"] * d0,
-                cve,
-                0.0,
-                "exact moments",
-            )
-        if net.num_agents == 2 and bound.kind == "scalar":
-            s12 = bound.sigma[net.channel_index(1, 0)]
-            s21 = bound.sigma[net.channel_index(0, 1)]
-            diff = float(((x0[0] - x0[1]) ** 2).sum())
-            ta = th.two_agent(s12, s21, gain, diff)
-            add(
-                "two agents: E||x*-avg||^2 = k s^2 ||x1-x2||^2 / (4(4-k s^2))",
-                "Remark (two agents)",
-                where,
-                "equal",
-                ta.steady_state_error,
-                cve,
-                0.0,
-                "exact moments",
-            )
-            add(
-                "two agents: bound (8) is tight",
-                "Remark (two agents)",
-                where,
-                "equal",
-                ta.steady_state_error,
-                t41.steady_state_bound,
-                0.0,
-                "theory vs theory",
-            )
+    if net.num_agents == 2 and bound.kind == "scalar":
+        s12 = bound.sigma[net.channel_index(1, 0)]
+        s21 = bound.sigma[net.channel_index(0, 1)]
+        diff = float(((x0[0] - x0[1]) ** 2).sum())
+        ta = th.two_agent(s12, s21, gain, diff)
+        add(
+            "two agents: E||x*-avg||^2 = k s^2 ||x1-x2||^2 / (4(4-k s^2))",
+            "Remark (two agents)",
+            where,
+            "equal",
+            ta.steady_state_error,
+            cve,
+            0.0,
+            "exact moments",
+        )
+        add(
+            "two agents: bound (8) is tight",
+            "Remark (two agents)",
+            where,
+            "equal",
+            ta.steady_state_error,
+            t41.steady_state_bound,
+            0.0,
+            "theory vs theory",
+        )
 
 
 def check_kstar(case: Case, add: Adder) -> None:

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -46,6 +45,7 @@ from consensus_env.open_problems.laws import BernoulliFading, DitheredLogQuantiz
 from consensus_env.open_problems.leader import LeaderTracking
 from consensus_env.open_problems.link_failure import LinkFailures
 from consensus_env.plotting import label_axes, save_figure
+from consensus_env.verify.judge import Adder
 
 __all__ = [
     "check_delay",
@@ -57,12 +57,22 @@ __all__ = [
     "write_open_problem_plots",
 ]
 
-Adder = Callable[..., None]
 SIGMA = 0.5
 
 
-def _mc(add: Adder, claim: str, case: str, exact: float, mc: float, se: float, paths: int) -> None:
-    add(claim, "open problem", case, "equal", exact, mc, se, f"Monte Carlo, {paths} paths")
+def _mc(add: Adder, claim: str, case: str, exact: float, mean: Any, se: Any, paths: int) -> None:
+    """Equality of an exact moment and the last Monte Carlo ``mean`` (``se``) of a run."""
+    method = f"Monte Carlo, {paths} paths"
+    add(claim, "open problem", case, "equal", exact, mean[-1], se[-1], method)
+
+
+def _closed_form(add: Adder, claim: str, case: str, closed: float, exact: float) -> None:
+    """Equality of a closed-form threshold and the exact one (spectral radius)."""
+    method = "spectral radius of the moment map"
+    add(claim, "closed form", case, "equal", closed, exact, 0.0, method)
+
+
+_CIRCULANT = "discrete time: circulant closed form of eps_c"
 
 
 def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
@@ -74,29 +84,35 @@ def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
         eps = 0.7 * dc.threshold()
         run = dc.simulate(eps, 20, paths=paths, record_every=20, seed=seed)
         exact = dc.second_moment(eps, 20)[-1]
-        _mc(
-            add,
-            "discrete time: exact moment recursion = Monte Carlo of the integrator",
-            f"ring(6), {law!r}, eps = 0.7 eps_c, t = 20",
-            exact,
-            run.msd[-1],
-            run.msd_se[-1],
-            paths,
-        )
+        claim = "discrete time: exact moment recursion = Monte Carlo of the integrator"
+        where = f"ring(6), {law!r}, eps = 0.7 eps_c, t = 20"
+        _mc(add, claim, where, exact, run.msd, run.msd_se, paths)
     two = make_network("complete", num_agents=2)
     for p in (0.3, 0.8):
         for coupling in ("independent", "symmetric"):
             law = BernoulliFading(p)
-            add(
+            _closed_form(
+                add,
                 "discrete time: two-agent fading eps_c = 2/(1+p) (indep.), 1 (symmetric)",
-                "closed form",
                 f"two agents, p = {p}, {coupling}",
-                "equal",
                 two_agent_threshold(law, coupling),
                 DiscreteConsensus(two, law, coupling=coupling).threshold(),
-                0.0,
-                "spectral radius of the moment map",
             )
+    curves = _discrete_curves(add, quick)
+    curves["continuous_limit"] = _discrete_continuous_limit(add)
+    return curves
+
+
+def _threshold_row(dc: DiscreteConsensus, key: str, value: float) -> dict[str, float]:
+    """``eps_c``, the rate-optimal step and its rate per step of ``dc``, at ``key = value``."""
+    ec = dc.threshold()
+    eo, ro = dc.optimal_step()
+    return {key: float(value), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro}
+
+
+def _discrete_curves(add: Adder, quick: bool) -> dict[str, Any]:
+    """``eps_c`` against the fading ``p`` and the quantiser's ``rho`` on ring(10), with
+    the circulant closed form at a few points."""
     ring10 = make_network("ring", num_agents=10)
     grid_p = (0.2, 0.5, 0.8, 1.0) if quick else tuple(np.round(np.linspace(0.1, 1.0, 10), 3))
     grid_rho = (0.2, 0.5, 0.8) if quick else tuple(np.round(np.linspace(0.1, 0.9, 9), 3))
@@ -104,38 +120,22 @@ def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
     for p in grid_p:
         for variant, curve in (("received", curve_p), ("unbiased", curve_pu)):
             law = BernoulliFading(float(p), variant)
-            dc = DiscreteConsensus(ring10, law)
-            ec = dc.threshold()
-            eo, ro = dc.optimal_step()
-            curve.append({"p": float(p), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro})
+            curve.append(_threshold_row(DiscreteConsensus(ring10, law), "p", p))
             if variant == "received" and p in (0.5, 1.0):
-                add(
-                    "discrete time: circulant closed form of eps_c",
-                    "closed form",
-                    f"ring(10), {law!r}",
-                    "equal",
-                    circulant_threshold(ring10, law),
-                    ec,
-                    0.0,
-                    "spectral radius of the moment map",
-                )
+                closed = circulant_threshold(ring10, law)
+                _closed_form(add, _CIRCULANT, f"ring(10), {law!r}", closed, curve[-1]["eps_c"])
     for rho in grid_rho:
         law = DitheredLogQuantizer(float(rho))
-        dc = DiscreteConsensus(ring10, law)
-        ec = dc.threshold()
-        eo, ro = dc.optimal_step()
-        curve_rho.append({"rho": float(rho), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro})
+        curve_rho.append(_threshold_row(DiscreteConsensus(ring10, law), "rho", rho))
         if rho == grid_rho[1]:
-            add(
-                "discrete time: circulant closed form of eps_c",
-                "closed form",
-                f"ring(10), {law!r}",
-                "equal",
-                circulant_threshold(ring10, law),
-                ec,
-                0.0,
-                "spectral radius of the moment map",
-            )
+            closed = circulant_threshold(ring10, law)
+            _closed_form(add, _CIRCULANT, f"ring(10), {law!r}", closed, curve_rho[-1]["eps_c"])
+    return {"fading_received": curve_p, "fading_unbiased": curve_pu, "quantizer": curve_rho}
+
+
+def _discrete_continuous_limit(add: Adder) -> list[dict[str, float]]:
+    """The EM chain's threshold and rate-optimal gain as ``h -> 0`` (ring(5)), against
+    Cor. 4.1 and the exact continuous-time rate optimum."""
     ring5 = make_network("ring", num_agents=5)
     hs = (1e-1, 1e-2, 1e-3)
     lim = continuous_limit(ring5, SIGMA, hs)
@@ -167,12 +167,7 @@ def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
     )
     for row in lim:
         row.update({"k_c_continuous": kc_ct, "k_rate_continuous": float(k_rate), "k_star": k_star})
-    return {
-        "fading_received": curve_p,
-        "fading_unbiased": curve_pu,
-        "quantizer": curve_rho,
-        "continuous_limit": lim,
-    }
+    return lim
 
 
 def check_link_failures(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
@@ -184,15 +179,9 @@ def check_link_failures(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
         lf = LinkFailures(ring, noise, 0.6, recover=recover, dt=0.2, substeps=10)
         run = lf.simulate(2.0, 10, paths=paths, seed=seed)
         exact = lf.second_moment(2.0, 10)[-1]
-        _mc(
-            add,
-            "link failures: exact moments = Monte Carlo of the integrator",
-            f"ring(5), p = 0.6, {label}, k = 2, t = 2",
-            exact,
-            run.msd[-1],
-            run.msd_se[-1],
-            paths,
-        )
+        claim = "link failures: exact moments = Monte Carlo of the integrator"
+        where = f"ring(5), p = 0.6, {label}, k = 2, t = 2"
+        _mc(add, claim, where, exact, run.msd, run.msd_se, paths)
     kc = 5 / (4 * SIGMA**2)
     for p in (0.3, 0.8):
         for recover in (None, 0.2):
@@ -246,15 +235,9 @@ def check_leader(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
         lt = LeaderTracking(ring, HomogeneousNoise(SIGMA), leader=2, velocity=v)
         run = lt.simulate(1.5, horizon=3.0, dt=0.02, paths=paths, record_every=150, seed=seed)
         exact = lt.em_error(1.5, 0.02, 150)[-1]
-        _mc(
-            add,
-            "leader tracking: exact tracking-error moments = Monte Carlo of the integrator",
-            f"ring(6), leader 2, v = {v}, k = 1.5, t = 3",
-            exact,
-            run.mse[-1],
-            run.mse_se[-1],
-            paths,
-        )
+        claim = "leader tracking: exact tracking-error moments = Monte Carlo of the integrator"
+        where = f"ring(6), leader 2, v = {v}, k = 1.5, t = 3"
+        _mc(add, claim, where, exact, run.mse, run.mse_se, paths)
     star = make_network("star", num_agents=6)
     for coupling in ("independent", "symmetric"):
         add(
@@ -293,15 +276,9 @@ def check_delay(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
     noise = HomogeneousNoise(SIGMA)
     dc = DelayedConsensus(ring, noise, 3, h=0.05)
     run = dc.simulate(1.0, 60, paths=paths, record_every=60, seed=seed)
-    _mc(
-        add,
-        "delay: exact augmented-state moments = Monte Carlo of the integrator",
-        "ring(5), tau = 3, h = 0.05, k = 1, t = 60 steps",
-        dc.second_moment(1.0, 60)[-1],
-        run.msd[-1],
-        run.msd_se[-1],
-        paths,
-    )
+    claim = "delay: exact augmented-state moments = Monte Carlo of the integrator"
+    where = "ring(5), tau = 3, h = 0.05, k = 1, t = 60 steps"
+    _mc(add, claim, where, dc.second_moment(1.0, 60)[-1], run.msd, run.msd_se, paths)
     for tau in (1, 3):
         add(
             "delay: noise-free gain limit = Levin-May 2 cos(tau pi/(2 tau+1)) / (h lambda_N)",

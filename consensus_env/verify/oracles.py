@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -15,10 +14,9 @@ from consensus_env.exact import dense as mom
 from consensus_env.model.network import Network
 from consensus_env.sim.dynamics import simulate
 from consensus_env.verify.cases import Case
+from consensus_env.verify.judge import Adder
 
 __all__ = ["benchmark_moment_engine", "check_engine"]
-
-Adder = Callable[..., None]
 
 
 def check_engine(case: Case, gain: float, add: Adder, quick: bool, seed: int) -> list[Any]:

@@ -166,8 +166,21 @@ def _fmt(v: float) -> str:
 def write_reports(report: VerificationReport) -> None:
     """Write ``report.md`` and ``report.json`` of ``report`` to its folder."""
     out = report.out_dir
+    lines = _header_lines(report) + _claim_lines(report.checks)
+    lines += _table_lines(report.checks) + _benchmark_lines(report.benchmarks)
+    lines += ["", "## Plots", ""]
+    lines += [f"![{p.stem}]({p.name})" for p in report.files]
+    md = out / "report.md"
+    md.write_text("\n".join(lines) + "\n")
+    js = out / "report.json"
+    js.write_text(json.dumps(report.to_dict(), indent=1))
+    report.files.extend([md, js])
+
+
+def _header_lines(report: VerificationReport) -> list[str]:
+    """Title, the verdict counts and how a verdict is reached."""
     counts = report.counts()
-    lines = [
+    return [
         f"# Verification report ({'quick' if report.quick else 'full'} mode, seed {report.seed})",
         "",
         f"{len(report.checks)} checks: {counts['holds']} hold, {counts['holds but loose']} hold "
@@ -180,13 +193,19 @@ def write_reports(report: VerificationReport) -> None:
         "ratio = predicted/measured for upper bounds, measured/predicted otherwise "
         "(sign-aware for exponents).",
         "",
+    ]
+
+
+def _claim_lines(checks: list[Check]) -> list[str]:
+    """The summary by claim, every failed check and the loose bounds' ratio ranges."""
+    lines = [
         "## Summary by claim",
         "",
         "| claim | holds | loose | fails | worst case |",
         "|---|---|---|---|---|",
     ]
     by_claim: dict[str, list[Check]] = {}
-    for c in report.checks:
+    for c in checks:
         by_claim.setdefault(c.claim, []).append(c)
     for claim, cs in by_claim.items():
         n_h = sum(c.verdict == "holds" for c in cs)
@@ -198,7 +217,7 @@ def write_reports(report: VerificationReport) -> None:
         worst = f"{bad[0].case}: {bad[0].verdict_text}" if bad else ""
         lines.append(f"| {claim} | {n_h} | {n_l} | {n_f} | {worst} |")
     lines += ["", "## Every failed check", ""]
-    fails = [c for c in report.checks if c.verdict == "fails"]
+    fails = [c for c in checks if c.verdict == "fails"]
     lines += [
         f"- {c.claim} -- {c.case}: predicted {_fmt(c.predicted)}, measured {_fmt(c.measured)}"
         + (f" ± {_fmt(c.se)}" if c.se else "")
@@ -214,20 +233,30 @@ def write_reports(report: VerificationReport) -> None:
                 f"- {claim}: {len(loose)} of {len(cs)} checks, ratio {min(rs):.3g} to "
                 f"{max(rs):.3g} (graphs: {cases})"
             )
-    lines += [
+    return lines
+
+
+def _table_lines(checks: list[Check]) -> list[str]:
+    """The table of all checks."""
+    lines = [
         "",
         "## All checks",
         "",
         "| claim | case | predicted | measured ± s.e. | verdict | method | note |",
         "|---|---|---|---|---|---|---|",
     ]
-    for c in report.checks:
+    for c in checks:
         se = f" ± {_fmt(c.se)}" if c.se else ""
         lines.append(
             f"| {c.claim} | {c.case} | {_fmt(c.predicted)} | {_fmt(c.measured)}{se} | "
             f"{c.verdict_text} | {c.method} | {c.note} |"
         )
-    lines += [
+    return lines
+
+
+def _benchmark_lines(benchmarks: list[dict[str, Any]]) -> list[str]:
+    """The exact engine against Monte Carlo, one row per network."""
+    lines = [
         "",
         "## Benchmark: exact engine vs Monte Carlo for E||delta(T)||^2 (T = 5, k = 0.5)",
         "",
@@ -235,16 +264,10 @@ def write_reports(report: VerificationReport) -> None:
         "| MC rel. s.e. | EM bias at dt=0.01 |",
         "|---|---|---|---|---|---|---|",
     ]
-    for b in report.benchmarks:
+    for b in benchmarks:
         lines.append(
             f"| {b['network']} | {b['engine_seconds']:.3g} | {b['engine_rel_gap']:.2g} | "
             f"{b['mc_paths']} | {b['mc_seconds']:.3g} | {b['mc_rel_se']:.2g} | "
             f"{b['em_bias_rel']:.2g} |"
         )
-    lines += ["", "## Plots", ""]
-    lines += [f"![{p.stem}]({p.name})" for p in report.files]
-    md = out / "report.md"
-    md.write_text("\n".join(lines) + "\n")
-    js = out / "report.json"
-    js.write_text(json.dumps(report.to_dict(), indent=1))
-    report.files.extend([md, js])
+    return lines
