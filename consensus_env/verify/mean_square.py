@@ -8,6 +8,8 @@ and hands the numbers to ``add`` (:meth:`~consensus_env.verify.judge.CheckList.a
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from consensus_env import theory as th
@@ -132,24 +134,29 @@ def check_rates_and_errors(case: Case, gain: float, label: str, add: Adder, seed
     if bound.kind == "function":
         return
     t41 = th.theorem_4_1(net, bound, gain, n, d0)
+    at = _At(where, add, x0, d0)
     if st.stable or t41.condition.holds:
-        _check_rate_sandwich(eng, kmat, st.rate, t41, x0, d0, where, add)
+        _check_rate_sandwich(at, eng, kmat, st.rate, t41)
     if t41.condition.holds and st.stable:
         cve = eng.consensus_value_error(kmat, x0)
-        _check_steady_state(case, bound, gain, cve, t41, x0, d0, where, add)
+        _check_steady_state(at, case, bound, gain, cve, t41)
+
+
+@dataclass(frozen=True)
+class _At:
+    """Where a check is made: its label, the recorder, the initial state and ``||delta0||^2``."""
+
+    where: str
+    add: Adder
+    x0: np.ndarray
+    d0: float
 
 
 def _check_rate_sandwich(
-    eng: mom.MomentEngine,
-    kmat: np.ndarray,
-    rate: float,
-    t41: th.Theorem41,
-    x0: np.ndarray,
-    d0: float,
-    where: str,
-    add: Adder,
+    at: _At, eng: mom.MomentEngine, kmat: np.ndarray, rate: float, t41: th.Theorem41
 ) -> None:
     """Thm 4.1 (7): the exact rate and ``E||delta(t)||^2`` between the two exponentials."""
+    where, add, x0, d0 = at.where, at.add, at.x0, at.d0
     add(
         "Thm 4.1 (7): m.s. rate <= lambda_max(Psi_K)",
         "Thm 4.1 eq. (7) lower",
@@ -197,17 +204,10 @@ def _check_rate_sandwich(
 
 
 def _check_steady_state(
-    case: Case,
-    bound: BoundNoise,
-    gain: float,
-    cve: float,
-    t41: th.Theorem41,
-    x0: np.ndarray,
-    d0: float,
-    where: str,
-    add: Adder,
+    at: _At, case: Case, bound: BoundNoise, gain: float, cve: float, t41: th.Theorem41
 ) -> None:
     """Thm 4.1 (8) against the exact ``E||x* - avg x(0)||^2`` (``cve``), and its remarks."""
+    where, add, x0, d0 = at.where, at.add, at.x0, at.d0
     net, n = case.network, case.state_dim
     add(
         "Thm 4.1 (8): E||x*-avg x(0)||^2 <= lambda_max(Phi)/(N(N-1)lambda_min(Psi))||d0||^2",
