@@ -63,3 +63,16 @@ def test_check_positive_names_the_argument(bad: object) -> None:
     with pytest.raises(ValueError, match="h must be a finite number > 0"):
         check_positive("h", bad)
     assert check_positive("h", 2) == 2.0
+
+
+def test_spectral_radius_is_reproducible() -> None:
+    """ARPACK starts from a seeded vector: the same operator gives the same bits."""
+    import scipy.sparse.linalg as spla
+
+    from consensus_env.open_problems.operators import spectral_radius
+
+    a = np.random.default_rng(4).random((300, 300))
+    op = spla.LinearOperator(a.shape, matvec=lambda v: a @ v, dtype=np.float64)
+    first = spectral_radius(op)
+    assert all(spectral_radius(op) == first for _ in range(3))
+    assert first == pytest.approx(np.max(np.abs(np.linalg.eigvals(a))), rel=1e-10)
