@@ -236,9 +236,10 @@ class DiscreteConsensus(OpenProblemModel):
             raise AssertionError("rho(M) < 1 past the mean-stability limit")
         return stability_edge(lambda eps: self.spectral_radius(eps) < 1.0, 0.0, hi, rtol=rtol)
 
-    def optimal_step(self) -> tuple[float, float]:
-        """Step size with the largest exact m.s. rate, and that rate per step."""
-        top = self.threshold()
+    def optimal_step(self, eps_c: float | None = None) -> tuple[float, float]:
+        """Step size with the largest exact m.s. rate in ``(0, eps_c)``, and that rate per
+        step (``eps_c``: :meth:`threshold` unless given)."""
+        top = self.threshold() if eps_c is None else eps_c
         res = opt.minimize_scalar(
             lambda e: -self.rate(e),
             bounds=(1e-6 * top, top),

@@ -106,7 +106,7 @@ def check_discrete(add: Adder, quick: bool, seed: int) -> dict[str, Any]:
 def _threshold_row(dc: DiscreteConsensus, key: str, value: float) -> dict[str, float]:
     """``eps_c``, the rate-optimal step and its rate per step of ``dc``, at ``key = value``."""
     ec = dc.threshold()
-    eo, ro = dc.optimal_step()
+    eo, ro = dc.optimal_step(ec)
     return {key: float(value), "eps_c": ec, "eps_opt": eo, "rate_per_step": ro}
 
 
