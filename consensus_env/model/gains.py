@@ -20,6 +20,11 @@ The one shape rule
     broadcast axis: per path ``(batch, 1)`` / ``(batch, 1, n, n)``, per agent
     ``(1, N)`` / ``(1, N, n, n)``, or both ``(batch, N)`` /
     ``(batch, N, n, n)``.  The broadcast forms are accepted for every batch.
+
+Actions and gains
+    :func:`action_to_gain` and :func:`gain_to_action` are the map between
+    actions in ``[-1, 1]`` and gains in ``[low, high]`` (:data:`GAIN_MAPPINGS`)
+    that the environments apply (:mod:`consensus_env.envs.action_gain`).
 """
 
 from __future__ import annotations
@@ -30,11 +35,17 @@ import numpy as np
 
 __all__ = [
     "GAIN_FORMS",
+    "GAIN_MAPPINGS",
+    "action_to_gain",
     "agent_gain_matrices",
     "common_gain_matrix",
     "common_scalar_gain",
+    "gain_to_action",
     "parse_gain",
 ]
+
+#: How actions in ``[-1, 1]`` map onto a gain range (:func:`action_to_gain`).
+GAIN_MAPPINGS = ("linear", "log")
 
 #: What :func:`parse_gain` reports, with the shape of the value it returns.
 GAIN_FORMS = {
@@ -218,3 +229,26 @@ def common_scalar_gain(gain: Any, state_dim: int, theorem: str) -> float:
     if np.ndim(gain) == 0 or np.array_equal(kk, kk[0, 0] * np.eye(int(state_dim))):
         return float(kk[0, 0])
     raise ValueError(f"{theorem} assumes K = k I_n; found a general gain matrix")
+
+
+def action_to_gain(action: Any, low: float, high: float, mapping: str) -> np.ndarray:
+    """Map actions in ``[-1, 1]`` onto gains in ``[low, high]`` (out-of-range actions clipped).
+
+    With ``u = (a + 1) / 2``: ``linear``, ``k = low + u (high - low)``; ``log``,
+    ``k = low (high / low)^u`` (needs ``low > 0``).
+    """
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    u = (a + 1.0) / 2.0
+    if mapping == "linear":
+        return low + u * (high - low)
+    return low * (high / low) ** u
+
+
+def gain_to_action(gain: Any, low: float, high: float, mapping: str) -> np.ndarray:
+    """Inverse of :func:`action_to_gain` (gains clipped to ``[low, high]``)."""
+    k = np.clip(np.asarray(gain, dtype=np.float64), low, high)
+    if mapping == "linear":
+        u = (k - low) / (high - low)
+    else:
+        u = np.log(k / low) / np.log(high / low)
+    return 2.0 * u - 1.0
