@@ -110,36 +110,48 @@ def parse_gain(
             + ("both" if gain is not None else "neither")
         )
     if gain is not None:
-        g = np.asarray(gain, dtype=np.float64)
-        if not np.all(np.isfinite(g)):
-            raise ValueError("gain must be finite, found NaN or inf")
-        if g.ndim == 0:
-            return "scalar", g
-        if batch is None:
-            if g.shape == (n_ag,):
-                return "agent", g
-            raise ValueError(
-                f"gain must be a scalar or per-agent shape (N,) = ({n_ag},), found {g.shape}"
-            )
-        if g.shape == (batch,):
-            if batch == n_ag > 1:
-                raise ValueError(
-                    f"gain of shape ({batch},) is ambiguous with batch = N = {n_ag}: give "
-                    f"per-path gains as shape (batch, 1) = ({batch}, 1), per-agent gains as "
-                    f"(1, N) = (1, {n_ag}), or both as (batch, N)"
-                )
-            return "path", g
-        if g.shape == (batch, n_ag):
-            return "path_agent", g
-        if g.shape == (batch, 1):
-            return "path", g[:, 0]
-        if g.shape == (1, n_ag):
-            return "path_agent", np.broadcast_to(g, (batch, n_ag))
+        return _parse_scalar_gain(gain, n_ag, batch)
+    return _parse_gain_matrix(gain_matrix, n_ag, n, batch)
+
+
+def _parse_scalar_gain(gain: Any, n_ag: int, batch: int | None) -> tuple[str, np.ndarray]:
+    """:func:`parse_gain` for ``gain`` (scalars ``k``, ``k_b``, ``k_i`` or ``k_bi``)."""
+    g = np.asarray(gain, dtype=np.float64)
+    if not np.all(np.isfinite(g)):
+        raise ValueError("gain must be finite, found NaN or inf")
+    if g.ndim == 0:
+        return "scalar", g
+    if batch is None:
+        if g.shape == (n_ag,):
+            return "agent", g
         raise ValueError(
-            f"gain must be a scalar, per-path (batch,) or (batch, 1) = ({batch}, 1), "
-            f"per-agent (1, N) = (1, {n_ag}), or per-path-and-agent (batch, N) = "
-            f"({batch}, {n_ag}); found {g.shape}"
+            f"gain must be a scalar or per-agent shape (N,) = ({n_ag},), found {g.shape}"
         )
+    if g.shape == (batch,):
+        if batch == n_ag > 1:
+            raise ValueError(
+                f"gain of shape ({batch},) is ambiguous with batch = N = {n_ag}: give "
+                f"per-path gains as shape (batch, 1) = ({batch}, 1), per-agent gains as "
+                f"(1, N) = (1, {n_ag}), or both as (batch, N)"
+            )
+        return "path", g
+    if g.shape == (batch, n_ag):
+        return "path_agent", g
+    if g.shape == (batch, 1):
+        return "path", g[:, 0]
+    if g.shape == (1, n_ag):
+        return "path_agent", np.broadcast_to(g, (batch, n_ag))
+    raise ValueError(
+        f"gain must be a scalar, per-path (batch,) or (batch, 1) = ({batch}, 1), "
+        f"per-agent (1, N) = (1, {n_ag}), or per-path-and-agent (batch, N) = "
+        f"({batch}, {n_ag}); found {g.shape}"
+    )
+
+
+def _parse_gain_matrix(
+    gain_matrix: Any, n_ag: int, n: int, batch: int | None
+) -> tuple[str, np.ndarray]:
+    """:func:`parse_gain` for ``gain_matrix`` (``K``, ``K_b``, ``K_i`` or ``K_bi``)."""
     k = np.asarray(gain_matrix, dtype=np.float64)
     if not np.all(np.isfinite(k)):
         raise ValueError("gain_matrix must be finite, found NaN or inf")

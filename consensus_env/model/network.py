@@ -22,7 +22,6 @@ whether the 0-1 assumption of the paper holds.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -35,12 +34,11 @@ import scipy.sparse.linalg as spla
 
 from consensus_env.constants import (
     DENSE_SPECTRUM_LIMIT,
-    NAMED_TOPOLOGY_MAX_AGENTS,
-    NAMED_TOPOLOGY_MAX_LINKS,
     SPECTRUM_LU_FILL,
     SPECTRUM_MAXITER,
     SPECTRUM_TOL,
 )
+from consensus_env.model.topologies import TOPOLOGIES, check_topology_params
 
 __all__ = [
     "TOPOLOGIES",
@@ -147,70 +145,9 @@ class Network:
             self-loops, asymmetric (directed) adjacency, no edges, or a
             disconnected graph (its components are named) unless allowed.
         """
-        if sp.issparse(adjacency):
-            if np.issubdtype(adjacency.dtype, np.complexfloating):
-                raise TypeError("adjacency must be real; found complex weights")
-            a = sp.csr_matrix(adjacency, dtype=np.float64)
-        else:
-            try:
-                arr = np.asarray(adjacency)
-            except ValueError:  # numpy's "inhomogeneous shape"
-                raise ValueError(
-                    "adjacency must be a square 2-D numeric matrix; found rows of different "
-                    "lengths"
-                ) from None
-            if np.iscomplexobj(arr):
-                raise TypeError("adjacency must be real; found complex weights")
-            if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
-                raise TypeError(f"adjacency must be a numeric matrix, found dtype {arr.dtype}")
-            if arr.ndim != 2:
-                raise ValueError(f"adjacency must be a square 2-D matrix, found shape {arr.shape}")
-            a = sp.csr_matrix(arr.astype(np.float64))
-        n_rows, n_cols = a.shape
-        if n_rows != n_cols:
-            raise ValueError(f"adjacency must be square, found shape {a.shape}")
-        if n_rows < 2:
-            raise ValueError(f"a network needs at least 2 agents, found {n_rows}")
-        a.eliminate_zeros()
-        data = a.data
-        if not np.all(np.isfinite(data)):
-            raise ValueError("adjacency contains NaN or inf entries")
-        with np.errstate(over="ignore"):
-            # Gershgorin: every Laplacian eigenvalue is <= 2 max_i d_i; past the
-            # float range the spectrum would be inf or NaN.
-            top = 2.0 * float(np.max(np.abs(a).sum(axis=1))) if a.nnz else 0.0
-        if not np.isfinite(top):
-            raise ValueError(
-                "adjacency weights are too large: twice the largest weighted degree "
-                f"(sum of a row, largest entry {float(np.max(np.abs(data))):.3g}) is past the "
-                "float range, so the Laplacian spectrum cannot be computed; rescale the weights"
-            )
-        if np.any(data < 0):
-            i, j = a.nonzero()
-            bad = [(int(r), int(c)) for r, c, v in zip(i, j, data, strict=True) if v < 0][:5]
-            raise ValueError(f"adjacency weights must be >= 0; negative entries at {bad}")
-        diag = a.diagonal()
-        if np.any(diag != 0):
-            loops = np.flatnonzero(diag).tolist()[:10]
-            raise ValueError(f"self-loops are not allowed; nonzero diagonal at nodes {loops}")
-        asym = abs(a - a.T)
-        if asym.nnz and asym.max() > 1e-12 * max(1.0, abs(a).max()):
-            r, c = asym.nonzero()
-            raise ValueError(
-                "adjacency must be symmetric (undirected graph); found a_ij != a_ji at "
-                f"(i, j) = ({int(r[0])}, {int(c[0])}); directed graphs are not supported"
-            )
-        if a.nnz == 0:
-            raise ValueError("the graph has no edges")
-        n_comp, labels = sp.csgraph.connected_components(a, directed=False)
-        if n_comp > 1 and not allow_disconnected:
-            comps = [np.flatnonzero(labels == c).tolist() for c in range(n_comp)]
-            shown = ", ".join(str(c if len(c) <= 8 else [*c[:8], "..."]) for c in comps[:5])
-            raise ValueError(
-                f"the graph is disconnected: {n_comp} components {shown}"
-                f"{' ...' if n_comp > 5 else ''}; consensus needs a connected graph "
-                "(pass allow_disconnected=True to accept it anyway)"
-            )
+        a = _csr_adjacency(adjacency)
+        n_comp = _check_adjacency(a, allow_disconnected)
+        n_rows = a.shape[0]
         coo = a.tocoo()
         order = np.lexsort((coo.col, coo.row))
         receivers = coo.row[order].astype(np.int64)
@@ -434,7 +371,97 @@ class Network:
         )
 
 
-# ---------------------------------------------------------------- topologies
+# ------------------------------------------------------------ adjacency checks
+def _csr_adjacency(adjacency: Any) -> sp.csr_matrix:
+    """``adjacency`` (dense or sparse) as a float64 CSR matrix.
+
+    Raises
+    ------
+    TypeError
+        Complex or non-numeric entries.
+    ValueError
+        Ragged rows or a dense array that is not 2-D.
+    """
+    if sp.issparse(adjacency):
+        if np.issubdtype(adjacency.dtype, np.complexfloating):
+            raise TypeError("adjacency must be real; found complex weights")
+        a = sp.csr_matrix(adjacency, dtype=np.float64)
+    else:
+        try:
+            arr = np.asarray(adjacency)
+        except ValueError:  # numpy's "inhomogeneous shape"
+            raise ValueError(
+                "adjacency must be a square 2-D numeric matrix; found rows of different lengths"
+            ) from None
+        if np.iscomplexobj(arr):
+            raise TypeError("adjacency must be real; found complex weights")
+        if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
+            raise TypeError(f"adjacency must be a numeric matrix, found dtype {arr.dtype}")
+        if arr.ndim != 2:
+            raise ValueError(f"adjacency must be a square 2-D matrix, found shape {arr.shape}")
+        a = sp.csr_matrix(arr.astype(np.float64))
+    return a
+
+
+def _check_adjacency(a: sp.csr_matrix, allow_disconnected: bool) -> int:
+    """Check the adjacency of :meth:`Network.from_adjacency` (zeros eliminated in place);
+    return its number of connected components.
+
+    Raises
+    ------
+    ValueError
+        Not square, fewer than 2 nodes, NaN/inf, weights past the float range,
+        negative weights, self-loops, asymmetric, no edges, or disconnected
+        unless ``allow_disconnected``.
+    """
+    n_rows, n_cols = a.shape
+    if n_rows != n_cols:
+        raise ValueError(f"adjacency must be square, found shape {a.shape}")
+    if n_rows < 2:
+        raise ValueError(f"a network needs at least 2 agents, found {n_rows}")
+    a.eliminate_zeros()
+    data = a.data
+    if not np.all(np.isfinite(data)):
+        raise ValueError("adjacency contains NaN or inf entries")
+    with np.errstate(over="ignore"):
+        # Gershgorin: every Laplacian eigenvalue is <= 2 max_i d_i; past the
+        # float range the spectrum would be inf or NaN.
+        top = 2.0 * float(np.max(np.abs(a).sum(axis=1))) if a.nnz else 0.0
+    if not np.isfinite(top):
+        raise ValueError(
+            "adjacency weights are too large: twice the largest weighted degree "
+            f"(sum of a row, largest entry {float(np.max(np.abs(data))):.3g}) is past the "
+            "float range, so the Laplacian spectrum cannot be computed; rescale the weights"
+        )
+    if np.any(data < 0):
+        i, j = a.nonzero()
+        bad = [(int(r), int(c)) for r, c, v in zip(i, j, data, strict=True) if v < 0][:5]
+        raise ValueError(f"adjacency weights must be >= 0; negative entries at {bad}")
+    diag = a.diagonal()
+    if np.any(diag != 0):
+        loops = np.flatnonzero(diag).tolist()[:10]
+        raise ValueError(f"self-loops are not allowed; nonzero diagonal at nodes {loops}")
+    asym = abs(a - a.T)
+    if asym.nnz and asym.max() > 1e-12 * max(1.0, abs(a).max()):
+        r, c = asym.nonzero()
+        raise ValueError(
+            "adjacency must be symmetric (undirected graph); found a_ij != a_ji at "
+            f"(i, j) = ({int(r[0])}, {int(c[0])}); directed graphs are not supported"
+        )
+    if a.nnz == 0:
+        raise ValueError("the graph has no edges")
+    n_comp, labels = sp.csgraph.connected_components(a, directed=False)
+    if n_comp > 1 and not allow_disconnected:
+        comps = [np.flatnonzero(labels == c).tolist() for c in range(n_comp)]
+        shown = ", ".join(str(c if len(c) <= 8 else [*c[:8], "..."]) for c in comps[:5])
+        raise ValueError(
+            f"the graph is disconnected: {n_comp} components {shown}"
+            f"{' ...' if n_comp > 5 else ''}; consensus needs a connected graph "
+            "(pass allow_disconnected=True to accept it anyway)"
+        )
+    return int(n_comp)
+
+
 def _eigsh_pair(op: Any, which: str, v0: np.ndarray) -> tuple[float, np.ndarray] | None:
     """One extreme eigenpair by capped Lanczos, or ``None`` if it did not converge."""
     try:
@@ -538,168 +565,6 @@ def _sparse_extremes(lap: Any) -> tuple[float, float]:
     if not np.isfinite(lam2):
         lam2 = second_lanczos(lam_n)
     return float(lam2), float(lam_n)
-
-
-#: Real scalar types accepted as numbers (bool excluded separately).
-_REAL = (int, float, np.integer, np.floating)
-
-
-def _int(name: str, value: Any, minimum: int) -> int:
-    if isinstance(value, bool) or not isinstance(value, int | np.integer):
-        raise TypeError(f"{name} must be an integer, found {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, found {value}")
-    return int(value)
-
-
-def _agents(name: str, value: Any, minimum: int) -> int:
-    """A graph size: an integer in ``[minimum, NAMED_TOPOLOGY_MAX_AGENTS]``."""
-    n = _int(name, value, minimum)
-    if n > NAMED_TOPOLOGY_MAX_AGENTS:
-        raise ValueError(
-            f"{name} must be <= {NAMED_TOPOLOGY_MAX_AGENTS} for a named topology (NetworkX "
-            f"builds larger graphs in minutes and gigabytes), found {n}; pass a sparse "
-            "adjacency matrix instead"
-        )
-    return n
-
-
-def _links(topology: str, expected: float) -> None:
-    """Refuse a named topology with more than ``NAMED_TOPOLOGY_MAX_LINKS`` (expected) links."""
-    if expected > NAMED_TOPOLOGY_MAX_LINKS:
-        raise ValueError(
-            f"{topology} would have {expected:.3g} links, more than "
-            f"{NAMED_TOPOLOGY_MAX_LINKS} for a named topology (NetworkX builds them in "
-            "minutes and gigabytes); pass a sparse adjacency matrix instead"
-        )
-
-
-def _prob(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, _REAL):
-        raise TypeError(f"{name} must be a probability in [0, 1], found {value!r}")
-    v = float(value)
-    if not 0.0 <= v <= 1.0:
-        raise ValueError(f"{name} must be a probability in [0, 1], found {value!r}")
-    return v
-
-
-def _seed(value: Any) -> int | None:
-    """A graph seed: ``None`` (fresh entropy) or an integer (NetworkX's own check
-    says only that the value "cannot be used to generate a random.Random")."""
-    if value is None:
-        return None
-    return _int("seed", value, 0)
-
-
-def _bool(name: str, value: Any) -> bool:
-    if not isinstance(value, bool | np.bool_):
-        raise TypeError(f"{name} must be True or False, found {value!r}")
-    return bool(value)
-
-
-def _ring(num_agents: int) -> nx.Graph:
-    return nx.cycle_graph(_agents("num_agents", num_agents, 3))
-
-
-def _path(num_agents: int) -> nx.Graph:
-    return nx.path_graph(_agents("num_agents", num_agents, 2))
-
-
-def _star(num_agents: int) -> nx.Graph:
-    return nx.star_graph(_agents("num_agents", num_agents, 2) - 1)
-
-
-def _complete(num_agents: int) -> nx.Graph:
-    n = _agents("num_agents", num_agents, 2)
-    _links("complete", n * (n - 1) / 2)
-    return nx.complete_graph(n)
-
-
-def _grid(rows: int, cols: int, periodic: bool = False) -> nx.Graph:
-    r, c = _int("rows", rows, 1), _int("cols", cols, 1)
-    _agents("rows * cols", r * c, 1)
-    g = nx.grid_2d_graph(r, c, periodic=_bool("periodic", periodic))
-    return nx.convert_node_labels_to_integers(g, ordering="sorted")
-
-
-def _erdos_renyi(num_agents: int, p: float, seed: int | None = None) -> nx.Graph:
-    n = _agents("num_agents", num_agents, 2)
-    prob = _prob("p", p)
-    _links("erdos_renyi", prob * n * (n - 1) / 2)
-    return nx.gnp_random_graph(n, prob, seed=_seed(seed))
-
-
-def _watts_strogatz(num_agents: int, k: int, p: float, seed: int | None = None) -> nx.Graph:
-    n = _agents("num_agents", num_agents, 3)
-    kk = _int("k", k, 2)
-    if kk >= n:
-        raise ValueError(f"watts_strogatz needs k < num_agents, found k={kk}, N={n}")
-    if kk % 2:
-        # NetworkX joins k // 2 neighbours on each side: an odd k is silently k - 1.
-        raise ValueError(
-            f"watts_strogatz needs an even k (k / 2 ring neighbours on each side), found k={kk}"
-        )
-    _links("watts_strogatz", n * kk / 2)
-    prob, sd = _prob("p", p), _seed(seed)
-    return nx.connected_watts_strogatz_graph(n, kk, prob, tries=200, seed=sd)
-
-
-def _random_regular(num_agents: int, degree: int, seed: int | None = None) -> nx.Graph:
-    n = _agents("num_agents", num_agents, 2)
-    d = _int("degree", degree, 1)
-    if d >= n or (n * d) % 2:
-        raise ValueError(
-            f"random_regular needs degree < num_agents and num_agents*degree even, "
-            f"found degree={d}, N={n}"
-        )
-    _links("random_regular", n * d / 2)
-    return nx.random_regular_graph(d, n, seed=_seed(seed))
-
-
-#: Named topologies accepted by :func:`make_network` and their builders.
-TOPOLOGIES = {
-    "ring": _ring,
-    "path": _path,
-    "star": _star,
-    "complete": _complete,
-    "grid": _grid,
-    "erdos_renyi": _erdos_renyi,
-    "watts_strogatz": _watts_strogatz,
-    "random_regular": _random_regular,
-}
-
-
-def check_topology_params(topology: str, params: Mapping[str, Any], *, what: str = "") -> None:
-    """Check that ``params`` are the parameter names of the named ``topology``.
-
-    Only the names are checked here (missing required ones, unknown ones);
-    the values are checked when the graph is built.  ``what`` prefixes the
-    message (e.g. ``"scenario field 'graph_params': "``).
-
-    Raises
-    ------
-    ValueError
-        ``topology`` is not in :data:`TOPOLOGIES`.
-    TypeError
-        A required parameter is missing or an unknown one is given.
-    """
-    key = topology.lower().replace("-", "_") if isinstance(topology, str) else topology
-    if key not in TOPOLOGIES:
-        known = sorted(TOPOLOGIES)
-        raise ValueError(f"{what}unknown topology {topology!r}; expected one of {known}")
-    sig = inspect.signature(TOPOLOGIES[key])
-    names = list(sig.parameters)
-    required = [n for n, p in sig.parameters.items() if p.default is inspect.Parameter.empty]
-    missing = [n for n in required if n not in params]
-    unknown = sorted(str(k) for k in params if k not in names)
-    if missing or unknown:
-        problems = ([f"missing {missing}"] if missing else []) + (
-            [f"unknown {unknown}"] if unknown else []
-        )
-        raise TypeError(
-            f"{what}topology {key!r} takes parameters {names} (required: {required}); found "
-            f"{sorted(str(k) for k in params)}: {', '.join(problems)}"
-        )
 
 
 def make_network(
