@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from consensus_env.envs.action_gain import action_from_gain
 from consensus_env.scenario.spec import Scenario
 
 __all__ = [
@@ -87,7 +88,7 @@ class GainPolicy(Policy):
     Parameters
     ----------
     scenario : Scenario
-        Supplies the gain range and mapping (``Scenario.action_from_gain``;
+        Supplies the gain range and mapping (:mod:`consensus_env.envs.action_gain`;
         gains outside the range are clipped to it, as the env would).
     multi_agent : bool
         Per-agent actions ``(B, N, 1)`` instead of central ``(B, 1)``.
@@ -109,16 +110,16 @@ class GainPolicy(Policy):
         if self.multi_agent:
             n_agents = self.scenario.num_agents
             k = np.broadcast_to(k.reshape(b, -1), (b, n_agents))
-            return self.scenario.action_from_gain(k)[..., None].astype(np.float32)
+            return action_from_gain(self.scenario, k)[..., None].astype(np.float32)
         if self.scenario.action_mode == "matrix":
             # K = k I_n: diagonal actions map to k, off-diagonal actions 0 give K_ij = 0
             # (see consensus_env.envs.gain_tuning.gain_matrix_from_action).
             n = self.scenario.state_dim
             acts = np.zeros((b, n, n))
             diag = np.arange(n)
-            acts[:, diag, diag] = self.scenario.action_from_gain(k.reshape(b, 1))
+            acts[:, diag, diag] = action_from_gain(self.scenario, k.reshape(b, 1))
             return acts.reshape(b, n * n).astype(np.float32)
-        return self.scenario.action_from_gain(k.reshape(b, 1)).astype(np.float32)
+        return action_from_gain(self.scenario, k.reshape(b, 1)).astype(np.float32)
 
     def schedule(self, steps: int) -> np.ndarray:
         """The open-loop gain sequence, shape (steps,) or (steps, N).

@@ -106,141 +106,30 @@ ray projection in one dimension.
 
 from __future__ import annotations
 
-import itertools
-import json
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.linalg as sla
 
+from agents.certificate_design import common_lyapunov, design_certificate, local_k_star
+from agents.certificate_form import (
+    CertifiedInterval,
+    NoCertifiedGain,
+    QuadraticForm,
+    positive_definite,
+    unit_operators,
+)
 from consensus_env.exact.dense import MomentEngine
 from consensus_env.scenario.spec import Scenario
 
-__all__ = ["CertifiedInterval", "ClosedLoopCertificate", "NoCertifiedGain"]
-
-
-class NoCertifiedGain(ValueError):
-    """The scenario's action range contains no certified gain."""
-
-
-@dataclass(frozen=True)
-class CertifiedInterval:
-    """Common gains ``k 1`` inside ``C_alpha(P)``: ``[low, high]`` (empty if ``low > high``)."""
-
-    low: float
-    high: float
-
-    def __str__(self) -> str:
-        if self.low > self.high:
-            return "empty"
-        return f"[{self.low:.6g}, {self.high:.6g}]"
-
-
-def _pd(m: np.ndarray, tol: float = 0.0) -> np.ndarray:
-    """Batched Cholesky test: whether each ``m[b] - tol I`` is positive definite.
-
-    NumPy's batched Cholesky kernel (the gufunc behind ``np.linalg.cholesky``)
-    returns NaN factors for the matrices that are not positive definite when
-    its floating-point error is ignored, so one call tests the whole stack;
-    where that kernel is unavailable, a column-by-column Cholesky vectorised
-    over the batch records a non-positive pivot instead of raising.
-    """
-    d = m.shape[-1]
-    a = np.ascontiguousarray(m - tol * np.eye(d) if tol else m, dtype=np.float64)
-    if _CHOLESKY is not None:
-        with np.errstate(invalid="ignore"):
-            low = _CHOLESKY(a, signature="d->d")
-        return np.isfinite(low[:, -1, -1])
-    b = a.shape[0]
-    low = np.zeros_like(a)
-    ok = np.ones(b, dtype=bool)
-    for j in range(d):
-        piv = a[:, j, j] - np.einsum("bk,bk->b", low[:, j, :j], low[:, j, :j])
-        ok &= piv > 0
-        root = np.sqrt(np.where(piv > 0, piv, 1.0))
-        low[:, j, j] = root
-        if j + 1 < d:
-            col = a[:, j + 1 :, j] - np.einsum("bik,bk->bi", low[:, j + 1 :, :j], low[:, j, :j])
-            low[:, j + 1 :, j] = col / root[:, None]
-    return ok
-
-
-try:  # the batched kernel of np.linalg.cholesky (NaN factors where not definite)
-    from numpy.linalg import _umath_linalg
-
-    _CHOLESKY: Any = _umath_linalg.cholesky_lo
-except (ImportError, AttributeError):  # pragma: no cover - other NumPy builds
-    _CHOLESKY = None
-
-
-class _Form:
-    """``L*_k(P) (+ h A(k)^T P A(k))`` as ``sum_i k_i S_i + sum_ij k_i k_j T_ij + h C(k)^T C(k)``.
-
-    ``S_i = A_i^T P + P A_i``; ``T_ij = sum_c H_{c,i}^T P H_{c,j}`` kept only for the
-    pairs ``(i, j)`` that share a Brownian motion (``i = j`` under independent
-    channels, also the two ends of a link under the symmetric coupling);
-    ``C(k) = sum_i k_i C_i`` with ``C_i = R_P^T A_i`` (``P = R_P R_P^T``), so that
-    ``C(k)^T C(k) = A(k)^T P A(k)`` costs two small matrix products per row.
-    """
-
-    def __init__(self, a: np.ndarray, hh: np.ndarray, p: np.ndarray, h: float) -> None:
-        big_n, d = a.shape[0], a.shape[1]
-        s = np.einsum("iqp,qr->ipr", a, p)
-        self.s = s + s.transpose(0, 2, 1)
-        t = np.einsum("icqp,qr,jcrs->ijps", hh, p, hh, optimize=True)
-        mask = np.abs(t).reshape(big_n, big_n, -1).max(axis=2) > 0
-        self.pairs = np.argwhere(mask)
-        self.t = np.ascontiguousarray(t[self.pairs[:, 0], self.pairs[:, 1]])
-        self.h = float(h)
-        self.c = np.einsum("qp,iqr->ipr", np.linalg.cholesky(p), a)  # R_P^T A_i
-        self.p, self.n, self.d = p, big_n, d
-
-    def lstar(self, k: np.ndarray) -> np.ndarray:
-        """The form for a batch ``k`` (B, N), shape (B, d, d), symmetrised."""
-        b, d = k.shape[0], self.d
-        m = k @ self.s.reshape(self.n, -1)
-        m += (k[:, self.pairs[:, 0]] * k[:, self.pairs[:, 1]]) @ self.t.reshape(
-            len(self.pairs), -1
-        )
-        m = m.reshape(b, d, d)
-        if self.h:
-            ck = (k @ self.c.reshape(self.n, -1)).reshape(b, d, d)
-            m += self.h * (ck.transpose(0, 2, 1) @ ck)
-        return 0.5 * (m + m.transpose(0, 2, 1))
-
-    def rate(self, k: np.ndarray) -> np.ndarray:
-        """``r_P(k) = -lambda_max(L*_k(P), P)`` (generalised eigenvalue) per row of ``k``."""
-        return -np.array([sla.eigh(mi, self.p, eigvals_only=True)[-1] for mi in self.lstar(k)])
-
-    def extent(self, u: np.ndarray, alpha: float) -> CertifiedInterval:
-        r"""``{s >= 0 : alpha P + L*_{s u}(P) <= 0}`` from ``det(alpha P + s S_u + s^2 T_u) = 0``.
-
-        ``S_u = sum u_i S_i``, ``T_u = sum u_i u_j T_ij + h C(u)^T C(u)``, linearised
-        as the generalised eigenproblem ``[[0, I], [-alpha P, -S_u]] v = s [[I, 0],
-        [0, T_u]] v``; the certified set lies between two consecutive real roots
-        (checked at their midpoint), shrunk inside by a relative ``1e-9``.
-        """
-        d = self.d
-        u = np.asarray(u, dtype=np.float64).reshape(1, -1)
-        s1 = (u @ self.s.reshape(self.n, -1)).reshape(d, d)
-        t1 = self.lstar(u)[0] - s1
-        s1 = 0.5 * (s1 + s1.T)
-        m0 = alpha * self.p
-        z, eye = np.zeros((d, d)), np.eye(d)
-        ev = sla.eigvals(np.block([[z, eye], [-m0, -s1]]), np.block([[eye, z], [z, t1]]))
-        ok = np.isfinite(ev) & (np.abs(ev.imag) <= 1e-8 * np.maximum(1.0, np.abs(ev)))
-        real = np.sort(ev.real[ok])
-        real = real[real > 0]
-        if real.size:  # merge repeated roots (symmetric graphs repeat eigenvalues)
-            real = real[np.concatenate([[True], np.diff(real) > 1e-9 * real[1:]])]
-        roots = np.concatenate([[0.0], real, [np.inf]])
-        for a, b in itertools.pairwise(roots):
-            mid = 0.5 * (a + b) if np.isfinite(b) else 2.0 * a + 1.0
-            if _pd(-(m0 + mid * s1 + mid**2 * t1)[None])[0]:
-                return CertifiedInterval(a * (1 + 1e-9), b * (1 - 1e-9))
-        return CertifiedInterval(np.inf, -np.inf)
+__all__ = [
+    "CertifiedInterval",
+    "ClosedLoopCertificate",
+    "NoCertifiedGain",
+    "common_lyapunov",
+    "local_k_star",
+    "unit_operators",
+]
 
 
 class ClosedLoopCertificate:
@@ -293,7 +182,7 @@ class ClosedLoopCertificate:
         p = np.asarray(p, dtype=np.float64)
         if p.shape != (d, d) or not np.allclose(p, p.T, rtol=0, atol=1e-10 * np.abs(p).max()):
             raise ValueError(f"p must be a symmetric ({d}, {d}) matrix, found shape {p.shape}")
-        if not _pd(p[None])[0]:
+        if not positive_definite(p[None])[0]:
             raise ValueError("p must be positive definite, found a matrix that is not")
         for what, val in (("rate", rate), ("step", step)):
             if isinstance(val, bool) or not (isinstance(val, int | float) and val >= 0):
@@ -308,7 +197,7 @@ class ClosedLoopCertificate:
         self.gain_range = (lo, hi)
         self.num_agents = big_n
         a_unit, h_unit = unit_operators(engine)
-        self._form = _Form(a_unit, h_unit, self.p, self.step)
+        self._form = QuadraticForm(a_unit, h_unit, self.p, self.step)
         self._ap = self.rate * self.p
         c = np.asarray(centre, dtype=np.float64).reshape(-1)
         if c.shape != (big_n,):
@@ -347,7 +236,7 @@ class ClosedLoopCertificate:
 
     def contains(self, gains: np.ndarray) -> np.ndarray:
         """Whether each gain vector ``(B, N)`` (or common gain ``(B, 1)``) is in ``C_alpha``."""
-        return _pd(-self.matrices(np.array(self._full(gains))))
+        return positive_definite(-self.matrices(np.array(self._full(gains))))
 
     def _full(self, gains: Any) -> np.ndarray:
         k = np.asarray(gains, dtype=np.float64)
@@ -421,7 +310,7 @@ class ClosedLoopCertificate:
             x += n1
             x *= -m3
             x[:, diag, diag] += 1.0
-            ok = _pd(x)
+            ok = positive_definite(x)
             lo_t = np.where(ok, mid, lo_t)
             hi_t = np.where(ok, hi_t, mid)
         return lo_t
@@ -476,182 +365,19 @@ class ClosedLoopCertificate:
         the ray leaves the action box.  Candidates that do not certify every
         anchor are discarded.
         """
-        from consensus_env.exact.dense import ms_gain_threshold, optimal_constant_gain
-        from consensus_env.theory import k_star_sigma_bar
-
-        if isinstance(rate_fraction, bool) or not (
-            isinstance(rate_fraction, int | float) and 0 < rate_fraction < 1
-        ):
-            raise ValueError(f"rate_fraction must be in (0, 1), found {rate_fraction!r}")
-        net = scenario.build_network()
-        noise = scenario.build_noise(net).bind(net, scenario.state_dim)
-        eng = engine if engine is not None else MomentEngine(net, noise, scenario.state_dim)
-        big_n, d = eng.N, eng.d
-        lo, hi = scenario.gain_range
-        h = scenario.dt if step is None else float(step)
-        key = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
-        if key not in _ANCHORS:
-            found = [float(k_star_sigma_bar(net, noise, scenario.state_dim))]
-            found.append(float(optimal_constant_gain(net, noise, state_dim=eng.n).gain))
-            _ANCHORS[key] = [np.full(big_n, g) for g in found]
-        vecs = list(_ANCHORS[key])
-        if per_agent is None:
-            per_agent = scenario.action_mode == "gain"
-        if per_agent:
-            vecs.append(local_k_star(eng))
-        for a in anchors:
-            av = np.asarray(a, dtype=np.float64).reshape(-1)
-            vecs.append(np.broadcast_to(av, (big_n,)).copy() if av.size == 1 else av)
-        anchor_k, exact = [], []
-        for v in vecs:
-            v = np.clip(v, lo, hi)
-            if np.all(v == 0) or any(np.allclose(v, w) for w in anchor_k):
-                continue
-            st = eng.stability(eng.gains(v))
-            if st.stable:
-                anchor_k.append(v)
-                exact.append(st.rate)
-        k_c = None
-        if anchor_k:
-            ks = np.array(anchor_k)
-            a_unit, h_unit = unit_operators(eng)
-            eye = np.eye(d)
-            cands = [eye]
-            for v in anchor_k:
-                # L*_v(P) + h A^T P A = -I (the Euler-Maruyama chain's Lyapunov equation
-                # divided by h; the SDE's for h = 0), row-major vec(A^T P A) = (A^T (x) A^T) vec P.
-                a_v = np.einsum("i,ipq->pq", v, a_unit)
-                op = eng.generator(eng.gains(v), "dd").T + h * np.kron(a_v.T, a_v.T)
-                pa = np.linalg.solve(op, -eye.reshape(-1)).reshape(d, d)
-                pa = 0.5 * (pa + pa.T) / np.trace(pa)
-                cands += [pa, 0.5 * (pa + eye / d)]
-            if len(anchor_k) > 1:
-                cands.append(common_lyapunov(a_unit, h_unit, ks, np.array(exact), h))
-            dirs = np.vstack([ks, np.ones((1, big_n))])
-            s_box = hi / dirs.max(axis=1)
-            best, best_score, best_r = None, (0, -np.inf), np.zeros(0)
-            for p in cands:
-                if not _pd(p[None])[0]:
-                    continue
-                form = _Form(a_unit, h_unit, p, h)
-                r = form.rate(ks)
-                if not np.any(r > 0):
-                    continue
-                reach = np.array([form.extent(u, 0.0).high for u in dirs])
-                score = (
-                    int(np.sum(r > 0)),
-                    float(np.sum(np.log(np.clip(reach, 1e-300, s_box) / s_box))),
-                )
-                if best is None or score > best_score:
-                    best, best_score, best_r = p, score, r
-        if not anchor_k or best is None:
-            k_c = ms_gain_threshold(net, noise, state_dim=eng.n)
-            raise NoCertifiedGain(
-                f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
-                "gain the closed-loop certificate can certify (no m.s.-stable anchor gain in "
-                f"it); the common gains that are m.s. stable even frozen are (0, {k_c:.6g}), "
-                "and the certified ones lie inside that interval"
-            )
-        alpha = rate_fraction * float(np.min(best_r[best_r > 0]))
-        # The centre: the certified anchor of the largest exact frozen-gain rate.
-        centre = ks[int(np.argmax(np.where(best_r > 0, exact, -np.inf)))]
-        return cls(
-            eng, best / np.linalg.norm(best, 2), alpha, step=h, gain_range=(lo, hi), centre=centre
+        choice = design_certificate(
+            scenario,
+            anchors=anchors,
+            per_agent=per_agent,
+            rate_fraction=rate_fraction,
+            step=step,
+            engine=engine,
         )
-
-
-def common_lyapunov(
-    a_unit: np.ndarray,
-    h_unit: np.ndarray,
-    gains: np.ndarray,
-    weights: np.ndarray,
-    h: float = 0.0,
-    *,
-    iterations: int = 400,
-    step: float = 0.5,
-) -> np.ndarray:
-    r"""A common ``P`` for several gains: mirror descent on the spectraplex.
-
-    Minimises the convex function ``phi(P) = max_a lambda_max(F_a(P)) / w_a``
-    over ``{P >= 0, tr P = 1}``, where ``F_a(P) = L*_{k_a}(P) + h A_a^T P A_a`` is
-    linear in ``P`` (``phi(P) < 0`` iff ``P`` certifies every ``k_a``).  A
-    subgradient is ``F_a^*(v v^T) / w_a`` for the maximising ``a`` and its top
-    eigenvector ``v``, with the adjoint ``F_a^*(X) = A_a X + X A_a^T + sum_c G_c X
-    G_c^T + h A_a X A_a^T``.  Matrix exponentiated gradient,
-    ``P_{t+1} = exp(Y_{t+1}) / tr exp(Y_{t+1})``, ``Y_{t+1} = Y_t - eta_t g_t / ||g_t||``
-    with ``eta_t = step / sqrt(t + 1)``, keeps ``P`` positive definite; the
-    best iterate is returned.
-
-    Parameters
-    ----------
-    a_unit, h_unit : ndarray
-        :func:`unit_operators`.
-    gains : ndarray, shape (M, N)
-        The gains ``k_a``.
-    weights : ndarray, shape (M,)
-        Positive ``w_a`` (e.g. the exact frozen-gain rates).
-    h : float
-        Euler-Maruyama step (``0``: the SDE).
-    """
-    d = a_unit.shape[1]
-    a = np.einsum("mi,ipq->mpq", gains, a_unit)
-    g = np.einsum("mi,icpq->mcpq", gains, h_unit)
-    y = np.zeros((d, d))
-    p = np.eye(d) / d
-    best, best_val = p, np.inf
-    for it in range(iterations):
-        fa = a.transpose(0, 2, 1) @ p + p @ a
-        fa += np.einsum("mcqp,qr,mcrs->mps", g, p, g)
-        if h:
-            fa += h * a.transpose(0, 2, 1) @ p @ a
-        ev, vec = np.linalg.eigh(0.5 * (fa + fa.transpose(0, 2, 1)))
-        vals = ev[:, -1] / weights
-        j = int(np.argmax(vals))
-        if vals[j] < best_val:
-            best, best_val = p, float(vals[j])
-        v = vec[j, :, -1]
-        av = a[j] @ v
-        gv = g[j] @ v
-        grad = np.outer(av, v) + np.outer(v, av) + gv.T @ gv + h * np.outer(av, av)
-        grad /= max(np.linalg.norm(grad), 1e-300)
-        y -= step / np.sqrt(it + 1.0) * grad
-        w, u = np.linalg.eigh(0.5 * (y + y.T))
-        e = np.exp(w - w.max())
-        p = (u * (e / e.sum())) @ u.T
-    return best
-
-
-def local_k_star(engine: MomentEngine) -> np.ndarray:
-    """``k_i = N / (2 (N-1) s_i^2)``, ``s_i^2`` the mean squared intensity
-    ``||Sigma_e||_2^2`` of agent ``i``'s incoming channels (the paper's ``k*``
-    rule applied agent by agent), shape (N,)."""
-    net = engine.network
-    s2 = np.linalg.norm(engine.sigmas, ord=2, axis=(1, 2)) ** 2
-    tot = np.zeros(engine.N)
-    cnt = np.zeros(engine.N)
-    np.add.at(tot, net.receivers, s2)
-    np.add.at(cnt, net.receivers, 1.0)
-    mean = np.maximum(tot / np.maximum(cnt, 1.0), 1e-300)
-    return engine.N / (2.0 * (engine.N - 1) * mean)
-
-
-#: Anchor gains per scenario (k*, the rate-optimal common and per-agent gains).
-_ANCHORS: dict[str, list[np.ndarray]] = {}
-
-
-def unit_operators(engine: MomentEngine) -> tuple[np.ndarray, np.ndarray]:
-    """``A_i`` (N, d, d) and ``H_{c,i}`` (N, C, d, d): the engine's disagreement blocks
-    ``A_dd``, ``G_dd,c`` at the unit gain of agent ``i`` (``K_i = I_n``, others 0).
-
-    Both blocks are linear in the gains, so ``A_dd(k) = sum_i k_i A_i`` and
-    ``G_dd,c(k) = sum_i k_i H_{c,i}``.
-    """
-    big_n, d = engine.N, engine.d
-    a_list, h_list = [], []
-    for i in range(big_n):
-        k = np.zeros(big_n)
-        k[i] = 1.0
-        a, g = engine.z_operators(engine.gains(k))
-        a_list.append(a[:d, :d])
-        h_list.append(g[:, :d, :d])
-    return np.array(a_list), np.array(h_list)
+        return cls(
+            choice.engine,
+            choice.p,
+            choice.rate,
+            step=choice.step,
+            gain_range=choice.gain_range,
+            centre=choice.centre,
+        )

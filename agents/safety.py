@@ -44,6 +44,7 @@ allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
 from __future__ import annotations
 
 from collections import OrderedDict
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,9 @@ from agents.adaptive import NoiseEstimator
 from agents.base import AgentGains, ConstantGain, Policy, StepContext
 from agents.certificate import ClosedLoopCertificate, NoCertifiedGain
 from consensus_env.constants import DENSE_MOMENT_LIMIT
+from consensus_env.envs.action_gain import action_from_gain, gain_from_action
 from consensus_env.exact.dense import MomentEngine, ms_gain_threshold
+from consensus_env.model.noise import BoundNoise
 from consensus_env.scenario.spec import Scenario
 
 __all__ = ["SafetyLayer"]
@@ -67,7 +70,7 @@ class SafetyLayer(Policy):
     Parameters
     ----------
     inner : Policy
-        Any policy whose actions map to gains (``Scenario.gain_from_action``).
+        Any policy whose actions map to gains (:mod:`consensus_env.envs.action_gain`).
     scenario : Scenario
         The task (gain mapping, graph, noise model).
     multi_agent : bool
@@ -121,51 +124,7 @@ class SafetyLayer(Policy):
         rate_fraction: float = 0.05,
         name: str = "",
     ) -> None:
-        if not isinstance(inner, Policy):
-            raise TypeError(f"inner must be a Policy, found {type(inner).__name__}")
-        if not isinstance(scenario, Scenario):
-            raise TypeError(f"scenario must be a Scenario, found {type(scenario).__name__}")
-        if isinstance(margin, bool) or not (isinstance(margin, int | float) and 0 < margin <= 1):
-            raise ValueError(f"margin must be in (0, 1], found {margin!r}")
-        if isinstance(exact_limit, bool) or not isinstance(exact_limit, int) or exact_limit < 0:
-            raise ValueError(f"exact_limit must be an integer >= 0, found {exact_limit!r}")
-        if getattr(inner, "multi_agent", multi_agent) != multi_agent:
-            raise ValueError(
-                f"inner policy {inner.name!r} has multi_agent={inner.multi_agent}, the safety "
-                f"layer multi_agent={multi_agent}: both must act on the same env"
-            )
-        if sigma is None:
-            sigma = "estimate" if scenario.sigma_range is not None else "model"
-        if sigma not in ("model", "estimate"):
-            raise ValueError(f"sigma must be 'model' or 'estimate', found {sigma!r}")
-        if exact not in ("certificate", "frozen"):
-            raise ValueError(f"exact must be 'certificate' or 'frozen', found {exact!r}")
-        if scenario.resample_graph:
-            raise ValueError(
-                f"scenario {scenario.name!r} redraws its graph; the safety layer needs one graph"
-            )
-        # Its certificates are the undelayed, leaderless SDE's (Theorem 3.2 / the moment
-        # engine); a delay or a leader changes the stable set (delay_ring10: k* is
-        # stable without the delay and unstable with it), as do link failures under
-        # per-link noise (homogeneous noise keeps Theorem 3.2's V on every subgraph) and
-        # the discrete-time channel laws (another model than the SDE).
-        unmodelled = [
-            f"{f}={getattr(scenario, f)!r}"
-            for f in ("delay_steps", "leader", "channel_law")
-            if getattr(scenario, f, None) not in (None, 0)
-        ]
-        if getattr(scenario, "link_failure", None) is not None and scenario.noise != "homogeneous":
-            unmodelled.append(f"link_failure with noise={scenario.noise!r}")
-        if unmodelled:
-            raise ValueError(
-                f"the safety layer certifies the undelayed, leaderless SDE; scenario "
-                f"{scenario.name!r} has {', '.join(unmodelled)}, whose stable set it does not know"
-            )
-        if scenario.action_mode in ("matrix", "control"):
-            raise ValueError(
-                "the safety layer projects scalar gains; found action_mode="
-                f"{scenario.action_mode!r}"
-            )
+        sigma = _check_arguments(inner, scenario, multi_agent, sigma, margin, exact_limit, exact)
         self.inner = inner
         self.scenario = scenario
         self.multi_agent = bool(multi_agent)
@@ -183,7 +142,6 @@ class SafetyLayer(Policy):
         self.certificate: ClosedLoopCertificate | None = None
         self._cap: np.ndarray | None = None
         self.estimator: NoiseEstimator | None = None
-        lo, hi = scenario.gain_range
         per_agent = self.multi_agent or scenario.action_mode == "gain"
         if sigma == "model":
             bound = scenario.build_noise(net).bind(net, n)
@@ -193,74 +151,89 @@ class SafetyLayer(Policy):
                 self.mode = exact
             else:
                 self.mode = "small_gain"
-                # Largest channel intensity of each agent (Theorem 3.2's sigma_bar, per agent).
-                if bound.kind == "scalar":
-                    per = bound.sigma
-                elif bound.kind == "matrix":
-                    per = np.linalg.norm(bound.matrices, ord=2, axis=(1, 2))
-                else:
-                    per = np.full(net.num_channels, bound.sigma_bar)
-                sig_i = np.zeros(n_agents)
-                np.maximum.at(sig_i, net.receivers, per)
-                self._cap = margin * self._factor / np.maximum(sig_i**2, _TINY)
-                # A common gain: V = ||delta||^2 on the Euler-Maruyama chain at step h,
-                # L*_k(I) + h A^T A <= -2k Lam + 2k^2 sb^2 (N-1)/N Lam + h k^2 Lam^2, is <= 0
-                # on every subgraph if k (2 sb^2 (N-1)/N + h l_N) <= 2 (l_N: largest
-                # Laplacian eigenvalue; Theorem 3.2's bound N / ((N-1) sb^2) at h = 0).
-                deg = np.bincount(net.receivers, weights=net.weights, minlength=n_agents)
-                l_max = 2.0 * float(deg.max())  # >= l_N (Gershgorin), so the cap is safe
-                sb2 = float(np.max(sig_i**2))
-                self._common_cap = margin * 2.0 / (2.0 * sb2 / self._factor + scenario.dt * l_max)
-                if self._cap.min() < lo:
-                    raise NoCertifiedGain(
-                        f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] lies "
-                        f"above the small-gain cap {self._cap.min():.6g} (Theorem 3.2 with "
-                        f"margin {margin:g}); the layer would play clipped, unstable gains"
-                    )
+                self._set_small_gain_caps(bound)
         else:
             self.mode = "estimate"
             self.estimator = NoiseEstimator(net, scenario.control_interval)
         if self.mode == "certificate":
-            anchors: list = []
-            if isinstance(inner, ConstantGain):
-                anchors.append(inner.gain)
-            elif isinstance(inner, AgentGains):
-                anchors.append(inner.values)
-            self.certificate = ClosedLoopCertificate.for_scenario(
-                scenario,
-                anchors=anchors,
-                per_agent=per_agent,
-                rate_fraction=rate_fraction,
-                engine=self.engine,
-            )
-            box = self.certificate.interval_in_range()
-            if not per_agent and box.low > box.high:
-                raise NoCertifiedGain(
-                    f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
-                    f"certified common gain (certified interval {self.certificate.interval})"
-                )
+            self._certify(inner, per_agent, rate_fraction)
         elif self.mode == "frozen":
-            k_c = self.common_threshold
-            if margin * k_c < lo:
-                raise NoCertifiedGain(
-                    f"scenario {scenario.name!r}: its action range [{lo:g}, {hi:g}] contains no "
-                    f"m.s.-stable common gain (stable interval (0, {k_c:.6g}), margin {margin:g})"
-                )
+            self._check_frozen()
         self.certified = self.mode == "certificate" or (
             self.mode == "small_gain" and not per_agent
         )
-        labels = {
-            "certificate": "safety layer",
-            "frozen": "frozen-gain cap (not a closed-loop certificate)",
-            "small_gain": "small-gain cap" if not per_agent else "small-gain cap (heuristic)",
-            "estimate": "σ̂ small-gain cap (heuristic)",
-        }
-        self.name = name or f"{inner.name} + {labels[self.mode]}"
+        self.name = name or f"{inner.name} + {_label(self.mode, per_agent)}"
         self._applied: np.ndarray | None = None
         self._cache: OrderedDict[bytes, bool] = OrderedDict()
         #: Fraction of (episode, step) gain vectors the layer changed, since reset.
         self.interventions = 0
         self.decisions = 0
+
+    def _set_small_gain_caps(self, bound: BoundNoise) -> None:
+        """Theorem 3.2's caps: per agent ``margin N / ((N-1) sigma_i^2)``, and for a
+        common gain the Euler-Maruyama chain's (module docstring)."""
+        net, sc, margin = self.network, self.scenario, self.margin
+        n_agents = net.num_agents
+        lo, hi = sc.gain_range
+        # Largest channel intensity of each agent (Theorem 3.2's sigma_bar, per agent).
+        if bound.kind == "scalar":
+            per = bound.sigma
+        elif bound.kind == "matrix":
+            per = np.linalg.norm(bound.matrices, ord=2, axis=(1, 2))
+        else:
+            per = np.full(net.num_channels, bound.sigma_bar)
+        sig_i = np.zeros(n_agents)
+        np.maximum.at(sig_i, net.receivers, per)
+        self._cap = margin * self._factor / np.maximum(sig_i**2, _TINY)
+        # A common gain: V = ||delta||^2 on the Euler-Maruyama chain at step h,
+        # L*_k(I) + h A^T A <= -2k Lam + 2k^2 sb^2 (N-1)/N Lam + h k^2 Lam^2, is <= 0
+        # on every subgraph if k (2 sb^2 (N-1)/N + h l_N) <= 2 (l_N: largest
+        # Laplacian eigenvalue; Theorem 3.2's bound N / ((N-1) sb^2) at h = 0).
+        deg = np.bincount(net.receivers, weights=net.weights, minlength=n_agents)
+        l_max = 2.0 * float(deg.max())  # >= l_N (Gershgorin), so the cap is safe
+        sb2 = float(np.max(sig_i**2))
+        self._common_cap = margin * 2.0 / (2.0 * sb2 / self._factor + sc.dt * l_max)
+        if self._cap.min() < lo:
+            raise NoCertifiedGain(
+                f"scenario {sc.name!r}: its action range [{lo:g}, {hi:g}] lies "
+                f"above the small-gain cap {self._cap.min():.6g} (Theorem 3.2 with "
+                f"margin {margin:g}); the layer would play clipped, unstable gains"
+            )
+
+    def _certify(self, inner: Policy, per_agent: bool, rate_fraction: float) -> None:
+        """The closed-loop certificate, anchored at the inner policy's constant gains."""
+        sc = self.scenario
+        lo, hi = sc.gain_range
+        anchors: list = []
+        if isinstance(inner, ConstantGain):
+            anchors.append(inner.gain)
+        elif isinstance(inner, AgentGains):
+            anchors.append(inner.values)
+        self.certificate = ClosedLoopCertificate.for_scenario(
+            sc,
+            anchors=anchors,
+            per_agent=per_agent,
+            rate_fraction=rate_fraction,
+            engine=self.engine,
+        )
+        box = self.certificate.interval_in_range()
+        if not per_agent and box.low > box.high:
+            raise NoCertifiedGain(
+                f"scenario {sc.name!r}: its action range [{lo:g}, {hi:g}] contains no "
+                f"certified common gain (certified interval {self.certificate.interval})"
+            )
+
+    def _check_frozen(self) -> None:
+        """Refuse an action range above the exact frozen-gain interval ``(0, margin k_c)``."""
+        sc = self.scenario
+        lo, hi = sc.gain_range
+        k_c = self.common_threshold
+        if self.margin * k_c < lo:
+            raise NoCertifiedGain(
+                f"scenario {sc.name!r}: its action range [{lo:g}, {hi:g}] contains no "
+                f"m.s.-stable common gain (stable interval (0, {k_c:.6g}), margin "
+                f"{self.margin:g})"
+            )
 
     # ------------------------------------------------------------- policy
     def reset(self, num_envs: int) -> None:
@@ -274,13 +247,13 @@ class SafetyLayer(Policy):
         action = np.asarray(self.inner.act(obs, ctx))
         sc = self.scenario
         b = ctx.step.shape[0]
-        k = sc.gain_from_action(np.clip(action.astype(np.float64), -1.0, 1.0)).reshape(b, -1)
+        k = gain_from_action(sc, np.clip(action.astype(np.float64), -1.0, 1.0)).reshape(b, -1)
         safe = self.project(k, ctx)
         self._applied = safe
         changed = np.any(safe != k, axis=1)
         self.decisions += b
         self.interventions += int(changed.sum())
-        out = sc.action_from_gain(safe).reshape(action.shape).astype(np.float32)
+        out = action_from_gain(sc, safe).reshape(action.shape).astype(np.float32)
         # Rows the layer left alone play the inner policy's own action, bit for bit.
         keep = ~changed.reshape((b,) + (1,) * (action.ndim - 1))
         return np.where(keep, action.astype(np.float32), out)
@@ -371,3 +344,81 @@ class SafetyLayer(Policy):
         cap = self.margin * self._factor / np.maximum(s2, _TINY)
         lo = self.scenario.gain_range[0]
         return np.maximum(np.minimum(k, cap), lo)
+
+
+def _label(mode: str, per_agent: bool) -> str:
+    """What the layer is in ``mode``: the suffix of its default name."""
+    labels = {
+        "certificate": "safety layer",
+        "frozen": "frozen-gain cap (not a closed-loop certificate)",
+        "small_gain": "small-gain cap" if not per_agent else "small-gain cap (heuristic)",
+        "estimate": "σ̂ small-gain cap (heuristic)",
+    }
+    return labels[mode]
+
+
+def _check_arguments(
+    inner: Any,
+    scenario: Any,
+    multi_agent: bool,
+    sigma: str | None,
+    margin: Any,
+    exact_limit: Any,
+    exact: str,
+) -> str:
+    """Check the arguments of :class:`SafetyLayer`; return ``sigma`` with its default.
+
+    Raises
+    ------
+    TypeError
+        ``inner`` not a Policy, ``scenario`` not a Scenario.
+    ValueError
+        A bad option, or a scenario whose stable set the layer does not know
+        (a redrawn graph, a delay, a leader, a channel law, link failures under
+        per-link noise, matrix or control actions).
+    """
+    if not isinstance(inner, Policy):
+        raise TypeError(f"inner must be a Policy, found {type(inner).__name__}")
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a Scenario, found {type(scenario).__name__}")
+    if isinstance(margin, bool) or not (isinstance(margin, int | float) and 0 < margin <= 1):
+        raise ValueError(f"margin must be in (0, 1], found {margin!r}")
+    if isinstance(exact_limit, bool) or not isinstance(exact_limit, int) or exact_limit < 0:
+        raise ValueError(f"exact_limit must be an integer >= 0, found {exact_limit!r}")
+    if getattr(inner, "multi_agent", multi_agent) != multi_agent:
+        raise ValueError(
+            f"inner policy {inner.name!r} has multi_agent={inner.multi_agent}, the safety "
+            f"layer multi_agent={multi_agent}: both must act on the same env"
+        )
+    if sigma is None:
+        sigma = "estimate" if scenario.sigma_range is not None else "model"
+    if sigma not in ("model", "estimate"):
+        raise ValueError(f"sigma must be 'model' or 'estimate', found {sigma!r}")
+    if exact not in ("certificate", "frozen"):
+        raise ValueError(f"exact must be 'certificate' or 'frozen', found {exact!r}")
+    if scenario.resample_graph:
+        raise ValueError(
+            f"scenario {scenario.name!r} redraws its graph; the safety layer needs one graph"
+        )
+    # Its certificates are the undelayed, leaderless SDE's (Theorem 3.2 / the moment
+    # engine); a delay or a leader changes the stable set (delay_ring10: k* is
+    # stable without the delay and unstable with it), as do link failures under
+    # per-link noise (homogeneous noise keeps Theorem 3.2's V on every subgraph) and
+    # the discrete-time channel laws (another model than the SDE).
+    unmodelled = [
+        f"{f}={getattr(scenario, f)!r}"
+        for f in ("delay_steps", "leader", "channel_law")
+        if getattr(scenario, f, None) not in (None, 0)
+    ]
+    if getattr(scenario, "link_failure", None) is not None and scenario.noise != "homogeneous":
+        unmodelled.append(f"link_failure with noise={scenario.noise!r}")
+    if unmodelled:
+        raise ValueError(
+            f"the safety layer certifies the undelayed, leaderless SDE; scenario "
+            f"{scenario.name!r} has {', '.join(unmodelled)}, whose stable set it does not know"
+        )
+    if scenario.action_mode in ("matrix", "control"):
+        raise ValueError(
+            f"the safety layer projects scalar gains; found action_mode={scenario.action_mode!r}"
+        )
+    return sigma
