@@ -120,3 +120,67 @@ def test_bad_shapes_rejected(ring) -> None:
         MatrixNoise(np.eye(3)).bind(ring, 2)
     with pytest.raises(ValueError, match="finite"):
         MatrixNoise(np.full((2, 2), np.inf)).bind(ring, 2)
+
+
+def test_noise_kinds_build_the_models_they_name(ring) -> None:
+    from consensus_env.model.noise import NOISE_KINDS, NoiseSpec
+
+    assert list(NOISE_KINDS) == ["homogeneous", "channel", "matrix", "log_quantizer"]
+    net = lambda: ring  # noqa: E731
+    hom = NoiseSpec("homogeneous", sigma=0.4, sigma_range=(0.2, 0.9)).model(net).bind(ring)
+    np.testing.assert_array_equal(hom.sigma, np.full(ring.num_channels, 0.4))
+    assert NoiseSpec("homogeneous", sigma=0.4, sigma_range=(0.2, 0.9)).sigma_bar == 0.9
+    spec = NoiseSpec("channel", sigma=0.3, sigma_links=[[0, 1, 1.2]])
+    ch = spec.model(net).bind(ring)
+    # Agent 0 measures 1 and 1 measures 0 at 1.2; every other channel at 0.3.
+    expected = np.where(
+        ((ring.receivers == 0) & (ring.senders == 1))
+        | ((ring.receivers == 1) & (ring.senders == 0)),
+        1.2,
+        0.3,
+    )
+    np.testing.assert_array_equal(ch.sigma, expected)
+    assert spec.sigma_bar == 1.2
+    sm = [[0.3, 0.4], [0.0, 0.0]]
+    mat = NoiseSpec("matrix", sigma_matrix=sm).model(net).bind(ring, 2)
+    np.testing.assert_array_equal(mat.matrices[3], np.array(sm))
+    assert NoiseSpec("matrix", sigma_matrix=sm).sigma_bar == pytest.approx(0.5)
+    q = NoiseSpec("log_quantizer", quantizer_rho=0.6)
+    assert q.model(net).sigma == pytest.approx(0.25) == q.sigma_bar
+    with pytest.raises(ValueError, match="entry \\(0, 2\\) is not a link"):
+        NoiseSpec("channel", sigma_links=[[0, 2, 1.0]]).model(net)
+
+
+def test_a_new_noise_kind_is_one_class_and_one_registration() -> None:
+    from consensus_env.model.noise import (
+        NOISE_KINDS,
+        HomogeneousNoise,
+        NoiseKind,
+        register_noise_kind,
+    )
+    from consensus_env.scenario.spec import Scenario
+
+    class Doubled(NoiseKind):
+        name = "doubled"
+
+        def model(self, spec, network):
+            return HomogeneousNoise(2 * spec.sigma, spec.coupling)
+
+        def sigma_bar(self, spec):
+            return 2 * float(spec.sigma)
+
+    with pytest.raises(ValueError, match="expected one of"):
+        Scenario(noise="doubled")
+    register_noise_kind(Doubled)
+    try:
+        sc = Scenario(noise="doubled", sigma=0.25)
+        assert sc.sigma_bar == 0.5
+        assert sc.build_noise().sigma == 0.5
+        # The default gain range follows the kind's sigma_bar: 2 N / ((N-1) sigma_bar^2).
+        assert sc.gain_range == (0.0, pytest.approx(2 * 10 / (9 * 0.25)))
+        with pytest.raises(ValueError, match="already registered"):
+            register_noise_kind(Doubled)
+    finally:
+        del NOISE_KINDS["doubled"]
+    with pytest.raises(TypeError, match="NoiseKind subclass"):
+        register_noise_kind(dict)

@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import gymnasium as gym
+import numpy as np
 import pytest
 
 import consensus_env  # noqa: F401
@@ -153,3 +154,40 @@ def test_presets_are_immutable() -> None:
     copy = resolve_scenario(mine)
     copy.graph_params["num_agents"] = 7
     assert mine.num_agents == 5
+
+
+def test_field_groups_partition_the_fields_and_presets_are_their_fields() -> None:
+    from consensus_env.scenario import FIELD_GROUPS, PRESET_FIELDS, SCENARIO_FIELDS
+
+    grouped = [f for fields in FIELD_GROUPS.values() for f in fields]
+    assert len(grouped) == len(set(grouped))
+    assert set(grouped) == SCENARIO_FIELDS - {"name"}
+    assert list(PRESETS) == list(PRESET_FIELDS)
+    for name, fields in PRESET_FIELDS.items():
+        assert PRESETS[name] == Scenario(**fields)
+        assert PRESETS[name].name == name
+
+
+def test_noise_spec_is_the_noise_group() -> None:
+    sc = PRESETS["hetero_ring10"]
+    spec = sc.noise_spec
+    assert (spec.kind, spec.sigma, spec.coupling) == ("channel", 0.3, "independent")
+    assert spec.sigma_links == [[0, 1, 1.2], [0, 9, 1.2]]
+    assert spec.sigma_bar == sc.sigma_bar == 1.2
+    net = sc.build_network()
+    np.testing.assert_array_equal(
+        spec.model(lambda: net).bind(net).sigma, sc.build_noise(net).bind(net).sigma
+    )
+
+
+def test_read_scenario_file_refuses_repeated_keys(tmp_path) -> None:
+    from consensus_env.scenario.io import read_scenario_file
+
+    path = tmp_path / "s.json"
+    path.write_text('{"sigma": 0.3, "sigma": 0.4}')
+    with pytest.raises(ValueError, match="appears twice"):
+        read_scenario_file(path)
+    path.write_text('{"sigma": 0.3}')
+    assert read_scenario_file(path) == {"sigma": 0.3}
+    with pytest.raises(FileNotFoundError):
+        read_scenario_file(tmp_path / "missing.yaml")
