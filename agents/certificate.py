@@ -63,9 +63,9 @@ for the chain the envs run; since ``M^h >= M`` it certifies the SDE as well.
 
 Choice of ``P``
 ---------------
-:meth:`ClosedLoopCertificate.for_scenario` scores a documented family of
-candidates against *anchor* gains (the paper's ``k*``, the exact rate-optimal
-common gain, for per-agent gains the paper's rule at each agent's own
+:meth:`ClosedLoopCertificate.for_scenario` (:mod:`agents.certificate_design`) scores
+a documented family of candidates against *anchor* gains (the paper's ``k*``, the
+exact rate-optimal common gain, for per-agent gains the paper's rule at each agent's own
 channels, and the caller's gains such as an exact per-agent optimum or a
 policy's constant gains; each clipped to the action range and kept only if
 frozen m.s. stable):
@@ -83,7 +83,7 @@ frozen m.s. stable):
 The *certified rate* of ``P`` at ``k`` is
 ``r_P(k) = -lambda_max(P^{-1/2} L*_k(P) P^{-1/2})`` (``k in C_alpha`` iff
 ``r_P(k) >= alpha``).  The candidate that certifies the most anchors, and
-then reaches furthest along them (:meth:`ClosedLoopCertificate.for_scenario`,
+then reaches furthest along them (:func:`~agents.certificate_design.design_certificate`,
 Notes) wins; ``alpha = rate_fraction * min_a r_P(k_a)`` over the anchors it
 certifies, so they lie in ``C_alpha``, and the centre of the projection is the certified
 anchor of the largest exact frozen-gain rate (the best gains the set holds).
@@ -106,7 +106,6 @@ ray projection in one dimension.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -317,67 +316,23 @@ class ClosedLoopCertificate:
 
     # -------------------------------------------------------- construction
     @classmethod
-    def for_scenario(
-        cls,
-        scenario: Scenario,
-        *,
-        anchors: Sequence[Any] = (),
-        per_agent: bool | None = None,
-        rate_fraction: float = 0.05,
-        step: float | None = None,
-        engine: MomentEngine | None = None,
-    ) -> ClosedLoopCertificate:
+    def for_scenario(cls, scenario: Scenario, **options: Any) -> ClosedLoopCertificate:
         """Build the certificate of a scenario (module docstring, "Choice of P").
 
         Parameters
         ----------
         scenario : Scenario
             Fixed graph, linear noise, no open-problem model.
-        anchors : sequence of float or array_like (N,)
-            Gains the set should contain (besides ``k*`` and the exact rate-optimal
-            common gain); clipped to the action range; unstable ones are dropped.
-        per_agent : bool, optional
-            Also anchor the per-agent gains of :func:`local_k_star` (the
-            paper's rule at each agent's own channels; a cheap stand-in for
-            the exact per-agent optimum, which can be passed in ``anchors``).
-            Default: for per-agent action modes (``"gain"``).
-        rate_fraction : float
-            ``alpha`` as a fraction in ``(0, 1)`` of the smallest certified rate of
-            the anchors under the chosen ``P``.
-        step : float, optional
-            Euler-Maruyama step to certify; default the scenario's ``dt``.
-        engine : MomentEngine, optional
-            Reuse an engine built for the scenario.
+        **options
+            ``anchors``, ``per_agent``, ``rate_fraction``, ``step`` and ``engine``
+            of :func:`~agents.certificate_design.design_certificate`, which
+            chooses ``P``, ``alpha`` and the centre.
 
         Raises
         ------
         NoCertifiedGain
             If no anchor in the action range is m.s. stable, or no candidate
-            ``P`` certifies them; the message names the range and the exact
-            frozen-gain interval of common gains (the certified one lies inside).
-
-        Notes
-        -----
-        The score of a candidate ``P`` is the size of ``C_0(P)`` along the anchors:
-        ``sum_a log(min(s_a, s_box,a) / s_box,a)`` over the anchor directions
-        ``u_a = k_a`` and the common direction ``1``, with ``s_a`` the largest
-        ``s`` such that ``s u_a in C_0(P)`` and ``s_box,a = hi / max(u_a)`` where
-        the ray leaves the action box.  Candidates that do not certify every
-        anchor are discarded.
+            ``P`` certifies them.
         """
-        choice = design_certificate(
-            scenario,
-            anchors=anchors,
-            per_agent=per_agent,
-            rate_fraction=rate_fraction,
-            step=step,
-            engine=engine,
-        )
-        return cls(
-            choice.engine,
-            choice.p,
-            choice.rate,
-            step=choice.step,
-            gain_range=choice.gain_range,
-            centre=choice.centre,
-        )
+        c = design_certificate(scenario, **options)
+        return cls(c.engine, c.p, c.rate, step=c.step, gain_range=c.gain_range, centre=c.centre)

@@ -68,8 +68,45 @@ def design_certificate(
     step: float | None = None,
     engine: MomentEngine | None = None,
 ) -> CertificateChoice:
-    """``P``, ``alpha`` and the centre of ``scenario``'s certificate (parameters and
-    errors of :meth:`~agents.certificate.ClosedLoopCertificate.for_scenario`)."""
+    """``P``, ``alpha`` and the centre of the certificate of a scenario
+    (:mod:`agents.certificate`, "Choice of P").
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Fixed graph, linear noise, no open-problem model.
+    anchors : sequence of float or array_like (N,)
+        Gains the set should contain (besides ``k*`` and the exact rate-optimal
+        common gain); clipped to the action range; unstable ones are dropped.
+    per_agent : bool, optional
+        Also anchor the per-agent gains of :func:`local_k_star` (the
+        paper's rule at each agent's own channels; a cheap stand-in for
+        the exact per-agent optimum, which can be passed in ``anchors``).
+        Default: for per-agent action modes (``"gain"``).
+    rate_fraction : float
+        ``alpha`` as a fraction in ``(0, 1)`` of the smallest certified rate of
+        the anchors under the chosen ``P``.
+    step : float, optional
+        Euler-Maruyama step to certify; default the scenario's ``dt``.
+    engine : MomentEngine, optional
+        Reuse an engine built for the scenario.
+
+    Raises
+    ------
+    NoCertifiedGain
+        If no anchor in the action range is m.s. stable, or no candidate
+        ``P`` certifies them; the message names the range and the exact
+        frozen-gain interval of common gains (the certified one lies inside).
+
+    Notes
+    -----
+    The score of a candidate ``P`` is the size of ``C_0(P)`` along the anchors:
+    ``sum_a log(min(s_a, s_box,a) / s_box,a)`` over the anchor directions
+    ``u_a = k_a`` and the common direction ``1``, with ``s_a`` the largest
+    ``s`` such that ``s u_a in C_0(P)`` and ``s_box,a = hi / max(u_a)`` where
+    the ray leaves the action box.  Candidates that do not certify every
+    anchor are discarded.
+    """
     from consensus_env.exact.dense import ms_gain_threshold
 
     if isinstance(rate_fraction, bool) or not (
@@ -183,7 +220,8 @@ def _best_candidate(
     hi: float,
     h: float,
 ) -> tuple[np.ndarray | None, np.ndarray]:
-    """The candidate of the best score (``for_scenario``, Notes) and its anchors' rates."""
+    """The candidate of the best score (:func:`design_certificate`, Notes) and the
+    certified rates of the anchors under it."""
     big_n = ks.shape[1]
     dirs = np.vstack([ks, np.ones((1, big_n))])
     s_box = hi / dirs.max(axis=1)
