@@ -25,7 +25,7 @@ from agents.certificate_form import (
     positive_definite,
     unit_operators,
 )
-from consensus_env.exact.dense import MomentEngine
+from consensus_env.exact.dense import MomentEngine, ms_gain_threshold
 from consensus_env.scenario.spec import Scenario
 
 __all__ = ["CertificateChoice", "common_lyapunov", "design_certificate", "local_k_star"]
@@ -107,8 +107,6 @@ def design_certificate(
     the ray leaves the action box.  Candidates that do not certify every
     anchor are discarded.
     """
-    from consensus_env.exact.dense import ms_gain_threshold
-
     if isinstance(rate_fraction, bool) or not (
         isinstance(rate_fraction, int | float) and 0 < rate_fraction < 1
     ):

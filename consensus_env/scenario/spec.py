@@ -82,7 +82,8 @@ class Scenario:
         families with a fixed number of links) at every episode from the
         environment's RNG.
     noise : {"homogeneous", "channel", "matrix", "log_quantizer"}
-        Intensity model: ``sigma x``; ``sigma_ji x`` with ``sigma`` the
+        A registered noise kind (:data:`consensus_env.model.noise.NOISE_KINDS`),
+        the intensity model: ``sigma x``; ``sigma_ji x`` with ``sigma`` the
         default and ``sigma_links`` overrides; ``Sigma x`` with
         ``sigma_matrix`` (n x n); the log quantiser of Remark 2.1 with
         density ``quantizer_rho``.
