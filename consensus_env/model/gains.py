@@ -20,6 +20,11 @@ The one shape rule
     broadcast axis: per path ``(batch, 1)`` / ``(batch, 1, n, n)``, per agent
     ``(1, N)`` / ``(1, N, n, n)``, or both ``(batch, N)`` /
     ``(batch, N, n, n)``.  The broadcast forms are accepted for every batch.
+
+Actions and gains
+    :func:`action_to_gain` and :func:`gain_to_action` are the map between
+    actions in ``[-1, 1]`` and gains in ``[low, high]`` (:data:`GAIN_MAPPINGS`)
+    that the environments apply (:mod:`consensus_env.envs.action_gain`).
 """
 
 from __future__ import annotations
@@ -30,11 +35,17 @@ import numpy as np
 
 __all__ = [
     "GAIN_FORMS",
+    "GAIN_MAPPINGS",
+    "action_to_gain",
     "agent_gain_matrices",
     "common_gain_matrix",
     "common_scalar_gain",
+    "gain_to_action",
     "parse_gain",
 ]
+
+#: How actions in ``[-1, 1]`` map onto a gain range (:func:`action_to_gain`).
+GAIN_MAPPINGS = ("linear", "log")
 
 #: What :func:`parse_gain` reports, with the shape of the value it returns.
 GAIN_FORMS = {
@@ -99,36 +110,48 @@ def parse_gain(
             + ("both" if gain is not None else "neither")
         )
     if gain is not None:
-        g = np.asarray(gain, dtype=np.float64)
-        if not np.all(np.isfinite(g)):
-            raise ValueError("gain must be finite, found NaN or inf")
-        if g.ndim == 0:
-            return "scalar", g
-        if batch is None:
-            if g.shape == (n_ag,):
-                return "agent", g
-            raise ValueError(
-                f"gain must be a scalar or per-agent shape (N,) = ({n_ag},), found {g.shape}"
-            )
-        if g.shape == (batch,):
-            if batch == n_ag > 1:
-                raise ValueError(
-                    f"gain of shape ({batch},) is ambiguous with batch = N = {n_ag}: give "
-                    f"per-path gains as shape (batch, 1) = ({batch}, 1), per-agent gains as "
-                    f"(1, N) = (1, {n_ag}), or both as (batch, N)"
-                )
-            return "path", g
-        if g.shape == (batch, n_ag):
-            return "path_agent", g
-        if g.shape == (batch, 1):
-            return "path", g[:, 0]
-        if g.shape == (1, n_ag):
-            return "path_agent", np.broadcast_to(g, (batch, n_ag))
+        return _parse_scalar_gain(gain, n_ag, batch)
+    return _parse_gain_matrix(gain_matrix, n_ag, n, batch)
+
+
+def _parse_scalar_gain(gain: Any, n_ag: int, batch: int | None) -> tuple[str, np.ndarray]:
+    """:func:`parse_gain` for ``gain`` (scalars ``k``, ``k_b``, ``k_i`` or ``k_bi``)."""
+    g = np.asarray(gain, dtype=np.float64)
+    if not np.all(np.isfinite(g)):
+        raise ValueError("gain must be finite, found NaN or inf")
+    if g.ndim == 0:
+        return "scalar", g
+    if batch is None:
+        if g.shape == (n_ag,):
+            return "agent", g
         raise ValueError(
-            f"gain must be a scalar, per-path (batch,) or (batch, 1) = ({batch}, 1), "
-            f"per-agent (1, N) = (1, {n_ag}), or per-path-and-agent (batch, N) = "
-            f"({batch}, {n_ag}); found {g.shape}"
+            f"gain must be a scalar or per-agent shape (N,) = ({n_ag},), found {g.shape}"
         )
+    if g.shape == (batch,):
+        if batch == n_ag > 1:
+            raise ValueError(
+                f"gain of shape ({batch},) is ambiguous with batch = N = {n_ag}: give "
+                f"per-path gains as shape (batch, 1) = ({batch}, 1), per-agent gains as "
+                f"(1, N) = (1, {n_ag}), or both as (batch, N)"
+            )
+        return "path", g
+    if g.shape == (batch, n_ag):
+        return "path_agent", g
+    if g.shape == (batch, 1):
+        return "path", g[:, 0]
+    if g.shape == (1, n_ag):
+        return "path_agent", np.broadcast_to(g, (batch, n_ag))
+    raise ValueError(
+        f"gain must be a scalar, per-path (batch,) or (batch, 1) = ({batch}, 1), "
+        f"per-agent (1, N) = (1, {n_ag}), or per-path-and-agent (batch, N) = "
+        f"({batch}, {n_ag}); found {g.shape}"
+    )
+
+
+def _parse_gain_matrix(
+    gain_matrix: Any, n_ag: int, n: int, batch: int | None
+) -> tuple[str, np.ndarray]:
+    """:func:`parse_gain` for ``gain_matrix`` (``K``, ``K_b``, ``K_i`` or ``K_bi``)."""
     k = np.asarray(gain_matrix, dtype=np.float64)
     if not np.all(np.isfinite(k)):
         raise ValueError("gain_matrix must be finite, found NaN or inf")
@@ -218,3 +241,26 @@ def common_scalar_gain(gain: Any, state_dim: int, theorem: str) -> float:
     if np.ndim(gain) == 0 or np.array_equal(kk, kk[0, 0] * np.eye(int(state_dim))):
         return float(kk[0, 0])
     raise ValueError(f"{theorem} assumes K = k I_n; found a general gain matrix")
+
+
+def action_to_gain(action: Any, low: float, high: float, mapping: str) -> np.ndarray:
+    """Map actions in ``[-1, 1]`` onto gains in ``[low, high]`` (out-of-range actions clipped).
+
+    With ``u = (a + 1) / 2``: ``linear``, ``k = low + u (high - low)``; ``log``,
+    ``k = low (high / low)^u`` (needs ``low > 0``).
+    """
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    u = (a + 1.0) / 2.0
+    if mapping == "linear":
+        return low + u * (high - low)
+    return low * (high / low) ** u
+
+
+def gain_to_action(gain: Any, low: float, high: float, mapping: str) -> np.ndarray:
+    """Inverse of :func:`action_to_gain` (gains clipped to ``[low, high]``)."""
+    k = np.clip(np.asarray(gain, dtype=np.float64), low, high)
+    if mapping == "linear":
+        u = (k - low) / (high - low)
+    else:
+        u = np.log(k / low) / np.log(high / low)
+    return 2.0 * u - 1.0
