@@ -91,24 +91,36 @@ def package_version() -> str:
         return "unknown"
 
 
-def _positive_int(text: str) -> int:
+def _positive(text: str, kind: type, what: str, bounded: str) -> float:
+    """``text`` as a finite ``kind`` > 0; else an argparse error saying ``what`` (not a
+    number) or ``bounded`` (out of range) was expected."""
     try:
-        v = int(text)
+        v = kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, found {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, found {v}")
+        raise argparse.ArgumentTypeError(f"expected {what}, found {text!r}") from None
+    if not np.isfinite(v) or v <= 0:
+        found = repr(text) if kind is float else v
+        raise argparse.ArgumentTypeError(f"expected {bounded}, found {found}")
     return v
+
+
+def _positive_int(text: str) -> int:
+    return int(_positive(text, int, "a positive integer", "a positive integer"))
 
 
 def _positive_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, found {text!r}") from None
-    if not np.isfinite(v) or v <= 0:
-        raise argparse.ArgumentTypeError(f"expected a finite positive number, found {text!r}")
-    return v
+    return float(_positive(text, float, "a positive number", "a finite positive number"))
+
+
+def _subcommand(
+    sub: argparse._SubParsersAction, name: str, help: str, description: str | None = None
+) -> argparse.ArgumentParser:
+    """A subcommand's parser with the help formatter every command shares."""
+    return sub.add_parser(name, formatter_class=_HelpFormatter, help=help, description=description)
+
+
+def _add_scenario(p: argparse.ArgumentParser, help: str | None = None) -> None:
+    p.add_argument("--scenario", default="ring10", help=help)
 
 
 def _add_trust_pickles(p: argparse.ArgumentParser) -> None:
@@ -130,14 +142,14 @@ def _add_overwrite(p: argparse.ArgumentParser) -> None:
 
 
 def _add_simulate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    p = _subcommand(
+        sub,
         "simulate",
-        formatter_class=_HelpFormatter,
-        help="Monte Carlo of the closed loop; summary + disagreement plot",
-        description="Monte Carlo of the noisy consensus SDE on a scenario. The default is "
+        "Monte Carlo of the closed loop; summary + disagreement plot",
+        "Monte Carlo of the noisy consensus SDE on a scenario. The default is "
         "the paper's setting: ring of 10 agents, homogeneous sigma = 0.5, k = k*.",
     )
-    p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
+    _add_scenario(p, "preset name or YAML/JSON file")
     p.add_argument("--sigma", type=float, default=None, help="override the scenario's sigma")
     p.add_argument(
         "--gain", type=float, default=None, help="constant gain k (default: k* of the scenario)"
@@ -193,11 +205,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
 
 
 def _add_verify(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "verify",
-        formatter_class=_HelpFormatter,
-        help="check every claim of the paper; report.md + report.json",
-    )
+    p = _subcommand(sub, "verify", "check every claim of the paper; report.md + report.json")
     p.add_argument("--quick", action="store_true", help="CI mode (under two minutes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("results/verify"))
@@ -219,23 +227,24 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 def _add_train(sub: argparse._SubParsersAction) -> None:
     from training.env_factory import GAIN_TUNING_ID
-    from training.hyperparams import ALGORITHMS
+    from training.learners.registry import learner_names
 
-    p = sub.add_parser(
+    p = _subcommand(
+        sub,
         "train",
-        formatter_class=_HelpFormatter,
-        help="train a gain tuner with stable-baselines3",
-        description="Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
+        "train a gain tuner with stable-baselines3",
+        "Train PPO/SAC/TD3 on GainTuning-v0 or shared-parameter PPO on "
         "NoisyConsensus-v0. Model files are pickles: load only trusted ones.",
     )
     p.add_argument(
         "--algo",
         default="ppo",
-        choices=(*ALGORITHMS, "mappo"),
-        help="learner; mappo: TorchRL MAPPO on NoisyConsensus-v0 (training/learners/mappo.py)",
+        choices=learner_names(cli_train=True),
+        help="learner (training/learners/registry.py); mappo: TorchRL MAPPO on "
+        "NoisyConsensus-v0 (training/learners/mappo.py)",
     )
     p.add_argument("--env", default=GAIN_TUNING_ID, help="env id")
-    p.add_argument("--scenario", default="ring10", help="preset name or YAML/JSON file")
+    _add_scenario(p, "preset name or YAML/JSON file")
     p.add_argument("--hyperparams", type=Path, default=None, help="RL Zoo-format YAML file")
     p.add_argument("--timesteps", type=_positive_int, default=None)
     p.add_argument("--budget", type=_positive_float, default=None, help="wall-time seconds")
@@ -258,34 +267,9 @@ def _add_train(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from training.learners.sb3 import TrainConfig, train
+    from training.learners.registry import get_learner
 
-    if args.algo == "mappo":
-        from training.learners.mappo import run_mappo_cli
-
-        return run_mappo_cli(args)
-
-    cfg = TrainConfig(
-        algo=args.algo,
-        env_id=args.env,
-        scenario=args.scenario,
-        out_dir=args.out,
-        total_timesteps=args.timesteps,
-        budget_seconds=args.budget,
-        seed=args.seed,
-        hyperparams=args.hyperparams,
-        n_envs=args.n_envs,
-        checkpoint_every=args.checkpoint_every,
-        eval_every=args.eval_every,
-        progress_bar=not args.no_progress,
-        trust_pickles=args.trust_pickles,
-    )
-    res = train(cfg, resume=args.resume, overwrite=args.overwrite)
-    print(
-        f"trained {res.timesteps} steps in {res.wall_seconds:.1f} s; model {res.model_path}"
-        + (f", best {res.best_model_path}" if res.best_model_path else "")
-    )
-    return 0
+    return get_learner(args.algo).train_cli(args)
 
 
 POLICY_HELP = (
@@ -303,7 +287,8 @@ def _policy_from_spec(spec: str, sc, trust_pickles: bool = False):
     from agents import baselines as b
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
     from agents.adaptive_certified import CertifiedAdaptiveKStar
-    from training.compare.run import is_multi_agent, load_rl_policy
+    from training.env_factory import is_multi_agent
+    from training.learners.sb3_policy import load_rl_policy
 
     multi = is_multi_agent(sc)
     if spec.startswith("safe:"):
@@ -351,12 +336,8 @@ def _policy_from_spec(spec: str, sc, trust_pickles: bool = False):
 
 
 def _add_evaluate(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
-        "evaluate",
-        formatter_class=_HelpFormatter,
-        help="evaluate policies on common random numbers",
-    )
-    p.add_argument("--scenario", default="ring10")
+    p = _subcommand(sub, "evaluate", "evaluate policies on common random numbers")
+    _add_scenario(p)
     p.add_argument("--policies", nargs="+", default=["k_star", "exact_constant"], help=POLICY_HELP)
     p.add_argument("--episodes", type=_positive_int, default=1000)
     p.add_argument("--seed", type=int, default=1_000_000)
@@ -370,7 +351,7 @@ def _add_evaluate(sub: argparse._SubParsersAction) -> None:
 def _cmd_evaluate(args: argparse.Namespace) -> int:
     from agents.baselines import policy_expected_return
     from consensus_env.scenario.spec import resolve_scenario
-    from training.compare.run import is_multi_agent
+    from training.env_factory import is_multi_agent
     from training.evaluate import evaluate
     from training.rundir import claim_run_folder
 
@@ -394,16 +375,18 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 def _add_compare(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser(
+    from training.learners.registry import learner_names
+
+    p = _subcommand(
+        sub,
         "compare",
-        formatter_class=_HelpFormatter,
-        help="the main job: k* and exact optima against PPO-tuned gains",
-        description="Compute the baselines, train PPO within a wall-time budget, evaluate "
+        "the main job: k* and exact optima against PPO-tuned gains",
+        "Compute the baselines, train PPO within a wall-time budget, evaluate "
         "everything on common-random-number episodes, print the table and write a results "
         "folder. Scenarios: a=ring10 (default), b=hetero_ring10, c=unknown_sigma, "
         "d=speed_vs_error, or a YAML/JSON file.",
     )
-    p.add_argument("--scenario", default="ring10")
+    _add_scenario(p)
     p.add_argument("--budget", type=_positive_float, default=300.0, help="PPO seconds")
     p.add_argument("--timesteps", type=_positive_int, default=None, help="cap on PPO steps")
     p.add_argument("--episodes", type=_positive_int, default=1000)
@@ -413,11 +396,18 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--algo",
         default="ppo",
-        choices=("ppo", "recurrent_ppo", "sac", "td3", "mappo"),
-        help="learner",
+        choices=learner_names(),
+        help="learner (training/learners/registry.py); benchmarl:mappo, benchmarl:ippo and "
+        "benchmarl:maddpg train BenchMARL's algorithms on NoisyConsensus-v0 (needs "
+        "pip install --no-deps benchmarl)",
     )
+    searches = learner_names("search")
     p.add_argument(
-        "--also", nargs="*", default=[], choices=("cmaes",), help="further learners (cmaes)"
+        "--also",
+        nargs="*",
+        default=[],
+        choices=searches,
+        help=f"further learners ({', '.join(searches)})",
     )
     p.add_argument(
         "--env",
@@ -441,21 +431,10 @@ def _add_compare(sub: argparse._SubParsersAction) -> None:
 def _cmd_compare(args: argparse.Namespace) -> int:
     from training.compare.run import compare, format_summary
 
-    res = compare(
-        args.scenario,
-        budget=args.budget,
-        episodes=args.episodes,
-        seed=args.seed,
-        out_dir=args.out,
-        timesteps=args.timesteps,
-        progress_bar=not args.no_progress,
-        hyperparams=args.hyperparams,
-        algo=args.algo,
-        also=tuple(args.also),
-        overwrite=args.overwrite,
-        env=args.env,
-        resume=args.resume,
-    )
+    names = ("budget", "episodes", "seed", "timesteps", "hyperparams", "algo", "overwrite")
+    settings = {k: getattr(args, k) for k in (*names, "env", "resume")}
+    settings.update(out_dir=args.out, progress_bar=not args.no_progress, also=tuple(args.also))
+    res = compare(args.scenario, **settings)
     print(res.report.table())
     print(format_summary(res.summary))
     print(f"wrote {res.out_dir}")

@@ -5,9 +5,21 @@ from __future__ import annotations
 from typing import Any
 
 from consensus_env.envs.registration import ENV_IDS, GAIN_TUNING_ID, NOISY_CONSENSUS_ID
-from consensus_env.scenario.spec import resolve_scenario
+from consensus_env.scenario.spec import Scenario, resolve_scenario
 
-__all__ = ["ENV_IDS", "GAIN_TUNING_ID", "NOISY_CONSENSUS_ID", "make_sb3_env", "resolve_scenario"]
+__all__ = [
+    "ENV_IDS",
+    "GAIN_TUNING_ID",
+    "NOISY_CONSENSUS_ID",
+    "is_multi_agent",
+    "make_sb3_env",
+    "resolve_scenario",
+]
+
+
+def is_multi_agent(sc: Scenario) -> bool:
+    """Whether the scenario's agents choose their own gains (the ParallelEnv)."""
+    return sc.action_mode in ("gain", "control")
 
 
 def make_sb3_env(

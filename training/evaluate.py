@@ -44,7 +44,7 @@ import numpy as np
 from agents.base import Policy, StepContext
 from consensus_env.plotting import label_axes, save_figure
 from consensus_env.scenario.spec import Scenario
-from training.outputs import atomic_write_text
+from training.outputs import atomic_write_text, record_output
 from training.rundir import strict_json_dumps
 from training.stats import bootstrap_ci, exceed_fraction, tail_summary
 
@@ -388,7 +388,10 @@ class EvaluationReport:
                 default=float,
             ),
         )
-        return [out / "table.md", out / "results.csv", out / "results.json", *_plots(self, out)]
+        plots = _plots(self, out)
+        for png in plots:  # written by matplotlib: listed in the run folder's run.json
+            record_output(png)
+        return [out / "table.md", out / "results.csv", out / "results.json", *plots]
 
 
 def _time_to_eps(ro: PolicyRollouts, eps: float) -> np.ndarray:
@@ -434,21 +437,7 @@ def evaluate(
         Show an ``evaluate`` bar on stderr (episodes of all policies).
     """
     names = [p.name for p in policies]
-    if len(set(names)) != len(names):
-        raise ValueError(f"policy names must be distinct, found {names}")
-    if not policies:
-        raise ValueError("no policies to evaluate")
-    # A central policy may play a per-agent scenario (on its central twin, all N
-    # gains at once); a per-agent policy has no env to act on in a central one.
-    for p in policies:
-        if getattr(p, "multi_agent", False) and not multi_agent:
-            raise ValueError(
-                f"policy {p.name!r} acts on the per-agent env, but scenario "
-                f"{scenario.name!r} is central (action_mode {scenario.action_mode!r})"
-            )
-    reference = reference or names[0]
-    if reference not in names:
-        raise ValueError(f"reference policy {reference!r} is not among {names}")
+    reference = _check_policies(policies, scenario, reference, multi_agent)
     report = EvaluationReport(scenario.name, episodes, seed, reference, epsilon)
     from training.progress import progress_bar
 
@@ -473,38 +462,69 @@ def evaluate(
     report.paper_bounds = _theorem_4_1_rates(policies[names.index(reference)], scenario)
     ref = report.rollouts[reference].returns
     for name, ro in report.rollouts.items():
-        mean, ci = mean_ci(ro.returns)
-        dmean, dci = mean_ci(ro.returns - ref)
-        tte = _time_to_eps(ro, epsilon)
-        cerr, cci = mean_ci(ro.drift_sq[:, -1])
-        boot = bootstrap_ci(ro.returns)
-        pboot = (0.0, 0.0) if name == reference else bootstrap_ci(ro.returns, ref)
-        report.rows.append(
-            {
-                "policy": name,
-                "oracle": ro.oracle,
-                "open_loop": ro.open_loop,
-                "mean_return": mean,
-                "return_ci": ci,
-                "paired_diff": dmean,
-                "paired_ci": 0.0 if name == reference else dci,
-                "exact_return": ro.exact_return,
-                "diverged_fraction": float(ro.diverged.mean()),
-                "median_time_to_eps": float(np.median(tte)),
-                "reached_eps_fraction": float(np.isfinite(tte).mean()),
-                "consensus_error": cerr,
-                "consensus_error_ci": cci,
-                "final_rel_disagreement": float(ro.rel_disagreement[:, -1].mean()),
-                "mean_gain": float(ro.gains.mean()),
-                "return_boot_low": boot[0],
-                "return_boot_high": boot[1],
-                "paired_boot_low": pboot[0],
-                "paired_boot_high": pboot[1],
-                **tail_summary(ro.returns),
-                "exceed_start_fraction": exceed_fraction(ro.rel_disagreement),
-            }
-        )
+        report.rows.append(_row(name, ro, ref, name == reference, epsilon))
     return report
+
+
+def _check_policies(
+    policies: Sequence[Policy], scenario: Scenario, reference: str | None, multi_agent: bool
+) -> str:
+    """Refuse duplicate names, no policies, a per-agent policy on a central scenario
+    and an unknown ``reference``; the reference's name (default: the first policy)."""
+    names = [p.name for p in policies]
+    if len(set(names)) != len(names):
+        raise ValueError(f"policy names must be distinct, found {names}")
+    if not policies:
+        raise ValueError("no policies to evaluate")
+    # A central policy may play a per-agent scenario (on its central twin, all N
+    # gains at once); a per-agent policy has no env to act on in a central one.
+    for p in policies:
+        if getattr(p, "multi_agent", False) and not multi_agent:
+            raise ValueError(
+                f"policy {p.name!r} acts on the per-agent env, but scenario "
+                f"{scenario.name!r} is central (action_mode {scenario.action_mode!r})"
+            )
+    reference = reference or names[0]
+    if reference not in names:
+        raise ValueError(f"reference policy {reference!r} is not among {names}")
+    return reference
+
+
+def _row(
+    name: str, ro: PolicyRollouts, ref: np.ndarray, is_reference: bool, epsilon: float
+) -> dict[str, Any]:
+    """One row of the report: returns with normal and bootstrap 95% intervals, the
+    paired difference against the reference's returns ``ref``, time to ``epsilon``,
+    consensus error and tails."""
+    mean, ci = mean_ci(ro.returns)
+    dmean, dci = mean_ci(ro.returns - ref)
+    tte = _time_to_eps(ro, epsilon)
+    cerr, cci = mean_ci(ro.drift_sq[:, -1])
+    boot = bootstrap_ci(ro.returns)
+    pboot = (0.0, 0.0) if is_reference else bootstrap_ci(ro.returns, ref)
+    return {
+        "policy": name,
+        "oracle": ro.oracle,
+        "open_loop": ro.open_loop,
+        "mean_return": mean,
+        "return_ci": ci,
+        "paired_diff": dmean,
+        "paired_ci": 0.0 if is_reference else dci,
+        "exact_return": ro.exact_return,
+        "diverged_fraction": float(ro.diverged.mean()),
+        "median_time_to_eps": float(np.median(tte)),
+        "reached_eps_fraction": float(np.isfinite(tte).mean()),
+        "consensus_error": cerr,
+        "consensus_error_ci": cci,
+        "final_rel_disagreement": float(ro.rel_disagreement[:, -1].mean()),
+        "mean_gain": float(ro.gains.mean()),
+        "return_boot_low": boot[0],
+        "return_boot_high": boot[1],
+        "paired_boot_low": pboot[0],
+        "paired_boot_high": pboot[1],
+        **tail_summary(ro.returns),
+        "exceed_start_fraction": exceed_fraction(ro.rel_disagreement),
+    }
 
 
 def _theorem_4_1_rates(policy: Policy, sc: Scenario) -> tuple[float, float] | None:

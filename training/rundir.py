@@ -30,7 +30,13 @@ The rules:
   behind: the lock file and any folder it created go again.
 * While the folder is held, every file written through
   :mod:`training.outputs` is listed in ``run.json`` as it is written (with
-  the SHA-256 of each pickle), so a crashed run's list is complete too.
+  the SHA-256 of each pickle), and so is a path the tool declares before a
+  library writes it (:func:`training.outputs.record_output`: a learner's
+  log folder or curve file), so a crashed run's list is complete too.  A run
+  folder claimed inside a held one (``compare``'s ``train/``) is listed in the
+  outer ``run.json`` at once; ``--overwrite`` deletes it by its own list, so a
+  user's file saved inside it stays too.  Entries that appeared without being
+  listed are listed when the run ends (:meth:`RunFolder.release`).
 * Names that come from files (a scenario's or a sweep's ``name``) become one
   path component through :func:`path_component`; :func:`inside` checks that a
   path stays under its root.
@@ -200,16 +206,7 @@ class RunFolder:
         (self.path / MARKER).unlink(missing_ok=True)
         if self._created is not None:
             (self.path / LOCK_NAME).unlink(missing_ok=True)
-            top = self._created.resolve()
-            here = self.path.resolve()
-            while True:
-                try:
-                    here.rmdir()
-                except OSError:
-                    break
-                if here == top:
-                    break
-                here = here.parent
+            _remove_created(self.path, self._created)
 
     def release(self) -> None:
         """List what the run added, then drop the lock (the lock file stays; it is not content).
@@ -311,7 +308,7 @@ def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
     for rel in listed:
         target = path / rel
         if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
+            _delete_folder(target, arg)
         elif target.exists() or target.is_symlink():
             target.unlink()
         parents.update(p for p in (path / rel).parents if root in p.resolve().parents)
@@ -320,6 +317,23 @@ def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
             parent.rmdir()  # only if empty
         except OSError:
             pass
+
+
+def _delete_folder(folder: Path, arg: str) -> None:
+    """Delete a listed folder: a run folder of its own (``compare``'s ``train/``) by
+    its ``run.json``'s list, then its marker and lock, keeping whatever else is there
+    (a user's file); any other folder (a TensorBoard log) as a whole."""
+    inner = _read_marker(folder, arg) if (folder / MARKER).is_file() else None
+    if inner is None:
+        shutil.rmtree(folder)
+        return
+    _delete_listed(folder, inner, arg)
+    for name in (MARKER, LOCK_NAME):
+        (folder / name).unlink(missing_ok=True)
+    try:
+        folder.rmdir()  # only if nothing but the run's own files was there
+    except OSError:
+        pass
 
 
 def _differences(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -369,6 +383,8 @@ def claim_run_folder(
     -------
     RunFolder
         Holding the lock; ``resumed`` says whether an earlier run continues.
+        A folder claimed inside another held run folder is listed in that
+        run's ``run.json`` at once (its own ``run.json`` lists its files).
 
     Raises
     ------
@@ -382,16 +398,7 @@ def claim_run_folder(
         raise RunFolderError("--resume and --overwrite exclude each other")
     path = Path(path)
     ident = _jsonable(dict(identity))
-    if path.exists() and not path.is_dir():
-        raise RunFolderError(f"{arg}: {path} exists and is not a folder")
-    for parent in path.parents:
-        if parent.exists() and not parent.is_dir():
-            raise RunFolderError(f"{arg}: {parent} (a parent of {path}) is not a folder")
-    if resume and (not path.is_dir() or _read_marker(path, arg) is None):
-        raise FileNotFoundError(
-            f"--resume: {path} holds no run to continue (no {MARKER}, no complete checkpoint); "
-            "start it without --resume"
-        )
+    _check_claimable(path, arg, resume)
     created = None
     for candidate in (path, *path.parents):
         if candidate.exists():
@@ -408,47 +415,78 @@ def claim_run_folder(
         _leave_nothing(path, created, True, None)
         raise
     try:
-        content = [e for e in path.iterdir() if e.name != LOCK_NAME]
-        marker = _read_marker(path, arg) if content else None
-        if marker is not None and marker.get("kind") != kind:
-            raise RunFolderError(
-                f"{arg}: {path} holds a {marker.get('kind')!r} run, not a {kind!r} run; "
-                "choose another folder"
-            )
-        if resume:
-            assert marker is not None  # checked above, under no lock; re-read now
-            diff = _differences(marker.get("identity", {}), ident)
-            if diff:
-                raise RunFolderError(
-                    f"--resume: {path} holds another run ({'; '.join(diff)}); resume with the "
-                    "same settings or choose another --out"
-                )
-            return RunFolder(path, str(marker["run_id"]), True, fd, marker=marker)
-        if content:
-            if not overwrite:
-                hint = (
-                    "pass --resume to continue it, --overwrite to replace it"
-                    if (kind in RESUMABLE_KINDS if resumable is None else resumable)
-                    else "pass --overwrite to replace it"
-                )
-                raise RunFolderError(
-                    f"{arg}: {path} is not empty"
-                    + (" (it holds an earlier run)" if marker else "")
-                    + f"; {hint}, or choose another folder"
-                )
-            if marker is None:
-                raise RunFolderError(
-                    f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
-                    "it is left alone, choose another folder"
-                )
-            _delete_listed(path, marker, arg)
-        run_id = uuid.uuid4().hex[:12]
-        new = {"kind": kind, "run_id": run_id, "identity": ident, "files": [], "sha256": {}}
-        _write_marker(path, new)
-        return RunFolder(path, run_id, False, fd, created, marker=new)
+        folder = _claim_locked(path, kind, ident, resume, overwrite, arg, resumable, fd, created)
     except BaseException:
         _leave_nothing(path, created, lock_existed, fd)
         raise
+    outputs.record_output(path, is_dir=True)  # in the run folder around it, if any
+    return folder
+
+
+def _check_claimable(path: Path, arg: str, resume: bool) -> None:
+    """Refuse a path that is no folder, under a non-folder, or (``resume``) holds no run."""
+    if path.exists() and not path.is_dir():
+        raise RunFolderError(f"{arg}: {path} exists and is not a folder")
+    for parent in path.parents:
+        if parent.exists() and not parent.is_dir():
+            raise RunFolderError(f"{arg}: {parent} (a parent of {path}) is not a folder")
+    if resume and (not path.is_dir() or _read_marker(path, arg) is None):
+        raise FileNotFoundError(
+            f"--resume: {path} holds no run to continue (no {MARKER}, no complete checkpoint); "
+            "start it without --resume"
+        )
+
+
+def _claim_locked(
+    path: Path,
+    kind: str,
+    ident: dict[str, Any],
+    resume: bool,
+    overwrite: bool,
+    arg: str,
+    resumable: bool | None,
+    fd: int,
+    created: Path | None,
+) -> RunFolder:
+    """The claim once the lock is held: resume, refuse, or clear and mark the folder."""
+    content = [e for e in path.iterdir() if e.name != LOCK_NAME]
+    marker = _read_marker(path, arg) if content else None
+    if marker is not None and marker.get("kind") != kind:
+        raise RunFolderError(
+            f"{arg}: {path} holds a {marker.get('kind')!r} run, not a {kind!r} run; "
+            "choose another folder"
+        )
+    if resume:
+        assert marker is not None  # checked before the lock; re-read now
+        diff = _differences(marker.get("identity", {}), ident)
+        if diff:
+            raise RunFolderError(
+                f"--resume: {path} holds another run ({'; '.join(diff)}); resume with the "
+                "same settings or choose another --out"
+            )
+        return RunFolder(path, str(marker["run_id"]), True, fd, marker=marker)
+    if content:
+        if not overwrite:
+            hint = (
+                "pass --resume to continue it, --overwrite to replace it"
+                if (kind in RESUMABLE_KINDS if resumable is None else resumable)
+                else "pass --overwrite to replace it"
+            )
+            raise RunFolderError(
+                f"{arg}: {path} is not empty"
+                + (" (it holds an earlier run)" if marker else "")
+                + f"; {hint}, or choose another folder"
+            )
+        if marker is None:
+            raise RunFolderError(
+                f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
+                "it is left alone, choose another folder"
+            )
+        _delete_listed(path, marker, arg)
+    run_id = uuid.uuid4().hex[:12]
+    new = {"kind": kind, "run_id": run_id, "identity": ident, "files": [], "sha256": {}}
+    _write_marker(path, new)
+    return RunFolder(path, run_id, False, fd, created, marker=new)
 
 
 def _leave_nothing(path: Path, created: Path | None, lock_existed: bool, fd: int | None) -> None:
@@ -459,8 +497,13 @@ def _leave_nothing(path: Path, created: Path | None, lock_existed: bool, fd: int
         if fcntl is not None:
             fcntl.flock(fd, fcntl.LOCK_UN)
         os.close(fd)
-    if created is None:
-        return
+    if created is not None:
+        _remove_created(path, created)
+
+
+def _remove_created(path: Path, created: Path) -> None:
+    """Remove ``path`` and its parents up to ``created`` (the first folder the claim
+    made), each only while it is empty."""
     top, here = created.absolute(), path.absolute()
     while True:
         try:

@@ -9,10 +9,12 @@ from typing import Any
 import numpy as np
 
 from consensus_env.envs.rollout import simulate_scenario
+from consensus_env.plotting import label_axes, save_figure
 from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.spec import Scenario
 from consensus_env.sim.dynamics import MAX_SIMULATION_STEPS, SimulationResult, simulate
 from consensus_env.theory import k_star_sigma_bar, small_gain_bound
+from training.outputs import record_output
 
 __all__ = ["monte_carlo_summary", "plot_disagreement"]
 
@@ -49,23 +51,11 @@ def monte_carlo_summary(
         fraction and the wall time.
     result : SimulationResult
     """
-    from agents.baselines import small_gain_policy
-
     net = sc.build_network(np.random.default_rng(seed))
     noise = sc.build_noise(net)
     bound = noise.bind(net, sc.state_dim)
     kstar = k_star_sigma_bar(net, bound, sc.state_dim)
-    if gain is None or gain == "k_star":
-        if not np.isfinite(kstar):
-            raise ValueError(
-                f"the default gain k* = N / (2 (N-1) sigma_bar^2) is infinite for sigma_bar = "
-                f"{bound.sigma_bar:g} (noise-free scenario {sc.name!r}); give a gain "
-                "(--gain) or a sigma > 0"
-            )
-        gain = kstar
-    elif gain == "small_gain":
-        gain = small_gain_policy(sc).gain
-    gain = float(gain)
+    gain = _constant_gain(sc, gain, kstar, float(bound.sigma_bar))
     t0 = time.perf_counter()
     if has_open_problem_fields(sc):  # the scenario's own chain and time step
         res = simulate_scenario(sc, gain, paths=paths, horizon=horizon, seed=seed)
@@ -110,6 +100,26 @@ def monte_carlo_summary(
     return summary, res
 
 
+def _constant_gain(
+    sc: Scenario, gain: float | str | None, kstar: float, sigma_bar: float
+) -> float:
+    """The gain of :func:`monte_carlo_summary`: ``k* = N / (2 (N-1) sigma_bar^2)`` for
+    ``None`` / ``"k_star"``, ``1 / (2 sigma_bar^2)`` for ``"small_gain"``, else ``gain``."""
+    from agents.baselines import small_gain_policy
+
+    if gain is None or gain == "k_star":
+        if not np.isfinite(kstar):
+            raise ValueError(
+                f"the default gain k* = N / (2 (N-1) sigma_bar^2) is infinite for sigma_bar = "
+                f"{sigma_bar:g} (noise-free scenario {sc.name!r}); give a gain "
+                "(--gain) or a sigma > 0"
+            )
+        return float(kstar)
+    if gain == "small_gain":
+        return float(small_gain_policy(sc).gain)
+    return float(gain)
+
+
 def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path) -> None:
     """``||delta(t)||^2`` of 20 paths and the Monte Carlo mean with its 95% band."""
     from matplotlib.figure import Figure
@@ -122,13 +132,10 @@ def plot_disagreement(res: SimulationResult, summary: dict[str, Any], path: Path
     lo = np.maximum(res.msd - 1.96 * res.msd_se, 1e-300)
     ax.fill_between(t, lo, res.msd + 1.96 * res.msd_se, color="C0", alpha=0.3)
     ax.semilogy(t, res.msd, color="C0", lw=2, label="E||delta(t)||^2 (Monte Carlo, 95% CI)")
-    ax.set_xlabel("t")
-    ax.set_ylabel("||delta(t)||^2")
-    ax.set_title(
+    title = (
         f"{summary['graph']}, sigma_bar={summary['sigma_bar']:g}, k={summary['gain']:.3g} "
-        f"(k*={summary['k_star']:.3g})",
-        fontsize=9,
+        f"(k*={summary['k_star']:.3g})"
     )
+    label_axes(ax, "t", "||delta(t)||^2", title, title_size=9, legend=False)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
+    record_output(save_figure(fig, path))  # listed in the run folder's run.json

@@ -23,3 +23,47 @@ def interrupt_at() -> Callable[[int], Any]:
         return Interrupt()
 
     return make
+
+
+#: A tiny PPO (normalised observations) on the short ring: runs in seconds.
+TINY_HP = """
+consensus_env/GainTuning-v0:
+  policy: 'MlpPolicy'
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  n_steps: 25
+  batch_size: 50
+  n_epochs: 1
+  policy_kwargs: "dict(net_arch=[8])"
+"""
+#: Scenario overrides of a short episode.
+FAST = {"horizon": 1.0, "substeps": 2}
+
+
+@pytest.fixture(scope="session")
+def tiny_config() -> Callable[..., Any]:
+    """A factory of tiny PPO ``TrainConfig`` s: ``tiny_config(out, **fields)`` writes
+    :data:`TINY_HP` to ``out.parent / "hp.yml"`` (the run's hyperparameters)."""
+    from pathlib import Path
+
+    from training.learners.sb3 import TrainConfig
+
+    def make(out: Path, **kw: Any) -> TrainConfig:
+        hp = Path(out).parent / "hp.yml"
+        hp.parent.mkdir(parents=True, exist_ok=True)
+        hp.write_text(TINY_HP)
+        base: dict[str, Any] = dict(
+            hyperparams=hp,
+            scenario={"preset": "ring10", **FAST},
+            out_dir=out,
+            total_timesteps=400,
+            n_envs=4,
+            checkpoint_every=100,
+            eval_every=100,
+            eval_episodes=4,
+            progress_bar=False,
+            seed=3,
+        )
+        base.update(kw)
+        return TrainConfig(**base)
+
+    return make

@@ -24,21 +24,14 @@ from pathlib import Path
 import pytest
 
 from training import cli
-from training.learners.sb3 import TrainConfig, load_checkpoint_model, train
+from training.learners.sb3 import load_checkpoint_model, train
 from training.outputs import UntrustedPickleError, atomic_write_text, check_pickle_trusted
 from training.rundir import LOCK_NAME, MARKER, RunFolderError, claim_run_folder
 
 ROOT = Path(__file__).resolve().parents[2]
-HP = """
-consensus_env/GainTuning-v0:
-  policy: 'MlpPolicy'
-  normalize: "dict(norm_obs=True, norm_reward=False)"
-  n_steps: 25
-  batch_size: 50
-  n_epochs: 1
-  policy_kwargs: "dict(net_arch=[8])"
-"""
 FAST = {"horizon": 1.0, "substeps": 2}
+#: The settings of the tiny run every test here trains or resumes (no evaluations).
+TINY = {"total_timesteps": 200, "eval_every": 0}
 
 
 class _Payload:
@@ -52,23 +45,10 @@ class _Payload:
 
 
 @pytest.fixture(scope="module")
-def trained(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def trained(tmp_path_factory: pytest.TempPathFactory, tiny_config) -> Path:
     """A tiny finished PPO run (with VecNormalize) and its checkpoints."""
     out = tmp_path_factory.mktemp("trained") / "run"
-    hp = out.parent / "hp.yml"
-    hp.write_text(HP)
-    cfg = TrainConfig(
-        hyperparams=hp,
-        scenario={"preset": "ring10", **FAST},
-        out_dir=out,
-        total_timesteps=200,
-        n_envs=4,
-        checkpoint_every=100,
-        eval_every=0,
-        progress_bar=False,
-        seed=3,
-    )
-    train(cfg)
+    train(tiny_config(out, **TINY))
     return out
 
 
@@ -103,6 +83,42 @@ def test_overwrite_refuses_a_listed_path_outside_the_folder(tmp_path: Path) -> N
     with pytest.raises(RunFolderError, match="outside"):
         claim_run_folder(out, kind="evaluate", identity={}, overwrite=True)
     assert victim.read_text() == "precious"
+
+
+#: A comparison killed mid-run: its model written, the library's log and curve
+#: (declared before they were written) half done, nothing listed at the end.
+_KILLED_RUN = """
+import os, sys
+from pathlib import Path
+from training.outputs import atomic_write_text, record_output
+from training.rundir import claim_run_folder
+out = Path(sys.argv[1])
+claim_run_folder(out, kind="compare", identity={})
+record_output(out / "train" / "tb", is_dir=True)
+record_output(out / "train" / "learning_curve.csv")
+claim_run_folder(out / "train", kind="train", identity={})
+atomic_write_text(out / "train" / "model.zip", "m")
+(out / "train" / "tb").mkdir()
+(out / "train" / "tb" / "events.out").write_text("e")
+(out / "train" / "learning_curve.csv").write_text("c")
+atomic_write_text(out / "results.json", "{}")
+os._exit(9)
+"""
+
+
+def test_overwrite_after_a_killed_run_removes_its_files_and_keeps_the_users(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "ring10"
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.run([sys.executable, "-c", _KILLED_RUN, str(out)], env=env, check=False)
+    assert proc.returncode == 9 and (out / "train" / "tb" / "events.out").is_file()
+    (out / "analysis.ipynb").write_text("my notes")  # saved after the run, beside ...
+    (out / "train" / "mine.txt").write_text("keep")  # ... and inside the tool's subfolder
+    with claim_run_folder(out, kind="compare", identity={}, overwrite=True):
+        pass
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
+    assert left == [LOCK_NAME, "analysis.ipynb", MARKER, "train", "train/mine.txt"]
 
 
 # ------------------------------------------------------------- refusals
@@ -210,25 +226,16 @@ def test_evaluate_loads_the_runs_own_statistics(trained: Path, tmp_path: Path, c
     assert cli.main(args) == 0, capsys.readouterr().err
 
 
-def test_resume_refuses_a_replaced_state_pickle(trained: Path, tmp_path: Path) -> None:
+def test_resume_refuses_a_replaced_state_pickle(
+    trained: Path, tmp_path: Path, tiny_config
+) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained, run)
     marker = json.loads((run / MARKER).read_text())
     ck = sorted((run / "checkpoints").iterdir())[-1]
     hit = tmp_path / "pwned.txt"
     (ck / "state.pkl").write_bytes(pickle.dumps(_Payload(hit)))
-    hp = trained.parent / "hp.yml"
-    cfg = TrainConfig(
-        hyperparams=hp,
-        scenario={"preset": "ring10", **FAST},
-        out_dir=run,
-        total_timesteps=300,
-        n_envs=4,
-        checkpoint_every=100,
-        eval_every=0,
-        progress_bar=False,
-        seed=3,
-    )
+    cfg = tiny_config(run, **{**TINY, "total_timesteps": 300})
     assert marker["kind"] == "train"
     (run / "model.zip").unlink()  # resume from the last checkpoint
     with pytest.raises(UntrustedPickleError, match=r"state\.pkl"):
@@ -264,24 +271,12 @@ def test_loaders_name_the_file_they_failed_on(tmp_path: Path) -> None:
         load_mappo_policy(pt)
 
 
-def test_a_corrupt_state_pickle_is_named(trained: Path, tmp_path: Path) -> None:
+def test_a_corrupt_state_pickle_is_named(trained: Path, tmp_path: Path, tiny_config) -> None:
     run = tmp_path / "run"
     shutil.copytree(trained, run)
     ck = sorted((run / "checkpoints").iterdir())[-1]
     (ck / "state.pkl").write_bytes(b"\x80\x05corrupt")
-    hp = trained.parent / "hp.yml"
-    cfg = TrainConfig(
-        hyperparams=hp,
-        scenario={"preset": "ring10", **FAST},
-        out_dir=run,
-        total_timesteps=300,
-        n_envs=4,
-        checkpoint_every=100,
-        eval_every=0,
-        progress_bar=False,
-        seed=3,
-        trust_pickles=True,
-    )
+    cfg = tiny_config(run, **{**TINY, "total_timesteps": 300}, trust_pickles=True)
     (run / "model.zip").unlink()
     with pytest.raises(ValueError, match=r"state\.pkl is corrupt"):
         train(cfg, resume=True)

@@ -9,83 +9,56 @@ import numpy as np
 import pytest
 
 from training.learners.eval_history import BEST_META
-from training.learners.sb3 import TrainConfig, train
+from training.learners.sb3 import train
 from training.rundir import RunFolderError
 
-HP = """
-consensus_env/GainTuning-v0:
-  policy: 'MlpPolicy'
-  normalize: "dict(norm_obs=True, norm_reward=False)"
-  n_steps: 25
-  batch_size: 50
-  n_epochs: 1
-  policy_kwargs: "dict(net_arch=[8])"
-"""
 FAST = {"horizon": 1.0, "substeps": 2}
-
-
-def _cfg(out: Path, **kw) -> TrainConfig:
-    hp = out.parent / "hp.yml"
-    hp.parent.mkdir(parents=True, exist_ok=True)
-    hp.write_text(HP)
-    base = dict(
-        hyperparams=hp,
-        scenario={"preset": "ring10", **FAST},
-        out_dir=out,
-        total_timesteps=400,
-        n_envs=4,
-        checkpoint_every=100,
-        eval_every=100,
-        eval_episodes=4,
-        progress_bar=False,
-        seed=3,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
 
 
 def _snapshot(root: Path) -> dict[str, bytes]:
     return {str(p.relative_to(root)): p.read_bytes() for p in root.rglob("*") if p.is_file()}
 
 
-def test_train_refuses_a_used_folder_and_overwrite_removes_the_old_run(tmp_path: Path) -> None:
+def test_train_refuses_a_used_folder_and_overwrite_removes_the_old_run(
+    tmp_path: Path, tiny_config
+) -> None:
     out = tmp_path / "run"
-    train(_cfg(out, total_timesteps=200))
+    train(tiny_config(out, total_timesteps=200))
     before = _snapshot(out)
     with pytest.raises(RunFolderError, match="not empty"):
-        train(_cfg(out, seed=4))
+        train(tiny_config(out, seed=4))
     assert _snapshot(out) == before
-    train(_cfg(out, seed=4, total_timesteps=100, checkpoint_every=10**9), overwrite=True)
+    train(tiny_config(out, seed=4, total_timesteps=100, checkpoint_every=10**9), overwrite=True)
     # The first run's later checkpoints are gone, not mixed into the second run:
     # the only checkpoint is the second run's end-of-run state.
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["step_100"]
     assert json.loads((out / "config.json").read_text())["seed"] == 4
 
 
-def test_failed_resume_changes_nothing(tmp_path: Path, interrupt_at) -> None:
+def test_failed_resume_changes_nothing(tmp_path: Path, interrupt_at, tiny_config) -> None:
     out = tmp_path / "run"
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(out), callbacks=[interrupt_at(250)])
+        train(tiny_config(out), callbacks=[interrupt_at(250)])
     before = _snapshot(out)
     other = {"preset": "ring10", **FAST, "sigma": 0.3}
     with pytest.raises(
         RunFolderError, match=r"scenario\.sigma: folder has 0\.5, this run has 0\.3"
     ):
-        train(_cfg(out, scenario=other), resume=True)
+        train(tiny_config(out, scenario=other), resume=True)
     with pytest.raises(RunFolderError, match="n_envs: folder has 4, this run has 2"):
-        train(_cfg(out, n_envs=2), resume=True)
+        train(tiny_config(out, n_envs=2), resume=True)
     with pytest.raises(RunFolderError, match="algo"):
-        train(_cfg(out, algo="sac"), resume=True)
+        train(tiny_config(out, algo="sac"), resume=True)
     assert _snapshot(out) == before
 
 
 def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(
-    tmp_path: Path, interrupt_at
+    tmp_path: Path, interrupt_at, tiny_config
 ) -> None:
-    full = train(_cfg(tmp_path / "full"))
+    full = train(tiny_config(tmp_path / "full"))
     out = tmp_path / "cut"
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(out), callbacks=[interrupt_at(250)])
+        train(tiny_config(out), callbacks=[interrupt_at(250)])
     with np.load(out / "eval" / "evaluations.npz") as d:
         cut_steps = d["timesteps"].tolist()
     assert cut_steps  # evaluated before the interruption
@@ -93,7 +66,7 @@ def test_resume_keeps_eval_history_and_never_replaces_a_better_best_model(
     (out / "best_model.zip").write_bytes((out / "best_model.zip").read_bytes())
     best_bytes = (out / "best_model.zip").read_bytes()
     (out / BEST_META).write_text(json.dumps({"mean_reward": 1e9, "timesteps": 200}))
-    train(_cfg(out), resume=True)
+    train(tiny_config(out), resume=True)
     assert (out / "best_model.zip").read_bytes() == best_bytes
     with (
         np.load(out / "eval" / "evaluations.npz") as a,

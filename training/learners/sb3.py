@@ -122,7 +122,7 @@ class TrainConfig:
             raise ValueError(f"unknown algorithm {self.algo!r}; expected one of {ALGORITHMS}")
         if self.env_id not in ENV_IDS:
             raise ValueError(f"unknown env id {self.env_id!r}; expected one of {sorted(ENV_IDS)}")
-        from training.learners.registry import SHARED_POLICY_LEARNERS
+        from training.learners.sb3_algorithms import SHARED_POLICY_LEARNERS
 
         if self.algo not in SHARED_POLICY_LEARNERS and self.env_id.endswith("NoisyConsensus-v0"):
             raise ValueError(
@@ -152,7 +152,7 @@ class TrainResult:
 
 
 def _algo_class(algo: str) -> type:
-    from training.learners.registry import learner_class
+    from training.learners.sb3_algorithms import learner_class
 
     return learner_class(algo)
 
