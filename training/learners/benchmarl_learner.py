@@ -6,7 +6,8 @@ comparison's resolved scenario.  Its settings are BenchMARL's own defaults
 (``ExperimentConfig``, the algorithm's and ``MlpConfig``'s YAML files) except:
 CPU devices, no loggers, renders, evaluations or checkpoints (``compare``
 evaluates the result itself on its common-random-number episodes), and a
-collection batch no larger than the step cap.  Frames are env steps of one
+collection batch no larger than the step cap (with the minibatch passes and
+optimiser steps scaled to keep BenchMARL's sample reuse).  Frames are env steps of one
 episode (``N`` agent-steps each): a cap of ``T`` agent-steps is
 ``ceil(T / N)`` frames.  The wall-time budget is checked after each collected
 batch; training stops at the first batch past it.  The trained policy is the
@@ -72,6 +73,16 @@ class _WallTimeBudget(_Callback):  # type: ignore[misc, valid-type]
             raise _BudgetSpent
 
 
+def _shrink(cfg: Any, policy: str, frames: int) -> tuple[int, int]:
+    """Cap the ``policy``-policy collection batch at ``frames`` (a multiple of the
+    envs per worker); ``(default batch, batch)``."""
+    n_envs = getattr(cfg, f"{policy}_policy_n_envs_per_worker")
+    default = getattr(cfg, f"{policy}_policy_collected_frames_per_batch")
+    batch = max(n_envs, min(default, frames) // n_envs * n_envs)
+    setattr(cfg, f"{policy}_policy_collected_frames_per_batch", batch)
+    return default, batch
+
+
 def _config(request: Any, frames: int) -> Any:
     from benchmarl.experiment import ExperimentConfig
 
@@ -81,16 +92,15 @@ def _config(request: Any, frames: int) -> Any:
     cfg.checkpoint_interval, cfg.checkpoint_at_end = 0, False
     cfg.sampling_device = cfg.train_device = cfg.buffer_device = "cpu"
     cfg.max_n_frames, cfg.max_n_iters = frames, None
-    for policy in ("on", "off"):
-        n_envs = getattr(cfg, f"{policy}_policy_n_envs_per_worker")
-        batch = getattr(cfg, f"{policy}_policy_collected_frames_per_batch")
-        batch = max(n_envs, min(batch, frames) // n_envs * n_envs)
-        setattr(cfg, f"{policy}_policy_collected_frames_per_batch", batch)
-    cfg.on_policy_minibatch_size = min(
-        cfg.on_policy_minibatch_size, cfg.on_policy_collected_frames_per_batch
-    )
-    cfg.off_policy_train_batch_size = min(
-        cfg.off_policy_train_batch_size, cfg.off_policy_collected_frames_per_batch
+    on = _shrink(cfg, "on", frames)
+    # The same sample reuse as BenchMARL's defaults on a smaller batch: minibatch
+    # passes and optimiser steps scale with the batch.
+    cfg.on_policy_minibatch_size = min(cfg.on_policy_minibatch_size, on[1])
+    cfg.on_policy_n_minibatch_iters = max(1, -(-cfg.on_policy_n_minibatch_iters * on[1] // on[0]))
+    off = _shrink(cfg, "off", frames)
+    cfg.off_policy_train_batch_size = min(cfg.off_policy_train_batch_size, off[1])
+    cfg.off_policy_n_optimizer_steps = max(
+        1, -(-cfg.off_policy_n_optimizer_steps * off[1] // off[0])
     )
     return cfg
 
