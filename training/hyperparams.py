@@ -21,9 +21,10 @@ accepted; nothing is evaluated.
 from __future__ import annotations
 
 import ast
+import dataclasses
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -35,6 +36,7 @@ __all__ = [
     "check_learning_settings",
     "load_hyperparams",
     "parse_policy_kwargs",
+    "read_config",
     "read_settings",
 ]
 
@@ -43,6 +45,8 @@ ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
 
 #: Keys of a settings block that are not algorithm constructor arguments.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "frame_stack")
+
+T = TypeVar("T")
 
 _ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
 
@@ -182,6 +186,38 @@ def read_settings(
             f"settings of {env_id!r} in {p} must be a mapping, found {excerpt(block)}"
         )
     return p, dict(block)
+
+
+def read_config(
+    cls: type[T],
+    algo: str,
+    env_id: str,
+    path: str | Path | None,
+    overrides: dict[str, Any],
+    *,
+    label: str,
+) -> T:
+    """``cls(**settings)``: the settings of ``env_id`` (:func:`read_settings`)
+    updated by ``overrides``, for a learner whose settings are the fields of the
+    dataclass ``cls`` (MAPPO's :class:`~training.learners.mappo_config.MAPPOConfig`).
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_settings`, or keys that are not fields of ``cls``
+        (named, with the fields; ``label`` names the learner).
+    FileNotFoundError
+        The file does not exist.
+    """
+    p, block = read_settings(algo, env_id, path)
+    block = {**block, **overrides}
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(block) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown {label} settings {unknown} in {p}; expected some of {sorted(known)}"
+        )
+    return cls(**block)
 
 
 def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:

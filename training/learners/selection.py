@@ -26,7 +26,15 @@ import numpy as np
 from training.outputs import atomic_save
 from training.stats import cvar
 
-__all__ = ["CURVE_FILE", "TAIL_MODEL", "TailTracker", "read_learning_curve", "tail_callback"]
+__all__ = [
+    "CURVE_FILE",
+    "TAIL_MODEL",
+    "TailTracker",
+    "append_learning_curve",
+    "read_learning_curve",
+    "start_learning_curve",
+    "tail_callback",
+]
 
 TAIL_MODEL = "best_tail_model.zip"
 CURVE_FILE = "learning_curve.csv"
@@ -58,8 +66,7 @@ class TailTracker:
             self.best = float(np.max(rows["cvar95"])) if len(rows["cvar95"]) else -np.inf
         else:
             self._offset = 0.0
-            with open(path, "w", newline="") as fh:
-                csv.writer(fh).writerow(_FIELDS)
+            start_learning_curve(path)
 
     def after(self, callback: Any) -> None:
         """Record the latest evaluation of ``callback`` (an SB3 ``EvalCallback``)."""
@@ -70,20 +77,29 @@ class TailTracker:
             return
         self._seen = len(results)
         returns = np.asarray(results[-1], dtype=np.float64)
-        tail = cvar(returns, 0.95)
         wall = self._offset + time.perf_counter() - self.start
-        row = (
-            int(callback.num_timesteps),
-            wall,
-            float(returns.mean()),
-            float(np.median(returns)),
-            tail,
+        tail = append_learning_curve(
+            self.out_dir / CURVE_FILE, int(callback.num_timesteps), wall, returns
         )
-        with open(self.out_dir / CURVE_FILE, "a", newline="") as fh:
-            csv.writer(fh).writerow(row)
         if tail > self.best:
             self.best = tail
             atomic_save(self.out_dir / TAIL_MODEL, callback.model.save)
+
+
+def start_learning_curve(path: Path) -> None:
+    """Write the header of a learning curve (``timesteps, wall_seconds, mean, median,
+    cvar95``) to ``path``, replacing what it held."""
+    with open(path, "w", newline="") as fh:
+        csv.writer(fh).writerow(_FIELDS)
+
+
+def append_learning_curve(path: Path, steps: int, wall: float, returns: np.ndarray) -> float:
+    """Append one evaluation to the learning curve at ``path``; returns its ``CVaR_95``."""
+    tail = cvar(returns, 0.95)
+    row = (steps, wall, float(returns.mean()), float(np.median(returns)), tail)
+    with open(path, "a", newline="") as fh:
+        csv.writer(fh).writerow(row)
+    return tail
 
 
 def read_learning_curve(path: Path) -> dict[str, np.ndarray]:
