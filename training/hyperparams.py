@@ -38,6 +38,7 @@ __all__ = [
     "parse_policy_kwargs",
     "read_config",
     "read_settings",
+    "read_yaml_file",
 ]
 
 #: Algorithms ``consensus-env train`` knows (see :mod:`training.learners.registry`).
@@ -152,6 +153,34 @@ def default_file(algo: str, env_id: str | None = None) -> Path:
     return Path(str(root / f"{algo}.yml"))
 
 
+def read_yaml_file(path: Path, what: str, *, malformed: str) -> Any:
+    """The YAML document in the file ``path``, read with
+    :func:`~consensus_env.safe_yaml.load_yaml_unique` (safe, repeated keys refused).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What the file is, for the messages (``"sweep file"``).
+    malformed : str
+        The message of malformed YAML, formatted with ``path`` and ``exc``.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``"<what> not found: <path>"``.
+    ValueError
+        Malformed YAML (``malformed``), or a document refused by ``load_yaml_unique``.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        return load_yaml_unique(path.read_text(), f"{what} {path}")
+    except yaml.YAMLError as exc:
+        raise ValueError(malformed.format(path=path, exc=exc)) from None
+
+
 def read_settings(
     algo: str, env_id: str, path: str | Path | None = None
 ) -> tuple[Path, dict[str, Any]]:
@@ -170,12 +199,7 @@ def read_settings(
         The file does not exist.
     """
     p = Path(path) if path is not None else default_file(algo, env_id)
-    if not p.is_file():
-        raise FileNotFoundError(f"hyperparameter file not found: {p}")
-    try:
-        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
-    except yaml.YAMLError as exc:
-        raise ValueError(f"malformed YAML in {p}: {exc}") from None
+    data = read_yaml_file(p, "hyperparameter file", malformed="malformed YAML in {path}: {exc}")
     if not isinstance(data, dict):
         raise ValueError(f"{p} must map env ids to settings, found {type(data).__name__}")
     if env_id not in data:

@@ -53,15 +53,9 @@ def score_draws_on_ray(
         from ray import tune
     except ImportError:
         raise ValueError('the Ray benchmark needs ray: pip install -e ".[ray]"') from None
-    started = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-        if address is None:
-            kwargs["num_cpus"] = num_cpus
-        else:
-            kwargs["address"] = address
-        ray.init(**kwargs)
-        started = True
+    from training.sweeps.session import start_ray
+
+    started = start_ray(address, num_cpus)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
     tune_logger = logging.getLogger("ray.tune")
     level = tune_logger.level

@@ -16,7 +16,8 @@ hyperparameters say so, and trains PPO, SAC or TD3 with
   ``resume=True`` continues from the latest state (the final one of a
   finished run, to extend it with a larger ``total_timesteps``) with nothing
   lost: the step counter goes on, no step is logged twice, and the result
-  equals an uninterrupted run with the same seed;
+  equals an uninterrupted run with the same seed
+  (:mod:`training.learners.sb3_checkpoints`);
 * :class:`~stable_baselines3.common.callbacks.EvalCallback` on a separately
   seeded environment, keeping the best model as ``<out>/best_model.zip``;
 * the final model ``<out>/model.zip`` with ``<out>/vecnormalize.pkl``.
@@ -29,10 +30,7 @@ source.
 from __future__ import annotations
 
 import json
-import pickle
-import random
 import time
-import zipfile
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -43,12 +41,17 @@ import numpy as np
 from training.env_factory import ENV_IDS, make_sb3_env, resolve_scenario
 from training.hyperparams import ALGORITHMS, ZOO_KEYS, load_hyperparams
 from training.learners.eval_history import make_eval_callback
+from training.learners.sb3_checkpoints import (
+    checkpoints,
+    find_vecnormalize,
+    load_checkpoint_model,
+    resume_checkpoint,
+    save_checkpoint,
+)
 from training.learners.selection import tail_callback
 from training.outputs import (
     atomic_save,
-    atomic_write_bytes,
     atomic_write_text,
-    check_pickle_trusted,
 )
 from training.progress import training_progress
 from training.rundir import claim_run_folder
@@ -157,130 +160,6 @@ def _algo_class(algo: str) -> type:
     return learner_class(algo)
 
 
-def _rng_state() -> dict[str, Any]:
-    import torch
-
-    return {
-        "python": random.getstate(),
-        "numpy": np.random.get_state(),  # noqa: NPY002 - SB3 shuffles minibatches with it
-        "torch": torch.get_rng_state(),
-    }
-
-
-def _set_rng_state(state: dict[str, Any]) -> None:
-    import torch
-
-    random.setstate(state["python"])
-    np.random.set_state(state["numpy"])  # noqa: NPY002
-    torch.set_rng_state(state["torch"])
-
-
-def _checkpoints(out_dir: Path) -> list[Path]:
-    root = out_dir / "checkpoints"
-    if not root.is_dir():
-        return []
-    found = [p for p in root.iterdir() if p.name.startswith("step_") and (p / "done").exists()]
-    return sorted(found, key=lambda p: int(p.name.split("_")[1]))
-
-
-def _env_layers(env: Any) -> list[Any]:
-    """The VecEnv and its wrappers below VecNormalize, outermost first."""
-    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
-
-    layers = []
-    while True:
-        if not isinstance(env, VecNormalize):
-            layers.append(env)
-        if not isinstance(env, VecEnvWrapper):
-            return layers
-        env = env.venv
-
-
-def _find_vecnormalize(env: Any) -> Any:
-    """The VecNormalize wrapper in ``env``'s wrapper chain, or ``None``."""
-    from stable_baselines3.common.vec_env import VecEnvWrapper, VecNormalize
-
-    while True:
-        if isinstance(env, VecNormalize):
-            return env
-        if not isinstance(env, VecEnvWrapper):
-            return None
-        env = env.venv
-
-
-def _layer_state(layer: Any) -> dict[str, Any]:
-    from stable_baselines3.common.vec_env import VecEnvWrapper
-
-    if not isinstance(layer, VecEnvWrapper):
-        return dict(layer.__dict__)
-    # Wrappers keep a dict of class members (unpicklable) and their inner env,
-    # which is saved as a layer of its own.
-    return {k: v for k, v in layer.__dict__.items() if k not in ("class_attributes", "venv")}
-
-
-def _save_checkpoint(model: Any, out_dir: Path) -> Path:
-    """Everything needed to continue exactly: model, env state, RNG states."""
-
-    path = out_dir / "checkpoints" / f"step_{model.num_timesteps}"
-    path.mkdir(parents=True, exist_ok=True)
-    # Each file atomically (a full disk leaves no truncated file), ``done`` last:
-    # a checkpoint without ``done`` is never resumed from.
-    atomic_save(path / "model.zip", model.save)
-    env = model.get_env()
-    vn = _find_vecnormalize(env)
-    if vn is not None:
-        atomic_save(path / "vecnormalize.pkl", lambda tmp: vn.save(str(tmp)))
-    if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
-        atomic_save(path / "replay_buffer.pkl", model.save_replay_buffer)
-    state = {
-        "num_timesteps": model.num_timesteps,
-        "episode_num": model._episode_num,
-        "last_obs": model._last_obs,
-        "last_original_obs": getattr(model, "_last_original_obs", None),
-        "last_episode_starts": model._last_episode_starts,
-        "ep_info_buffer": list(model.ep_info_buffer or []),
-        "ep_success_buffer": list(model.ep_success_buffer or []),
-        # RecurrentPPO: the LSTM states of the rollout in progress.
-        "last_lstm_states": getattr(model, "_last_lstm_states", None),
-        "rng": _rng_state(),
-        # Off-policy warm-up samples actions from the action space's own generator.
-        "action_space_rng": model.action_space.np_random.bit_generator.state,
-        # VecNormalize.save leaves out the running discounted returns.
-        "vecnormalize_returns": vn.returns.copy() if vn is not None else None,
-        "env_layers": [_layer_state(layer) for layer in _env_layers(env)],
-    }
-    atomic_write_bytes(path / "state.pkl", pickle.dumps(state))
-    atomic_write_text(path / "done", "ok")
-    return path
-
-
-def load_checkpoint_model(algo: str, path: Path, env: Any = None) -> Any:
-    """Load an SB3 model file, turning a missing or corrupt file into a clear error.
-
-    The file is a pickle: load only trusted files.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"model file not found: {path}")
-    if not zipfile.is_zipfile(path):
-        raise ValueError(f"model file {path} is corrupt: not an SB3 zip archive")
-    try:
-        return _algo_class(algo).load(path, env=env, device="cpu", force_reset=False)
-    except (
-        zipfile.BadZipFile,
-        KeyError,
-        EOFError,
-        pickle.UnpicklingError,
-        RuntimeError,
-        AssertionError,  # SB3 asserts the archive's contents
-        AttributeError,  # another algorithm's model (policy.json naming the wrong one)
-        TypeError,
-        ValueError,
-    ) as exc:
-        why = str(exc) or type(exc).__name__
-        raise ValueError(f"model file {path} is corrupt or not a {algo} model: {why}") from None
-
-
 def env_kwargs(hp: dict[str, Any]) -> dict[str, Any]:
     """The hyperparameters' ``env_kwargs`` (RL Zoo's key) as a dict (``{}`` if absent)."""
     from training.hyperparams import parse_policy_kwargs
@@ -330,9 +209,9 @@ class _Budget:
 
             def _on_rollout_start(self) -> None:
                 # Between the previous update and the next collection the model, the
-                # env and the RNGs are in a state that ``_resume`` can restore exactly.
+                # env and the RNGs are in a state that ``resume_checkpoint`` restores exactly.
                 if self.model.num_timesteps - self.last_saved >= self.every:
-                    _save_checkpoint(self.model, self.out_dir)
+                    save_checkpoint(self.model, self.out_dir)
                     self.last_saved = self.model.num_timesteps
 
         return Budget(*args, **kwargs)
@@ -436,65 +315,19 @@ def _train_in(
     callbacks: Sequence[Any],
 ) -> TrainResult:
     from stable_baselines3.common.callbacks import CallbackList
-    from stable_baselines3.common.utils import set_random_seed
 
-    rows = int(env.num_envs)  # VecEnv rows (see train)
-    cls = _algo_class(cfg.algo)
-    resume_step = None
     if resume:
-        # The latest state: the end-of-run checkpoint when the run finished, so a
-        # resumed run redoes no steps and TensorBoard gets no step twice.
-        ckpts = _checkpoints(out)
-        if not ckpts:
-            raise FileNotFoundError(
-                f"--resume: no complete checkpoint under {out / 'checkpoints'}"
-            )
-        ck = ckpts[-1]
-        model = _resume(cfg, ck, env)
-        resume_step = int(model.num_timesteps)
+        model = _resumed_model(cfg, out, env)
+        resume_step: int | None = int(model.num_timesteps)
     else:
-        set_random_seed(cfg.seed)
-        try:
-            model = cls(
-                policy,
-                env,
-                seed=cfg.seed,
-                verbose=0,
-                device="cpu",
-                tensorboard_log=str(out / "tb"),
-                **algo_kwargs,
-            )
-        except (AssertionError, TypeError) as exc:  # SB3 checks its arguments with assert
-            raise ValueError(
-                f"hyperparameters rejected by {cls.__name__} ({cfg.hyperparams or 'bundled'}): "
-                f"{exc or type(exc).__name__}"
-            ) from None
-        atomic_write_text(
-            out / "config.json",
-            json.dumps(
-                {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
-                default=str,
-                indent=2,
-            ),
-        )
+        model, resume_step = _new_model(cfg, hp, env, out, algo_kwargs, policy), None
     callbacks = [_Budget(out, cfg.checkpoint_every, cfg.budget_seconds), *callbacks]
     best = None
     if cfg.eval_every > 0:
-        eval_env = _build_env(cfg, hp, min(n_envs, cfg.eval_episodes), cfg.seed + 10_000, False)
-        callbacks.append(
-            make_eval_callback(
-                eval_env,
-                cfg.seed + 10_000,
-                out_dir=out,
-                resume_step=resume_step,
-                n_eval_episodes=cfg.eval_episodes,
-                eval_freq=max(1, cfg.eval_every // rows),
-                deterministic=True,
-                verbose=0,
-            )
+        rows = int(env.num_envs)  # VecEnv rows (see train)
+        callbacks += _eval_callbacks(
+            cfg, hp, out, min(n_envs, cfg.eval_episodes), rows, resume_step
         )
-        # Beside the best mean: the best CVaR95 model and the learning curve.
-        callbacks.append(tail_callback(callbacks[-1], out, resume=resume))
         best = out / "best_model.zip"
     remaining = max(0, total - model.num_timesteps)
     if cfg.progress_bar:
@@ -508,18 +341,105 @@ def _train_in(
             tb_log_name=cfg.algo,
         )
     wall = time.perf_counter() - t0
+    vn = _save_outputs(cfg, hp, model, out)
+    return TrainResult(
+        out_dir=out,
+        model_path=out / "model.zip",
+        vecnormalize_path=vn,
+        best_model_path=best if best is not None and best.exists() else None,
+        timesteps=int(model.num_timesteps),
+        wall_seconds=wall,
+    )
+
+
+def _resumed_model(cfg: TrainConfig, out: Path, env: Any) -> Any:
+    """The model of the latest checkpoint: the end-of-run checkpoint when the run
+    finished, so a resumed run redoes no steps and TensorBoard gets no step twice."""
+    ckpts = checkpoints(out)
+    if not ckpts:
+        raise FileNotFoundError(f"--resume: no complete checkpoint under {out / 'checkpoints'}")
+    return resume_checkpoint(
+        ckpts[-1], env, algo=cfg.algo, out_dir=cfg.out_dir, trust_pickles=cfg.trust_pickles
+    )
+
+
+def _new_model(
+    cfg: TrainConfig,
+    hp: dict[str, Any],
+    env: Any,
+    out: Path,
+    algo_kwargs: dict[str, Any],
+    policy: str,
+) -> Any:
+    """A seeded new model of ``cfg.algo``; writes ``config.json``."""
+    from stable_baselines3.common.utils import set_random_seed
+
+    cls = _algo_class(cfg.algo)
+    set_random_seed(cfg.seed)
+    try:
+        model = cls(
+            policy,
+            env,
+            seed=cfg.seed,
+            verbose=0,
+            device="cpu",
+            tensorboard_log=str(out / "tb"),
+            **algo_kwargs,
+        )
+    except (AssertionError, TypeError) as exc:  # SB3 checks its arguments with assert
+        raise ValueError(
+            f"hyperparameters rejected by {cls.__name__} ({cfg.hyperparams or 'bundled'}): "
+            f"{exc or type(exc).__name__}"
+        ) from None
+    atomic_write_text(
+        out / "config.json",
+        json.dumps(
+            {**asdict(cfg), "out_dir": str(out), "hyperparams_resolved": repr(hp)},
+            default=str,
+            indent=2,
+        ),
+    )
+    return model
+
+
+def _eval_callbacks(
+    cfg: TrainConfig,
+    hp: dict[str, Any],
+    out: Path,
+    eval_envs: int,
+    rows: int,
+    resume_step: int | None,
+) -> list[Any]:
+    """The common-random-number evaluation (best mean) and, after it, the best CVaR95
+    model and the learning curve (:mod:`training.learners.selection`)."""
+    eval_env = _build_env(cfg, hp, eval_envs, cfg.seed + 10_000, False)
+    evaluation = make_eval_callback(
+        eval_env,
+        cfg.seed + 10_000,
+        out_dir=out,
+        resume_step=resume_step,
+        n_eval_episodes=cfg.eval_episodes,
+        eval_freq=max(1, cfg.eval_every // rows),
+        deterministic=True,
+        verbose=0,
+    )
+    return [evaluation, tail_callback(evaluation, out, resume=resume_step is not None)]
+
+
+def _save_outputs(cfg: TrainConfig, hp: dict[str, Any], model: Any, out: Path) -> Path | None:
+    """``model.zip``, the final checkpoint, ``vecnormalize.pkl`` (returned; None without
+    normalisation) and ``policy.json``: what a player of the saved model needs."""
     atomic_save(out / "model.zip", model.save)
-    last = _checkpoints(out)
+    last = checkpoints(out)
     if not last or int(last[-1].name.split("_")[1]) < model.num_timesteps:
         # The final state as a checkpoint too: ``--resume`` with more steps
         # continues from here rather than from the last periodic checkpoint.
-        _save_checkpoint(model, out)
+        save_checkpoint(model, out)
     vn = None
-    norm = _find_vecnormalize(model.get_env())
+    norm = find_vecnormalize(model.get_env())
     if norm is not None:
         vn = out / "vecnormalize.pkl"
         atomic_save(vn, lambda tmp: norm.save(str(tmp)))
-    # What a player of the saved model needs besides the model and statistics.
     atomic_write_text(
         out / "policy.json",
         json.dumps(
@@ -533,56 +453,4 @@ def _train_in(
             indent=2,
         ),
     )
-    return TrainResult(
-        out_dir=out,
-        model_path=out / "model.zip",
-        vecnormalize_path=vn,
-        best_model_path=best if best is not None and best.exists() else None,
-        timesteps=int(model.num_timesteps),
-        wall_seconds=wall,
-    )
-
-
-def _resume(cfg: TrainConfig, ck: Path, env: Any) -> Any:
-    from stable_baselines3.common.vec_env import VecNormalize
-
-    state_file = ck / "state.pkl"
-    if not state_file.is_file():
-        raise ValueError(f"checkpoint {ck} is incomplete: state.pkl missing")
-    for pkl in (state_file, ck / "vecnormalize.pkl", ck / "replay_buffer.pkl"):
-        if pkl.exists():
-            check_pickle_trusted(pkl, trust=cfg.trust_pickles)
-    try:
-        with open(state_file, "rb") as fh:
-            state = pickle.load(fh)
-    except (pickle.UnpicklingError, EOFError, AttributeError, ImportError, ValueError) as exc:
-        raise ValueError(f"checkpoint file {state_file} is corrupt: {exc}") from None
-    layers = _env_layers(env)
-    if len(layers) != len(state["env_layers"]):
-        raise ValueError(f"checkpoint {ck} was written for a different environment stack")
-    for layer, saved in zip(layers, state["env_layers"], strict=True):
-        layer.__dict__.update(saved)
-    vn = _find_vecnormalize(env)
-    if vn is not None:
-        stats = VecNormalize.load(str(ck / "vecnormalize.pkl"), vn.venv)
-        vn.obs_rms, vn.ret_rms = stats.obs_rms, stats.ret_rms
-        vn.returns = state["vecnormalize_returns"]
-    model = load_checkpoint_model(cfg.algo, ck / "model.zip", env=env)
-    if (ck / "replay_buffer.pkl").exists():
-        model.load_replay_buffer(ck / "replay_buffer.pkl")
-    model.num_timesteps = state["num_timesteps"]
-    model._episode_num = state["episode_num"]
-    model._last_obs = state["last_obs"]
-    if state["last_original_obs"] is not None:
-        model._last_original_obs = state["last_original_obs"]
-    model._last_episode_starts = state["last_episode_starts"]
-    if state.get("last_lstm_states") is not None:
-        model._last_lstm_states = state["last_lstm_states"]
-    from collections import deque
-
-    model.ep_info_buffer = deque(state["ep_info_buffer"], maxlen=100)
-    model.ep_success_buffer = deque(state["ep_success_buffer"], maxlen=100)
-    _set_rng_state(state["rng"])
-    model.action_space.np_random.bit_generator.state = state["action_space_rng"]
-    model.tensorboard_log = str(Path(cfg.out_dir) / "tb")
-    return model
+    return vn

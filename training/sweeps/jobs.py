@@ -140,27 +140,13 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
     from training.compare.run import baselines, is_multi_agent, load_rl_policy
     from training.env_factory import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
     from training.evaluate import evaluate
-    from training.learners.sb3 import TrainConfig, train
+    from training.learners.sb3 import train
 
     sc = _scenario(params["scenario"], params["sigma"])
     multi = is_multi_agent(sc)
     env_id = params["env_id"] or (NOISY_CONSENSUS_ID if multi else GAIN_TUNING_ID)
     ev = params["evaluation"]
-    cfg = TrainConfig(
-        algo=params["algo"],
-        env_id=env_id,
-        scenario=sc.to_dict(),
-        out_dir=out / "train",
-        total_timesteps=params["total_timesteps"],
-        budget_seconds=params["budget_seconds"],
-        seed=params["seed"],
-        hyperparams=None if params["hyperparams"] is None else Path(params["hyperparams"]),
-        n_envs=params["n_envs"],
-        checkpoint_every=params["checkpoint_every"],
-        eval_every=params["eval_every"],
-        eval_episodes=params["eval_episodes"],
-        progress_bar=False,
-    )
+    cfg = _train_config(params, sc, env_id, out / "train")
     if params["algo"] != "ppo":
         raise ValueError(
             f"train_eval evaluates PPO models only (load_rl_policy); found algo {params['algo']!r}"
@@ -183,11 +169,38 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
     )
     t_eval = time.perf_counter() - t0
     report.write(out / "eval")
-    rows = {r["policy"]: r for r in report.rows}
-    rl_row, ref_row = rows["RL"], rows[base[0].name]
+    metrics = _train_eval_metrics(report.rows, base[0].name, res, t_eval)
+    return {"scenario": sc.name, "env_id": env_id, **metrics}
+
+
+def _train_config(params: dict[str, Any], sc: Any, env_id: str, out: Path) -> Any:
+    """The :class:`~training.learners.sb3.TrainConfig` of a train_eval run's parameters."""
+    from training.learners.sb3 import TrainConfig
+
+    return TrainConfig(
+        algo=params["algo"],
+        env_id=env_id,
+        scenario=sc.to_dict(),
+        out_dir=out,
+        total_timesteps=params["total_timesteps"],
+        budget_seconds=params["budget_seconds"],
+        seed=params["seed"],
+        hyperparams=None if params["hyperparams"] is None else Path(params["hyperparams"]),
+        n_envs=params["n_envs"],
+        checkpoint_every=params["checkpoint_every"],
+        eval_every=params["eval_every"],
+        eval_episodes=params["eval_episodes"],
+        progress_bar=False,
+    )
+
+
+def _train_eval_metrics(
+    table: list[dict[str, Any]], ref: str, res: Any, t_eval: float
+) -> dict[str, Any]:
+    """The RL row against the reference ``ref`` (k*) and every other baseline."""
+    rows = {r["policy"]: r for r in table}
+    rl_row, ref_row = rows["RL"], rows[ref]
     metrics = {
-        "scenario": sc.name,
-        "env_id": env_id,
         "rl_mean_return": rl_row["mean_return"],
         "rl_return_ci": rl_row["return_ci"],
         "k_star_mean_return": ref_row["mean_return"],
@@ -202,7 +215,7 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         "eval_seconds": t_eval,
     }
     for name, row in rows.items():
-        if name not in ("RL", base[0].name):
+        if name not in ("RL", ref):
             metrics[f"diff_vs_{_key(name)}"] = rl_row["mean_return"] - row["mean_return"]
     return metrics
 

@@ -66,6 +66,7 @@ from training.sweeps.records import (
     record_run,
     sweep_progress,
 )
+from training.sweeps.session import SEARCHES, SweepOptions
 from training.sweeps.spec import Run, SweepSpec, load_sweep
 
 __all__ = [
@@ -85,9 +86,6 @@ RAY_INSTALL_HINT = (
     "the sweep command runs on Ray Tune, which is not installed; install the optional extra "
     'with\n    pip install -e ".[ray]"\n(or pip install "consensus-env[ray]")'
 )
-
-#: Ways to choose the runs: the whole grid, or a search over it.
-SEARCHES = ("grid", "optuna")
 
 #: Columns of every row of the aggregated table, before params and metrics.
 BASE_COLUMNS = ("run_id", "kind", "status", "attempt", "wall_seconds", "error")
@@ -268,35 +266,25 @@ def run_sweep(
     spec : SweepSpec or path
         Parsed sweep or a YAML sweep file.
     out_dir : path, optional
-        Results folder (default ``results/sweeps/<name>``, the name made one
-        path component by :func:`~training.rundir.path_component`).
+        Results folder (default ``results/sweeps/<name>``, one path component).
     resume : bool
-        Continue the sweep in ``out_dir`` (its ``run.json`` must name the
-        same sweep ``name``, ``search``, ``metric`` and ``mode``): restore the
-        Tune experiment; skip runs whose ``metrics.json`` is complete with
-        ``status: ok``; failed runs are retried.  Runs added to the file since
-        run too (run ids depend on parameters only).
+        Continue the sweep in ``out_dir`` (its ``run.json`` must name the same
+        sweep ``name``, ``search``, ``metric`` and ``mode``): restore the Tune
+        experiment, skip runs whose ``metrics.json`` is complete with ``status:
+        ok``, retry failed ones, run those added to the file since.
     overwrite : bool
-        Delete the earlier sweep in ``out_dir`` first (only a folder with a
-        ``run.json``; see :func:`~training.rundir.claim_run_folder`).
-    address : str, optional
-        Ray cluster address (passed to ``ray.init``); default: a local instance.
-    num_cpus : int, optional
-        CPUs of the local Ray instance (default: all); ignored with ``address``.
+        Delete the earlier sweep in ``out_dir`` first (:func:`~training.rundir.claim_run_folder`).
+    address, num_cpus : str, int, optional
+        Ray cluster address; default: a local instance of ``num_cpus`` CPUs (default all).
     executor : {"ray", "serial"}
         Ray Tune trials, or one run after the other in this process.
-    progress : bool
-        Show a progress bar (stderr).
-    max_failures : int
-        Times Tune retries a failed trial (``FailureConfig(max_failures)``).
+    progress, max_failures : bool, int
+        Show a progress bar (stderr); times Tune retries a failed trial.
     search : {"grid", "optuna"}
         The whole grid (and explicit runs), or ``OptunaSearch`` over the grid.
-    metric, mode : str
-        With a search: the metric to optimise and ``"min"`` or ``"max"``.
-    num_samples : int
-        With a search: the number of trials.
-    seed : int
-        With a search: the sampler's seed.
+    metric, mode, num_samples, seed : str, str, int, int
+        With a search: the metric to optimise, ``"min"`` or ``"max"``, the
+        number of trials and the sampler's seed.
 
     Raises
     ------
@@ -305,35 +293,26 @@ def run_sweep(
     ValueError
         Invalid sweep file, executor or search options.
     training.rundir.RunFolderError
-        (a ``ValueError``) ``out_dir`` is not empty and neither ``resume``
-        nor ``overwrite`` is given, holds another sweep (``resume``), or is
-        in use by another sweep (its lock is held).
+        (a ``ValueError``) ``out_dir`` not empty without ``resume`` or
+        ``overwrite``, holding another sweep, or in use (its lock is held).
     FileNotFoundError
         ``resume`` with no sweep in ``out_dir``.
     """
     t0 = time.perf_counter()
-    if executor not in ("ray", "serial"):
-        raise ValueError(f"executor must be 'ray' or 'serial', found {executor!r}")
-    if search not in SEARCHES:
-        raise ValueError(f"search must be one of {SEARCHES}, found {search!r}")
-    if isinstance(max_failures, bool) or not isinstance(max_failures, int) or max_failures < 0:
-        raise ValueError(f"max_failures must be an integer >= 0, found {max_failures!r}")
-    if num_cpus is not None and (
-        isinstance(num_cpus, bool) or not isinstance(num_cpus, int) or num_cpus < 1
-    ):
-        # Ray accepts num_cpus=0 and then never schedules a trial: the sweep hangs.
-        raise ValueError(f"num_cpus must be an integer >= 1 or None, found {num_cpus!r}")
-    if not isinstance(spec, SweepSpec):
-        spec = load_sweep(spec)
-    if search != "grid":
-        _check_search(spec, executor, metric, mode, num_samples)
-        if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-            raise ValueError(f"seed (--search-seed) must be an integer >= 0, found {seed!r}")
-    if executor == "ray":
-        require_ray()
-        from training.sweep_resources import check_address
-
-        check_address(address)  # before the folder is claimed: nothing is written
+    opts = SweepOptions(
+        executor=executor,
+        resume=resume,
+        address=address,
+        num_cpus=num_cpus,
+        progress=progress,
+        max_failures=max_failures,
+        search=search,
+        metric=metric,
+        mode=mode,
+        num_samples=num_samples,
+        seed=seed,
+    )
+    spec = _checked(spec, opts)
     if out_dir is not None:
         out = Path(out_dir)
     else:  # the name comes from a file: one path component, never a path
@@ -342,90 +321,94 @@ def run_sweep(
     # training.rundir (a second sweep into `out`, concurrent or not, is refused).
     ident = {"name": spec.name, "search": search, "metric": metric, "mode": mode}
     with claim_run_folder(out, kind="sweep", identity=ident, resume=resume, overwrite=overwrite):
-        runs = list(spec.runs) if search == "grid" else []
-        if search == "grid":
-            previous = {run.run_id: load_metrics(out / run.run_id) for run in runs}
-        else:  # the points sampled so far
-            previous = {p.parent.name: load_metrics(p.parent) for p in out.glob(f"*/{METRICS}")}
-        atomic_write(
-            out / "sweep.json",
-            json.dumps(
-                {"name": spec.name, "search": search, "runs": [r.to_dict() for r in spec.runs]},
-                indent=2,
-            ),
-        )
-        result = SweepResult(out_dir=out)
-        pending = []
-        for run in runs:
-            rec = previous[run.run_id]
-            if resume and rec is not None and rec["status"] == "ok":
-                result.skipped.append(run.run_id)
-            else:
-                pending.append(run)
-        before = {i: (previous[i] or {}).get("attempt") for i in previous}
-        total = len(runs) if search == "grid" else num_samples
-        grid = None
+        return _run(spec, out, opts, t0)
+
+
+def _checked(spec: SweepSpec | str | Path, opts: SweepOptions) -> SweepSpec:
+    """The parsed sweep, once every option is checked and Ray's cluster answers
+    (before the folder is claimed: nothing is written for bad options)."""
+    opts.check()
+    if not isinstance(spec, SweepSpec):
+        spec = load_sweep(spec)
+    if opts.search != "grid":
+        opts.check_search(spec)
+    if opts.executor == "ray":
+        require_ray()
+        from training.sweep_resources import check_address
+
+        check_address(opts.address)
+    return spec
+
+
+def _run(spec: SweepSpec, out: Path, opts: SweepOptions, t0: float) -> SweepResult:
+    """Run the sweep in its claimed folder ``out``; tables and plots at the end."""
+    grid_search = opts.search == "grid"
+    runs = list(spec.runs) if grid_search else []
+    if grid_search:
+        previous = {run.run_id: load_metrics(out / run.run_id) for run in runs}
+    else:  # the points sampled so far
+        previous = {p.parent.name: load_metrics(p.parent) for p in out.glob(f"*/{METRICS}")}
+    atomic_write(
+        out / "sweep.json",
+        json.dumps(
+            {"name": spec.name, "search": opts.search, "runs": [r.to_dict() for r in spec.runs]},
+            indent=2,
+        ),
+    )
+    result = SweepResult(out_dir=out)
+    pending = []
+    for run in runs:
+        rec = previous[run.run_id]
+        if opts.resume and rec is not None and rec["status"] == "ok":
+            result.skipped.append(run.run_id)
+        else:
+            pending.append(run)
+    before = {i: (previous[i] or {}).get("attempt") for i in previous}
+    total = len(runs) if grid_search else opts.num_samples
+    grid = None
+    try:
+        grid = _execute(spec, pending, out, before, opts, total, len(result.skipped))
+    finally:
+        _collect_records(result, runs, out, before, opts.search)
+        records = list(result.records.values())
+        if records:
+            aggregate(records, out)
+            t_plot = time.perf_counter()
+            plot_metrics(records, out)
+            result.plot_seconds = time.perf_counter() - t_plot
+        result.wall_seconds = time.perf_counter() - t0
+    result.tune_results = grid
+    if not grid_search and grid is not None:
+        result.best = _write_search(grid, out, opts.metric, opts.mode)
+    return result
+
+
+def _execute(
+    spec: SweepSpec,
+    pending: list[Run],
+    out: Path,
+    before: dict[str, int | None],
+    opts: SweepOptions,
+    total: int,
+    skipped: int,
+) -> Any:
+    """Run ``pending`` in this process, or on Ray Tune (the ResultGrid; None: serial)."""
+    if opts.executor == "serial":
+        bar = sweep_progress(total, skipped, opts.progress)
         try:
-            if executor == "serial":
-                bar = sweep_progress(total, len(result.skipped), progress)
-                try:
-                    for run in pending:
-                        rec = record_run(run, out)
-                        bar.update(1)
-                        bar.set_postfix(failed=int(rec["status"] != "ok"), refresh=False)
-                finally:
-                    bar.close()
-            elif pending or search != "grid":
-                from training.sweeps.tune import progress_callback, tune_execute
-
-                grid = tune_execute(
-                    spec,
-                    pending,
-                    out,
-                    before,
-                    resume=resume,
-                    address=address,
-                    num_cpus=num_cpus,
-                    max_failures=max_failures,
-                    progress=progress_callback(total, len(result.skipped), progress),
-                    search=search,
-                    metric=metric,
-                    mode=mode,
-                    num_samples=num_samples,
-                    seed=seed,
-                )
+            for run in pending:
+                rec = record_run(run, out)
+                bar.update(1)
+                bar.set_postfix(failed=int(rec["status"] != "ok"), refresh=False)
         finally:
-            _collect_records(result, runs, out, before, search)
-            records = list(result.records.values())
-            if records:
-                aggregate(records, out)
-                t_plot = time.perf_counter()
-                plot_metrics(records, out)
-                result.plot_seconds = time.perf_counter() - t_plot
-            result.wall_seconds = time.perf_counter() - t0
-        result.tune_results = grid
-        if search != "grid" and grid is not None:
-            result.best = _write_search(grid, out, metric, mode)
-        return result
+            bar.close()
+        return None
+    if not pending and opts.search == "grid":
+        return None
+    from training.sweeps.tune import progress_callback, tune_execute
 
-
-def _check_search(
-    spec: SweepSpec, executor: str, metric: str | None, mode: str | None, num_samples: int
-) -> None:
-    if executor != "ray":
-        raise ValueError("a search (--search optuna) runs on Ray Tune: use executor='ray'")
-    if not spec.grid:
-        raise ValueError("a search samples the sweep file's `grid`; this file has none")
-    if spec.source.get("runs"):
-        raise ValueError(
-            "a search samples the `grid` only; move the explicit `runs` to another sweep file"
-        )
-    if not isinstance(metric, str) or not metric:
-        raise ValueError(f"a search needs --metric (a metric of the runs), found {metric!r}")
-    if mode not in ("min", "max"):
-        raise ValueError(f"a search needs --mode 'min' or 'max', found {mode!r}")
-    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
-        raise ValueError(f"num_samples must be a positive integer, found {num_samples!r}")
+    bar = progress_callback(total, skipped, opts.progress)
+    return tune_execute(spec, pending, out, before, opts, bar)
 
 
 def _collect_records(

@@ -59,8 +59,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from consensus_env.safe_yaml import load_yaml_unique
-
 __all__ = ["KINDS", "Run", "SweepSpec", "load_sweep", "parse_sweep"]
 
 _NUMBER = (int, float)
@@ -350,6 +348,15 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
     ValueError
         Unknown keys, wrong types, empty grid lists, duplicate runs.
     """
+    name, defaults, grid, explicit = _top_level(data, default_name)
+    merge = _merger(defaults)
+    merged = _grid_layers(grid, merge) + _explicit_layers(explicit, merge)
+    resolved = [(where, *_resolve(where, raw)) for where, raw in merged]
+    return SweepSpec(name=name, runs=_named_runs(resolved), source=copy.deepcopy(dict(data)))
+
+
+def _top_level(data: Any, default_name: str) -> tuple[str, dict[str, Any], Any, Any]:
+    """``(name, defaults, grid, runs)`` of a sweep document, its top level checked."""
     if not isinstance(data, dict):
         raise _bad("top level", "a mapping", type(data).__name__)
     unknown = sorted(set(data) - set(_TOP_KEYS))
@@ -369,6 +376,15 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
         raise ValueError(
             "sweep file: expected a `grid` mapping and/or a `runs` list; found neither"
         )
+    return name, defaults, grid, explicit
+
+
+_Merge = Callable[[dict[str, Any], Callable[[dict[str, Any]], None]], dict[str, Any]]
+
+
+def _merger(defaults: dict[str, Any]) -> _Merge:
+    """``merge(layer, apply)``: a run's raw parameters -- the common defaults, then the
+    defaults of the layer's kind (``evaluation`` merged key by key), then ``apply``."""
     per_kind = {k: defaults[k] for k in KINDS if k in defaults}
     for kind, section in per_kind.items():
         if not isinstance(section, dict):
@@ -383,37 +399,56 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
         apply(run)
         return run
 
-    merged: list[tuple[str, dict[str, Any]]] = []
-    if grid is not None:
-        if not isinstance(grid, dict) or not grid:
-            raise _bad("grid", "a non-empty mapping of key -> list", grid)
-        for key, values in grid.items():
-            if not isinstance(values, list) or not values:
-                raise _bad(f"grid: {key}", "a non-empty list", values)
-        keys = list(grid)
-        for i, combo in enumerate(itertools.product(*(grid[k] for k in keys))):
-            point = dict(zip(keys, combo, strict=True))
+    return merge
 
-            def put(run: dict[str, Any], point: dict[str, Any] = point) -> None:
-                for key, value in point.items():
-                    _set_dotted(run, key, value)
 
-            merged.append((f"grid point {i}", merge(point, put)))
-    if explicit is not None:
-        if not isinstance(explicit, list) or not explicit:
-            raise _bad("runs", "a non-empty list of mappings", explicit)
-        for i, item in enumerate(explicit):
-            if not isinstance(item, dict):
-                raise _bad(f"runs[{i}]", "a mapping", item)
+def _grid_layers(grid: Any, merge: _Merge) -> list[tuple[str, dict[str, Any]]]:
+    """``(where, raw parameters)`` of each grid point, in file order (the Cartesian product)."""
+    if grid is None:
+        return []
+    if not isinstance(grid, dict) or not grid:
+        raise _bad("grid", "a non-empty mapping of key -> list", grid)
+    for key, values in grid.items():
+        if not isinstance(values, list) or not values:
+            raise _bad(f"grid: {key}", "a non-empty list", values)
+    keys = list(grid)
+    merged = []
+    for i, combo in enumerate(itertools.product(*(grid[k] for k in keys))):
+        point = dict(zip(keys, combo, strict=True))
 
-            def put(run: dict[str, Any], item: dict[str, Any] = item) -> None:
-                for key, value in copy.deepcopy(item).items():
-                    if key == "evaluation" and isinstance(value, dict):
-                        value = {**run.get("evaluation", {}), **value}
-                    run[key] = value
+        def put(run: dict[str, Any], point: dict[str, Any] = point) -> None:
+            for key, value in point.items():
+                _set_dotted(run, key, value)
 
-            merged.append((f"runs[{i}]", merge(item, put)))
-    resolved = [(where, *_resolve(where, raw)) for where, raw in merged]
+        merged.append((f"grid point {i}", merge(point, put)))
+    return merged
+
+
+def _explicit_layers(explicit: Any, merge: _Merge) -> list[tuple[str, dict[str, Any]]]:
+    """``(where, raw parameters)`` of each explicit run (``evaluation`` merged key by key)."""
+    if explicit is None:
+        return []
+    if not isinstance(explicit, list) or not explicit:
+        raise _bad("runs", "a non-empty list of mappings", explicit)
+    merged = []
+    for i, item in enumerate(explicit):
+        if not isinstance(item, dict):
+            raise _bad(f"runs[{i}]", "a mapping", item)
+
+        def put(run: dict[str, Any], item: dict[str, Any] = item) -> None:
+            for key, value in copy.deepcopy(item).items():
+                if key == "evaluation" and isinstance(value, dict):
+                    value = {**run.get("evaluation", {}), **value}
+                run[key] = value
+
+        merged.append((f"runs[{i}]", merge(item, put)))
+    return merged
+
+
+def _named_runs(
+    resolved: list[tuple[str, str, dict[str, Any], dict[str, Any]]],
+) -> tuple[Run, ...]:
+    """The runs, each labelled by the parameters that vary among the runs of its kind."""
     flats = [{"kind": kind, **_flat(params)} for _, kind, params, _ in resolved]
     varying: dict[str, list[str]] = {}
     for kind in dict.fromkeys(f["kind"] for f in flats):
@@ -432,7 +467,7 @@ def parse_sweep(data: Any, *, default_name: str = "sweep") -> SweepSpec:
             raise ValueError(f"sweep file: {where} repeats {seen[run_id]} (same parameters)")
         seen[run_id] = where
         runs.append(Run(run_id, kind, params, res["num_cpus"], res["num_gpus"], label))
-    return SweepSpec(name=name, runs=tuple(runs), source=copy.deepcopy(dict(data)))
+    return tuple(runs)
 
 
 def load_sweep(path: str | Path) -> SweepSpec:
@@ -445,13 +480,9 @@ def load_sweep(path: str | Path) -> SweepSpec:
     ValueError
         Invalid YAML or an invalid sweep (see :func:`parse_sweep`).
     """
-    import yaml
+    from training.hyperparams import read_yaml_file
 
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"sweep file not found: {path}")
-    try:
-        data = load_yaml_unique(path.read_text(), f"sweep file {path}")
-    except yaml.YAMLError as exc:
-        raise ValueError(f"sweep file {path} is not valid YAML: {exc}") from None
+    bad = "sweep file {path} is not valid YAML: {exc}"
+    data = read_yaml_file(path, "sweep file", malformed=bad)
     return parse_sweep(data, default_name=path.stem)

@@ -6,7 +6,6 @@ Imported only when Ray is installed (``pip install -e ".[ray]"``).
 
 from __future__ import annotations
 
-import logging
 import os
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from training.sweeps.records import (
     record_run,
     sweep_progress,
 )
+from training.sweeps.session import SweepOptions, quiet_tune, start_ray
 from training.sweeps.spec import Run, SweepSpec
 
 __all__ = ["RunFailed", "progress_callback", "tune_execute"]
@@ -140,17 +140,7 @@ class SweepProgress(tune.Callback):
 
 
 def _tuner(
-    name: str,
-    out: Path,
-    param_space: dict[str, Any],
-    *,
-    max_failures: int,
-    progress: Any,
-    search: str,
-    metric: str | None,
-    mode: str | None,
-    num_samples: int,
-    seed: int,
+    name: str, out: Path, param_space: dict[str, Any], opts: SweepOptions, progress: Any
 ) -> Any:
     tune_config: dict[str, Any] = {
         "trial_name_creator": _trial_name,
@@ -159,14 +149,14 @@ def _tuner(
         # each worker imports numpy, scipy, torch and this package once.
         "reuse_actors": True,
     }
-    if search == "optuna":
+    if opts.search == "optuna":
         from ray.tune.search.optuna import OptunaSearch
 
         tune_config.update(
-            search_alg=OptunaSearch(metric=metric, mode=mode, seed=seed),
-            num_samples=num_samples,
-            metric=metric,
-            mode=mode,
+            search_alg=OptunaSearch(metric=opts.metric, mode=opts.mode, seed=opts.seed),
+            num_samples=opts.num_samples,
+            metric=opts.metric,
+            mode=opts.mode,
         )
     return tune.Tuner(
         tune.with_resources(_tune_trainable, _resources),
@@ -175,7 +165,7 @@ def _tuner(
         run_config=tune.RunConfig(
             name=name,
             storage_path=str(out.resolve()),
-            failure_config=tune.FailureConfig(max_failures=max_failures),
+            failure_config=tune.FailureConfig(max_failures=opts.max_failures),
             callbacks=[progress],
             verbose=0,
         ),
@@ -193,94 +183,68 @@ def tune_execute(
     pending: list[Run],
     out: Path,
     before: dict[str, int | None],
-    *,
-    resume: bool,
-    address: str | None,
-    num_cpus: int | None,
-    max_failures: int,
+    opts: SweepOptions,
     progress: Any,
-    search: str,
-    metric: str | None,
-    mode: str | None,
-    num_samples: int,
-    seed: int,
 ) -> Any:
     """Run ``pending`` (or the search) on Ray Tune; return the last ResultGrid.
 
-    With ``resume``, the latest Tune experiment under ``out`` is restored
+    With ``opts.resume``, the latest Tune experiment under ``out`` is restored
     first (``Tuner.restore``, errored trials restarted); ``before`` holds the
-    runs' attempts found at the start, to tell which runs it ran.
+    runs' attempts found at the start, to tell which runs it ran; ``progress``
+    is the Tune callback of the sweep's bar.
     """
     import ray
 
-    started = False
-    if not ray.is_initialized():
-        kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
-        if address is None:
-            kwargs["num_cpus"] = num_cpus
-        else:
-            kwargs["address"] = address
-        ray.init(**kwargs)
-        started = True
     from training.sweep_resources import check_cluster_fits, cluster_nodes
 
+    started = start_ray(opts.address, opts.num_cpus)
     try:  # a request no node can satisfy would be queued forever
-        check_cluster_fits(spec.runs if search != "grid" else pending, cluster_nodes())
-    except ValueError:
-        if started:
-            ray.shutdown()
-        raise
-    # Tune's console output (experiment tables, per-trial results, tracebacks of
-    # failed trials) would bury the sweep's own bar and table; every trial's
-    # outcome, traceback included, is in its run folder and in Tune's experiment.
-    os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")
-    tune_logger = logging.getLogger("ray.tune")
-    level = tune_logger.level
-    tune_logger.setLevel(logging.CRITICAL)
-    common = {"out": str(out.resolve()), "cwd": os.getcwd()}
-    options = dict(
-        max_failures=max_failures,
-        progress=progress,
-        search=search,
-        metric=metric,
-        mode=mode,
-        num_samples=num_samples,
-        seed=seed,
-    )
-    grid = None
-    try:
-        previous = experiments(out)
-        if resume and previous and tune.Tuner.can_restore(str(previous[-1].resolve())):
-            tuner = tune.Tuner.restore(
-                str(previous[-1].resolve()),
-                trainable=tune.with_resources(_tune_trainable, _resources),
-                restart_errored=True,
-            )
-            grid = tuner.fit()
-            # Runs the restored experiment did not run again (not in it, or whose
-            # folder was removed after it finished) go to a new experiment.
-            pending = [r for r in pending if not _ran(out, r, before)]
-            if search != "grid" or not pending:
-                return grid
-        name = "tune" if not previous else f"tune-{len(previous) + 1}"
-        if search == "grid":
-            if not pending:
-                return grid
-            space = {**common, "run": tune.grid_search([r.to_dict() for r in pending])}
-        else:
-            space = {
-                **common,
-                "name": spec.name,
-                "source": spec.source,
-                "point": {k: tune.choice(v) for k, v in spec.grid.items()},
-            }
-        try:
-            grid = _tuner(name, out, space, **options).fit()
-        except tune.TuneError as exc:
-            _raise_unknown_metric(exc, metric, out)
-            raise
-        return grid
+        check_cluster_fits(spec.runs if opts.search != "grid" else pending, cluster_nodes())
+        with quiet_tune():
+            return _fit(spec, pending, out, before, opts, progress)
     finally:
-        tune_logger.setLevel(level)
         if started:
             ray.shutdown()
+
+
+def _fit(
+    spec: SweepSpec,
+    pending: list[Run],
+    out: Path,
+    before: dict[str, int | None],
+    opts: SweepOptions,
+    progress: Any,
+) -> Any:
+    """Restore the last experiment (``opts.resume``), then run what is left in a new one."""
+    grid = None
+    previous = experiments(out)
+    if opts.resume and previous and tune.Tuner.can_restore(str(previous[-1].resolve())):
+        tuner = tune.Tuner.restore(
+            str(previous[-1].resolve()),
+            trainable=tune.with_resources(_tune_trainable, _resources),
+            restart_errored=True,
+        )
+        grid = tuner.fit()
+        # Runs the restored experiment did not run again (not in it, or whose
+        # folder was removed after it finished) go to a new experiment.
+        pending = [r for r in pending if not _ran(out, r, before)]
+        if opts.search != "grid" or not pending:
+            return grid
+    name = "tune" if not previous else f"tune-{len(previous) + 1}"
+    common = {"out": str(out.resolve()), "cwd": os.getcwd()}
+    if opts.search == "grid":
+        if not pending:
+            return grid
+        space = {**common, "run": tune.grid_search([r.to_dict() for r in pending])}
+    else:
+        space = {
+            **common,
+            "name": spec.name,
+            "source": spec.source,
+            "point": {k: tune.choice(v) for k, v in spec.grid.items()},
+        }
+    try:
+        return _tuner(name, out, space, opts, progress).fit()
+    except tune.TuneError as exc:
+        _raise_unknown_metric(exc, opts.metric, out)
+        raise
