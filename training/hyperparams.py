@@ -21,9 +21,10 @@ accepted; nothing is evaluated.
 from __future__ import annotations
 
 import ast
+import dataclasses
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import yaml
@@ -35,7 +36,9 @@ __all__ = [
     "check_learning_settings",
     "load_hyperparams",
     "parse_policy_kwargs",
+    "read_config",
     "read_settings",
+    "read_yaml_file",
 ]
 
 #: Algorithms ``consensus-env train`` knows (see :mod:`training.learners.registry`).
@@ -43,6 +46,8 @@ ALGORITHMS = ("ppo", "sac", "td3", "recurrent_ppo")
 
 #: Keys of a settings block that are not algorithm constructor arguments.
 ZOO_KEYS = ("n_envs", "n_timesteps", "policy", "normalize", "env_kwargs", "frame_stack")
+
+T = TypeVar("T")
 
 _ACTIVATIONS = ("ReLU", "Tanh", "ELU", "LeakyReLU", "GELU", "SiLU", "Sigmoid")
 
@@ -148,6 +153,34 @@ def default_file(algo: str, env_id: str | None = None) -> Path:
     return Path(str(root / f"{algo}.yml"))
 
 
+def read_yaml_file(path: Path, what: str, *, malformed: str) -> Any:
+    """The YAML document in the file ``path``, read with
+    :func:`~consensus_env.safe_yaml.load_yaml_unique` (safe, repeated keys refused).
+
+    Parameters
+    ----------
+    path : Path
+        The file.
+    what : str
+        What the file is, for the messages (``"sweep file"``).
+    malformed : str
+        The message of malformed YAML, formatted with ``path`` and ``exc``.
+
+    Raises
+    ------
+    FileNotFoundError
+        ``"<what> not found: <path>"``.
+    ValueError
+        Malformed YAML (``malformed``), or a document refused by ``load_yaml_unique``.
+    """
+    if not path.is_file():
+        raise FileNotFoundError(f"{what} not found: {path}")
+    try:
+        return load_yaml_unique(path.read_text(), f"{what} {path}")
+    except yaml.YAMLError as exc:
+        raise ValueError(malformed.format(path=path, exc=exc)) from None
+
+
 def read_settings(
     algo: str, env_id: str, path: str | Path | None = None
 ) -> tuple[Path, dict[str, Any]]:
@@ -166,12 +199,7 @@ def read_settings(
         The file does not exist.
     """
     p = Path(path) if path is not None else default_file(algo, env_id)
-    if not p.is_file():
-        raise FileNotFoundError(f"hyperparameter file not found: {p}")
-    try:
-        data = load_yaml_unique(p.read_text(), f"hyperparameter file {p}")
-    except yaml.YAMLError as exc:
-        raise ValueError(f"malformed YAML in {p}: {exc}") from None
+    data = read_yaml_file(p, "hyperparameter file", malformed="malformed YAML in {path}: {exc}")
     if not isinstance(data, dict):
         raise ValueError(f"{p} must map env ids to settings, found {type(data).__name__}")
     if env_id not in data:
@@ -182,6 +210,38 @@ def read_settings(
             f"settings of {env_id!r} in {p} must be a mapping, found {excerpt(block)}"
         )
     return p, dict(block)
+
+
+def read_config(
+    cls: type[T],
+    algo: str,
+    env_id: str,
+    path: str | Path | None,
+    overrides: dict[str, Any],
+    *,
+    label: str,
+) -> T:
+    """``cls(**settings)``: the settings of ``env_id`` (:func:`read_settings`)
+    updated by ``overrides``, for a learner whose settings are the fields of the
+    dataclass ``cls`` (MAPPO's :class:`~training.learners.mappo_config.MAPPOConfig`).
+
+    Raises
+    ------
+    ValueError
+        As :func:`read_settings`, or keys that are not fields of ``cls``
+        (named, with the fields; ``label`` names the learner).
+    FileNotFoundError
+        The file does not exist.
+    """
+    p, block = read_settings(algo, env_id, path)
+    block = {**block, **overrides}
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(block) - known)
+    if unknown:
+        raise ValueError(
+            f"unknown {label} settings {unknown} in {p}; expected some of {sorted(known)}"
+        )
+    return cls(**block)
 
 
 def load_hyperparams(algo: str, env_id: str, path: str | Path | None = None) -> dict[str, Any]:
