@@ -31,6 +31,7 @@ from consensus_env.envs.observations import (
     ObservationOptions,
 )
 from consensus_env.envs.rewards import step_reward
+from consensus_env.envs.single_step import SingleEpisodeStep, unsupported
 from consensus_env.scenario.spec import Scenario, resolve_scenario
 
 __all__ = ["AgentBatch", "agent_batch_for", "nominal_scale"]
@@ -87,6 +88,9 @@ class AgentBatch:
     backend, device :
         Array back end of the integrator (``"numpy"``, ``"torch"`` or ``"numba"``)
         and its device; see :class:`~consensus_env.sim.dynamics.ConsensusSDE`.
+        One episode in the gain mode on ``"numba"`` takes the fused interval of
+        :class:`~consensus_env.envs.single_step.SingleEpisodeStep` (the numba
+        general path's numbers bit for bit, without its per-call cost).
 
     Notes
     -----
@@ -157,6 +161,15 @@ class AgentBatch:
         opts = self.observation_options
         self.link_features = None if opts.is_default else LinkFeatures(self, opts)
         self.obs_dim += opts.extra_dim(d, n_agents)
+        self._fixed: tuple[np.ndarray, np.ndarray] | None = None  # (mask, degree)
+        if self._shared_table:  # fixed graph: built once, read-only
+            fixed = (self.mask, self.degree)
+            for arr in fixed:
+                arr.flags.writeable = False
+            self._fixed = fixed
+        self._fast = None
+        if action_mode == "gain" and unsupported(eng, per_agent=True) is None:
+            self._fast = SingleEpisodeStep(eng, per_agent=True)
 
     # ---------------------------------------------------------- structure
     def _fill_tables(self, envs: np.ndarray) -> None:
@@ -177,11 +190,15 @@ class AgentBatch:
     @property
     def mask(self) -> np.ndarray:
         """``1`` where a padded slot holds a real neighbour, shape (B, N, d)."""
+        if getattr(self, "_fixed", None) is not None:
+            return self._fixed[0]
         return (self._table < self.engine.network.num_channels).astype(np.float64)
 
     @property
     def degree(self) -> np.ndarray:
         """Number of neighbours of each agent, shape (B, N)."""
+        if getattr(self, "_fixed", None) is not None:
+            return self._fixed[1]
         return (self._table < self.engine.network.num_channels).sum(axis=-1)
 
     def neighbours(self, env: int = 0) -> np.ndarray:
@@ -215,7 +232,9 @@ class AgentBatch:
     def _gather(self, envs: np.ndarray | None = None) -> np.ndarray:
         """Own measurements padded per agent, shape (len(envs), N, d, n)."""
         meas = self.engine.measurements if envs is None else self.engine.measurements[envs]
-        pad = np.concatenate([meas, np.zeros_like(meas[:, :1])], axis=1)  # (B, E + 1, n)
+        b, e, n = meas.shape
+        pad = np.zeros((b, e + 1, n), dtype=meas.dtype)  # (B, E + 1, n): last row the pad
+        pad[:, :e] = meas
         if self._shared_table:
             return pad[:, self._table[0]]
         tab = self._table if envs is None else self._table[envs]
@@ -230,7 +249,10 @@ class AgentBatch:
     def reset(self, envs: np.ndarray, rngs: list[np.random.Generator]) -> None:
         """Start new episodes ``envs`` (one generator each) and their sensing interval."""
         envs = np.asarray(envs, dtype=np.int64).reshape(-1)
-        self.engine.reset(envs, rngs)
+        if self._fast is not None and envs.tolist() == [0] and len(rngs) == 1:
+            self._fast.reset(rngs[0])
+        else:
+            self.engine.reset(envs, rngs)
         if not self._shared_table:
             self._fill_tables(envs)
         g = self._gather(envs)
@@ -258,11 +280,14 @@ class AgentBatch:
             a = a.reshape(shape) if a.size == np.prod(shape) else a
         if a.shape != shape:
             raise ValueError(f"actions must have shape {shape}, found {np.shape(actions)}")
-        if not np.all(np.isfinite(a)):
+        if not np.isfinite(a).all():
             raise ValueError("actions must be finite, found NaN or inf")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)  # np.clip, in two ufunc calls
         sc = self.scenario
-        if self.action_mode == "gain":
+        if self._fast is not None:
+            k, out = self._fast_engine_step(a[..., 0])
+            own_effort = k**2
+        elif self.action_mode == "gain":
             k = sc.gain_from_action(a[..., 0])
             self.gains = k
             own_effort = k**2
@@ -288,6 +313,21 @@ class AgentBatch:
         self._q_prev = np.maximum(q, TINY)
         return out, rew
 
+    def _fast_engine_step(self, a: np.ndarray) -> tuple[np.ndarray, StepOutcome]:
+        """:meth:`EpisodeBatch.step` with per-agent gains through the fused interval."""
+        eng = self.engine
+        k, reward, term, trunc = self._fast.step(a, eng.rngs[0])
+        self.gains = k
+        out = StepOutcome(
+            measurements=eng.measurements,
+            reward=np.array([reward]),
+            delta_sq=eng.delta_sq.copy(),
+            drift_sq=eng.drift_sq.copy(),
+            terminated=np.array([term]),
+            truncated=np.array([trunc]),
+        )
+        return k, out
+
     def _local_reward(self, q: np.ndarray, own_effort: np.ndarray, out: StepOutcome) -> np.ndarray:
         """Each agent's reward from its own measured disagreement ``q_i``, (B, N)."""
         r = step_reward(
@@ -302,26 +342,33 @@ class AgentBatch:
 
     # --------------------------------------------------------- observation
     def observe(self, envs: np.ndarray | None = None) -> np.ndarray:
-        """Observations, shape (len(envs), N, obs_dim), float32."""
+        """Observations, shape (len(envs), N, obs_dim), float32.
+
+        Assembled in float64 and rounded once (the entries are those of the
+        class docstring of the ParallelEnv, in its order).
+        """
         sel = slice(None) if envs is None else np.asarray(envs, dtype=np.int64)
         g = self._gathered[sel]
-        b = g.shape[0]
-        c = self.measurement_clip
-        meas = np.clip(g / self.scale[sel][:, :, None, None], -c, c).reshape(
-            b, self.num_agents, -1
-        )
-        mask = self.mask[sel]
-        log_q = np.clip(
-            np.log(np.maximum(self.q[sel], TINY) / self.q0[sel]),
-            -FEATURE_LOG_CLIP,
-            FEATURE_LOG_CLIP,
-        )[:, :, None]
-        frac = (self.engine.steps[sel] / self.engine.max_steps)[:, None, None]
-        frac = np.broadcast_to(frac, (b, self.num_agents, 1))
-        parts = [meas, mask, log_q, self.last_action[sel], frac]
+        b, n_agents = g.shape[0], self.num_agents
+        c, d, a_dim = self.measurement_clip, self.max_degree, self.action_dim
+        dn = d * self.state_dim
+        buf = np.empty((b, n_agents, dn + d + a_dim + 2))
+        meas = g / self.scale[sel][:, :, None, None]
+        buf[..., :dn] = _clip(meas, -c, c).reshape(b, n_agents, dn)
+        buf[..., dn : dn + d] = self.mask[sel]
+        log_q = np.log(np.maximum(self.q[sel], TINY) / self.q0[sel])
+        buf[..., dn + d] = _clip(log_q, -FEATURE_LOG_CLIP, FEATURE_LOG_CLIP)
+        buf[..., dn + d + 1 : dn + d + 1 + a_dim] = self.last_action[sel]
+        buf[..., -1] = (self.engine.steps[sel] / self.engine.max_steps)[:, None]
         if self.link_features is not None:
-            parts.append(self.link_features.features(sel))
-        return np.concatenate(parts, axis=-1).astype(np.float32)
+            buf = np.concatenate([buf, self.link_features.features(sel)], axis=-1)
+        return buf.astype(np.float32)
+
+
+def _clip(x: np.ndarray, lo: float, hi: float) -> np.ndarray:
+    """``np.clip(x, lo, hi)`` (``minimum(maximum(x, lo), hi)``) in place, two ufunc calls."""
+    np.maximum(x, lo, out=x)
+    return np.minimum(x, hi, out=x)
 
 
 def agent_batch_for(

@@ -43,6 +43,7 @@ from pettingzoo.utils.conversions import parallel_to_aec, parallel_to_aec_wrappe
 
 from consensus_env.constants import NOISY_CONSENSUS_MEASUREMENT_CLIP
 from consensus_env.envs.agent_batch import AgentBatch, nominal_scale
+from consensus_env.envs.auto_backend import resolve_backend
 from consensus_env.envs.episode_batch import EpisodeBatch, StepOutcome
 from consensus_env.envs.observations import ObservationOptions, global_state, state_bounds
 from consensus_env.envs.registration import NOISY_CONSENSUS_ID, PARALLEL_ENVS
@@ -248,6 +249,13 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         Episode length in steps (PettingZoo's name): the same as
         ``horizon = max_cycles * control_interval``.  Giving both
         ``max_cycles`` and a different ``horizon`` is an error.
+    backend : {None, "numpy", "numba"}, default None
+        Integrator back end.  ``None``: in the gain mode the fused compiled
+        interval (:class:`~consensus_env.envs.single_step.SingleEpisodeStep`,
+        ``"numba"``) where its arithmetic is numpy's bit for bit, else
+        ``"numpy"`` (:mod:`consensus_env.envs.auto_backend`), so that a seed
+        gives the same trajectory either way.  The attribute ``backend`` says
+        which was taken and ``backend_reason`` why not the fused step.
     **overrides
         Scenario fields (e.g. ``horizon=2.0``, ``reward="log"``).
 
@@ -290,6 +298,7 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         state_mode: str = "measurements",
         render_mode: str | None = None,
         max_cycles: int | None = None,
+        backend: str | None = None,
         **overrides: Any,
     ) -> None:
         options = ObservationOptions(
@@ -312,6 +321,10 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             )
         self.scenario = sc
         self.render_mode = render_mode
+        if action_mode == "gain":
+            backend, reason = resolve_backend(sc, backend, per_agent=True)
+        else:
+            backend, reason = backend or "numpy", "the control mode (the fused step sets gains)"
         self._batch = AgentBatch(
             sc,
             1,
@@ -319,6 +332,12 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             reward_scope=reward_scope,
             measurement_clip=measurement_clip,
             observation=options,
+            backend=backend,
+        )
+        #: The integrator back end taken, and why not the fused step (``None`` when taken).
+        self.backend: str = backend
+        self.backend_reason: str | None = (
+            None if self._batch._fast is not None else reason or f"backend {backend!r} named"
         )
         self.observation_options = options
         self.action_mode = action_mode
@@ -409,27 +428,17 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             raise TypeError(
                 f"actions must be a dict keyed by agent, found {type(actions).__name__}"
             )
-        missing = sorted(set(self.agents) - set(actions))
-        extra = sorted(set(actions) - set(self.agents))
-        if missing or extra:
+        live = set(self.agents)
+        if actions.keys() != live:
+            missing, extra = sorted(live - set(actions)), sorted(set(actions) - live)
             raise ValueError(
                 f"actions must have exactly the live agents as keys; missing {missing}, "
                 f"unexpected {extra}"
             )
-        a_dim = self._batch.action_dim
-        arr = np.empty((1, len(self.possible_agents), a_dim))
-        for i, agent in enumerate(self.possible_agents):
-            act = np.asarray(actions[agent], dtype=np.float64)
-            if act.size != a_dim:
-                raise ValueError(
-                    f"action of {agent} must have {a_dim} entr{'y' if a_dim == 1 else 'ies'}, "
-                    f"found shape {act.shape}"
-                )
-            arr[0, i] = act.reshape(a_dim)
-        out, rew = self._batch.step(arr)
+        out, rew = self._batch.step(self._action_array(actions))
         term, trunc = bool(out.terminated[0]), bool(out.truncated[0])
         obs = self._observations()
-        rewards = {a: float(rew[0, i]) for i, a in enumerate(self.agents)}
+        rewards = dict(zip(self.agents, rew[0].tolist(), strict=True))
         terminations = dict.fromkeys(self.agents, term)
         truncations = dict.fromkeys(self.agents, trunc)
         infos = self._infos(out)
@@ -442,8 +451,31 @@ class NoisyConsensusParallelEnv(ParallelEnv):
             self.agents = []
         return obs, rewards, terminations, truncations, infos
 
+    def _action_array(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """The actions of every agent as one ``(1, N, action_dim)`` float64 array."""
+        a_dim = self._batch.action_dim
+        shape = (1, len(self.possible_agents), a_dim)
+        try:  # the common case: one array of the right size per agent, in one call
+            arr = np.array([actions[a] for a in self.possible_agents], dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is not None and arr.size == shape[1] * a_dim and arr.ndim == 2:
+            return arr.reshape(shape)
+        arr = np.empty(shape)
+        for i, agent in enumerate(self.possible_agents):
+            act = np.asarray(actions[agent], dtype=np.float64)
+            if act.size != a_dim:
+                raise ValueError(
+                    f"action of {agent} must have {a_dim} entr{'y' if a_dim == 1 else 'ies'}, "
+                    f"found shape {act.shape}"
+                )
+            arr[0, i] = act.reshape(a_dim)
+        return arr
+
     def _observations(self) -> dict[str, np.ndarray]:
         obs = self._batch.observe()[0]
+        if len(self.agents) == len(self.possible_agents):  # all live: every row
+            return dict(zip(self.possible_agents, obs, strict=True))
         live = set(self.agents)  # a set: linear in N, not quadratic
         return {a: obs[i] for i, a in enumerate(self.possible_agents) if a in live}
 
@@ -458,10 +490,11 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         }
         infos = {}
         live = set(self.agents)
+        gains = ab.gains[0].tolist()
         for i, a in enumerate(self.possible_agents):
             if a not in live:
                 continue
-            info = dict(common, gain=float(ab.gains[0, i]))
+            info = dict(common, gain=gains[i])
             if self.action_mode == "control":
                 info["control"] = ab.controls[0, i].copy()
             infos[a] = info

@@ -45,8 +45,13 @@ __all__ = ["SingleEpisodeStep", "unsupported"]
 _CLIP = float(FEATURE_LOG_CLIP)
 
 
-def unsupported(engine: EpisodeBatch) -> str | None:
-    """Why ``engine`` cannot take the fused path, or ``None`` when it can."""
+def unsupported(engine: EpisodeBatch, *, per_agent: bool = False) -> str | None:
+    """Why ``engine`` cannot take the fused path, or ``None`` when it can.
+
+    ``per_agent``: the caller maps per-agent actions to gains itself (the
+    PettingZoo env's gain mode), so the scenario's own action mode and
+    observation do not matter.
+    """
     sc = engine.scenario
     if engine.num_envs != 1:
         return "more than one episode"
@@ -58,6 +63,8 @@ def unsupported(engine: EpisodeBatch) -> str | None:
         return "a graph redrawn every episode"
     if engine._open is not None:
         return "open-problem mechanisms (link failures, delay, leader, channel factors)"
+    if per_agent:
+        return None
     if sc.action_mode not in ("scalar", "gain"):
         return f"action_mode {sc.action_mode!r}"
     if sc.observation not in ("features", "measurements"):
@@ -100,6 +107,9 @@ class SingleEpisodeStep:
     ----------
     engine : EpisodeBatch
         One episode on the numba back end (see :func:`unsupported`).
+    per_agent : bool, default False
+        Per-agent gains whatever the scenario's action mode: :meth:`step`
+        takes the ``(1, N)`` clipped actions (the PettingZoo env's gain mode).
     """
 
     def __getstate__(self) -> dict[str, Any]:
@@ -118,8 +128,8 @@ class SingleEpisodeStep:
         self.__dict__.update(state)
         self._kernel = numba_kernel.load_episode()
 
-    def __init__(self, engine: EpisodeBatch) -> None:
-        why = unsupported(engine)
+    def __init__(self, engine: EpisodeBatch, *, per_agent: bool = False) -> None:
+        why = unsupported(engine, per_agent=per_agent)
         if why is not None:
             raise ValueError(f"the fused single-episode step does not cover {why}")
         self.engine = eng = engine
@@ -145,7 +155,7 @@ class SingleEpisodeStep:
         self._avg = np.empty(eng.state_dim)
         self._out = np.empty(6)
         self._meas_shape = eng.measurements.shape
-        self.scalar = sc.action_mode == "scalar"
+        self.scalar = sc.action_mode == "scalar" and not per_agent
         self._dim = 1 if self.scalar else eng.num_agents
         self._linear = sc.gain_mapping == "linear"
         self._lo, self._hi = (float(v) for v in sc.gain_range)
@@ -232,6 +242,10 @@ class SingleEpisodeStep:
             self._gain.fill(k)
             effort = k * k
             gain: Any = k
+        elif self._linear:  # Scenario.gain_from_action of clipped actions, its operations
+            gain = self._lo + (actions + 1.0) / 2.0 * (self._hi - self._lo)
+            self._gain[...] = gain
+            effort = None  # computed below only when it is used
         else:
             gain = sc.gain_from_action(actions)
             self._gain[...] = gain
