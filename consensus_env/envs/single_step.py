@@ -233,23 +233,7 @@ class SingleEpisodeStep:
             ``gain`` is the applied gain (a float, or the ``(1, N)`` array).
         """
         eng, sc = self.engine, self.scenario
-        if self.scalar:
-            u = (actions + 1.0) / 2.0
-            if self._linear:
-                k = self._lo + u * (self._hi - self._lo)
-            else:
-                k = float(sc.gain_from_action(np.array([actions]))[0])
-            self._gain.fill(k)
-            effort = k * k
-            gain: Any = k
-        elif self._linear:  # Scenario.gain_from_action of clipped actions, its operations
-            gain = self._lo + (actions + 1.0) / 2.0 * (self._hi - self._lo)
-            self._gain[...] = gain
-            effort = None  # computed below only when it is used
-        else:
-            gain = sc.gain_from_action(actions)
-            self._gain[...] = gain
-            effort = None  # computed below only when it is used
+        gain, effort = self._gains(actions)
         prev = float(eng.delta_sq[0])
         x, (delta_sq, drift_sq, q, num, den, blown_up) = self._interval(rng, self._gain)
         d0 = float(eng.delta0_sq[0])
@@ -298,6 +282,24 @@ class SingleEpisodeStep:
             reward = float(_finite(r))  # a float even when the clip bound is an int
         truncated = steps >= eng.max_steps and not blown
         return gain, reward, blown, truncated
+
+    def _gains(self, actions: Any) -> tuple[Any, float | None]:
+        """The applied gain of clipped ``actions`` (into ``_gain``) and, for a
+        common gain, its effort ``k^2`` (``None``: computed where used)."""
+        if self.scalar:
+            u = (actions + 1.0) / 2.0
+            if self._linear:
+                k = self._lo + u * (self._hi - self._lo)
+            else:
+                k = float(self.scenario.gain_from_action(np.array([actions]))[0])
+            self._gain.fill(k)
+            return k, k * k
+        if self._linear:  # Scenario.gain_from_action of clipped actions, its operations
+            gain = self._lo + (actions + 1.0) / 2.0 * (self._hi - self._lo)
+        else:
+            gain = self.scenario.gain_from_action(actions)
+        self._gain[...] = gain
+        return gain, None
 
     # -------------------------------------------------------- observation
     def observation(self, actions: Any) -> np.ndarray | None:

@@ -401,3 +401,44 @@ def test_render_rgb_array_and_none() -> None:
     env.reset(seed=0)
     with pytest.warns(UserWarning):
         assert env.render() is None
+
+
+def _trajectory(env: Any, seed: int, steps: int) -> list[bytes]:
+    """Observations, rewards, ends, infos and states of a seeded rollout, as bytes."""
+    obs, info = env.reset(seed=seed)
+    out = [np.stack(list(obs.values())).tobytes(), repr(info).encode()]
+    rng = np.random.default_rng(seed + 1)
+    for _ in range(steps):
+        if not env.agents:
+            obs, _ = env.reset()
+            out.append(np.stack(list(obs.values())).tobytes())
+        acts = {
+            a: rng.uniform(-1.3, 1.3, env.action_space(a).shape).astype(np.float32)
+            for a in env.agents
+        }
+        obs, rew, term, trunc, info = env.step(acts)
+        out += [np.stack(list(obs.values())).tobytes(), repr((rew, term, trunc, info)).encode()]
+        out.append(env.state().tobytes())
+    return out
+
+
+@pytest.mark.parametrize(
+    ("config", "taken"),
+    [
+        ({}, "numba"),
+        ({"scenario": "ring10", "reward": "log", "sigma": 2.5}, "numba"),
+        ({"reward_scope": "local", "link_stats": True, "share_reciprocal": True}, "numba"),
+        ({"scenario": "hetero_star8"}, "numpy"),
+        ({"scenario": "unknown_sigma"}, "numpy"),
+        ({"action_mode": "control"}, "numpy"),
+    ],
+)
+def test_default_backend_reproduces_numpy_bit_for_bit(config: dict, taken: str) -> None:
+    pytest.importorskip("numba")
+    env = NoisyConsensusParallelEnv(**config)
+    assert env.backend == taken
+    assert (env.backend_reason is None) == (taken == "numba")
+    assert (env.agent_batch._fast is not None) == (taken == "numba")
+    named = NoisyConsensusParallelEnv(backend="numpy", **config)
+    assert named.agent_batch._fast is None
+    assert _trajectory(env, 5, 45) == _trajectory(named, 5, 45)
