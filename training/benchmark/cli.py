@@ -47,30 +47,30 @@ def add_benchmark(
         "episodes and write a results folder. The defaults are the small suite (a few "
         "minutes on 2 cores; run with OMP_NUM_THREADS=1 on a shared machine).",
     )
-    p.add_argument("--seed", type=_int_at_least(0), default=0, help="family and learner seed")
-    p.add_argument("--train-draws", type=_int_at_least(0), default=5)
-    p.add_argument("--heldout-draws", type=_int_at_least(1), default=6)
-    p.add_argument("--episodes", type=_int_at_least(2), default=500)
-    p.add_argument(
-        "--cmaes-generations",
-        type=_int_at_least(0),
-        default=12,
-        help="CMA-ES generations on each held-out draw (0: no CMA-ES row)",
-    )
-    p.add_argument("--cmaes-episodes", type=_int_at_least(2), default=32)
+    counts = (
+        ("--seed", 0, 0, "family seed (the draws; also the learners' unless --learner-seed)"),
+        ("--learner-seed", None, 0, "seed of CMA-ES, the transfer law and PPO (training seeds "
+         "on the same draws; < 900)"),
+        ("--train-draws", 5, 0, None),
+        ("--heldout-draws", 6, 1, None),
+        ("--episodes", 500, 2, "common-random-number evaluation episodes per draw"),
+        ("--cmaes-generations", 12, 0, "CMA-ES generations on each held-out draw (0: no "
+         "CMA-ES row)"),
+        ("--cmaes-episodes", 32, 2, None),
+        ("--cmaes-select-episodes", 256, 0, "fresh episodes on which CMA-ES keeps its mean or "
+         "falls back to k* (0: the mean)"),
+        ("--transfer-generations", 20, 0, "CMA-ES generations of the transfer law (0: the "
+         "budget alone decides)"),
+        ("--transfer-episodes", 32, 2, None),
+    )  # fmt: skip
+    for flag, default, low, text in counts:
+        p.add_argument(flag, type=_int_at_least(low), default=default, help=text)
     p.add_argument(
         "--transfer-budget",
         type=_seconds,
         default=600.0,
         help="cap in seconds on training the transfer law on the training split (0: no row)",
     )
-    p.add_argument(
-        "--transfer-generations",
-        type=_int_at_least(0),
-        default=20,
-        help="CMA-ES generations of the transfer law (0: the budget alone decides)",
-    )
-    p.add_argument("--transfer-episodes", type=_int_at_least(2), default=32)
     p.add_argument(
         "--adaptive-exact",
         action="store_true",
@@ -112,6 +112,8 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         transfer_episodes=args.transfer_episodes,
         adaptive_exact=args.adaptive_exact,
         ppo_budget=args.ppo_budget,
+        learner_seed=args.learner_seed,
+        cmaes_select_episodes=args.cmaes_select_episodes,
     )
     if args.address is not None and not args.ray:
         raise ValueError("--address joins a Ray cluster: it needs --ray")

@@ -55,12 +55,21 @@ from typing import Any
 
 import numpy as np
 
-from agents.adaptive import AdaptiveExact, AdaptiveKStar, ExactAgentReturn
+from agents.adaptive import AdaptiveExact, ExactAgentReturn
+from agents.adaptive_certified import CertifiedAdaptiveKStar
 from agents.base import AgentGains, Policy
 from agents.baselines import exact_optimal_constant, k_star_policy, policy_expected_return
+from agents.safety import SafetyLayer
 from consensus_env.scenario.spec import Scenario
 from training.benchmark.family import Draw, describe, draw_scenario, draw_split
-from training.benchmark.transfer import LocalEstimateLaw, train_transfer_law
+from training.benchmark.report import (
+    aggregate,
+    per_draw_table,
+    plot_scores,
+    score_table,
+    targets,
+)
+from training.benchmark.transfer import LocalEstimateLaw, certificate_for, train_transfer_law
 from training.evaluate import mean_ci, rollout
 from training.rundir import claim_run_folder, strict_json_dumps
 from training.stats import cvar
@@ -74,8 +83,9 @@ __all__ = [
     "run_benchmark",
 ]
 
-#: Evaluation episodes are seeded from here on (training and search use small seeds).
-EVAL_SEED = 1_000_000
+#: Evaluation episodes are seeded from here on (training and search use the seeds
+#: ``learner_seed * 10^6 + ...``, so no learner seed below 900 reaches them).
+EVAL_SEED = 900_000_000
 KSTAR, OPT, COMMON, CMAES = (
     "k* (paper)",
     "exact-optimal per-agent",
@@ -83,8 +93,8 @@ KSTAR, OPT, COMMON, CMAES = (
     "CMA-ES per-agent",
 )
 ADAPT_KSTAR, ADAPT_EXACT, TRANSFER, PPO = (
-    "adaptive k* (local σ̂_i)",
-    "adaptive exact-optimal (σ̂)",
+    "certified adaptive k* (local σ̂_i)",
+    "adaptive exact-optimal (σ̂) + safety layer",
     "learned local law (transfer)",
     "PPO (central, per draw)",
 )
@@ -108,7 +118,7 @@ class BenchmarkConfig:
     Parameters
     ----------
     seed : int
-        Family seed (draws) and learner seed.
+        Family seed (the draws), and the learners' seed unless ``learner_seed``.
     train_draws, heldout_draws : int
         Sizes of the splits (``heldout_draws >= 1``).
     episodes : int
@@ -132,7 +142,15 @@ class BenchmarkConfig:
         Seconds of PPO training on each held-out draw for the row of the
         default learner of ``compare`` (central PPO of all ``N`` gains with
         the settings of :mod:`training.scaled_hyperparams`; its best
-        checkpoint of a 512-episode evaluation every 200,000 steps); 0: no row.
+        checkpoint of a 512-episode evaluation every 200,000 steps), under the
+        safety layer; 0: no row.
+    learner_seed : int, optional
+        Seed of CMA-ES, the transfer law and PPO (default ``seed``): training
+        seeds on the same draws.
+    cmaes_select_episodes : int
+        Fresh episodes on which CMA-ES keeps its mean or falls back to its
+        start, k* (``select_episodes`` of
+        :func:`~training.learners.cmaes.search_agent_gains`; 0: the mean).
     """
 
     seed: int = 0
@@ -146,6 +164,13 @@ class BenchmarkConfig:
     transfer_episodes: int = 32
     adaptive_exact: bool = False
     ppo_budget: float = 0.0
+    learner_seed: int | None = None
+    cmaes_select_episodes: int = 256
+
+    @property
+    def learners_seed(self) -> int:
+        """The seed the learners use (``learner_seed``, else ``seed``)."""
+        return self.seed if self.learner_seed is None else self.learner_seed
 
     def validate(self) -> None:
         """Refuse bad settings (ValueError naming the field)."""
@@ -165,6 +190,13 @@ class BenchmarkConfig:
         integer("cmaes_episodes", 2)
         integer("transfer_generations", 1, none_ok=True)
         integer("transfer_episodes", 2)
+        integer("learner_seed", 0, none_ok=True)
+        integer("cmaes_select_episodes", 0)
+        if self.learners_seed >= 900:
+            raise ValueError(
+                f"the learner seed must be < 900 (its episodes would reach the evaluation "
+                f"seeds), found {self.learners_seed}"
+            )
         for name in ("transfer_budget", "ppo_budget"):
             b = getattr(self, name)
             if isinstance(b, bool) or not isinstance(b, int | float) or not (0 <= b < 1e9):
@@ -234,35 +266,11 @@ def _draw_rows(
     sc = draw.scenario
     t0 = time.perf_counter()
     kstar, opt, r_k, r_o = exact_anchors(sc)
-    policies: list[Policy] = [kstar, opt]
     common = exact_optimal_constant(sc, multi_agent=True)
     common.name = COMMON
-    policies.append(common)
-    t_anchor = time.perf_counter() - t0
-    t1 = time.perf_counter()
-    if cfg.cmaes_generations:
-        from training.learners.cmaes import search_agent_gains
-
-        found = search_agent_gains(
-            sc,
-            budget_seconds=float("inf"),
-            max_generations=cfg.cmaes_generations,
-            episodes_per_generation=cfg.cmaes_episodes,
-            seed=cfg.seed,
-            out_dir=out / "cmaes" / sc.name,
-            name=CMAES,
-        )
-        policies.append(found.policy)
-    t_search = time.perf_counter() - t1
-    policies.append(AdaptiveKStar(sc, multi_agent=True, scope="local", name=ADAPT_KSTAR))
-    if cfg.adaptive_exact:
-        policies.append(AdaptiveExact(sc, multi_agent=True, name=ADAPT_EXACT))
-    if theta is not None:
-        policies.append(LocalEstimateLaw(sc, theta, name=TRANSFER))
-    t3 = time.perf_counter()
-    if cfg.ppo_budget > 0:
-        policies.append(_train_ppo(sc, cfg, out / "ppo" / sc.name))
-    t_ppo = time.perf_counter() - t3
+    timing = {"anchors": time.perf_counter() - t0}
+    learned, certified = _learned_rows(sc, cfg, theta, out, timing)
+    policies: list[Policy] = [kstar, opt, common, *learned]
     t2 = time.perf_counter()
     runs = {
         p.name: rollout(
@@ -276,7 +284,7 @@ def _draw_rows(
         )
         for p in policies
     }
-    t_eval = time.perf_counter() - t2
+    timing["evaluation"] = time.perf_counter() - t2
     gap = r_o - r_k
     ref = runs[KSTAR].returns
     ref_cvar = cvar(ref, 0.95)
@@ -294,6 +302,7 @@ def _draw_rows(
                 "num_agents": sc.num_agents,
                 "policy": p.name,
                 "row_kind": ROW_KIND.get(p.name, "learned"),
+                "certified": certified.get(p.name),
                 "open_loop": bool(p.open_loop),
                 "score": normalised_score(value, r_k, r_o),
                 "score_ci95": 0.0 if exact is not None else float(ci / gap),
@@ -308,12 +317,62 @@ def _draw_rows(
                 "exact_opt": r_o,
             }
         )
-    timing = {"anchors": t_anchor, "cmaes": t_search, "ppo": t_ppo, "evaluation": t_eval}
     return rows, timing
 
 
-def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> Policy:
-    """The default learner of ``compare`` on per-agent gains, trained on ``sc``."""
+def _learned_rows(
+    sc: Scenario,
+    cfg: BenchmarkConfig,
+    theta: np.ndarray | None,
+    out: Path,
+    timing: dict[str, float],
+) -> tuple[list[Policy], dict[str, bool]]:
+    """The learned and adaptive rows of one held-out draw, each under the closed-loop
+    safety layer, and whether each is certified; adds the ``cmaes`` and ``ppo``
+    timings to ``timing``."""
+    seed = cfg.learners_seed
+    t1 = time.perf_counter()
+    rows: list[Policy] = []
+    if cfg.cmaes_generations:
+        from training.learners.cmaes import search_agent_gains
+
+        found = search_agent_gains(
+            sc,
+            budget_seconds=float("inf"),
+            max_generations=cfg.cmaes_generations,
+            episodes_per_generation=cfg.cmaes_episodes,
+            seed=seed,
+            out_dir=out / "cmaes" / sc.name,
+            name=CMAES,
+            select_episodes=cfg.cmaes_select_episodes,
+            certify=True,
+        )
+        rows.append(found.policy)
+    timing["cmaes"] = time.perf_counter() - t1
+    adaptive = CertifiedAdaptiveKStar(sc, multi_agent=True, scope="local", name=ADAPT_KSTAR)
+    rows.append(adaptive)
+    certified = {p.name: True for p in rows}
+    certified[ADAPT_KSTAR] = adaptive.certificate is not None
+    if cfg.adaptive_exact:
+        layer = SafetyLayer(AdaptiveExact(sc, multi_agent=True), sc, multi_agent=True)
+        layer.name = ADAPT_EXACT
+        rows.append(layer)
+        certified[ADAPT_EXACT] = bool(layer.certified)
+    if theta is not None:
+        rows.append(LocalEstimateLaw(sc, theta, certificate=certificate_for(sc), name=TRANSFER))
+        certified[TRANSFER] = True
+    t3 = time.perf_counter()
+    if cfg.ppo_budget > 0:
+        layer = _train_ppo(sc, cfg, out / "ppo" / sc.name)
+        rows.append(layer)
+        certified[PPO] = bool(layer.certified)
+    timing["ppo"] = time.perf_counter() - t3
+    return rows, certified
+
+
+def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> SafetyLayer:
+    """The default learner of ``compare`` on per-agent gains, trained on ``sc``, under
+    the safety layer (as ``compare`` plays it)."""
     from training.compare.run import load_rl_policy
     from training.env_factory import GAIN_TUNING_ID
     from training.learners.sb3 import TrainConfig, train
@@ -328,7 +387,7 @@ def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> Policy:
             out_dir=folder / "train",
             total_timesteps=10**9,
             budget_seconds=cfg.ppo_budget,
-            seed=cfg.seed,
+            seed=cfg.learners_seed,
             hyperparams=hp,
             eval_every=200_000,
             eval_episodes=512,
@@ -336,118 +395,8 @@ def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> Policy:
             progress_bar=False,
         )
     )
-    return load_rl_policy(
-        res.best_model_path or res.model_path, res.vecnormalize_path, sc, name=PPO
-    )
-
-
-def _aggregate(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
-    out: dict[str, dict[str, Any]] = {}
-    for name in dict.fromkeys(r["policy"] for r in rows):
-        mine = [r for r in rows if r["policy"] == name]
-        s = np.array([r["score"] for r in mine], dtype=np.float64)
-        t = np.array([r["tail_score"] for r in mine], dtype=np.float64)
-        ci = np.array([r["score_ci95"] for r in mine], dtype=np.float64)
-        mc = np.array([r["score_mc"] for r in mine], dtype=np.float64)
-        out[name] = {
-            "row_kind": mine[0]["row_kind"],
-            "draws": len(mine),
-            "mean": float(np.mean(s)),
-            "median": float(np.median(s)),
-            "min": float(np.min(s)),
-            "max": float(np.max(s)),
-            "cvar95": cvar(s, 0.95),
-            "median_mc": float(np.median(mc)),
-            "min_mc": float(np.min(mc)),
-            "draws_below_kstar": int(np.sum(s < 0)),
-            "draws_below_kstar_significant": int(np.sum(s + ci < 0)),
-            "worst_tail_score": float(np.min(t)),
-            "draws_tail_below_kstar": int(np.sum(t < 0)),
-            "max_diverged_fraction": float(max(r["diverged_fraction"] for r in mine)),
-        }
-    return out
-
-
-def _targets(agg: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The generalisation targets, met or missed, with the rows that miss them."""
-    judged = [n for n, a in agg.items() if a["row_kind"] in ("learned", "adaptive")]
-    learned = [n for n, a in agg.items() if a["row_kind"] == "learned"]
-    below = [n for n in judged if agg[n]["draws_below_kstar"]]
-    best = max(learned, key=lambda n: agg[n]["median"]) if learned else None
-    tails = [n for n in learned if agg[n]["draws_tail_below_kstar"]]
-    return {
-        "every_learned_and_adaptive_row_at_least_kstar_on_every_draw": {
-            "met": not below,
-            "rows_missing": below,
-        },
-        "best_learned_median_at_least_0.9": {
-            "met": bool(best is not None and agg[best]["median"] >= 0.9),
-            "best_row": best,
-            "median": None if best is None else agg[best]["median"],
-        },
-        "no_learned_episode_cvar95_below_kstar_on_any_draw": {
-            "met": not tails,
-            "rows_missing": tails,
-        },
-    }
-
-
-def _table(agg: dict[str, dict[str, Any]], cfg: BenchmarkConfig, wall: float) -> str:
-    head = (
-        f"Benchmark: {cfg.heldout_draws} held-out draws (family seed {cfg.seed}), "
-        f"{cfg.episodes} common-random-number episodes each; wall time {wall:.0f} s.\n"
-        "Normalised score: 0 = k*, 1 = exact per-agent optimum. Tail: (CVaR95 - "
-        "CVaR95 of k*) / gap, worst draw. MC: the score from the evaluation episodes alone "
-        "(open-loop rows are scored exactly; their MC score shows what the episodes saw).\n\n"
-        "| row | kind | mean | median | range | CVaR95 (draws) | draws < k* | MC median | "
-        "MC worst | worst tail |\n"
-        "|---|---|---|---|---|---|---|---|---|---|\n"
-    )
-    lines = [
-        f"| {n} | {a['row_kind']} | {a['mean']:.3g} | {a['median']:.3f} | "
-        f"[{a['min']:.3g}, {a['max']:.3f}] | {a['cvar95']:.3g} | {a['draws_below_kstar']} | "
-        f"{a['median_mc']:.3f} | {a['min_mc']:.3g} | {a['worst_tail_score']:.3g} |"
-        for n, a in agg.items()
-    ]
-    return head + "\n".join(lines) + "\n"
-
-
-def _plot(rows: list[dict[str, Any]], png: Path) -> Path:
-    """Score per draw per row, with 95 % CIs (symmetric-log axis: losses can be huge)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    draws = list(dict.fromkeys(r["draw"] for r in rows))
-    names = list(dict.fromkeys(r["policy"] for r in rows))
-    fig = Figure(figsize=(max(6.4, 0.9 * len(draws) + 3), 4.2), dpi=100)
-    FigureCanvasAgg(fig)
-    ax = fig.add_subplot(1, 1, 1)
-    width = 0.8 / max(len(names), 1)
-    markers = "os^vDx+*<>ph"
-    for k, name in enumerate(names):
-        mine = {r["draw"]: r for r in rows if r["policy"] == name}
-        x = np.array([i for i, d in enumerate(draws) if d in mine], dtype=float)
-        y = np.array([mine[d]["score"] for d in draws if d in mine])
-        e = np.array([mine[d]["score_ci95"] for d in draws if d in mine])
-        ax.errorbar(
-            x - 0.4 + (k + 0.5) * width,
-            np.maximum(y, -1e6),
-            yerr=e,
-            fmt=markers[k % len(markers)],
-            ms=5,
-            capsize=2,
-            label=name,
-        )
-    ax.axhline(0.0, color="grey", lw=0.8)
-    ax.axhline(1.0, color="black", lw=0.8, ls="--")
-    ax.set_yscale("symlog", linthresh=1.0)
-    ax.set_xticks(range(len(draws)))
-    ax.set_xticklabels(draws, rotation=30, ha="right", fontsize=7)
-    ax.set_ylabel("normalised score (0 = k*, 1 = exact optimum)")
-    ax.legend(fontsize=7, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(png)
-    return png
+    rl = load_rl_policy(res.best_model_path or res.model_path, res.vecnormalize_path, sc)
+    return SafetyLayer(rl, sc, multi_agent=rl.multi_agent, name=PPO)
 
 
 def run_benchmark(
@@ -501,7 +450,7 @@ def _run_in(
             budget_seconds=cfg.transfer_budget,
             max_generations=cfg.transfer_generations,
             episodes_per_generation=cfg.transfer_episodes,
-            seed=cfg.seed,
+            seed=cfg.learners_seed,
             out_dir=out / "transfer",
         )
         theta = res.theta
@@ -526,15 +475,16 @@ def _run_in(
         rows.extend(r)
         for k, v in t.items():
             timings[k] = timings.get(k, 0.0) + v
-    agg = _aggregate(rows)
+    agg = aggregate(rows)
     wall = time.perf_counter() - t_start
     timings["total"] = wall
     with open(out / "scores.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
         writer.writeheader()
         writer.writerows(rows)
-    (out / "table.md").write_text(_table(agg, cfg, wall))
-    _plot(rows, out / "scores.png")
+    table = score_table(agg, cfg.heldout_draws, cfg.seed, cfg.episodes, wall)
+    (out / "table.md").write_text(table + "\nScores per held-out draw:\n\n" + per_draw_table(rows))
+    plot_scores(rows, out / "scores.png")
     summary = {
         "config": asdict(cfg),
         "eval_seed": EVAL_SEED,
@@ -542,7 +492,7 @@ def _run_in(
         "heldout_draws": describe(heldout),
         "transfer": transfer_info,
         "rows": agg,
-        "targets": _targets(agg),
+        "targets": targets(agg),
         "timings_seconds": timings,
         "files": ["summary.json", "scores.csv", "table.md", "scores.png", "draws/"],
     }

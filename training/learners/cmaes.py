@@ -34,7 +34,14 @@ from agents.base import AgentGains, Policy
 from consensus_env.scenario.spec import Scenario
 from training.evaluate import rollout
 
-__all__ = ["SearchResult", "check_search", "search", "search_agent_gains", "search_feedback"]
+__all__ = [
+    "SearchResult",
+    "check_search",
+    "crn_returns",
+    "search",
+    "search_agent_gains",
+    "search_feedback",
+]
 
 
 @dataclass(frozen=True)
@@ -49,6 +56,30 @@ class SearchResult:
     curve_path: Path | None
 
 
+@dataclass(frozen=True)
+class _Loop:
+    """The options of the CMA-ES loop both searches share (checked by :func:`_check_options`)."""
+
+    budget_seconds: float
+    episodes_per_generation: int
+    seed: int
+    max_generations: int | None
+    out_dir: Path | None
+    name: str
+    progress: bool
+
+
+def crn_returns(
+    policy: Policy, scenario: Scenario, episodes: int, seed: int, *, multi_agent: bool = True
+) -> np.ndarray:
+    """Returns of ``policy`` on the common-random-number episodes ``seed, ..., seed +
+    episodes - 1`` (one vector env of ``episodes`` copies: every policy played with the
+    same ``seed`` sees the same Brownian increments)."""
+    return rollout(
+        policy, scenario, episodes=episodes, seed=seed, num_envs=episodes, multi_agent=multi_agent
+    ).returns
+
+
 def search_agent_gains(
     scenario: Scenario,
     *,
@@ -61,6 +92,9 @@ def search_agent_gains(
     out_dir: Path | None = None,
     name: str = "CMA-ES per-agent gains",
     progress: bool = False,
+    start: str = "range",
+    select_episodes: int = 0,
+    certify: bool = False,
 ) -> SearchResult:
     """Per-agent constant gains maximising the simulated mean return (module docstring).
 
@@ -81,58 +115,102 @@ def search_agent_gains(
     max_generations : int, optional
         Stop after this many generations (exact, reproducible runs).
     out_dir : path, optional
-        Where to write ``learning_curve.csv`` (columns as
-        :mod:`training.learners.selection`: agent-steps, wall seconds, mean, median and
-        ``CVaR_95`` of the CMA-ES mean's returns on the generation's episodes).
-    name : str
-        The result's policy name.
-    progress : bool
-        Draw a ``search (budget)`` bar on stderr.
+        Where to write ``learning_curve.csv`` (:mod:`training.learners.selection`'s
+        columns: the CMA-ES mean's returns on each generation's episodes).
+    name, progress : str, bool
+        The result's policy name; draw a ``search (budget)`` bar on stderr.
+    start : {"range", "kstar"}
+        Centre: the middle of the gain range in ``log k``, or ``log k*`` at the
+        nominal ``sigma_bar`` (the k* baseline's gain; no channel's ``sigma``).
+    select_episodes : int
+        ``> 0``: the mean and k* (every agent at the paper's gain) play this many
+        *fresh* common-random-number episodes (seeds no generation used); k* is the
+        result unless the mean's paired mean return is higher (a choice not made on
+        the episodes the search ranked on).
+    certify : bool
+        Search under the safety layer: every candidate, and the result, is projected
+        onto the scenario's :class:`~agents.certificate.ClosedLoopCertificate`
+        (built from the model, as the safety layer of ``compare`` builds it), so
+        every gain vector played lies in the certified set.
 
     Raises
     ------
     ValueError
         A scenario without per-agent gains; a budget that is not a number > 0
         (or ``inf`` without ``max_generations``); ``episodes_per_generation``
-        (>= 2), ``population`` (>= 4), ``max_generations`` (>= 1) or ``seed`` (>= 0)
-        that is not such an integer; ``sigma0`` not finite and > 0; or
-        ``cmaes`` missing (the message names the extra).
+        (>= 2), ``population`` (>= 4), ``max_generations`` (>= 1), ``select_episodes``
+        or ``seed`` (>= 0) not such an integer; ``sigma0`` not finite and > 0; a bad
+        ``start``; or ``cmaes`` missing (the message names the extra).
+    agents.certificate.NoCertifiedGain
+        With ``certify``, a scenario whose action range holds no certified gain.
     """
+    loop = _Loop(
+        budget_seconds, episodes_per_generation, seed, max_generations, out_dir, name, progress
+    )
     cma = _prepare(
-        scenario,
-        "gain",
-        "per-agent gain search",
-        budget_seconds=budget_seconds,
-        episodes_per_generation=episodes_per_generation,
-        sigma0=sigma0,
-        seed=seed,
-        max_generations=max_generations,
-        population=population,
+        scenario, "gain", "per-agent gain search", loop, sigma0, population, select_episodes
     )
-    n_agents = scenario.num_agents
+    opt = _start(cma, scenario, start, float(sigma0), int(seed), population)
+    cert = _certificate(scenario) if certify else None
+
+    def make(z: np.ndarray, label: str) -> AgentGains:
+        k = np.exp(z) if cert is None else cert.project(np.exp(z)[None])[0]
+        return AgentGains(scenario, k, name=label)
+
+    found = _run_cma(opt, make, scenario, loop, multi_agent=True)
+    return _select(scenario, found, make, loop, select_episodes) if select_episodes else found
+
+
+def _certificate(scenario: Scenario) -> Any:
+    from agents.certificate import ClosedLoopCertificate
+
+    return ClosedLoopCertificate.for_scenario(scenario, per_agent=True)
+
+
+def _start(
+    cma: Any, scenario: Scenario, start: str, sigma0: float, seed: int, population: int | None
+) -> Any:
+    """The CMA-ES optimiser over ``log k`` in the gain range, centred at ``start`` of
+    :func:`search_agent_gains`."""
     lo, hi = scenario.gain_range
-    lo = max(lo, 1e-6)
-    bounds = np.tile([np.log(lo), np.log(hi)], (n_agents, 1))
-    start = np.full(n_agents, 0.5 * (np.log(lo) + np.log(hi)))
-    opt = cma(
-        mean=start,
-        sigma=float(sigma0),
-        bounds=bounds,
-        seed=int(seed),
-        population_size=population,
-    )
-    return _run_cma(
-        opt,
-        lambda z, label: AgentGains(scenario, np.exp(z), name=label),
-        scenario,
-        multi_agent=True,
-        budget_seconds=budget_seconds,
-        episodes_per_generation=episodes_per_generation,
-        seed=seed,
-        max_generations=max_generations,
-        out_dir=out_dir,
-        name=name,
-        progress=progress,
+    box = np.array([np.log(max(lo, 1e-6)), np.log(hi)])
+    if start == "range":
+        centre = np.full(scenario.num_agents, box.mean())
+    elif start == "kstar":
+        from agents.baselines import k_star_policy
+
+        k = k_star_policy(scenario).gain
+        centre = np.full(scenario.num_agents, np.clip(np.log(k), box[0], box[1]))
+    else:
+        raise ValueError(f"start must be 'range' or 'kstar', found {start!r}")
+    bounds = np.tile(box, (scenario.num_agents, 1))
+    return cma(mean=centre, sigma=sigma0, bounds=bounds, seed=seed, population_size=population)
+
+
+def _select(
+    scenario: Scenario,
+    found: SearchResult,
+    make: Callable[[np.ndarray, str], AgentGains],
+    loop: _Loop,
+    episodes: int,
+) -> SearchResult:
+    """``select_episodes`` of :func:`search_agent_gains`: the CMA-ES mean ``found``
+    against k* (``make`` at ``log k*``: under the layer too) on fresh episodes."""
+    from agents.baselines import k_star_policy
+
+    start = make(np.full(scenario.num_agents, np.log(k_star_policy(scenario).gain)), loop.name)
+    # Fresh episodes: past every generation's seeds (seed * 10^6 + g E, g < 10^6 / E).
+    fresh = int(loop.seed) * 1_000_000 + 500_000
+    mine = crn_returns(found.policy, scenario, episodes, fresh)
+    ref = crn_returns(start, scenario, episodes, fresh)
+    keep = float(np.mean(mine - ref)) > 0
+    return SearchResult(
+        policy=found.policy if keep else start,
+        generations=found.generations,
+        episodes=found.episodes + 2 * episodes,
+        agent_steps=found.agent_steps + 2 * episodes * scenario.max_steps * scenario.num_agents,
+        wall_seconds=found.wall_seconds,
+        curve_path=found.curve_path,
     )
 
 
@@ -155,16 +233,10 @@ def search_feedback(
     episodes of the central env, exactly as :func:`search_agent_gains` does for
     per-agent gains (same curve file, same seeding, same checks of the options).
     """
-    cma = _prepare(
-        scenario,
-        "scalar",
-        "feedback search (a central scalar gain)",
-        budget_seconds=budget_seconds,
-        episodes_per_generation=episodes_per_generation,
-        sigma0=sigma0,
-        seed=seed,
-        max_generations=max_generations,
+    loop = _Loop(
+        budget_seconds, episodes_per_generation, seed, max_generations, out_dir, name, progress
     )
+    cma = _prepare(scenario, "scalar", "feedback search (a central scalar gain)", loop, sigma0)
     n = scenario.num_agents
     start = np.array([np.log(n / (2.0 * (n - 1))), 1.0, 0.0])
     bounds = np.array([[-10.0, 10.0], [0.0, 3.0], [-5.0, 5.0]])
@@ -173,18 +245,20 @@ def search_feedback(
         opt,
         lambda th, label: EstimateFeedback(scenario, th, name=label),
         scenario,
+        loop,
         multi_agent=False,
-        budget_seconds=budget_seconds,
-        episodes_per_generation=episodes_per_generation,
-        seed=seed,
-        max_generations=max_generations,
-        out_dir=out_dir,
-        name=name,
-        progress=progress,
     )
 
 
-def _prepare(scenario: Scenario, action_mode: str, what: str, **options: Any) -> Any:
+def _prepare(
+    scenario: Scenario,
+    action_mode: str,
+    what: str,
+    loop: _Loop,
+    sigma0: Any,
+    population: Any = None,
+    select_episodes: Any = 0,
+) -> Any:
     """The ``cmaes.CMA`` class, after the checks both searches share: the
     scenario's action mode and :func:`_check_options`."""
     try:
@@ -197,8 +271,16 @@ def _prepare(scenario: Scenario, action_mode: str, what: str, **options: Any) ->
         raise ValueError(
             f"{what} needs action_mode={action_mode!r}, found {scenario.action_mode!r}"
         )
-    _check_options(**options)
+    _check_options(
+        **_as_options(loop), sigma0=sigma0, population=population, select_episodes=select_episodes
+    )
     return CMA
+
+
+def _as_options(loop: _Loop) -> dict[str, Any]:
+    """The fields of ``loop`` that :func:`_check_options` checks."""
+    keys = ("budget_seconds", "episodes_per_generation", "seed", "max_generations")
+    return {k: getattr(loop, k) for k in keys}
 
 
 def _check_options(
@@ -209,6 +291,7 @@ def _check_options(
     seed: Any,
     max_generations: Any,
     population: Any = None,
+    select_episodes: Any = 0,
 ) -> None:
     """The options both searches share, checked before CMA-ES sees them (its own
     checks are bare ``assert``s, and a NaN budget would never stop the loop)."""
@@ -233,94 +316,84 @@ def _check_options(
     if population is not None:
         # Below 4 CMA-ES has one parent and divides by a zero rank-mu rate.
         integer("population", population, 4)
+    integer("select_episodes", select_episodes, 0)
 
 
 def _run_cma(
     opt: Any,
     make_policy: Callable[[np.ndarray, str], Policy],
     scenario: Scenario,
+    loop: _Loop,
     *,
     multi_agent: bool,
-    budget_seconds: float,
-    episodes_per_generation: int,
-    seed: int,
-    max_generations: int | None,
-    out_dir: Path | None,
-    name: str,
-    progress: bool = False,
 ) -> SearchResult:
     """The CMA-ES loop both searches share (module docstring: common episodes per
     generation, fresh seeds per generation, the CMA-ES mean as the result).
 
     ``make_policy(x, label)`` turns a search point into a policy; each generation
     plays every candidate and the current mean on the same episodes and appends
-    the mean's returns to the learning curve.  ``progress`` draws a
+    the mean's returns to the learning curve.  ``loop.progress`` draws a
     ``search (budget)`` bar in seconds on stderr.
     """
     from training.progress import progress_bar
-    from training.stats import cvar
 
+    budget, n_ep = float(loop.budget_seconds), loop.episodes_per_generation
     bar = progress_bar(
-        float(budget_seconds) if np.isfinite(budget_seconds) else None,
+        budget if np.isfinite(budget) else None,
         desc="search (budget)",
         unit="s",
-        disable=not progress,
+        disable=not loop.progress,
         bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}{postfix}]",
     )
-
-    curve = _curve_file(out_dir)
+    curve = _curve_file(loop.out_dir)
     steps_per_episode = scenario.max_steps * (scenario.num_agents if multi_agent else 1)
     t0 = time.perf_counter()
     gen = episodes = 0
-
-    def returns(policy: Policy, ep_seed: int) -> np.ndarray:
-        return rollout(
-            policy,
-            scenario,
-            episodes=episodes_per_generation,
-            seed=ep_seed,
-            num_envs=episodes_per_generation,
-            multi_agent=multi_agent,
-        ).returns
-
     while True:
-        ep_seed = int(seed) * 1_000_000 + gen * episodes_per_generation
+        ep_seed = int(loop.seed) * 1_000_000 + gen * n_ep
         sols = []
         for _ in range(opt.population_size):
             x = opt.ask()
+            ret = crn_returns(
+                make_policy(x, "candidate"), scenario, n_ep, ep_seed, multi_agent=multi_agent
+            )
             # CMA-ES minimises; a non-finite mean (overflow) ranks last.
-            value = -float(np.mean(returns(make_policy(x, "candidate"), ep_seed)))
+            value = -float(np.mean(ret))
             sols.append((x, value if np.isfinite(value) else 1e300))
         # The CMA-ES mean on the same episodes: the learning curve of the result.
-        mean_ret = returns(make_policy(opt.mean, "mean"), ep_seed)
+        mean_ret = crn_returns(
+            make_policy(opt.mean, "mean"), scenario, n_ep, ep_seed, multi_agent=multi_agent
+        )
         opt.tell(sols)
         gen += 1
-        episodes += episodes_per_generation * (opt.population_size + 1)
+        episodes += n_ep * (opt.population_size + 1)
         wall = time.perf_counter() - t0
-        if curve is not None:
-            with open(curve, "a", newline="") as fh:
-                csv.writer(fh).writerow(
-                    (
-                        episodes * steps_per_episode,
-                        wall,
-                        float(np.mean(mean_ret)),
-                        float(np.median(mean_ret)),
-                        cvar(mean_ret, 0.95),
-                    )
-                )
-        bar.update(min(wall, float(budget_seconds)) - bar.n)
+        _append_curve(curve, episodes * steps_per_episode, wall, mean_ret)
+        bar.update(min(wall, budget) - bar.n)
         bar.set_postfix_str(f"{gen} generations", refresh=False)
-        if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
+        if wall > budget or (loop.max_generations is not None and gen >= loop.max_generations):
             break
     bar.close()
     return SearchResult(
-        policy=make_policy(opt.mean, name),
+        policy=make_policy(opt.mean, loop.name),
         generations=gen,
         episodes=episodes,
         agent_steps=episodes * steps_per_episode,
         wall_seconds=time.perf_counter() - t0,
         curve_path=curve,
     )
+
+
+def _append_curve(curve: Path | None, steps: int, wall: float, returns: np.ndarray) -> None:
+    """One learning-curve row: steps, wall seconds, mean, median and CVaR95 of ``returns``."""
+    from training.stats import cvar
+
+    if curve is None:
+        return
+    with open(curve, "a", newline="") as fh:
+        csv.writer(fh).writerow(
+            (steps, wall, float(np.mean(returns)), float(np.median(returns)), cvar(returns, 0.95))
+        )
 
 
 def _curve_file(out_dir: Path | None) -> Path | None:
