@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from training.learners.registry import learner_class
+from training.learners.sb3_algorithms import learner_class
 from training.outputs import (
     atomic_save,
     atomic_write_bytes,
