@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 
 from consensus_env.exact.engine import cached_engine
+from consensus_env.exact.optimise import CostSpec
 from consensus_env.exact.results import EMMoments, MSStability
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
@@ -112,11 +113,10 @@ def expected_cost(
     kmats = [eng.gains(np.asarray(g, dtype=float)) for g in gains]
     if not per_agent and any(np.ndim(g) for g in gains):
         raise ValueError("gains must be scalars unless per_agent=True")
-    return eng.schedule_cost(
-        kmats,
-        durations,
-        x0,
+    spec = CostSpec(
+        x0=x0,
         terminal_weight=terminal_weight,
         consensus_weight=consensus_weight,
         gain_penalty=gain_penalty,
     )
+    return spec.schedule_cost(eng, kmats, durations)
