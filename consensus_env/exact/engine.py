@@ -63,6 +63,9 @@ from consensus_env.model.noise import BoundNoise, NoiseModel
 #: Memory kept by one engine for interval operators of recursion (EM) (bytes).
 INTERVAL_CACHE_BYTES = 64 * 2**20
 
+#: Schedule costs one engine remembers (:meth:`MomentEngine.schedule_cost`).
+SCHEDULE_COST_MEMORY = 4096
+
 __all__ = ["INTERVAL_CACHE_BYTES", "MomentEngine", "cached_engine", "em_interval_matrix"]
 
 
@@ -152,6 +155,8 @@ class MomentEngine:
         # Interval operators of recursion (EM) per (gains, h, substeps), least recent first.
         self._intervals: dict[Any, np.ndarray] = {}
         self._interval_bytes = 0
+        # Schedule costs of the standard initial law, per (gains, durations, weights).
+        self._costs: dict[tuple, float] = {}
         # Pairs of channels sharing a Brownian motion (e, e'), including e = e'.
         bidx = bound.brownian_index
         pe, pf = [], []
@@ -775,10 +780,40 @@ class MomentEngine:
         + consensus_weight E||avg x(T) - avg x(0)||^2
         + gain_penalty sum_s tau_s mean_i ||K_i,s||_F^2``, propagating ``E[z z^T]``
         exactly through each segment with an augmented ``expm_multiply``.
+
+        The costs of the standard initial law (``x0=None``) are remembered per
+        schedule (:data:`SCHEDULE_COST_MEMORY` of them): the optimisers revisit
+        the same gains (a schedule search starts from the constant-gain search).
         """
         self._require_dense("schedule costs")
         if len(kmats) != len(durations):
             raise ValueError("one duration per schedule segment is needed")
+        weights = (terminal_weight, consensus_weight, gain_penalty)
+        key = None
+        if x0 is None and all(isinstance(v, float | int) for v in (*weights, *durations)):
+            key = (
+                tuple((np.shape(k), np.asarray(k, dtype=np.float64).tobytes()) for k in kmats),
+                tuple((type(v), v) for v in (*weights, *durations)),
+            )
+            if key in self._costs:
+                return self._costs[key]
+        value = self._schedule_cost(kmats, durations, x0, *weights)
+        if key is not None:
+            if len(self._costs) >= SCHEDULE_COST_MEMORY:
+                self._costs.clear()
+            self._costs[key] = value
+        return value
+
+    def _schedule_cost(
+        self,
+        kmats: Sequence[np.ndarray],
+        durations: Sequence[float],
+        x0: Any,
+        terminal_weight: float,
+        consensus_weight: float,
+        gain_penalty: float,
+    ) -> float:
+        """The body of :meth:`schedule_cost` (no memory)."""
         d, dim = self.d, self.D
         vec = self.initial_z_moment(x0).reshape(-1)
         w = np.zeros((dim, dim))
