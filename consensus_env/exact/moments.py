@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.exact.engine import cached_engine
+from consensus_env.exact.engine import MomentEngine, cached_engine
 from consensus_env.exact.optimise import CostSpec
 from consensus_env.exact.results import EMMoments, MSStability
 from consensus_env.model.network import Network
@@ -28,67 +28,78 @@ __all__ = [
 ]
 
 
+_GAIN_OPTIONS = frozenset({"gain_matrix", "state_dim"})
+
+
+def _query(
+    function: str, network: Network, noise: Any, gain: Any, options: dict[str, Any], x0: bool
+) -> tuple[MomentEngine, np.ndarray, Any]:
+    """The engine, the gains ``K_i`` (N, n, n) and ``x0`` of one call of ``function``.
+
+    ``options`` holds ``gain_matrix`` (instead of ``gain``), ``state_dim``
+    (default 1) and, where ``x0`` is taken, the initial states (default
+    ``None``: i.i.d. standard normal, as in :func:`~consensus_env.sim.dynamics.simulate`).
+    """
+    allowed = _GAIN_OPTIONS | {"x0"} if x0 else _GAIN_OPTIONS
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise TypeError(
+            f"{function}() got unexpected keyword arguments {unknown}; it takes {sorted(allowed)}"
+        )
+    eng = cached_engine(network, noise, options.get("state_dim", 1))
+    return eng, eng.gains(gain, options.get("gain_matrix")), options.get("x0")
+
+
 def em_second_moment(
     network: Network,
     noise: NoiseModel | BoundNoise,
     gain: Any = None,
     *,
-    gain_matrix: Any = None,
-    state_dim: int = 1,
-    x0: Any = None,
     h: float,
     steps: int,
+    **options: Any,
 ) -> EMMoments:
     """Exact ``E||delta_k||^2`` and ``E||avg_k - avg_0||^2`` of the Euler-Maruyama chain.
 
-    Recursion (EM) of the module docstring: the expectation of exactly what
-    :func:`~consensus_env.sim.dynamics.simulate` computes with ``dt = h``
-    (``x0=None``: i.i.d. standard normal initial states as in ``simulate``).
+    Recursion (EM) of :mod:`consensus_env.exact.engine`: the expectation of exactly what
+    :func:`~consensus_env.sim.dynamics.simulate` computes with ``dt = h``.
+    ``**options``: ``gain_matrix``, ``state_dim``, ``x0`` (:func:`_query`).
     """
-    eng = cached_engine(network, noise, state_dim)
-    return eng.em_moments(eng.gains(gain, gain_matrix), x0, float(h), int(steps))
+    eng, kmat, x0 = _query("em_second_moment", network, noise, gain, options, x0=True)
+    return eng.em_moments(kmat, x0, float(h), int(steps))
 
 
 def expected_disagreement(
-    network: Network,
-    noise: NoiseModel | BoundNoise,
-    times: Any,
-    gain: Any = None,
-    *,
-    gain_matrix: Any = None,
-    state_dim: int = 1,
-    x0: Any = None,
+    network: Network, noise: NoiseModel | BoundNoise, times: Any, gain: Any = None, **options: Any
 ) -> np.ndarray:
-    """Exact ``E||delta(t)||^2`` of the SDE at ``times``, from (M)."""
-    eng = cached_engine(network, noise, state_dim)
-    return eng.msd(eng.gains(gain, gain_matrix), times, x0)
+    """Exact ``E||delta(t)||^2`` of the SDE at ``times``, from (M).
+
+    ``**options``: ``gain_matrix``, ``state_dim``, ``x0`` (:func:`_query`).
+    """
+    eng, kmat, x0 = _query("expected_disagreement", network, noise, gain, options, x0=True)
+    return eng.msd(kmat, times, x0)
 
 
 def ms_decay_rate(
-    network: Network,
-    noise: NoiseModel | BoundNoise,
-    gain: Any = None,
-    *,
-    gain_matrix: Any = None,
-    state_dim: int = 1,
+    network: Network, noise: NoiseModel | BoundNoise, gain: Any = None, **options: Any
 ) -> MSStability:
-    """Exact m.s. stability and decay rate (spectral abscissa of the ``P`` generator)."""
-    eng = cached_engine(network, noise, state_dim)
-    return eng.stability(eng.gains(gain, gain_matrix))
+    """Exact m.s. stability and decay rate (spectral abscissa of the ``P`` generator).
+
+    ``**options``: ``gain_matrix``, ``state_dim`` (:func:`_query`).
+    """
+    eng, kmat, _ = _query("ms_decay_rate", network, noise, gain, options, x0=False)
+    return eng.stability(kmat)
 
 
 def consensus_value_error(
-    network: Network,
-    noise: NoiseModel | BoundNoise,
-    gain: Any = None,
-    *,
-    gain_matrix: Any = None,
-    state_dim: int = 1,
-    x0: Any = None,
+    network: Network, noise: NoiseModel | BoundNoise, gain: Any = None, **options: Any
 ) -> float:
-    """Exact ``E||x* - avg x(0)||^2`` (see :meth:`MomentEngine.consensus_value_error`)."""
-    eng = cached_engine(network, noise, state_dim)
-    return eng.consensus_value_error(eng.gains(gain, gain_matrix), x0)
+    """Exact ``E||x* - avg x(0)||^2`` (see :meth:`MomentEngine.consensus_value_error`).
+
+    ``**options``: ``gain_matrix``, ``state_dim``, ``x0`` (:func:`_query`).
+    """
+    eng, kmat, x0 = _query("consensus_value_error", network, noise, gain, options, x0=True)
+    return eng.consensus_value_error(kmat, x0)
 
 
 def expected_cost(
