@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -21,5 +22,37 @@ def interrupt_at() -> Callable[[int], Any]:
                 return True
 
         return Interrupt()
+
+    return make
+
+
+@pytest.fixture
+def tiny_mappo() -> dict[str, int]:
+    """MAPPOConfig fields of a run of two batches: 10 episodes a batch of 50 frames, one
+    epoch of two minibatches, a 6-episode evaluation after every batch."""
+    return dict(
+        total_frames=100,
+        num_envs=10,
+        frames_per_batch=50,
+        minibatch_size=25,
+        num_epochs=1,
+        eval_every=50,
+        eval_episodes=6,
+    )
+
+
+@pytest.fixture
+def train_config() -> Callable[..., Any]:
+    """A factory of small SB3 runs: ``make(out, hp_text, **fields)`` writes the
+    hyperparameter file ``hp.yml`` beside ``out`` and returns the TrainConfig of a
+    run into ``out`` with 4 envs and no progress bar (``fields`` override them)."""
+    from training.learners.sb3 import TrainConfig
+
+    def make(out: Path, hp_text: str, **fields: Any) -> TrainConfig:
+        hp = out.parent / "hp.yml"
+        hp.parent.mkdir(parents=True, exist_ok=True)
+        hp.write_text(hp_text)
+        base = {"hyperparams": hp, "out_dir": out, "n_envs": 4, "progress_bar": False}
+        return TrainConfig(**{**base, **fields})
 
     return make

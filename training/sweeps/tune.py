@@ -201,36 +201,51 @@ def tune_execute(
     try:  # a request no node can satisfy would be queued forever
         check_cluster_fits(spec.runs if opts.search != "grid" else pending, cluster_nodes())
         with quiet_tune():
-            return _fit(spec, pending, out, before, opts, progress)
+            previous = experiments(out)
+            grid, pending = _restore(previous, out, pending, before, opts)
+            if grid is not None and (opts.search != "grid" or not pending):
+                return grid
+            name = "tune" if not previous else f"tune-{len(previous) + 1}"
+            return _new_experiment(name, spec, pending, out, opts, progress, grid)
     finally:
         if started:
             ray.shutdown()
 
 
-def _fit(
+def _restore(
+    previous: list[Path],
+    out: Path,
+    pending: list[Run],
+    before: dict[str, int | None],
+    opts: SweepOptions,
+) -> tuple[Any, list[Run]]:
+    """With ``opts.resume``: the ResultGrid of the restored last experiment of
+    ``previous`` (errored trials restarted) and the pending runs it did not run
+    again; else ``(None, pending)``."""
+    if not (opts.resume and previous and tune.Tuner.can_restore(str(previous[-1].resolve()))):
+        return None, pending
+    tuner = tune.Tuner.restore(
+        str(previous[-1].resolve()),
+        trainable=tune.with_resources(_tune_trainable, _resources),
+        restart_errored=True,
+    )
+    grid = tuner.fit()
+    # Runs the restored experiment did not run again (not in it, or whose
+    # folder was removed after it finished) go to a new experiment.
+    return grid, [r for r in pending if not _ran(out, r, before)]
+
+
+def _new_experiment(
+    name: str,
     spec: SweepSpec,
     pending: list[Run],
     out: Path,
-    before: dict[str, int | None],
     opts: SweepOptions,
     progress: Any,
+    grid: Any,
 ) -> Any:
-    """Restore the last experiment (``opts.resume``), then run what is left in a new one."""
-    grid = None
-    previous = experiments(out)
-    if opts.resume and previous and tune.Tuner.can_restore(str(previous[-1].resolve())):
-        tuner = tune.Tuner.restore(
-            str(previous[-1].resolve()),
-            trainable=tune.with_resources(_tune_trainable, _resources),
-            restart_errored=True,
-        )
-        grid = tuner.fit()
-        # Runs the restored experiment did not run again (not in it, or whose
-        # folder was removed after it finished) go to a new experiment.
-        pending = [r for r in pending if not _ran(out, r, before)]
-        if opts.search != "grid" or not pending:
-            return grid
-    name = "tune" if not previous else f"tune-{len(previous) + 1}"
+    """Run ``pending`` (or the search) as the new Tune experiment ``name`` under
+    ``out``; ``grid`` (the restored experiment's results) when nothing is left to run."""
     common = {"out": str(out.resolve()), "cwd": os.getcwd()}
     if opts.search == "grid":
         if not pending:

@@ -13,20 +13,11 @@ pytest.importorskip("torchrl")
 from training.learners.mappo import MAPPOConfig, load_mappo_policy, mappo_config, train_mappo
 
 FAST = dict(horizon=0.5, control_interval=0.1, substeps=5)
-TINY = dict(
-    total_frames=100,
-    num_envs=10,
-    frames_per_batch=50,
-    minibatch_size=25,
-    num_epochs=1,
-    eval_every=50,
-    eval_episodes=6,
-)
 
 
-def test_train_save_load_play(tmp_path):
+def test_train_save_load_play(tmp_path, tiny_mappo):
     sc = get_scenario("hetero_ring10", **FAST)
-    res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path, **TINY))
+    res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path, **tiny_mappo))
     assert res.frames == 100 and res.agent_steps == 1000
     assert (tmp_path / "policy.json").exists() and (tmp_path / "learning_curve.csv").exists()
     pol = load_mappo_policy(res.model_path)
@@ -35,7 +26,7 @@ def test_train_save_load_play(tmp_path):
     np.testing.assert_array_equal(r1.returns, r2.returns)  # deterministic actor mean
     assert r1.gains.shape == (4, sc.max_steps, 10)
     # Same seed, same weights (the run is reproducible).
-    again = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path / "again", **TINY))
+    again = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path / "again", **tiny_mappo))
     r3 = rollout(load_mappo_policy(again.model_path), sc, episodes=4, seed=0, multi_agent=True)
     np.testing.assert_array_equal(r1.returns, r3.returns)  # bit for bit
 
@@ -81,7 +72,7 @@ def test_cli_train_mappo(tmp_path):
     assert rc == 0 and (tmp_path / "run" / "mappo.pt").exists()
 
 
-def test_evaluation_matches_the_harness_and_state_critic(tmp_path):
+def test_evaluation_matches_the_harness_and_state_critic(tmp_path, tiny_mappo):
     """The in-training evaluation is the harness's rollout on episodes seed + 10_000 + j."""
     import json
 
@@ -92,7 +83,7 @@ def test_evaluation_matches_the_harness_and_state_critic(tmp_path):
         seed=3,
         critic_input="state",
         env_kwargs={"link_stats": True, "agent_id": True, "reward_scope": "local"},
-        **TINY,
+        **tiny_mappo,
     )
     res = train_mappo(cfg)
     assert res.model_path.name == "best_mappo.pt"
@@ -112,9 +103,9 @@ def test_batched_config_errors():
         MAPPOConfig(eval_every=-1).validate()
 
 
-def test_gnn_actor_trains_saves_and_plays(tmp_path):
+def test_gnn_actor_trains_saves_and_plays(tmp_path, tiny_mappo):
     sc = get_scenario("hetero_ring10", **FAST)
-    res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path, actor="gnn", **TINY))
+    res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path, actor="gnn", **tiny_mappo))
     pol = load_mappo_policy(res.model_path)
     r1 = rollout(pol, sc, episodes=3, seed=0, multi_agent=True)
     assert r1.gains.shape == (3, sc.max_steps, 10)
@@ -128,4 +119,6 @@ def test_gnn_actor_trains_saves_and_plays(tmp_path):
         **FAST,
     )
     with pytest.raises(ValueError, match="fixed graph"):
-        train_mappo(MAPPOConfig(scenario=redrawn, out_dir=tmp_path / "r", actor="gnn", **TINY))
+        train_mappo(
+            MAPPOConfig(scenario=redrawn, out_dir=tmp_path / "r", actor="gnn", **tiny_mappo)
+        )

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -22,23 +23,16 @@ consensus_env/GainTuning-v0:
 """
 
 
-def _cfg(out: Path, **kw) -> TrainConfig:
-    # Reward normalisation on, so that resume must restore VecNormalize's returns too.
-    hp = out.parent / "hp.yml"
-    hp.parent.mkdir(parents=True, exist_ok=True)
-    hp.write_text(HP)
-    base = dict(
-        hyperparams=hp,
-        out_dir=out,
-        total_timesteps=800,
-        n_envs=4,
-        checkpoint_every=200,
-        eval_every=0,
-        progress_bar=False,
-        seed=7,
-    )
-    base.update(kw)
-    return TrainConfig(**base)
+@pytest.fixture
+def cfg(train_config) -> Callable[..., TrainConfig]:
+    """``cfg(out, **fields)``: 800 steps of PPO, checkpoints every 200, seed 7."""
+
+    def make(out: Path, **kw) -> TrainConfig:
+        # Reward normalisation on, so that resume must restore VecNormalize's returns too.
+        base = dict(total_timesteps=800, checkpoint_every=200, eval_every=0, seed=7)
+        return train_config(out, HP, **{**base, **kw})
+
+    return make
 
 
 def _params(path: Path) -> list[torch.Tensor]:
@@ -46,19 +40,19 @@ def _params(path: Path) -> list[torch.Tensor]:
     return [p.detach().clone() for p in model.policy.parameters()]
 
 
-def test_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at) -> None:
-    full = train(_cfg(tmp_path / "full"))
+def test_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at, cfg) -> None:
+    full = train(cfg(tmp_path / "full"))
     assert full.timesteps == 800
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut"), callbacks=[interrupt_at(500)])
+        train(cfg(tmp_path / "cut"), callbacks=[interrupt_at(500)])
     ckpts = sorted((tmp_path / "cut" / "checkpoints").iterdir())
     assert ckpts, "a checkpoint was written before the interruption"
-    resumed = train(_cfg(tmp_path / "cut"), resume=True)
+    resumed = train(cfg(tmp_path / "cut"), resume=True)
     assert resumed.timesteps == 800  # the step counter continued
     for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
     # A different seed gives a different policy (the comparison can fail).
-    other = train(_cfg(tmp_path / "other", seed=8))
+    other = train(cfg(tmp_path / "other", seed=8))
     diffs = [
         float((a - b).abs().max())
         for a, b in zip(_params(full.model_path), _params(other.model_path), strict=True)
@@ -77,14 +71,14 @@ consensus_env/GainTuning-v0:
 """
 
 
-def test_sac_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at) -> None:
+def test_sac_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at, cfg) -> None:
     hp = tmp_path / "sac.yml"
     hp.write_text(SAC_HP)
     kw = dict(algo="sac", hyperparams=hp, total_timesteps=200, n_envs=2, checkpoint_every=40)
-    full = train(_cfg(tmp_path / "full", **kw))
+    full = train(cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(130)])
-    resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
+        train(cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(130)])
+    resumed = train(cfg(tmp_path / "cut", **kw), resume=True)
     assert resumed.timesteps == full.timesteps
     a = load_checkpoint_model("sac", full.model_path).policy.parameters()
     b = load_checkpoint_model("sac", resumed.model_path).policy.parameters()
@@ -92,13 +86,13 @@ def test_sac_resume_equals_uninterrupted_run(tmp_path: Path, interrupt_at) -> No
         torch.testing.assert_close(x, y, rtol=0, atol=0)
 
 
-def test_bad_inputs(tmp_path: Path) -> None:
+def test_bad_inputs(tmp_path: Path, cfg) -> None:
     with pytest.raises(ValueError, match="unknown algorithm"):
-        train(_cfg(tmp_path, algo="dqn"))
+        train(cfg(tmp_path, algo="dqn"))
     with pytest.raises(ValueError, match="unknown env id"):
-        train(_cfg(tmp_path, env_id="CartPole-v1"))
+        train(cfg(tmp_path, env_id="CartPole-v1"))
     with pytest.raises(FileNotFoundError, match="no complete checkpoint"):
-        train(_cfg(tmp_path / "empty"), resume=True)
+        train(cfg(tmp_path / "empty"), resume=True)
     with pytest.raises(FileNotFoundError, match="not found"):
         load_checkpoint_model("ppo", tmp_path / "missing.zip")
     bad = tmp_path / "corrupt.zip"
@@ -127,7 +121,7 @@ def test_policy_kwargs_parsed_not_evaluated() -> None:
     assert np.isfinite(hp["learning_rate"])
 
 
-def test_frame_stack_training_resume_and_playback(tmp_path: Path, interrupt_at) -> None:
+def test_frame_stack_training_resume_and_playback(tmp_path: Path, interrupt_at, cfg) -> None:
     """RL Zoo's frame_stack: training stacks normalised observations; resume stays
     exact; the evaluation policy reproduces the training env's stacked inputs."""
     from stable_baselines3.common.vec_env import VecFrameStack
@@ -140,10 +134,10 @@ def test_frame_stack_training_resume_and_playback(tmp_path: Path, interrupt_at) 
     hp = tmp_path / "fs.yml"
     hp.write_text(HP + "  frame_stack: 3\n")
     kw = dict(hyperparams=hp)
-    full = train(_cfg(tmp_path / "full", **kw))
+    full = train(cfg(tmp_path / "full", **kw))
     with pytest.raises(KeyboardInterrupt):
-        train(_cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(500)])
-    resumed = train(_cfg(tmp_path / "cut", **kw), resume=True)
+        train(cfg(tmp_path / "cut", **kw), callbacks=[interrupt_at(500)])
+    resumed = train(cfg(tmp_path / "cut", **kw), resume=True)
     for a, b in zip(_params(full.model_path), _params(resumed.model_path), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)
 
