@@ -85,21 +85,14 @@ def test_evaluate_one_episode_writes_no_nan(tmp_path: Path) -> None:
     assert data["policies"][1]["return_ci"] is None
 
 
-def test_mappo_weights_on_another_graph_are_refused_by_name(tmp_path: Path) -> None:
+def test_mappo_weights_on_another_graph_are_refused_by_name(tmp_path: Path, tiny_mappo) -> None:
     pytest.importorskip("torchrl")
     from consensus_env.scenario.spec import get_scenario
     from training.evaluate import rollout
     from training.learners.mappo import MAPPOConfig, load_mappo_policy, train_mappo
 
     fast = dict(horizon=0.5, control_interval=0.1, substeps=5)
-    tiny = dict(
-        total_frames=50,
-        num_envs=5,
-        frames_per_batch=50,
-        minibatch_size=25,
-        num_epochs=1,
-        eval_every=0,
-    )
+    tiny = {**tiny_mappo, "total_frames": 50, "num_envs": 5, "eval_every": 0}
     sc = get_scenario("hetero_ring10", **fast)
     res = train_mappo(MAPPOConfig(scenario=sc, out_dir=tmp_path / "m", **tiny))
     pol = load_mappo_policy(res.model_path)

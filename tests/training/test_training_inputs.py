@@ -9,7 +9,7 @@ import pytest
 from consensus_env.scenario.spec import get_scenario
 from training.cli import main
 from training.hyperparams import load_hyperparams
-from training.learners.sb3 import TrainConfig, train
+from training.learners.sb3 import TrainConfig, TrainResult, train
 
 ENV = "consensus_env/GainTuning-v0"
 FAST = {"horizon": 1.0, "substeps": 2}
@@ -61,15 +61,10 @@ def test_sb3_assertion_becomes_a_clear_error(tmp_path: Path) -> None:
     assert not (tmp_path / "r").exists()  # the claim was undone
 
 
-def test_missing_vecnormalize_is_an_error(tmp_path: Path) -> None:
-    from training.compare.run import load_rl_policy
-
-    hp = _hp(
-        tmp_path,
-        'policy: MlpPolicy\nnormalize: "dict(norm_obs=True, norm_reward=False)"\n'
-        "n_steps: 16\nbatch_size: 32\nn_epochs: 1",
-    )
-    res = train(
+def _tiny_run(tmp_path: Path, hp_body: str) -> TrainResult:
+    """32 steps of PPO in 2 envs of the fast ring10 (settings ``hp_body``) into ``r``."""
+    hp = _hp(tmp_path, hp_body)
+    return train(
         TrainConfig(
             hyperparams=hp,
             out_dir=tmp_path / "r",
@@ -79,6 +74,16 @@ def test_missing_vecnormalize_is_an_error(tmp_path: Path) -> None:
             progress_bar=False,
             scenario={"preset": "ring10", **FAST},
         )
+    )
+
+
+def test_missing_vecnormalize_is_an_error(tmp_path: Path) -> None:
+    from training.compare.run import load_rl_policy
+
+    res = _tiny_run(
+        tmp_path,
+        'policy: MlpPolicy\nnormalize: "dict(norm_obs=True, norm_reward=False)"\n'
+        "n_steps: 16\nbatch_size: 32\nn_epochs: 1",
     )
     sc = get_scenario("ring10", **FAST)
     load_rl_policy(res.model_path, res.vecnormalize_path, sc)
@@ -104,17 +109,7 @@ def test_cli_os_errors_name_the_path(tmp_path: Path, capsys) -> None:
 def test_model_on_another_scenario_is_a_clear_error(tmp_path: Path) -> None:
     from training.compare.run import load_rl_policy
 
-    res = train(
-        TrainConfig(
-            out_dir=tmp_path / "r",
-            n_envs=2,
-            total_timesteps=32,
-            eval_every=0,
-            progress_bar=False,
-            scenario={"preset": "ring10", **FAST},
-            hyperparams=_hp(tmp_path, "policy: MlpPolicy\nn_steps: 16\nbatch_size: 32"),
-        )
-    )
+    res = _tiny_run(tmp_path, "policy: MlpPolicy\nn_steps: 16\nbatch_size: 32")
     other = get_scenario("ring10", action_mode="matrix", state_dim=2, **FAST)
     with pytest.raises(ValueError, match="evaluate it on the scenario it was trained on"):
         load_rl_policy(res.model_path, None, other)
