@@ -12,9 +12,9 @@ naming the argument, the expectation and what was found.
 from __future__ import annotations
 
 import sys
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -25,6 +25,7 @@ from consensus_env.sim.streams import NormalStream
 
 __all__ = [
     "IntervalCall",
+    "IntervalOptions",
     "all_finite",
     "check_interval",
     "check_real_array",
@@ -161,14 +162,20 @@ def _host(ops: Ops, a: Any) -> Any:
     return ops.to_numpy(a) if is_torch_tensor(a) else a
 
 
-def _check_state(x: Any, native: bool, num_agents: int, n: int) -> Any:
+def _three_axes(a: Any, native: bool, tail: tuple[int, int], what: str, spelt: str) -> Any:
+    """``a`` (as numpy unless ``native``) of shape ``(*, *tail)``, else a ``ValueError``."""
     if not native:
-        x = np.asarray(x)
-    if x.ndim != 3 or tuple(x.shape[1:]) != (num_agents, n):
-        raise ValueError(
-            f"state must have shape (batch, N, n) = (batch, {num_agents}, {n}), "
-            f"found {tuple(x.shape)}"
-        )
+        a = np.asarray(a)
+    if a.ndim != 3 or tuple(a.shape[1:]) != tail:
+        raise ValueError(f"{what} must have shape {spelt}, found {tuple(a.shape)}")
+    return a
+
+
+def _check_state(x: Any, native: bool, num_agents: int, n: int) -> Any:
+    """The state, ``(batch, N, n)`` real with ``batch >= 1``."""
+    x = _three_axes(
+        x, native, (num_agents, n), "state", f"(batch, N, n) = (batch, {num_agents}, {n})"
+    )
     check_real_array(x, "state")
     if x.shape[0] == 0:
         raise ValueError("state must hold at least one path (batch >= 1), found batch 0")
@@ -189,13 +196,8 @@ def _check_normals(
             )
         stream, substeps, chunks = normals, normals.substeps, iter(normals)
     else:
-        if not native:
-            normals = np.asarray(normals)
-        if normals.ndim != 3 or tuple(normals.shape[1:]) != (batch, num_brownian):
-            raise ValueError(
-                f"normals must have shape (substeps, batch, C) = (S, {batch}, "
-                f"{num_brownian}), found {tuple(normals.shape)}"
-            )
+        spelt = f"(substeps, batch, C) = (S, {batch}, {num_brownian})"
+        normals = _three_axes(normals, native, (batch, num_brownian), "normals", spelt)
         substeps, chunks = normals.shape[0], iter((normals,))
     if not native and not ops.host_arrays:
         chunks = (ops.from_numpy(c) for c in chunks)
@@ -232,20 +234,30 @@ def _check_channel_weight(
     return cw
 
 
+class IntervalOptions(TypedDict, total=False):
+    """The keyword options of :meth:`ConsensusSDE.integrate` and :meth:`ConsensusSDE.step`."""
+
+    gain: Any
+    gain_matrix: Any
+    noise_scale: Any
+    drive: Any
+    measure: bool
+    channel_weight: Any
+
+
 def check_interval(
-    sde: Any,
-    x: Any,
-    dt: float,
-    normals: Any,
-    *,
-    gain: Any,
-    gain_matrix: Any,
-    noise_scale: Any,
-    drive: Any,
-    measure: bool,
-    channel_weight: Any,
+    sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
 ) -> IntervalCall:
     """Check and normalise one :meth:`ConsensusSDE.integrate` call on ``sde``."""
+    unknown = sorted(set(options) - set(IntervalOptions.__annotations__))
+    if unknown:
+        raise TypeError(
+            f"integrate() got unexpected keyword argument(s) {', '.join(unknown)}; it takes "
+            f"{', '.join(IntervalOptions.__annotations__)}"
+        )
+    gain, gain_matrix = options.get("gain"), options.get("gain_matrix")
+    noise_scale, drive = options.get("noise_scale"), options.get("drive")
+    measure = options.get("measure", False)
     ops, net = sde.ops, sde.network
     stream = isinstance(normals, NormalStream)
     arrays = {"x": x, "normals": None if stream else normals, "gain": gain}
@@ -276,7 +288,9 @@ def check_interval(
             f"drive must be finite with the state's shape {tuple(x.shape)}, found "
             f"{tuple(np.shape(drive))}"
         )
-    cw = _check_channel_weight(ops, sde.dtype, batch, net.num_channels, channel_weight)
+    cw = _check_channel_weight(
+        ops, sde.dtype, batch, net.num_channels, options.get("channel_weight")
+    )
     if kind != "scalar" and not ops.supports_gain_matrix:
         raise ValueError(
             f"backend={ops.name!r} covers scalar gains (common, per path or per agent); "

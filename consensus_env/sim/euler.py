@@ -73,11 +73,11 @@ def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Calla
         # device generators: each substep's normals go into one fixed buffer
         # that the substeps read in place (no per-substep views).
         buf, draw = stream.native_buffer()
-        run = lay.split_substep(state, w.rel, w.v, flow, kf * sqrt_h, sig, kf * h, normals=buf)
+        run = lay.split_substep(w, flow, (kf * sqrt_h, sig, kf * h), normals=buf)
         w.bound = lambda: run(call.substeps, draw)
         return None
     if w.folded:
-        fused = lay.split_substep(state, w.rel, w.v, flow, kf * sqrt_h, sig, kf * h)
+        fused = lay.split_substep(w, flow, (kf * sqrt_h, sig, kf * h))
         if push is None:
             return fused  # x += sum_e a_e sigma_e sqrt(h) r_e z_e k - h k L x
 

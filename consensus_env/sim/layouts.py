@@ -161,20 +161,17 @@ class DenseLayout(Layout):
         self.ops.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
 
     def split_substep(
-        self,
-        state: Any,
-        rel: Any,
-        v: Any,
-        flow: Any,
-        noise_scale: float,
-        sigma: np.ndarray,
-        flow_scale: float,
+        self, bufs: Any, flow: Any, scales: tuple[float, np.ndarray, float]
     ) -> Callable[[Any], None]:
         """One split-form substep on fixed buffers, as a function of the channel normals.
 
-        ``rel = x D``; ``rel *= z``; ``x += rel @ S - flow_scale x L`` with
-        ``S = noise_scale a_e sigma_e`` (channels -> receivers).
+        ``bufs`` holds the ``state``, ``rel`` and ``v`` buffers; ``scales`` is
+        ``(noise_scale, sigma, flow_scale)``.  ``rel = x D``; ``rel *= z``;
+        ``x += rel @ S - flow_scale x L`` with ``S = noise_scale a_e sigma_e``
+        (channels -> receivers).
         """
+        state, rel, v = bufs.state, bufs.rel, bufs.v
+        noise_scale, sigma, flow_scale = scales
         ops, diff, expand = self.ops, self._diff, self.expand
         noise_op = self.scatter_operator(noise_scale, sigma)
         flow_op = self.flow_operator(flow_scale)
@@ -280,17 +277,13 @@ class SparseLayout(Layout):
         self.ops.spmm(op, incr.reshape(e, n * b), out.reshape(out.shape[0], n * b))
 
     def split_substep(
-        self,
-        state: Any,
-        rel: Any,
-        v: Any,
-        flow: Any,
-        noise_scale: float,
-        sigma: np.ndarray,
-        flow_scale: float,
-        normals: Any = None,
+        self, bufs: Any, flow: Any, scales: tuple[float, np.ndarray, float], normals: Any = None
     ) -> Callable[..., None]:
         """One split-form substep on fixed buffers, as a function of the channel normals.
+
+        ``bufs`` holds the ``state`` and ``rel`` buffers; ``scales`` is
+        ``(noise_scale, sigma, flow_scale)``; ``flow`` is unused (the flow
+        comes out of the stacked product below).
 
         With ``normals`` (torch: the ``(E, B)`` buffer that ``draw()`` refills)
         it returns ``run(count, draw)`` instead, which runs ``count`` substeps,
@@ -305,9 +298,10 @@ class SparseLayout(Layout):
         unless they are all equal), which torch runs faster than its sparse CSR
         product or, on small graphs, a dense ``addmm``.
         """
+        state, e = bufs.state, bufs.rel.shape[0]
+        noise_scale, sigma, flow_scale = scales
         noise_op = self.scatter_operator(noise_scale, sigma)
         m, n, b = state.shape
-        e = rel.shape[0]
 
         def build() -> Any:
             eye = sp.eye(m, dtype=self.dtype, format="csr")

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Unpack
 
 import numpy as np
 
@@ -214,17 +214,7 @@ class ConsensusSDE:
 
     # ------------------------------------------------------------ integrate
     def integrate(
-        self,
-        x: Any,
-        dt: float,
-        normals: Any,
-        *,
-        gain: GainLike | None = None,
-        gain_matrix: Any = None,
-        noise_scale: Any = None,
-        drive: Any = None,
-        measure: bool = False,
-        channel_weight: np.ndarray | None = None,
+        self, x: Any, dt: float, normals: Any, **options: Unpack[contract.IntervalOptions]
     ) -> IntervalResult:
         """Advance one control interval of length ``dt`` with given normals.
 
@@ -236,6 +226,9 @@ class ConsensusSDE:
             Interval length ``D``; the substep is ``h = D / substeps``.
         normals : array, shape (substeps, batch, C)
             Standard normals from :meth:`draw_normals`.
+
+        Other Parameters
+        ----------------
         gain : float or array, optional
             ``K = k I_n`` with ``k`` a scalar, per path ``(batch,)`` or
             ``(batch, 1)``, per agent ``(1, N)`` (``K_i = k_i I_n``), or per
@@ -267,19 +260,7 @@ class ConsensusSDE:
             numpy arrays, or torch tensors on the device when ``x`` is a tensor.
             Gains given as tensors are validated on the host (a small copy).
         """
-        call = contract.check_interval(
-            self,
-            x,
-            dt,
-            normals,
-            gain=gain,
-            gain_matrix=gain_matrix,
-            noise_scale=noise_scale,
-            drive=drive,
-            measure=measure,
-            channel_weight=channel_weight,
-        )
-        return euler.run_interval(self, call)
+        return euler.run_interval(self, contract.check_interval(self, x, dt, normals, options))
 
     def step(
         self,
@@ -287,31 +268,19 @@ class ConsensusSDE:
         dt: float,
         substeps: int,
         rngs: Any,
-        *,
-        gain: GainLike | None = None,
-        gain_matrix: Any = None,
-        noise_scale: Any = None,
-        drive: Any = None,
-        measure: bool = False,
+        **options: Unpack[contract.IntervalOptions],
     ) -> IntervalResult:
         """Draw the interval's normals from ``rngs`` and :meth:`integrate`.
 
         Normals are drawn a few substeps at a time into a small reused buffer
         and consumed while they are still in cache; the streams are the same as
-        one :meth:`draw_normals` call for the whole interval.
+        one :meth:`draw_normals` call for the whole interval.  ``options``
+        (``gain``, ``gain_matrix``, ``noise_scale``, ``drive``, ``measure``,
+        ``channel_weight``) are those of :meth:`integrate`.
         """
         substeps = contract.check_substeps(substeps)
         if self._kernel is not None:  # small batches: the whole interval at once
             normals = self.draw_normals(rngs, np.shape(x)[0], substeps)
         else:
             normals = streams.NormalStream(self, rngs, np.shape(x)[0], substeps)
-        return self.integrate(
-            x,
-            dt,
-            normals,
-            gain=gain,
-            gain_matrix=gain_matrix,
-            noise_scale=noise_scale,
-            drive=drive,
-            measure=measure,
-        )
+        return self.integrate(x, dt, normals, **options)

@@ -151,7 +151,9 @@ def test_torch_streams_do_not_depend_on_interval_split_or_gain() -> None:
     ids=["ring-hom", "star-chan-sym", "path-mat"],
 )
 @pytest.mark.parametrize("dtype", ["float64", "float32"])
-def test_torch_monte_carlo_matches_exact_em_moments(label, net, noise, n, dtype, layout) -> None:
+def test_torch_monte_carlo_matches_exact_em_moments(
+    label, net, noise, n, dtype, layout, monte_carlo_z
+) -> None:
     """z-tests against recursion (EM), with torch's own generators."""
     if noise is None:
         sig = np.random.default_rng(2).uniform(0.2, 0.6, net.num_channels)
@@ -161,25 +163,20 @@ def test_torch_monte_carlo_matches_exact_em_moments(label, net, noise, n, dtype,
     k, h, steps, paths = 0.8, 0.05, 40, 20000
     x0 = np.random.default_rng(5).standard_normal((net.num_agents, n))
     exact = em_second_moment(net, noise, k, state_dim=n, x0=x0, h=h, steps=steps)
-    res = simulate(
+    _, idx, z, drift, se = monte_carlo_z(
         net,
         noise,
         k,
-        state_dim=n,
+        exact.msd,
+        n=n,
         x0=x0,
+        h=h,
+        steps=steps,
         paths=paths,
-        horizon=h * steps,
-        dt=h,
-        record_every=10,
-        seed=2,
         backend="torch",
         dtype=getattr(torch, dtype),
     )
-    idx = np.arange(0, steps + 1, 10)
-    z = (res.msd - exact.msd[idx]) / res.msd_se
     assert np.all(np.abs(z[1:]) < 4.5), z
-    drift = (res.average_drift**2).sum(-1)
-    se = drift.std(axis=0, ddof=1) / np.sqrt(paths)
     if np.all(exact.drift_ms[idx][1:] > 1e-12):
         zd = (drift.mean(axis=0)[1:] - exact.drift_ms[idx][1:]) / se[1:]
         assert np.all(np.abs(zd) < 4.5), zd

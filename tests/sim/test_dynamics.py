@@ -228,7 +228,9 @@ def test_function_noise_matches_linear_equivalent(layout) -> None:
 @pytest.mark.parametrize(
     ("label", "net", "kind", "coupling", "n"), CASES, ids=[c[0] for c in CASES]
 )
-def test_monte_carlo_matches_em_second_moment(label, net, kind, coupling, n, layout) -> None:
+def test_monte_carlo_matches_em_second_moment(
+    label, net, kind, coupling, n, layout, monte_carlo_z
+) -> None:
     """z-test of E||delta_k||^2 and E||avg_k - avg_0||^2 against the exact EM recursion."""
     noise = _noise(kind, net, coupling, n)
     sde = ConsensusSDE(net, noise, n)
@@ -248,24 +250,11 @@ def test_monte_carlo_matches_em_second_moment(label, net, kind, coupling, n, lay
     exact_drift = np.array(
         [np.trace(avg_op @ m @ avg_op.T) - mean0 @ mean0 for m in moments]
     )  # E||avg_k||^2 - ||avg_0||^2 since E avg_k = avg_0 (martingale)
-    res = simulate(
-        net,
-        noise,
-        k,
-        state_dim=n,
-        x0=x0,
-        paths=paths,
-        horizon=h * steps,
-        dt=h,
-        record_every=10,
-        seed=2,
+    res, idx, z, drift, se = monte_carlo_z(
+        net, noise, k, exact_msd, n=n, x0=x0, h=h, steps=steps, paths=paths
     )
-    idx = np.arange(0, steps + 1, 10)
-    z = (res.msd - exact_msd[idx]) / np.maximum(res.msd_se, 1e-300)
     assert np.all(np.abs(z[1:]) < 4.5), z
     assert res.msd[0] == pytest.approx(exact_msd[0])
-    drift = (res.average_drift**2).sum(-1)
-    se = drift.std(axis=0, ddof=1) / np.sqrt(paths)
     zd = (drift.mean(axis=0)[1:] - exact_drift[idx][1:]) / np.maximum(se[1:], 1e-300)
     if coupling == "symmetric" and kind != "mat":
         np.testing.assert_allclose(drift, 0.0, atol=1e-20)

@@ -37,7 +37,14 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["episode_kernel", "interval_kernel", "load", "load_episode", "pairwise_sum"]
+__all__ = [
+    "episode_kernel",
+    "episode_statistics",
+    "interval_kernel",
+    "load",
+    "load_episode",
+    "pairwise_sum",
+]
 
 _KERNEL: Any = None
 _EPISODE: Any = None
@@ -64,7 +71,7 @@ def load() -> Any:
 
 def load_episode() -> Any:
     """The compiled :func:`episode_kernel` (and the kernels it calls)."""
-    global _EPISODE, _interval, _pairwise, _pairwise_tree, _pairwise_block
+    global _EPISODE, _interval, _pairwise, _pairwise_tree, _pairwise_block, _stats
     if _EPISODE is None:
         jit = _numba().njit(cache=True, fastmath=False, nogil=True)
         # The kernels call each other through these module globals, so they must
@@ -73,6 +80,7 @@ def load_episode() -> Any:
         _pairwise_block = jit(_pairwise_block)
         _pairwise_tree = jit(_pairwise_tree)
         _pairwise = jit(pairwise_sum)
+        _stats = jit(episode_statistics)
         _EPISODE = jit(episode_kernel)
     return _EPISODE
 
@@ -241,8 +249,7 @@ def episode_kernel(
     quantities with numpy calls; the single-env fast path
     (:mod:`consensus_env.envs.single`) gets them from here in one call.
     """
-    n_agents, n = x.shape[1], x.shape[2]
-    n_ch = index.shape[1]
+    n, n_ch = x.shape[2], index.shape[1]
     for e in range(n_ch):
         for a in range(n):
             meas[0, e, a] = 0.0
@@ -264,7 +271,24 @@ def episode_kernel(
         par[2],
         diverged,
     )
-    dt = par[1]
+    _stats(x, index, meas, avg, avg0, par[1], out)
+    out[5] = 1.0 if diverged[0] else 0.0
+
+
+def episode_statistics(
+    x: np.ndarray,  # (1, N, n) state at the end of the interval
+    index: np.ndarray,  # (4, E) int64: senders, receivers, Brownian index, reverse channel
+    meas: np.ndarray,  # (1, E, n) measurement sums, divided by dt here
+    avg: np.ndarray,  # (n,) output: network average
+    avg0: np.ndarray,  # (n,) network average at reset
+    dt: float,
+    out: np.ndarray,  # (6,) output: the first five statistics of episode_kernel
+) -> None:
+    """The bookkeeping sums of :func:`episode_kernel` after its interval, in numpy's
+    summation order: ``meas /= dt``; ``avg``; ``||delta||^2``; the drift of the
+    average; ``q``; the noise-to-signal numerator and denominator."""
+    n_agents, n = x.shape[1], x.shape[2]
+    n_ch = index.shape[1]
     for e in range(n_ch):
         for a in range(n):
             meas[0, e, a] /= dt
@@ -305,10 +329,10 @@ def episode_kernel(
             s = meas[0, e, a] - meas[0, rev[e], a]
             work[e * n + a] = s * s
     out[4] = _pairwise(work, 0, n_ch * n)
-    out[5] = 1.0 if diverged[0] else 0.0
 
 
 # The compiled callees of episode_kernel (set by load_episode; the Python
 # functions until then, so that episode_kernel also runs uncompiled).
 _interval: Any = interval_kernel
 _pairwise: Any = pairwise_sum
+_stats: Any = episode_statistics
