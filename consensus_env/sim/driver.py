@@ -236,27 +236,22 @@ def simulate(
     x0 : ndarray, optional
         Initial state ``(N, n)`` shared by all paths or ``(paths, N, n)``;
         by default i.i.d. standard normal, drawn per path.
-    paths : int
-        Number of paths.
-    horizon, dt : float
-        Final time and Euler-Maruyama step, ``0 < dt <= horizon``
-        (``horizon / dt`` is rounded to an integer number of steps).
-    record_every : int, optional
-        Record every this many steps (default: about 100 records).
+    paths, horizon, dt, record_every :
+        Number of paths, final time and Euler-Maruyama step (``0 < dt <=
+        horizon``; ``horizon / dt`` is rounded to an integer number of steps);
+        record every ``record_every`` steps (default: about 100 records).
     seed : int or None
         Path block ``b`` (rows ``b*block_paths ...``) draws from
         ``Generator(PCG64(SeedSequence(seed, spawn_key=(b,))))`` (numpy), or
         from a ``torch.Generator`` on the device seeded from that
         ``SeedSequence`` (torch), so results do not depend on ``chunk_paths``
         or ``record_every``.
-    dtype : {float64, float32}
-        Working precision (float64 by default).
+    dtype, backend, device :
+        As in :class:`ConsensusSDE` (float64 by default).  On torch the paths
+        stay on the device; only the recorded summaries come back to the host.
     block_paths : int, optional
         Rows per random stream (default 256 on numpy and numba; on torch, ``paths``:
         one stream, since every torch stream costs one draw call per substep).
-    backend, device :
-        As in :class:`ConsensusSDE`.  On torch the paths stay on the device;
-        only the recorded summaries come back to the host.
     chunk_paths : int, optional
         Paths integrated together (rounded to a multiple of ``block_paths``;
         default: all).  Bounds memory with ``max_normals``.

@@ -54,6 +54,8 @@ class _Buffers:
         self.folded = call.kind == "scalar" and np.ndim(call.k) == 0
         self.kf = float(call.k) if self.folded else 1.0
         self.k_int = None if self.folded else lay.gain(call.kind, ops.from_numpy(call.k))
+        #: The whole interval as one call (device generators refilling one buffer), if any.
+        self.bound: Callable[[], None] | None = None
 
 
 def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Callable | None:
@@ -61,7 +63,6 @@ def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Calla
     split form does not apply; sets ``w.bound`` to a whole-interval runner when
     device generators refill one fixed buffer."""
     lay, sig, sqrt_h = sde._layout, sde.noise.sigma, np.sqrt(h)
-    w.bound = None
     if not (sde.noise.kind == "scalar" and w.acc is None and w.scale is None and w.cw is None):
         return None
     state, push, kf = w.state, w.push, w.kf
