@@ -34,9 +34,9 @@ The rules:
   library writes it (:func:`training.outputs.record_output`: a learner's
   log folder or curve file), so a crashed run's list is complete too.  A run
   folder claimed inside a held one (``compare``'s ``train/``) is listed in the
-  outer ``run.json`` at once; ``--overwrite`` deletes it by its own list, so a
-  user's file saved inside it stays too.  Entries that appeared without being
-  listed are listed when the run ends (:meth:`RunFolder.release`).
+  outer ``run.json`` at once, as a folder the tool fills wholesale.  Entries
+  that appeared without being listed are listed when the run ends
+  (:meth:`RunFolder.release`).
 * Names that come from files (a scenario's or a sweep's ``name``) become one
   path component through :func:`path_component`; :func:`inside` checks that a
   path stays under its root.
@@ -308,7 +308,7 @@ def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
     for rel in listed:
         target = path / rel
         if target.is_dir() and not target.is_symlink():
-            _delete_folder(target, arg)
+            shutil.rmtree(target)
         elif target.exists() or target.is_symlink():
             target.unlink()
         parents.update(p for p in (path / rel).parents if root in p.resolve().parents)
@@ -317,23 +317,6 @@ def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
             parent.rmdir()  # only if empty
         except OSError:
             pass
-
-
-def _delete_folder(folder: Path, arg: str) -> None:
-    """Delete a listed folder: a run folder of its own (``compare``'s ``train/``) by
-    its ``run.json``'s list, then its marker and lock, keeping whatever else is there
-    (a user's file); any other folder (a TensorBoard log) as a whole."""
-    inner = _read_marker(folder, arg) if (folder / MARKER).is_file() else None
-    if inner is None:
-        shutil.rmtree(folder)
-        return
-    _delete_listed(folder, inner, arg)
-    for name in (MARKER, LOCK_NAME):
-        (folder / name).unlink(missing_ok=True)
-    try:
-        folder.rmdir()  # only if nothing but the run's own files was there
-    except OSError:
-        pass
 
 
 def _differences(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:

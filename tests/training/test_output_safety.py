@@ -106,19 +106,18 @@ os._exit(9)
 """
 
 
-def test_overwrite_after_a_killed_run_removes_its_files_and_keeps_the_users(
+def test_overwrite_after_a_killed_run_removes_its_files_and_keeps_a_users(
     tmp_path: Path,
 ) -> None:
     out = tmp_path / "ring10"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, "-c", _KILLED_RUN, str(out)], env=env, check=False)
     assert proc.returncode == 9 and (out / "train" / "tb" / "events.out").is_file()
-    (out / "analysis.ipynb").write_text("my notes")  # saved after the run, beside ...
-    (out / "train" / "mine.txt").write_text("keep")  # ... and inside the tool's subfolder
+    (out / "analysis.ipynb").write_text("my notes")  # saved after the run
     with claim_run_folder(out, kind="compare", identity={}, overwrite=True):
         pass
     left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*"))
-    assert left == [LOCK_NAME, "analysis.ipynb", MARKER, "train", "train/mine.txt"]
+    assert left == [LOCK_NAME, "analysis.ipynb", MARKER]
 
 
 # ------------------------------------------------------------- refusals

@@ -282,6 +282,21 @@ def _declare_outputs(learner: Learner, folder: Path) -> None:
         record_output(folder / rel, is_dir=True)
 
 
+def _request(
+    sc: Scenario, cfg: CompareSettings, env_id: str, folder: Path, **fields: Any
+) -> LearnRequest:
+    """A learner's request: the comparison's scenario, env, budget, seed and progress."""
+    return LearnRequest(
+        scenario=sc,
+        env_id=env_id,
+        out_dir=folder,
+        budget_seconds=cfg.budget,
+        seed=cfg.seed,
+        progress=cfg.progress_bar,
+        **fields,
+    )
+
+
 def _train_main(
     sc: Scenario,
     out: Path,
@@ -295,15 +310,13 @@ def _train_main(
     agent_env = env_id == NOISY_CONSENSUS_ID
     multi = is_multi_agent(sc)
     label = learner.label + (" (central)" if multi and not agent_env else "")
-    request = LearnRequest(
-        scenario=sc,
-        env_id=env_id,
-        out_dir=out / "train",
-        budget_seconds=cfg.budget,
-        seed=cfg.seed,
+    request = _request(
+        sc,
+        cfg,
+        env_id,
+        out / "train",
         timesteps=cfg.timesteps,
         hyperparams=scaled or cfg.hyperparams,
-        progress=cfg.progress_bar,
         # Per-agent envs count agent-steps and one row per agent: evaluate every
         # 200,000 agent-steps on 128 whole episodes (N rows each).  A central
         # learner of N gains: every 200,000 steps on 512 episodes (its heavier
@@ -328,14 +341,7 @@ def _train_main(
 def _search(sc: Scenario, out: Path, cfg: CompareSettings, env_id: str, name: str) -> _Rows:
     """Run the search ``name`` of ``--also`` in ``out/<name>``; its rows."""
     learner = get_learner(name, "search")
-    request = LearnRequest(
-        scenario=sc,
-        env_id=env_id,
-        out_dir=out / name,
-        budget_seconds=cfg.budget,
-        seed=cfg.seed,
-        progress=cfg.progress_bar,
-    )
+    request = _request(sc, cfg, env_id, out / name)
     t3 = time.perf_counter()
     _declare_outputs(learner, request.out_dir)
     found = learner.train(request)

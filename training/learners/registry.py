@@ -122,6 +122,23 @@ def _needs(module: str, what: str, hint: str) -> None:
         raise ValueError(f"{what} needs {module}, which is not installed: {hint}")
 
 
+#: TrainConfig field -> the ``train`` command's argument.
+_TRAIN_ARGS = {
+    "algo": "algo",
+    "env_id": "env",
+    "scenario": "scenario",
+    "out_dir": "out",
+    "total_timesteps": "timesteps",
+    "budget_seconds": "budget",
+    "seed": "seed",
+    "hyperparams": "hyperparams",
+    "n_envs": "n_envs",
+    "checkpoint_every": "checkpoint_every",
+    "eval_every": "eval_every",
+    "trust_pickles": "trust_pickles",
+}
+
+
 @dataclass(frozen=True)
 class SB3Learner:
     """A stable-baselines3 algorithm (:func:`training.learners.sb3.train`)."""
@@ -184,21 +201,8 @@ class SB3Learner:
         """``consensus-env train --algo <name>``."""
         from training.learners.sb3 import TrainConfig, train
 
-        cfg = TrainConfig(
-            algo=args.algo,
-            env_id=args.env,
-            scenario=args.scenario,
-            out_dir=args.out,
-            total_timesteps=args.timesteps,
-            budget_seconds=args.budget,
-            seed=args.seed,
-            hyperparams=args.hyperparams,
-            n_envs=args.n_envs,
-            checkpoint_every=args.checkpoint_every,
-            eval_every=args.eval_every,
-            progress_bar=not args.no_progress,
-            trust_pickles=args.trust_pickles,
-        )
+        fields = {k: getattr(args, name) for k, name in _TRAIN_ARGS.items()}
+        cfg = TrainConfig(**fields, progress_bar=not args.no_progress)
         res = train(cfg, resume=args.resume, overwrite=args.overwrite)
         print(
             f"trained {res.timesteps} steps in {res.wall_seconds:.1f} s; model {res.model_path}"
