@@ -545,15 +545,9 @@ class GainTuningEnv(gym.Env):
                 'Pass render_mode="rgb_array" to gym.make.'
             )
             return None
-        from consensus_env.envs.render import render_frame
+        from consensus_env.envs.render import history_frame
 
         if self._history is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        times, states, gains = self._history
-        return render_frame(
-            self._engine.network_of(0),
-            np.asarray(times),
-            np.stack(states),
-            np.stack(gains) if gains else None,
-            title=f"{self.scenario.name}: t = {times[-1]:.2f}",
-        )
+        title = f"{self.scenario.name}: t = {self._history[0][-1]:.2f}"
+        return history_frame(self._engine.network_of(0), self._history, title)

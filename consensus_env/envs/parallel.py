@@ -521,20 +521,14 @@ class NoisyConsensusParallelEnv(ParallelEnv):
         self._window.show(self._frame())
 
     def _frame(self) -> np.ndarray:
-        from consensus_env.envs.render import render_frame
+        from consensus_env.envs.render import history_frame
 
         if not self._history:
             raise RuntimeError("call reset() before render()")
-        times = np.array([h[0] for h in self._history])
-        states = np.stack([h[1] for h in self._history])
-        gains = np.stack([h[2] for h in self._history[1:]]) if len(self._history) > 1 else None
-        return render_frame(
-            self.engine.network_of(0),
-            times,
-            states,
-            gains,
-            title=f"NoisyConsensus-v0 {self.scenario.name} ({self.action_mode})",
-        )
+        hist = self._history
+        recorded = ([h[0] for h in hist], [h[1] for h in hist], [h[2] for h in hist[1:]])
+        title = f"NoisyConsensus-v0 {self.scenario.name} ({self.action_mode})"
+        return history_frame(self.engine.network_of(0), recorded, title)
 
     def close(self) -> None:
         """Close the ``"human"`` window, if one was opened."""

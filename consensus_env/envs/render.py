@@ -8,7 +8,20 @@ import numpy as np
 
 from consensus_env.model.network import Network
 
-__all__ = ["HumanWindow", "render_frame"]
+__all__ = ["HumanWindow", "history_frame", "render_frame"]
+
+
+def history_frame(network: Network, history: tuple[Any, Any, Any], title: str) -> np.ndarray:
+    """:func:`render_frame` of one episode's recorded ``(times, states, gains)`` lists
+    (``gains`` empty before the first step)."""
+    times, states, gains = history
+    return render_frame(
+        network,
+        np.asarray(times),
+        np.stack(states),
+        np.stack(gains) if len(gains) else None,
+        title=title,
+    )
 
 
 def render_frame(

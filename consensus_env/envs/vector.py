@@ -304,20 +304,13 @@ class GainTuningVectorEnv(VectorEnv):
             return None
         if self._history is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        from consensus_env.envs.render import render_frame
+        from consensus_env.envs.render import history_frame
 
-        frames = []
-        for i, (times, states, gains) in enumerate(self._history):
-            frames.append(
-                render_frame(
-                    self._engine.network_of(i),
-                    np.asarray(times),
-                    np.stack(states),
-                    np.stack(gains) if gains else None,
-                    title=f"{self.scenario.name} [{i}]: t = {times[-1]:.2f}",
-                )
-            )
-        return tuple(frames)
+        name = self.scenario.name
+        return tuple(
+            history_frame(self._engine.network_of(i), h, f"{name} [{i}]: t = {h[0][-1]:.2f}")
+            for i, h in enumerate(self._history)
+        )
 
 
 _INFO_KEYS = ("gain", "delta_sq", "drift_sq", "sigma", "diverged", "time")
