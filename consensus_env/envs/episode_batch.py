@@ -225,13 +225,15 @@ class EpisodeBatch:
                     sde,
                     x,
                     envs,
-                    [self.rngs[b] for b in envs],
+                    [self.rngs[b] for b in envs.tolist()],
                     gain=gain,
                     gain_matrix=gain_matrix,
                     noise_scale=self.noise_scale[envs],
                     drive=drive,
                 )
-            normals = sde.draw_normals([self.rngs[b] for b in envs], envs.size, sc.substeps)
+            normals = sde.draw_normals(
+                [self.rngs[b] for b in envs.tolist()], envs.size, sc.substeps
+            )
             return sde.integrate(
                 x,
                 sc.control_interval,

@@ -229,8 +229,8 @@ class GainTuningVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         sc, eng, b = self.scenario, self._engine, self.num_envs
-        never = [i for i, r in enumerate(self.np_randoms) if r is None]
-        if never:
+        if None in self.np_randoms:  # one C-level scan; the list only to report it
+            never = [i for i, r in enumerate(self.np_randoms) if r is None]
             raise gym.error.ResetNeeded(f"call reset() before step(); sub-envs {never} never were")
         a = check_actions(actions, b, self._dim, "actions")
         pending = np.flatnonzero(self._autoreset)

@@ -181,3 +181,32 @@ def test_vector_render() -> None:
     venv.step(np.zeros((2, 1), dtype=np.float32))
     frames = venv.render()
     assert len(frames) == 2 and all(f.dtype == np.uint8 and f.ndim == 3 for f in frames)
+
+
+def _sub_env_trajectory(backend: str, seeds: list[int], which: int, steps: int) -> list[bytes]:
+    """Observations, rewards and ends of sub-env ``which`` in a batch seeded ``seeds``."""
+    env = GainTuningVectorEnv(len(seeds), scenario="ring10", horizon=1.0, backend=backend)
+    obs, _ = env.reset(seed=seeds)
+    out = [obs[which].tobytes()]
+    rng = np.random.default_rng(11)  # the same actions for the episode whatever its batch
+    for _ in range(steps):
+        a = np.zeros((len(seeds), 1), np.float32)
+        a[which] = rng.uniform(-1.0, 1.0, 1)
+        obs, rew, term, trunc, _ = env.step(a)
+        out += [obs[which].tobytes(), np.float64(rew[which]).tobytes()]
+        out.append(bytes([bool(term[which]), bool(trunc[which])]))
+    return out
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_an_episode_does_not_depend_on_the_episodes_beside_it(backend: str) -> None:
+    """The stream contract: episode ``b`` draws only from its own generator (seeded by
+    its own seed), so its trajectory is the same alone, first, last or in a larger batch."""
+    if backend == "torch":
+        pytest.importorskip("torch")
+    alone = _sub_env_trajectory(backend, [42], 0, 25)  # crosses an autoreset (10 steps)
+    assert _sub_env_trajectory(backend, [42, 7, 8], 0, 25) == alone
+    assert _sub_env_trajectory(backend, [3, 5, 9, 42], 3, 25) == alone
+    assert _sub_env_trajectory(backend, [1, 42], 1, 25) != _sub_env_trajectory(
+        backend, [1, 43], 1, 25
+    )
