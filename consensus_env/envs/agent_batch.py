@@ -161,9 +161,9 @@ class AgentBatch:
         opts = self.observation_options
         self.link_features = None if opts.is_default else LinkFeatures(self, opts)
         self.obs_dim += opts.extra_dim(d, n_agents)
-        self._fixed: tuple[np.ndarray, np.ndarray] | None = None  # (mask, degree)
+        self._fixed: tuple[np.ndarray, ...] | None = None  # (mask, degree, max(degree, 1))
         if self._shared_table:  # fixed graph: built once, read-only
-            fixed = (self.mask, self.degree)
+            fixed = (self.mask, self.degree, np.maximum(self.degree, 1))
             for arr in fixed:
                 arr.flags.writeable = False
             self._fixed = fixed
@@ -241,9 +241,10 @@ class AgentBatch:
         return pad[np.arange(pad.shape[0])[:, None, None], tab]
 
     @staticmethod
-    def _own_q(gathered: np.ndarray, degree: np.ndarray) -> np.ndarray:
-        """Measured disagreement of each agent: mean over its channels of ``||m_e||^2``."""
-        return (gathered**2).sum(axis=(-2, -1)) / np.maximum(degree, 1)
+    def _own_q(gathered: np.ndarray, channels: np.ndarray) -> np.ndarray:
+        """Measured disagreement of each agent: mean over its channels of ``||m_e||^2``
+        (``channels``: its number of neighbours, at least 1)."""
+        return (gathered**2).sum(axis=(-2, -1)) / channels
 
     # --------------------------------------------------------------- reset
     def reset(self, envs: np.ndarray, rngs: list[np.random.Generator]) -> None:
@@ -256,7 +257,7 @@ class AgentBatch:
         if not self._shared_table:
             self._fill_tables(envs)
         g = self._gather(envs)
-        q = self._own_q(g, self.degree[envs])
+        q = self._own_q(g, np.maximum(self.degree[envs], 1))
         self._gathered[envs] = g
         if self.link_features is not None:
             self.link_features.reset(envs, g)
@@ -304,9 +305,11 @@ class AgentBatch:
         self._gathered = g
         if self.link_features is not None:
             self.link_features.step(g)
-        q = self._own_q(g, self.degree)
+        q = self._own_q(g, np.maximum(self.degree, 1) if self._fixed is None else self._fixed[2])
         self.q = q
-        if self.reward_scope == "team":
+        if self.reward_scope == "team" and self.num_envs == 1:
+            rew = np.full((1, self.num_agents), out.reward[0])
+        elif self.reward_scope == "team":
             rew = np.repeat(out.reward[:, None], self.num_agents, axis=1)
         else:
             rew = self._local_reward(q, own_effort, out)

@@ -14,7 +14,8 @@ here.
 Per episode, the RNG is used in a fixed order: at reset ``sigma`` (if
 randomised), the graph (if redrawn), the initial state, then the normals of
 the sensing interval; at each step the normals of the interval -- always the
-same count, whatever the action (common random numbers).
+same count, whatever the action (common random numbers).  The stream contract
+is stated in :mod:`consensus_env.envs.episode_streams`.
 
 Sensing interval
 ----------------
@@ -32,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from consensus_env.constants import FEATURE_LOG_CLIP, TINY
+from consensus_env.envs.episode_streams import episode_normals
 from consensus_env.envs.open_problem_intervals import OpenProblemIntervals
 from consensus_env.envs.rewards import divergence_penalty, step_reward
 from consensus_env.model.network import Network
@@ -231,9 +233,11 @@ class EpisodeBatch:
                     noise_scale=self.noise_scale[envs],
                     drive=drive,
                 )
-            normals = sde.draw_normals(
-                [self.rngs[b] for b in envs.tolist()], envs.size, sc.substeps
-            )
+            rngs = [self.rngs[b] for b in envs.tolist()]
+            if all(type(r) is np.random.Generator for r in rngs):
+                normals = episode_normals(rngs, sc.substeps, sde.num_brownian, sde.dtype)
+            else:
+                normals = sde.draw_normals(rngs, envs.size, sc.substeps)
             return sde.integrate(
                 x,
                 sc.control_interval,
