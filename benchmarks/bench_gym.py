@@ -14,7 +14,7 @@
   with an empty compile cache (compiling) and a warm one.
 
 Targets: native vector >= 20x SyncVectorEnv at 256 envs; single step <= 5x
-CartPole's; native vector at 1,024 envs on torch >= on numpy.  Writes
+CartPole's; native vector at 1,024 envs on torch >= 2x numpy.  Writes
 ``benchmarks/results/bench_gym.{json,md}`` and prints the ratios.  ``--quick``
 shortens every measurement (a smoke run, noisier).
 
@@ -445,8 +445,18 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if args.anchors:
         return {"anchors": anchor}
     results["anchors"] = anchor
+    results["single"] = single_results(q)
+    results.update(vector_results(q))
+    results["sb3_ppo"] = sb3_results(q)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "bench_gym.json").write_text(json.dumps(results, indent=2) + "\n")
+    (args.out / "bench_gym.md").write_text(to_markdown(results))
+    print(f"wrote {args.out / 'bench_gym.json'} and {args.out / 'bench_gym.md'}")
+    return results
 
-    # ---------------------------------------------------------- single env
+
+def single_results(q: bool) -> dict[str, Any]:
+    """The single-env step of the default and of every back end against CartPole-v1."""
     steps, reps = (500, 3) if q else (3000, 5)
     cart = single_step_us("CartPole-v1", steps * 10, reps)
     ours = single_step_us(ENV_ID, steps, reps, scenario=SCENARIO)  # no backend: the default
@@ -458,7 +468,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             per_backend[be] = None
             print(f"single step on {be}: not installed ({exc})")
     fastest = min(v for v in per_backend.values() if v is not None)
-    results["single"] = {
+    single = {
         "cartpole_us_per_step": cart,
         "gain_tuning_us_per_step": ours,
         "ratio_vs_cartpole": ours / cart,
@@ -474,8 +484,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     for be, v in per_backend.items():
         if v is not None:
             print(f"  backend {be}: {v:.1f} us, {v / cart:.1f}x CartPole")
+    return single
 
-    # -------------------------------------------------------------- vector
+
+def vector_results(q: bool) -> dict[str, Any]:
+    """The native vector env against SyncVectorEnv, and at 1,024 envs by back end."""
+    results: dict[str, Any] = {}
     vec = []
     for b in (1, 64, 256, 1024):
         n_native = (20 if q else 200) if b <= 256 else (10 if q else 60)
@@ -506,8 +520,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         by_backend["torch"] / by_backend["numpy"] if by_backend["torch"] else None
     )
     print(f"vector 1024 envs by backend: {by_backend}")
+    return results
 
-    # ------------------------------------------------------------------ SB3
+
+def sb3_results(q: bool) -> dict[str, Any]:
+    """SB3 PPO steps/s through ConsensusVecEnv against make_vec_env of the single env."""
     from stable_baselines3.common.env_util import make_vec_env
 
     from consensus_env.envs.gain_tuning import GainTuningEnv
@@ -521,7 +538,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         total,
         n_steps,
     )
-    results["sb3_ppo"] = {
+    ppo = {
         "num_envs": n_envs,
         "n_steps": n_steps,
         "timesteps": total,
@@ -533,17 +550,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         f"PPO ({n_envs} envs): adapter {adapter:.0f} steps/s, make_vec_env {dummy:.0f} "
         f"steps/s, speedup {adapter / dummy:.1f}x"
     )
-
-    args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "bench_gym.json").write_text(json.dumps(results, indent=2) + "\n")
-    (args.out / "bench_gym.md").write_text(to_markdown(results))
-    print(f"wrote {args.out / 'bench_gym.json'} and {args.out / 'bench_gym.md'}")
-    return results
+    return ppo
 
 
 def to_markdown(r: dict[str, Any]) -> str:
     """The results as a Markdown report."""
-    s = r["single"]
     m = r["machine"]
     lines = [
         "# GainTuning-v0 throughput",
@@ -555,6 +566,29 @@ def to_markdown(r: dict[str, Any]) -> str:
         f"{', '.join(f'{v:.1f}' for v in m.get('load_average_1_5_15', []))} (1/5/15 min; "
         "other jobs share the cores, so compare ratios, not absolute rates).",
         "",
+    ]
+    lines += single_markdown(r["single"])
+    lines += vector_markdown(r)
+    p = r["sb3_ppo"]
+    lines += [
+        "",
+        f"## SB3 PPO learn ({p['num_envs']} envs, n_steps {p['n_steps']}, "
+        f"{p['timesteps']} timesteps, 1 torch thread)",
+        "",
+        "| VecEnv | steps / s |",
+        "|---|---|",
+        f"| ConsensusVecEnv (native) | {p['adapter_steps_per_s']:.0f} |",
+        f"| make_vec_env (DummyVecEnv) | {p['make_vec_env_steps_per_s']:.0f} |",
+        "",
+        f"Speedup {p['speedup']:.1f}x.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def single_markdown(s: dict[str, Any]) -> list[str]:
+    """The single-env section of the report."""
+    lines = [
         "## Single env step (gym.make, default wrappers)",
         "",
         "| env | us / step |",
@@ -605,7 +639,12 @@ def to_markdown(r: dict[str, Any]) -> str:
             )
     elif fs:
         lines += ["", f"numba first step: {fs.get('status')} {fs.get('error', '')}"]
-    lines += [
+    return lines
+
+
+def vector_markdown(r: dict[str, Any]) -> list[str]:
+    """The vector-env section of the report."""
+    lines = [
         "",
         "## Vector env (env steps / s)",
         "",
@@ -627,31 +666,17 @@ def to_markdown(r: dict[str, Any]) -> str:
                 f"{k} {v:.0f}" if v is not None else f"{k} not installed" for k, v in vb.items()
             )
             + (
-                f"; torch / numpy = {r['vector_1024_torch_over_numpy']:.2f} (target >= 1): "
-                + ("MET" if r["vector_1024_torch_over_numpy"] >= 1 else "NOT MET")
+                f"; torch / numpy = {r['vector_1024_torch_over_numpy']:.2f} (target >= 2): "
+                + ("MET" if r["vector_1024_torch_over_numpy"] >= 2 else "NOT MET")
                 if r.get("vector_1024_torch_over_numpy")
                 else ""
             )
             + ".",
         ]
     at256 = next(row for row in r["vector"] if row["num_envs"] == 256)["speedup"]
-    p = r["sb3_ppo"]
-    lines += [
-        "",
-        f"Speedup at 256 envs: {at256:.1f}x (target >= {r['vector_target_speedup_at_256']:.0f}x).",
-        "",
-        f"## SB3 PPO learn ({p['num_envs']} envs, n_steps {p['n_steps']}, "
-        f"{p['timesteps']} timesteps, 1 torch thread)",
-        "",
-        "| VecEnv | steps / s |",
-        "|---|---|",
-        f"| ConsensusVecEnv (native) | {p['adapter_steps_per_s']:.0f} |",
-        f"| make_vec_env (DummyVecEnv) | {p['make_vec_env_steps_per_s']:.0f} |",
-        "",
-        f"Speedup {p['speedup']:.1f}x.",
-        "",
-    ]
-    return "\n".join(lines)
+    target = r["vector_target_speedup_at_256"]
+    lines += ["", f"Speedup at 256 envs: {at256:.1f}x (target >= {target:.0f}x)."]
+    return lines
 
 
 if __name__ == "__main__":
