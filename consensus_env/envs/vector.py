@@ -229,8 +229,8 @@ class GainTuningVectorEnv(VectorEnv):
         self, actions: Any
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         sc, eng, b = self.scenario, self._engine, self.num_envs
-        never = [i for i, r in enumerate(self.np_randoms) if r is None]
-        if never:
+        if None in self.np_randoms:  # one C-level scan; the list only to report it
+            never = [i for i, r in enumerate(self.np_randoms) if r is None]
             raise gym.error.ResetNeeded(f"call reset() before step(); sub-envs {never} never were")
         a = check_actions(actions, b, self._dim, "actions")
         pending = np.flatnonzero(self._autoreset)
@@ -304,20 +304,13 @@ class GainTuningVectorEnv(VectorEnv):
             return None
         if self._history is None:
             raise gym.error.ResetNeeded("call reset() before render()")
-        from consensus_env.envs.render import render_frame
+        from consensus_env.envs.render import history_frame
 
-        frames = []
-        for i, (times, states, gains) in enumerate(self._history):
-            frames.append(
-                render_frame(
-                    self._engine.network_of(i),
-                    np.asarray(times),
-                    np.stack(states),
-                    np.stack(gains) if gains else None,
-                    title=f"{self.scenario.name} [{i}]: t = {times[-1]:.2f}",
-                )
-            )
-        return tuple(frames)
+        name = self.scenario.name
+        return tuple(
+            history_frame(self._engine.network_of(i), h, f"{name} [{i}]: t = {h[0][-1]:.2f}")
+            for i, h in enumerate(self._history)
+        )
 
 
 _INFO_KEYS = ("gain", "delta_sq", "drift_sq", "sigma", "diverged", "time")
