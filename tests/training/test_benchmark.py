@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,9 +32,14 @@ TINY = BenchmarkConfig(
     episodes=8,
     cmaes_generations=1,
     cmaes_episodes=4,
+    cmaes_select_episodes=4,
     transfer_budget=0.01,
     transfer_generations=1,
     transfer_episodes=4,
+)
+#: Anchors and the adaptive row only (no training).
+BARE = BenchmarkConfig(
+    train_draws=0, heldout_draws=1, episodes=4, cmaes_generations=0, transfer_budget=0
 )
 
 
@@ -129,6 +135,9 @@ def test_config_is_validated() -> None:
         {"transfer_budget": -1.0},
         {"train_draws": 0, "transfer_budget": 5.0},
         {"seed": True},
+        {"learner_seed": 900},  # its training episodes would reach the evaluation seeds
+        {"learner_seed": -1},
+        {"cmaes_select_episodes": -1},
     ):
         with pytest.raises(ValueError):
             BenchmarkConfig(**bad).validate()
@@ -185,9 +194,7 @@ def test_cli_benchmark(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
 def test_ray_trials_give_the_serial_scores(tmp_path: Path) -> None:
     """One Tune trial per held-out draw reproduces the serial rows (about 1-2 min: Ray)."""
     pytest.importorskip("ray")
-    cfg = BenchmarkConfig(
-        train_draws=0, heldout_draws=2, episodes=4, cmaes_generations=0, transfer_budget=0
-    )
+    cfg = replace(BARE, heldout_draws=2)
     serial = run_benchmark(cfg, out_dir=tmp_path / "serial")
     on_ray = run_benchmark(cfg, out_dir=tmp_path / "ray", ray=True)
     key = ("draw", "policy", "score", "score_mc", "tail_score", "exact_return")
@@ -203,14 +210,7 @@ def test_ray_trials_give_the_serial_scores(tmp_path: Path) -> None:
 
 
 def test_ppo_row_is_the_default_learner_of_compare(tmp_path: Path) -> None:
-    cfg = BenchmarkConfig(
-        train_draws=0,
-        heldout_draws=1,
-        episodes=4,
-        cmaes_generations=0,
-        transfer_budget=0,
-        ppo_budget=0.5,
-    )
+    cfg = replace(BARE, ppo_budget=0.5)
     res = run_benchmark(cfg, out_dir=tmp_path / "b")
     row = [r for r in res.rows if r["policy"] == "PPO (central, per draw)"]
     assert len(row) == 1 and row[0]["row_kind"] == "learned" and not row[0]["open_loop"]
@@ -234,3 +234,81 @@ def test_transfer_law_cap_holds_the_noisiest_link_bound() -> None:
     bound = n / ((n - 1) * PRIOR_SIGMA2)  # the prior while undetermined, at step 0
     np.testing.assert_allclose(ro.gains[:, 0], bound, rtol=1e-5)  # float32 actions
     assert np.all(ro.gains <= sc.gain_range[1]) and not ro.diverged.any()
+
+
+def test_learned_and_adaptive_rows_are_certified_and_flags_name_the_misses(
+    tmp_path: Path,
+) -> None:
+    res = run_benchmark(TINY, out_dir=tmp_path / "b")
+    agg = res.summary["rows"]
+    for name, a in agg.items():
+        if a["row_kind"] in ("learned", "adaptive"):
+            assert a["certified"] is True, name
+            assert "not certified" not in a["flag"]
+    target = res.summary["targets"]["every_learned_and_adaptive_row_certified"]
+    assert target == {"met": True, "rows_missing": []}
+    table = (tmp_path / "b" / "table.md").read_text()
+    assert "Scores per held-out draw" in table and "| flag |" in table
+
+
+def test_flags_and_targets_from_hand_made_rows() -> None:
+    """An independent check of the report: rows built by hand, flags and targets read off."""
+    from training.benchmark.report import aggregate, targets
+
+    def row(policy: str, kind: str, score: float, tail: float, cert: bool | None) -> dict:
+        return {
+            "policy": policy, "row_kind": kind, "certified": cert, "score": score,
+            "score_ci95": 0.1, "score_mc": score, "tail_score": tail, "diverged_fraction": 0.0,
+        }  # fmt: skip
+
+    rows = [
+        row("a", "learned", 0.95, 0.1, True),
+        row("a", "learned", 0.91, 0.2, True),
+        row("b", "learned", 0.5, -1.0, True),
+        row("b", "learned", -0.5, 0.1, True),
+        row("c", "adaptive", 0.1, 0.0, False),
+        row("c", "adaptive", 0.2, 0.0, False),
+        row("k", "anchor", 0.0, 0.0, None),
+        row("k", "anchor", 0.0, 0.0, None),
+    ]
+    agg = aggregate(rows)
+    assert agg["a"]["flag"] == "" and agg["k"]["flag"] == ""
+    assert agg["b"]["flag"] == (
+        "below k* on 1 draw(s) (1 significant); episode CVaR95 below k*'s on 1 draw(s)"
+    )
+    assert agg["c"]["flag"] == "not certified"
+    assert agg["a"]["median"] == pytest.approx(0.93) and agg["b"]["cvar95"] == -0.5
+    t = targets(agg)
+    assert t["every_learned_and_adaptive_row_at_least_kstar_on_every_draw"]["rows_missing"] == [
+        "b"
+    ]
+    assert t["every_learned_and_adaptive_row_certified"]["rows_missing"] == ["c"]
+    assert t["best_learned_median_at_least_0.9"] == {
+        "met": True, "best_row": "a", "median": pytest.approx(0.93)
+    }  # fmt: skip
+    assert t["no_learned_cvar95_across_draws_below_kstar"]["rows_missing"] == ["b"]
+    assert t["no_learned_episode_cvar95_below_kstar_on_any_draw"]["rows_missing"] == ["b"]
+
+
+def test_transfer_law_under_the_certificate_plays_certified_gains() -> None:
+    """Every gain vector the law plays, switching with its estimates, is in C_alpha; the
+    fifth feature (worst link against the agent's links) changes the gains."""
+    from training.benchmark.transfer import certificate_for
+
+    sc = _small_draw().scenario
+    cert = certificate_for(sc)
+    theta = [1.5, 1.0, 0.5, 0.3, -0.5]
+    ro = rollout(
+        LocalEstimateLaw(sc, theta, certificate=cert),
+        sc, episodes=4, seed=2, num_envs=4, multi_agent=True,
+    )  # fmt: skip
+    g = ro.gains.reshape(-1, sc.num_agents)
+    # certified rate r_P(k) >= alpha (to float32 rounding of the actions)
+    assert np.all(cert.certified_rate(g) >= 0.99 * cert.rate)
+    free = rollout(
+        LocalEstimateLaw(sc, [*theta[:4], 0.0], certificate=cert),
+        sc, episodes=4, seed=2, num_envs=4, multi_agent=True,
+    )  # fmt: skip
+    assert not np.array_equal(free.gains, ro.gains)
+    with pytest.raises(TypeError, match="certificate"):
+        LocalEstimateLaw(sc, theta, certificate="yes")  # type: ignore[arg-type]

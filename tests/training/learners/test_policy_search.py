@@ -60,3 +60,31 @@ def test_compare_refuses_a_bad_search_before_training(tmp_path, also, seed, matc
     with pytest.raises(ValueError, match=match):
         compare("hetero_ring10", budget=1.0, episodes=2, seed=seed, also=also, out_dir=tmp_path)
     assert not any(tmp_path.iterdir())
+
+
+def test_search_under_the_certificate_and_selection_on_fresh_episodes():
+    """``certify``: the result lies in the closed-loop certified set (the layer's);
+    ``select_episodes``: the result is the (projected) CMA-ES mean or k*, whichever the
+    fresh episodes favour;
+    the default search is unchanged by the new options' defaults."""
+    from agents.baselines import k_star_policy
+    from agents.certificate import ClosedLoopCertificate
+
+    sc = get_scenario("hetero_ring10", **FAST)
+    kw = dict(budget_seconds=1e9, max_generations=1, episodes_per_generation=4, seed=1)
+    plain = search_agent_gains(sc, **kw)
+    same = search_agent_gains(sc, start="range", select_episodes=0, certify=False, **kw)
+    np.testing.assert_array_equal(plain.policy.values, same.policy.values)
+    cert = ClosedLoopCertificate.for_scenario(sc, per_agent=True)
+    found = search_agent_gains(sc, certify=True, **kw)  # candidates projected too
+    assert cert.contains(found.policy.values[None])[0]
+    picked = search_agent_gains(sc, certify=True, select_episodes=8, **kw)
+    k = cert.project(np.full((1, 10), k_star_policy(sc).gain))[0]
+    assert np.array_equal(picked.policy.values, found.policy.values) or np.array_equal(
+        picked.policy.values, k
+    )
+    assert picked.episodes == found.episodes + 16
+    with pytest.raises(ValueError, match="select_episodes"):
+        search_agent_gains(sc, select_episodes=-1, **kw)
+    with pytest.raises(ValueError, match="start"):
+        search_agent_gains(sc, start="middle", **kw)
