@@ -46,7 +46,6 @@ k* counted twice.  The learner never sees a held-out draw.  With ``certify``
 
 from __future__ import annotations
 
-import csv
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -58,7 +57,7 @@ from agents.adaptive import AdaptiveKStar
 from agents.base import Policy, StepContext
 from agents.certificate import ClosedLoopCertificate
 from consensus_env.scenario.spec import Scenario
-from training.learners.cmaes import crn_returns
+from training.learners.cmaes import append_curve_row, crn_returns, new_curve_file
 
 __all__ = ["LocalEstimateLaw", "TransferResult", "train_transfer_law"]
 
@@ -216,7 +215,7 @@ def train_transfer_law(
     _check_anchors(anchors, budget_seconds)
     certs = [certificate_for(sc) if certify else None for sc, _, _ in anchors]
     opt = CMA(mean=THETA_KSTAR.copy(), sigma=float(sigma0), bounds=THETA_BOUNDS, seed=int(seed))
-    curve = _curve_file(out_dir)
+    curve = new_curve_file(out_dir, ("generation", "wall_seconds", "mean_score", "worst_score"))
     t0 = time.perf_counter()
     gen = episodes = 0
     n_ep = episodes_per_generation
@@ -238,7 +237,7 @@ def train_transfer_law(
         gen += 1
         episodes += n_ep * len(anchors) * (opt.population_size + 2)
         wall = time.perf_counter() - t0
-        _append_curve(curve, (gen, wall, float(np.mean(mean_scores)), float(min(mean_scores))))
+        append_curve_row(curve, (gen, wall, float(np.mean(mean_scores)), float(min(mean_scores))))
         if wall > budget_seconds or (max_generations is not None and gen >= max_generations):
             break
     return TransferResult(
@@ -281,19 +280,3 @@ def _training_scores(
         r = crn_returns(law, sc, episodes, ep_seed).mean()
         out.append((r - ref) / gap if np.isfinite(r) else -1e300)
     return out
-
-
-def _curve_file(out_dir: Path | None) -> Path | None:
-    if out_dir is None:
-        return None
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
-    curve = Path(out_dir) / "learning_curve.csv"
-    with open(curve, "w", newline="") as fh:
-        csv.writer(fh).writerow(("generation", "wall_seconds", "mean_score", "worst_score"))
-    return curve
-
-
-def _append_curve(curve: Path | None, row: tuple) -> None:
-    if curve is not None:
-        with open(curve, "a", newline="") as fh:
-            csv.writer(fh).writerow(row)

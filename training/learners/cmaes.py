@@ -36,8 +36,10 @@ from training.evaluate import rollout
 
 __all__ = [
     "SearchResult",
+    "append_curve_row",
     "check_search",
     "crn_returns",
+    "new_curve_file",
     "search",
     "search_agent_gains",
     "search_feedback",
@@ -336,6 +338,7 @@ def _run_cma(
     ``search (budget)`` bar in seconds on stderr.
     """
     from training.progress import progress_bar
+    from training.stats import cvar
 
     budget, n_ep = float(loop.budget_seconds), loop.episodes_per_generation
     bar = progress_bar(
@@ -345,7 +348,7 @@ def _run_cma(
         disable=not loop.progress,
         bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} s [{elapsed}{postfix}]",
     )
-    curve = _curve_file(loop.out_dir)
+    curve = new_curve_file(loop.out_dir)
     steps_per_episode = scenario.max_steps * (scenario.num_agents if multi_agent else 1)
     t0 = time.perf_counter()
     gen = episodes = 0
@@ -368,7 +371,8 @@ def _run_cma(
         gen += 1
         episodes += n_ep * (opt.population_size + 1)
         wall = time.perf_counter() - t0
-        _append_curve(curve, episodes * steps_per_episode, wall, mean_ret)
+        row = (float(np.mean(mean_ret)), float(np.median(mean_ret)), cvar(mean_ret, 0.95))
+        append_curve_row(curve, (episodes * steps_per_episode, wall, *row))
         bar.update(min(wall, budget) - bar.n)
         bar.set_postfix_str(f"{gen} generations", refresh=False)
         if wall > budget or (loop.max_generations is not None and gen >= loop.max_generations):
@@ -384,26 +388,25 @@ def _run_cma(
     )
 
 
-def _append_curve(curve: Path | None, steps: int, wall: float, returns: np.ndarray) -> None:
-    """One learning-curve row: steps, wall seconds, mean, median and CVaR95 of ``returns``."""
-    from training.stats import cvar
-
-    if curve is None:
-        return
-    with open(curve, "a", newline="") as fh:
-        csv.writer(fh).writerow(
-            (steps, wall, float(np.mean(returns)), float(np.median(returns)), cvar(returns, 0.95))
-        )
-
-
-def _curve_file(out_dir: Path | None) -> Path | None:
+def new_curve_file(
+    out_dir: Path | None,
+    header: tuple[str, ...] = ("timesteps", "wall_seconds", "mean", "median", "cvar95"),
+) -> Path | None:
+    """``out_dir/learning_curve.csv`` with its ``header`` row (``None``: no file)."""
     if out_dir is None:
         return None
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     curve = Path(out_dir) / "learning_curve.csv"
     with open(curve, "w", newline="") as fh:
-        csv.writer(fh).writerow(("timesteps", "wall_seconds", "mean", "median", "cvar95"))
+        csv.writer(fh).writerow(header)
     return curve
+
+
+def append_curve_row(curve: Path | None, row: tuple) -> None:
+    """Append ``row`` to the learning curve ``curve`` (``None``: nothing)."""
+    if curve is not None:
+        with open(curve, "a", newline="") as fh:
+            csv.writer(fh).writerow(row)
 
 
 def search(scenario: Scenario, **kwargs) -> SearchResult:
