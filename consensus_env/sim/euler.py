@@ -87,7 +87,8 @@ def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Calla
             state.__iadd__(push)
 
         return advance_fused
-    rel, v, expand, gain = w.rel, w.v, lay.expand, _gain_update(lay, call, w)
+    rel, v, expand = w.rel, w.v, lay.expand
+    folded, kind, k_int, apply_gain = w.folded, call.kind, w.k_int, lay.apply_gain
 
     def advance(z: Any) -> None:
         lay.gather(state, rel)  # r_e = x_j - x_i
@@ -95,20 +96,11 @@ def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Calla
         lay.scatter(rel, v, noise_op)  # sum_e a_e sigma_e sqrt(h) r_e z_e (k)
         lay.scatter(state, flow, flow_op)  # -h L x (k)
         v.__iadd__(flow)
-        state.__iadd__(gain())
+        state.__iadd__(v if folded else apply_gain(kind, k_int, v))  # K v
         if push is not None:
             state.__iadd__(push)
 
     return advance
-
-
-def _gain_update(lay: Any, call: IntervalCall, w: _Buffers) -> Callable[[], Any]:
-    """``() -> K v``: the scattered increment ``v`` times the gain (folded: ``v``)."""
-    v = w.v
-    if w.folded:
-        return lambda: v
-    kind, k_int = call.kind, w.k_int
-    return lambda: lay.apply_gain(kind, k_int, v)
 
 
 def _increment(sde: Any, w: _Buffers, h: float, batch: int) -> Callable[[Any], Any]:
@@ -152,7 +144,8 @@ def _general_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Cal
     """The measured (or non-scalar-noise) substep ``advance(z)``."""
     lay, state, rel, v, acc, push = sde._layout, w.state, w.rel, w.v, w.acc, w.push
     scat = lay.scatter_operator(w.kf)
-    increment, gain = _increment(sde, w, h, call.batch), _gain_update(lay, call, w)
+    increment = _increment(sde, w, h, call.batch)
+    folded, kind, k_int, apply_gain = w.folded, call.kind, w.k_int, lay.apply_gain
 
     def advance(z: Any) -> None:
         lay.gather(state, rel)  # r_e = x_j - x_i
@@ -160,7 +153,7 @@ def _general_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Cal
         if acc is not None:
             acc.__iadd__(incr)
         lay.scatter(incr, v, scat)  # sum_e a_e m_e into receivers (k)
-        state.__iadd__(gain())
+        state.__iadd__(v if folded else apply_gain(kind, k_int, v))  # K v
         if push is not None:
             state.__iadd__(push)
 
