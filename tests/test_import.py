@@ -62,3 +62,18 @@ def test_import_registers_gymnasium_ids_and_lazy_parallel_env() -> None:
     )
     names = _imported(code)
     assert "pettingzoo" in names  # loaded only once an env is made
+
+
+def test_the_default_env_loads_no_optimiser() -> None:
+    """``gym.make`` + ``reset`` of the default env leaves ``scipy.optimize`` unloaded
+    (it alone is about 0.4 s of a cold start); the solvers import it on first use."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    code = (
+        "import sys, gymnasium as gym, consensus_env\n"
+        "e = gym.make('consensus_env/GainTuning-v0'); e.reset(seed=0)\n"
+        "e.step(e.action_space.sample())\n"
+        "assert 'scipy.optimize' not in sys.modules, 'scipy.optimize was imported'\n"
+    )
+    cmd = [sys.executable, "-c", code]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]

@@ -45,7 +45,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize as opt
 import scipy.sparse.linalg as spla
 
 from consensus_env.exact.bisection import stability_edge
@@ -206,6 +205,8 @@ class DelayedConsensus(OpenProblemModel):
     def optimal_gain(self, k_c: float | None = None) -> tuple[float, float]:
         """Gain of the largest exact m.s. rate in ``(0, k_c)`` and that rate."""
         top = self.threshold(1e-4) if k_c is None else k_c
+        import scipy.optimize as opt  # on first use: keeps `import consensus_env` light
+
         res = opt.minimize_scalar(
             lambda k: -self.rate(k),
             bounds=(1e-3 * top, top),

@@ -75,7 +75,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.optimize as opt
 
 from consensus_env.exact.bisection import stability_edge
 from consensus_env.exact.dense import MomentEngine
@@ -240,6 +239,8 @@ class DiscreteConsensus(OpenProblemModel):
         """Step size with the largest exact m.s. rate in ``(0, eps_c)``, and that rate per
         step (``eps_c``: :meth:`threshold` unless given)."""
         top = self.threshold() if eps_c is None else eps_c
+        import scipy.optimize as opt  # on first use: keeps `import consensus_env` light
+
         res = opt.minimize_scalar(
             lambda e: -self.rate(e),
             bounds=(1e-6 * top, top),
@@ -285,6 +286,8 @@ def circulant_threshold(network: Network, law: ChannelLaw | dict) -> float:
     def g(k: float) -> float:
         return 2.0 * k * s2 / n_agents * float(np.sum(1.0 / (2.0 - k * lam))) - 1.0
 
+    import scipy.optimize as opt  # on first use: keeps `import consensus_env` light
+
     k = opt.brentq(g, 1e-14 * top, top * (1 - 1e-14), xtol=1e-15, rtol=1e-14)
     return k / law.mean
 
@@ -315,6 +318,8 @@ def continuous_limit(
         kc_ct = network.num_agents / ((network.num_agents - 1) * sigma**2)
         hi = min(hi, 4.0 * kc_ct) if rho(min(hi, 4.0 * kc_ct)) >= 1.0 else hi
         kc = stability_edge(lambda k, rho=rho: rho(k) < 1.0, 0.0, hi, rtol=1e-10)
+        import scipy.optimize as opt  # on first use: keeps `import consensus_env` light
+
         res = opt.minimize_scalar(
             lambda k, h=h: math.log(rho(k, h)) / h,
             bounds=(1e-6 * kc, kc),
