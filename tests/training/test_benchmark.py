@@ -6,6 +6,7 @@ import csv
 import json
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -143,9 +144,15 @@ def test_config_is_validated() -> None:
             BenchmarkConfig(**bad).validate()
 
 
-def test_results_folder(tmp_path: Path) -> None:
-    out = tmp_path / "bench"
-    res = run_benchmark(TINY, out_dir=out)
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Any]:
+    """One run of the :data:`TINY` suite, shared by the tests that read its folder."""
+    out = tmp_path_factory.mktemp("tiny") / "bench"
+    return out, run_benchmark(TINY, out_dir=out)
+
+
+def test_results_folder(tiny_run: tuple[Path, Any]) -> None:
+    out, res = tiny_run
     for name in ("summary.json", "scores.csv", "table.md", "scores.png"):
         assert (out / name).is_file(), name
     summary = json.loads((out / "summary.json").read_text())
@@ -237,9 +244,9 @@ def test_transfer_law_cap_holds_the_noisiest_link_bound() -> None:
 
 
 def test_learned_and_adaptive_rows_are_certified_and_flags_name_the_misses(
-    tmp_path: Path,
+    tiny_run: tuple[Path, Any],
 ) -> None:
-    res = run_benchmark(TINY, out_dir=tmp_path / "b")
+    out, res = tiny_run
     agg = res.summary["rows"]
     for name, a in agg.items():
         if a["row_kind"] in ("learned", "adaptive"):
@@ -247,7 +254,7 @@ def test_learned_and_adaptive_rows_are_certified_and_flags_name_the_misses(
             assert "not certified" not in a["flag"]
     target = res.summary["targets"]["every_learned_and_adaptive_row_certified"]
     assert target == {"met": True, "rows_missing": []}
-    table = (tmp_path / "b" / "table.md").read_text()
+    table = (out / "table.md").read_text()
     assert "Scores per held-out draw" in table and "| flag |" in table
 
 
