@@ -386,3 +386,157 @@ def test_ci_runs_hypothesis_derandomised() -> None:
 
     ci = os.environ.get("CI", "").lower() in ("1", "true")
     assert settings.default.derandomize is ci and FUZZ.derandomize is ci
+
+
+# --- the refactored surfaces: settings refused before any work, naming the argument
+
+
+@pytest.mark.parametrize(
+    ("settings_", "error", "word"),
+    [
+        ({"budget": math.nan}, ValueError, "budget"),
+        ({"budget": math.inf}, ValueError, "budget"),
+        ({"budget": "5"}, TypeError, "budget"),
+        ({"episodes": 2.5}, TypeError, "episodes"),
+        ({"episodes": "100"}, TypeError, "episodes"),
+        ({"seed": -1}, ValueError, "seed"),
+        ({"seed": 1.5}, TypeError, "seed"),
+        ({"timesteps": 0}, ValueError, "timesteps"),
+        ({"timesteps": 1e3}, TypeError, "timesteps"),
+        ({"segments": 0}, ValueError, "segments"),
+        ({"overwrite": "no"}, TypeError, "overwrite"),
+        ({"progress_bar": 2}, TypeError, "progress_bar"),
+        ({"also": "cmaes"}, TypeError, "also"),
+        ({"also": ["cmaes", "cmaes"]}, ValueError, "also"),
+        ({"hyperparams": "/nonexistent/ppo.yml"}, ValueError, "hyperparams"),
+    ],
+)
+def test_compare_settings_refused_before_work(
+    settings_: dict, error: type, word: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import training.compare.run as run
+
+    def ran(*args, **kwargs):
+        raise AssertionError("compare accepted bad settings")
+
+    monkeypatch.setattr(run, "_compare_in", ran)
+    with pytest.raises(error, match=word):
+        run.compare("ring10", out_dir=tmp_path, **settings_)
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "error"),
+    [
+        ("horizon", -1.0, ValueError),
+        ("horizon", 0, ValueError),
+        ("horizon", math.nan, ValueError),
+        ("horizon", "10", TypeError),
+        ("terminal_weight", math.nan, ValueError),
+        ("consensus_weight", math.inf, ValueError),
+        ("gain_penalty", -1.0, ValueError),
+    ],
+)
+def test_cost_spec_refuses_bad_weights(field: str, value, error: type) -> None:
+    from consensus_env.exact.optimise import CostSpec
+
+    with pytest.raises(error, match=field):
+        CostSpec(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("call", "word"),
+    [
+        ({"bounds": (5.0, 1.0)}, "bounds"),
+        ({"bounds": (-1.0, 2.0)}, "bounds"),
+        ({"bounds": (math.nan, 2.0)}, "bounds"),
+        ({"bounds": 3}, "bounds"),
+        ({"objective": "cost", "horizon": -1.0}, "horizon"),
+    ],
+)
+def test_optimal_gain_options_refused(call: dict, word: str) -> None:
+    from consensus_env import make_network
+    from consensus_env.exact.optimal import optimal_constant_gain
+    from consensus_env.model.noise import HomogeneousNoise
+
+    net = make_network("ring", num_agents=4)
+    with pytest.raises(ValueError, match=word):
+        optimal_constant_gain(net, HomogeneousNoise(0.3), **call)
+
+
+@pytest.mark.parametrize("segments", [0, -1, 2.5])
+def test_optimal_schedule_segments_refused(segments) -> None:
+    from consensus_env import make_network
+    from consensus_env.exact.optimal import optimal_schedule
+    from consensus_env.model.noise import HomogeneousNoise
+
+    net = make_network("ring", num_agents=4)
+    with pytest.raises(ValueError, match="segments"):
+        optimal_schedule(net, HomogeneousNoise(0.3), horizon=2.0, segments=segments)
+
+
+def test_learner_registry_refuses_bad_names_and_roles() -> None:
+    from training.learners.registry import get_learner, learner_names
+
+    with pytest.raises(ValueError, match="algorithm"):
+        get_learner(["ppo"])
+    with pytest.raises(ValueError, match="role"):
+        get_learner("ppo", role="searcher")
+    with pytest.raises(ValueError, match="role"):
+        learner_names("searcher")
+
+
+@pytest.mark.parametrize("certify", ["no", 1])
+def test_cmaes_certify_must_be_bool(certify) -> None:
+    from consensus_env.scenario import get_scenario
+    from training.learners.cmaes import search_agent_gains
+
+    with pytest.raises(TypeError, match="certify"):
+        search_agent_gains(
+            get_scenario("hetero_ring10"),
+            certify=certify,
+            max_generations=1,
+            episodes_per_generation=2,
+        )
+
+
+def test_noise_kind_registry_refuses_unnamed_kinds_and_unknown_names() -> None:
+    from consensus_env import make_network
+    from consensus_env.model.noise import (
+        NOISE_KINDS,
+        HomogeneousNoise,
+        NoiseKind,
+        NoiseSpec,
+        register_noise_kind,
+    )
+
+    body = {
+        "model": lambda self, spec, network: HomogeneousNoise(0.1),
+        "sigma_bar": lambda self, spec: 0.1,
+    }
+    before = dict(NOISE_KINDS)
+    for extra in ({}, {"name": 5}, {"name": ""}):
+        kind = type("Unnamed", (NoiseKind,), {**body, **extra})
+        with pytest.raises(TypeError, match="name"):
+            register_noise_kind(kind)
+    assert NOISE_KINDS == before
+    with pytest.raises(ValueError, match="bogus"):
+        NoiseSpec(kind="bogus").model(lambda: make_network("ring", num_agents=4))
+    with pytest.raises(TypeError, match="sigma"):
+        HomogeneousNoise("a")
+
+
+@pytest.mark.parametrize(
+    ("rngs", "substeps", "error", "word"),
+    [
+        ([1, 2], 2, TypeError, "rngs"),
+        (None, -1, ValueError, "substeps"),
+        (None, 2.5, ValueError, "substeps"),
+    ],
+)
+def test_episode_normals_refuses_bad_input(rngs, substeps, error: type, word: str) -> None:
+    from consensus_env.envs.episode_streams import episode_normals
+
+    rngs = rngs if rngs is not None else [np.random.default_rng(0)]
+    with pytest.raises(error, match=word):
+        episode_normals(rngs, substeps, 2)

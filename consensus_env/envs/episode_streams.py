@@ -49,7 +49,12 @@ def episode_normals(
     dtype : numpy float dtype
         The integrator's precision (float64 or float32, as numpy draws them).
     """
+    for name, v in (("substeps", substeps), ("channels", channels)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < 0:
+            raise ValueError(f"{name} must be an integer >= 0, found {v!r}")
     slabs = np.empty((len(rngs), substeps, channels), dtype=dtype)
     for b, rng in enumerate(rngs):
+        if not isinstance(rng, np.random.Generator):
+            raise TypeError(f"rngs[{b}] must be a numpy Generator, found {type(rng).__name__}")
         rng.standard_normal(out=slabs[b], dtype=dtype)
     return np.ascontiguousarray(slabs.transpose(1, 0, 2))

@@ -104,6 +104,17 @@ def default_gain_bounds(eng: MomentEngine) -> tuple[float, float]:
     return 1e-6, 2.0 * eng.N / ((eng.N - 1) * s_lo**2)
 
 
+def _check_bounds(bounds: Any) -> tuple[float, float]:
+    """``bounds`` as ``(lo, hi)`` with ``0 <= lo < hi < inf``, else a ``ValueError``."""
+    try:
+        lo, hi = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"bounds must be a pair (lo, hi) of numbers, found {bounds!r}") from None
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0 <= lo < hi):
+        raise ValueError(f"bounds must satisfy 0 <= lo < hi < inf (gains), found {bounds!r}")
+    return lo, hi
+
+
 @dataclass(frozen=True)
 class CostSpec:
     """What an exact gain optimiser minimises.
@@ -139,6 +150,14 @@ class CostSpec:
             raise ValueError(
                 f"objective must be 'rate', 'cost' or 'consensus_error', found {self.objective!r}"
             )
+        for name in ("horizon", "terminal_weight", "consensus_weight", "gain_penalty"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating):
+                raise TypeError(f"{name} must be a real number, found {v!r}")
+            low_ok = v > 0 if name == "horizon" else v >= 0
+            if not (np.isfinite(v) and low_ok):
+                expect = "> 0" if name == "horizon" else ">= 0"
+                raise ValueError(f"{name} must be a finite number {expect}, found {v!r}")
 
     def schedule_cost(self, eng: MomentEngine, kmats: list[np.ndarray], durations: Any) -> float:
         """:meth:`MomentEngine.schedule_cost` of gains ``kmats`` held for ``durations``."""
@@ -196,7 +215,9 @@ def optimise_gains(
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, found {form!r}")
     cost = spec.gain_cost(eng)
-    interval = bounds if bounds is not None else default_gain_bounds(eng)
+    interval = _check_bounds(bounds) if bounds is not None else default_gain_bounds(eng)
+    if isinstance(segments, bool) or not isinstance(segments, int | np.integer) or segments < 1:
+        raise ValueError(f"segments must be an integer >= 1, found {segments!r}")
     if form == "schedule":
         if spec.objective != "cost":
             raise ValueError(f"a schedule minimises objective 'cost', found {spec.objective!r}")

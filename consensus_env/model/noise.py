@@ -146,7 +146,10 @@ class HomogeneousNoise(NoiseModel):
     """
 
     def __init__(self, sigma: float, coupling: Coupling = "independent") -> None:
-        s = float(sigma)
+        try:
+            s = float(sigma)
+        except (TypeError, ValueError):
+            raise TypeError(f"sigma must be a real number, found {sigma!r}") from None
         _check_sigma_values("sigma", np.array([s]))
         self.sigma = s
         self.coupling = _check_coupling(coupling)
@@ -490,7 +493,10 @@ class NoiseSpec:
     @property
     def noise_kind(self) -> NoiseKind:
         """The registered :class:`NoiseKind` of ``kind``."""
-        return NOISE_KINDS[self.kind]
+        kind = NOISE_KINDS.get(self.kind) if isinstance(self.kind, str) else None
+        if kind is None:
+            raise ValueError(f"noise kind must be one of {list(NOISE_KINDS)}, found {self.kind!r}")
+        return kind
 
     def model(self, network: Callable[[], Network]) -> NoiseModel:
         """The noise model at the nominal ``sigma`` (:meth:`NoiseKind.model`)."""
@@ -629,6 +635,9 @@ def register_noise_kind(kind: type[NoiseKind]) -> type[NoiseKind]:
     """
     if not (isinstance(kind, type) and issubclass(kind, NoiseKind)):
         raise TypeError(f"kind must be a NoiseKind subclass, found {kind!r}")
+    name = getattr(kind, "name", None)
+    if not (isinstance(name, str) and name):
+        raise TypeError(f"kind {kind.__name__} must set a non-empty str name, found {name!r}")
     if kind.name in NOISE_KINDS:
         raise ValueError(f"noise kind {kind.name!r} is already registered")
     NOISE_KINDS[kind.name] = kind()

@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from agents.base import Policy
 from agents.baselines import policy_expected_return
 from agents.safety import SafetyLayer
@@ -134,6 +136,45 @@ class CompareSettings:
     env: str | None = None
     resume: bool = False
 
+    def __post_init__(self) -> None:
+        """Refuse settings of the wrong type or out of range (``ValueError``/``TypeError``
+        naming the field), before any folder is claimed or any learner built."""
+
+        def number(v: Any) -> bool:
+            real = int | float | np.integer | np.floating
+            return not isinstance(v, bool) and isinstance(v, real)
+
+        def integer(name: str, low: int, none_ok: bool = False) -> None:
+            v = getattr(self, name)
+            if none_ok and v is None:
+                return
+            if isinstance(v, bool) or not isinstance(v, int | np.integer):
+                raise TypeError(f"{name} must be an integer >= {low}, found {v!r}")
+            if v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, found {v!r}")
+
+        if not number(self.budget):
+            raise TypeError(f"budget must be a number of seconds > 0, found {self.budget!r}")
+        if not (np.isfinite(self.budget) and self.budget > 0):
+            raise ValueError(
+                f"budget must be a finite number of seconds > 0, found {self.budget!r}"
+            )
+        integer("episodes", 2)
+        integer("seed", 0)
+        integer("timesteps", 1, none_ok=True)
+        integer("segments", 1)
+        for name in ("progress_bar", "overwrite", "resume"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be a bool, found {getattr(self, name)!r}")
+        if not isinstance(self.algo, str):
+            raise TypeError(f"algo must be a learner name (str), found {self.algo!r}")
+        if isinstance(self.also, str) or not isinstance(self.also, tuple | list):
+            raise TypeError(
+                f"also must be a tuple of search names (e.g. ('cmaes',)), found {self.also!r}"
+            )
+        if len(set(self.also)) != len(self.also):
+            raise ValueError(f"also must name each search once, found {list(self.also)!r}")
+
 
 def compare(scenario: Any = "ring10", **settings: Any) -> CompareResult:
     """Run the comparison on ``scenario``; see the module docstring.
@@ -158,6 +199,8 @@ def compare(scenario: Any = "ring10", **settings: Any) -> CompareResult:
         raise ValueError(f"budget must be > 0 seconds, found {cfg.budget}")
     if cfg.episodes < 2:
         raise ValueError(f"episodes must be >= 2 for confidence intervals, found {cfg.episodes}")
+    if cfg.hyperparams is not None and not Path(cfg.hyperparams).is_file():
+        raise ValueError(f"hyperparams must be an existing file, found {str(cfg.hyperparams)!r}")
     learner = get_learner(cfg.algo)
     env_id = _learner_env(sc, learner, cfg.env)
     options = {"budget": cfg.budget, "seed": cfg.seed, "hyperparams": cfg.hyperparams}

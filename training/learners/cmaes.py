@@ -152,6 +152,8 @@ def search_agent_gains(
     cma = _prepare(
         scenario, "gain", "per-agent gain search", loop, sigma0, population, select_episodes
     )
+    if not isinstance(certify, bool | np.bool_):
+        raise TypeError(f"certify must be a bool, found {certify!r}")
     opt = _start(cma, scenario, start, float(sigma0), int(seed), population)
     cert = _certificate(scenario) if certify else None
 

@@ -353,8 +353,17 @@ REGISTRY: dict[str, Learner] = {
 }
 
 
+_ROLES = ("learner", "search")
+
+
+def _check_role(role: Any) -> None:
+    if role not in _ROLES:
+        raise ValueError(f"role must be one of {_ROLES}, found {role!r}")
+
+
 def learner_names(role: str = "learner", *, cli_train: bool = False) -> tuple[str, ...]:
     """The names of :data:`REGISTRY` with ``role``; ``cli_train``: only those ``train`` runs."""
+    _check_role(role)
     return tuple(
         name
         for name, learner in REGISTRY.items()
@@ -370,7 +379,8 @@ def get_learner(name: str, role: str = "learner") -> Learner:
     ValueError
         ``name`` is no learner of that role (the message lists those there are).
     """
-    learner = REGISTRY.get(name)
+    _check_role(role)
+    learner = REGISTRY.get(name) if isinstance(name, str) else None
     if learner is None or learner.role != role:
         what = "algorithm" if role == "learner" else "extra learner"
         raise ValueError(f"unknown {what} {name!r}; expected one of {learner_names(role)}")
