@@ -540,3 +540,12 @@ def test_episode_normals_refuses_bad_input(rngs, substeps, error: type, word: st
     rngs = rngs if rngs is not None else [np.random.default_rng(0)]
     with pytest.raises(error, match=word):
         episode_normals(rngs, substeps, 2)
+
+
+@pytest.mark.parametrize("gain", ["a", {"k": 1}, b"1x"])
+def test_theorem_gain_of_wrong_type_names_the_gain(gain) -> None:
+    from consensus_env import make_network, theory
+    from consensus_env.model.noise import HomogeneousNoise
+
+    with pytest.raises(ValueError, match="gain must be a real number"):
+        theory.theorem_3_1(make_network("ring", num_agents=4), HomogeneousNoise(0.3), gain)

@@ -116,7 +116,12 @@ def parse_gain(
 
 def _parse_scalar_gain(gain: Any, n_ag: int, batch: int | None) -> tuple[str, np.ndarray]:
     """:func:`parse_gain` for ``gain`` (scalars ``k``, ``k_b``, ``k_i`` or ``k_bi``)."""
-    g = np.asarray(gain, dtype=np.float64)
+    try:
+        g = np.asarray(gain, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"gain must be a real number or an array of them, found {gain!r}"
+        ) from None
     if not np.all(np.isfinite(g)):
         raise ValueError("gain must be finite, found NaN or inf")
     if g.ndim == 0:
