@@ -89,12 +89,14 @@ def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Calla
         return advance_fused
     rel, v, expand = w.rel, w.v, lay.expand
     folded, kind, k_int, apply_gain = w.folded, call.kind, w.k_int, lay.apply_gain
+    gather, scatter_noise = lay.bind_gather(state, rel), lay.bind_scatter(rel, v, noise_op)
+    scatter_flow = lay.bind_scatter(state, flow, flow_op)
 
     def advance(z: Any) -> None:
-        lay.gather(state, rel)  # r_e = x_j - x_i
+        gather()  # r_e = x_j - x_i
         rel.__imul__(expand(z))
-        lay.scatter(rel, v, noise_op)  # sum_e a_e sigma_e sqrt(h) r_e z_e (k)
-        lay.scatter(state, flow, flow_op)  # -h L x (k)
+        scatter_noise()  # sum_e a_e sigma_e sqrt(h) r_e z_e (k)
+        scatter_flow()  # -h L x (k)
         v.__iadd__(flow)
         state.__iadd__(v if folded else apply_gain(kind, k_int, v))  # K v
         if push is not None:
@@ -143,16 +145,41 @@ def _increment(sde: Any, w: _Buffers, h: float, batch: int) -> Callable[[Any], A
 def _general_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Callable:
     """The measured (or non-scalar-noise) substep ``advance(z)``."""
     lay, state, rel, v, acc, push = sde._layout, w.state, w.rel, w.v, w.acc, w.push
-    scat = lay.scatter_operator(w.kf)
-    increment = _increment(sde, w, h, call.batch)
+    gather = lay.bind_gather(state, rel)
+    scatter = lay.bind_scatter(rel, v, lay.scatter_operator(w.kf))
     folded, kind, k_int, apply_gain = w.folded, call.kind, w.k_int, lay.apply_gain
+    if (
+        sde.noise.kind == "scalar"
+        and w.scale is None
+        and w.cw is None
+        and acc is not None
+        and push is None
+        and folded
+    ):
+        # The common measured step, the increment of _increment inlined:
+        # m_e = r_e (h + sigma_e dW_e), accumulated and scattered.
+        multiply, sig = sde.ops.multiply, lay.channel_scale(np.sqrt(h), call.batch)
+        coef = w.coef
+        coef_n = lay.expand(coef)
+
+        def measured(z: Any) -> None:
+            gather()  # r_e = x_j - x_i
+            multiply(z, sig, out=coef)
+            coef.__iadd__(h)
+            rel.__imul__(coef_n)
+            acc.__iadd__(rel)
+            scatter()  # sum_e a_e m_e into receivers (k)
+            state.__iadd__(v)
+
+        return measured
+    increment = _increment(sde, w, h, call.batch)
 
     def advance(z: Any) -> None:
-        lay.gather(state, rel)  # r_e = x_j - x_i
+        gather()  # r_e = x_j - x_i
         incr = increment(z)
         if acc is not None:
             acc.__iadd__(incr)
-        lay.scatter(incr, v, scat)  # sum_e a_e m_e into receivers (k)
+        scatter()  # sum_e a_e m_e into receivers (k)
         state.__iadd__(v if folded else apply_gain(kind, k_int, v))  # K v
         if push is not None:
             state.__iadd__(push)

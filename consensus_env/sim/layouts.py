@@ -13,6 +13,7 @@ back end's :class:`~consensus_env.sim.backends.protocol.Ops`.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -160,6 +161,20 @@ class DenseLayout(Layout):
         b, n, _ = incr.shape
         self.ops.matmul(incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1))
 
+    def bind_gather(self, state: Any, out: Any) -> Callable[[], None]:
+        """:meth:`gather` of these two buffers, as a call without arguments."""
+        b, n, _ = state.shape
+        return functools.partial(
+            self.ops.matmul, state.reshape(b * n, -1), self._diff, out=out.reshape(b * n, -1)
+        )
+
+    def bind_scatter(self, incr: Any, out: Any, op: Any) -> Callable[[], None]:
+        """:meth:`scatter` of these buffers and operator, as a call without arguments."""
+        b, n, _ = incr.shape
+        return functools.partial(
+            self.ops.matmul, incr.reshape(b * n, -1), op, out=out.reshape(b * n, -1)
+        )
+
     def split_substep(
         self, bufs: Any, flow: Any, scales: tuple[float, np.ndarray, float]
     ) -> Callable[[Any], None]:
@@ -275,6 +290,17 @@ class SparseLayout(Layout):
     def scatter(self, incr: Any, out: Any, op: Any) -> None:
         e, n, b = incr.shape
         self.ops.spmm(op, incr.reshape(e, n * b), out.reshape(out.shape[0], n * b))
+
+    def bind_gather(self, state: Any, out: Any) -> Callable[[], None]:
+        """:meth:`gather` of these two buffers, as a call without arguments."""
+        return functools.partial(self.ops.gather_diff, state, self._pairs, out)
+
+    def bind_scatter(self, incr: Any, out: Any, op: Any) -> Callable[[], None]:
+        """:meth:`scatter` of these buffers and operator, as a call without arguments."""
+        e, n, b = incr.shape
+        return functools.partial(
+            self.ops.spmm, op, incr.reshape(e, n * b), out.reshape(out.shape[0], n * b)
+        )
 
     def split_substep(
         self, bufs: Any, flow: Any, scales: tuple[float, np.ndarray, float], normals: Any = None
