@@ -11,6 +11,7 @@ naming the argument, the expectation and what was found.
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -248,7 +249,106 @@ class IntervalOptions(TypedDict, total=False):
 def check_interval(
     sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
 ) -> IntervalCall:
-    """Check and normalise one :meth:`ConsensusSDE.integrate` call on ``sde``."""
+    """Check and normalise one :meth:`ConsensusSDE.integrate` call on ``sde``.
+
+    A call like the previous one (state of the same array type, shape, dtype and
+    device, the same plain-number gain, no other array option) reuses that
+    call's checked gain and skips the checks its equality already implies
+    (:func:`_repeat_call`); anything else runs every check.
+    """
+    call = _repeat_call(sde, x, dt, normals, options)
+    if call is not None:
+        return call
+    call = _check_interval(sde, x, dt, normals, options)
+    _remember(sde, call, options)
+    return call
+
+
+#: Options a repeated call may carry (every array option runs the full checks).
+_REPEATABLE = frozenset(("gain", "measure"))
+
+
+def _plain_number(g: Any) -> bool:
+    return type(g) is float or type(g) is int
+
+
+def _remember(sde: Any, call: IntervalCall, options: Mapping[str, Any]) -> None:
+    """Keep what a repeat of this checked call needs (see :func:`_repeat_call`)."""
+    gain = options.get("gain")
+    x, normals = call.x, call.normals
+    stream = call.stream is not None
+    if not (
+        _REPEATABLE.issuperset(options)
+        and (gain is None or _plain_number(gain))
+        and (stream or (not call.native and type(normals) is np.ndarray))
+        and (type(x) is np.ndarray or call.native)
+    ):
+        sde._call_memo = None
+        return
+    device = getattr(x, "device", None)
+    # plain data only: no arrays of the call, no generators (nothing kept alive)
+    checked = (call.native, call.batch, call.kind, call.k)
+    sde._call_memo = (type(gain), gain, type(x), tuple(x.shape), x.dtype, device, checked)
+
+
+def _repeat_call(
+    sde: Any, x: Any, dt: Any, normals: Any, options: Mapping[str, Any]
+) -> IntervalCall | None:
+    """The checked call when it repeats the remembered one, else ``None``.
+
+    Equal state type, shape and dtype (and device and no autograd for a tensor)
+    imply every state check; an equal plain-number gain its checked form; the
+    normals are checked as always, and ``dt`` falls back to the full checks
+    unless it is a positive finite float.
+    """
+    memo = sde.__dict__.get("_call_memo")
+    if memo is None:
+        return None
+    gain_type, gain, x_type, shape, dtype, device, (native, batch, kind, k) = memo
+    g = options.get("gain")
+    if (
+        type(x) is not x_type
+        or type(g) is not gain_type
+        or g != gain
+        or not _REPEATABLE.issuperset(options)
+        or type(dt) is not float
+        or not (dt > 0 and math.isfinite(dt))
+        or x.dtype != dtype
+        or tuple(x.shape) != shape
+    ):
+        return None
+    if native and (x.device != device or x.requires_grad):
+        return None
+    if isinstance(normals, NormalStream):
+        if normals.native != native:
+            return None
+    elif native or type(normals) is not np.ndarray:
+        return None
+    substeps, chunks, stream, normals = _check_normals(
+        sde.ops, normals, native, batch, sde.num_brownian
+    )
+    return IntervalCall(
+        x,
+        native,
+        batch,
+        substeps,
+        chunks,
+        stream,
+        normals,
+        dt,
+        kind,
+        k,
+        None,
+        None,
+        bool(options.get("measure", False)),
+        None,
+    )
+
+
+def _check_interval(
+    sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
+) -> IntervalCall:
+    """Every check of :func:`check_interval`."""
     unknown = sorted(set(options) - set(IntervalOptions.__annotations__))
     if unknown:
         raise TypeError(

@@ -97,6 +97,7 @@ class ConsensusSDE:
     def __getstate__(self) -> dict[str, Any]:
         """The attributes less the compiled kernel (a numba dispatcher, rebuilt on load)."""
         state = dict(self.__dict__)
+        state.pop("_call_memo", None)  # the last checked call (rebuilt by the next one)
         if state.get("_kernel") is not None:
             state["_kernel"] = True  # marker: reload with ops.interval_kernel()
         return state
