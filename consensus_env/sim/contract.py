@@ -246,6 +246,9 @@ class IntervalOptions(TypedDict, total=False):
     channel_weight: Any
 
 
+_OPTIONS = frozenset(IntervalOptions.__annotations__)
+
+
 def check_interval(
     sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
 ) -> IntervalCall:
@@ -264,22 +267,35 @@ def check_interval(
     return call
 
 
-#: Options a repeated call may carry (every array option runs the full checks).
-_REPEATABLE = frozenset(("gain", "measure"))
+def _gain_key(g: Any) -> tuple[Any, ...] | None:
+    """``g`` as a hashable key when it is one number (a plain ``int``/``float`` or a
+    0-d numpy array), else ``None``; the sign of a zero is part of the key."""
+    if g is None:
+        return (None,)
+    t = type(g)
+    if t is np.ndarray and g.ndim == 0 and g.dtype.kind in "fi":
+        t, g = (t, g.dtype), g.item()
+    elif t is not float and t is not int:
+        return None
+    return (t, g, math.copysign(1.0, g) if g == 0 else 1.0)
 
 
-def _plain_number(g: Any) -> bool:
-    return type(g) is float or type(g) is int
+def _only_gain(options: Mapping[str, Any]) -> bool:
+    """Whether every option but ``gain`` and ``measure`` is a known one left at ``None``."""
+    for key, value in options.items():
+        if key != "gain" and key != "measure" and (value is not None or key not in _OPTIONS):
+            return False
+    return True
 
 
 def _remember(sde: Any, call: IntervalCall, options: Mapping[str, Any]) -> None:
     """Keep what a repeat of this checked call needs (see :func:`_repeat_call`)."""
-    gain = options.get("gain")
+    key = _gain_key(options.get("gain"))
     x, normals = call.x, call.normals
     stream = call.stream is not None
     if not (
-        _REPEATABLE.issuperset(options)
-        and (gain is None or _plain_number(gain))
+        key is not None
+        and _only_gain(options)
         and (stream or (not call.native and type(normals) is np.ndarray))
         and (type(x) is np.ndarray or call.native)
     ):
@@ -288,7 +304,7 @@ def _remember(sde: Any, call: IntervalCall, options: Mapping[str, Any]) -> None:
     device = getattr(x, "device", None)
     # plain data only: no arrays of the call, no generators (nothing kept alive)
     checked = (call.native, call.batch, call.kind, call.k)
-    sde._call_memo = (type(gain), gain, type(x), tuple(x.shape), x.dtype, device, checked)
+    sde._call_memo = (key, type(x), tuple(x.shape), x.dtype, device, checked)
 
 
 def _repeat_call(
@@ -297,24 +313,22 @@ def _repeat_call(
     """The checked call when it repeats the remembered one, else ``None``.
 
     Equal state type, shape and dtype (and device and no autograd for a tensor)
-    imply every state check; an equal plain-number gain its checked form; the
+    imply every state check; an equal one-number gain its checked form; the
     normals are checked as always, and ``dt`` falls back to the full checks
     unless it is a positive finite float.
     """
     memo = sde.__dict__.get("_call_memo")
     if memo is None:
         return None
-    gain_type, gain, x_type, shape, dtype, device, (native, batch, kind, k) = memo
-    g = options.get("gain")
+    key, x_type, shape, dtype, device, (native, batch, kind, k) = memo
     if (
         type(x) is not x_type
-        or type(g) is not gain_type
-        or g != gain
-        or not _REPEATABLE.issuperset(options)
         or type(dt) is not float
         or not (dt > 0 and math.isfinite(dt))
         or x.dtype != dtype
         or tuple(x.shape) != shape
+        or _gain_key(options.get("gain")) != key
+        or not _only_gain(options)
     ):
         return None
     if native and (x.device != device or x.requires_grad):
@@ -349,7 +363,7 @@ def _check_interval(
     sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
 ) -> IntervalCall:
     """Every check of :func:`check_interval`."""
-    unknown = sorted(set(options) - set(IntervalOptions.__annotations__))
+    unknown = sorted(set(options) - _OPTIONS)
     if unknown:
         raise TypeError(
             f"integrate() got unexpected keyword argument(s) {', '.join(unknown)}; it takes "
