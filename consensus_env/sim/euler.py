@@ -18,6 +18,7 @@ with the ``compiled_interval_kernel`` capability.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import Any
 
@@ -38,8 +39,7 @@ class _Buffers:
         self.start = ops.copy(self.state)
         self.acc = ops.zeros(lay.channel_shape(b, n)) if call.measure else None
         self.rel = ops.empty(lay.channel_shape(b, n))
-        self.coef = ops.empty(lay.coef_shape(b))
-        self.v = ops.empty(tuple(self.state.shape))
+        self._ops, self._coef_shape = ops, lay.coef_shape(b)
         ns = call.noise_scale
         if ns is not None and np.all(ns == 1):
             ns = None
@@ -56,6 +56,16 @@ class _Buffers:
         self.k_int = None if self.folded else lay.gain(call.kind, ops.from_numpy(call.k))
         #: The whole interval as one call (device generators refilling one buffer), if any.
         self.bound: Callable[[], None] | None = None
+
+    @functools.cached_property
+    def coef(self) -> Any:
+        """Per-channel coefficients (allocated by the loops that use them)."""
+        return self._ops.empty(self._coef_shape)
+
+    @functools.cached_property
+    def v(self) -> Any:
+        """Per-agent increments, laid out like the state (allocated on first use)."""
+        return self._ops.empty(tuple(self.state.shape))
 
 
 def _split_advance(sde: Any, call: IntervalCall, w: _Buffers, h: float) -> Callable | None:
