@@ -11,6 +11,7 @@ naming the argument, the expectation and what was found.
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -245,11 +246,124 @@ class IntervalOptions(TypedDict, total=False):
     channel_weight: Any
 
 
+_OPTIONS = frozenset(IntervalOptions.__annotations__)
+
+
 def check_interval(
     sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
 ) -> IntervalCall:
-    """Check and normalise one :meth:`ConsensusSDE.integrate` call on ``sde``."""
-    unknown = sorted(set(options) - set(IntervalOptions.__annotations__))
+    """Check and normalise one :meth:`ConsensusSDE.integrate` call on ``sde``.
+
+    A call like the previous one (state of the same array type, shape, dtype and
+    device, the same plain-number gain, no other array option) reuses that
+    call's checked gain and skips the checks its equality already implies
+    (:func:`_repeat_call`); anything else runs every check.
+    """
+    call = _repeat_call(sde, x, dt, normals, options)
+    if call is not None:
+        return call
+    call = _check_interval(sde, x, dt, normals, options)
+    _remember(sde, call, options)
+    return call
+
+
+def _gain_key(g: Any) -> tuple[Any, ...] | None:
+    """``g`` as a hashable key when it is one number (a plain ``int``/``float`` or a
+    0-d numpy array), else ``None``; the sign of a zero is part of the key."""
+    if g is None:
+        return (None,)
+    t = type(g)
+    if t is np.ndarray and g.ndim == 0 and g.dtype.kind in "fi":
+        t, g = (t, g.dtype), g.item()
+    elif t is not float and t is not int:
+        return None
+    return (t, g, math.copysign(1.0, g) if g == 0 else 1.0)
+
+
+def _only_gain(options: Mapping[str, Any]) -> bool:
+    """Whether every option but ``gain`` and ``measure`` is a known one left at ``None``."""
+    for key, value in options.items():
+        if key != "gain" and key != "measure" and (value is not None or key not in _OPTIONS):
+            return False
+    return True
+
+
+def _remember(sde: Any, call: IntervalCall, options: Mapping[str, Any]) -> None:
+    """Keep what a repeat of this checked call needs (see :func:`_repeat_call`)."""
+    key = _gain_key(options.get("gain"))
+    x, normals = call.x, call.normals
+    stream = call.stream is not None
+    if not (
+        key is not None
+        and _only_gain(options)
+        and (stream or (not call.native and type(normals) is np.ndarray))
+        and (type(x) is np.ndarray or call.native)
+    ):
+        sde._call_memo = None
+        return
+    device = getattr(x, "device", None)
+    # plain data only: no arrays of the call, no generators (nothing kept alive)
+    checked = (call.native, call.batch, call.kind, call.k)
+    sde._call_memo = (key, type(x), tuple(x.shape), x.dtype, device, checked)
+
+
+def _repeat_call(
+    sde: Any, x: Any, dt: Any, normals: Any, options: Mapping[str, Any]
+) -> IntervalCall | None:
+    """The checked call when it repeats the remembered one, else ``None``.
+
+    Equal state type, shape and dtype (and device and no autograd for a tensor)
+    imply every state check; an equal one-number gain its checked form; the
+    normals are checked as always, and ``dt`` falls back to the full checks
+    unless it is a positive finite float.
+    """
+    memo = sde.__dict__.get("_call_memo")
+    if memo is None:
+        return None
+    key, x_type, shape, dtype, device, (native, batch, kind, k) = memo
+    if (
+        type(x) is not x_type
+        or type(dt) is not float
+        or not (dt > 0 and math.isfinite(dt))
+        or x.dtype != dtype
+        or tuple(x.shape) != shape
+        or _gain_key(options.get("gain")) != key
+        or not _only_gain(options)
+    ):
+        return None
+    if native and (x.device != device or x.requires_grad):
+        return None
+    if isinstance(normals, NormalStream):
+        if normals.native != native:
+            return None
+    elif native or type(normals) is not np.ndarray:
+        return None
+    substeps, chunks, stream, normals = _check_normals(
+        sde.ops, normals, native, batch, sde.num_brownian
+    )
+    return IntervalCall(
+        x,
+        native,
+        batch,
+        substeps,
+        chunks,
+        stream,
+        normals,
+        dt,
+        kind,
+        k,
+        None,
+        None,
+        bool(options.get("measure", False)),
+        None,
+    )
+
+
+def _check_interval(
+    sde: Any, x: Any, dt: float, normals: Any, options: Mapping[str, Any]
+) -> IntervalCall:
+    """Every check of :func:`check_interval`."""
+    unknown = sorted(set(options) - _OPTIONS)
     if unknown:
         raise TypeError(
             f"integrate() got unexpected keyword argument(s) {', '.join(unknown)}; it takes "
