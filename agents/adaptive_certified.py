@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from agents.adaptive import _TINY, _Adaptive
+from agents.adaptive import _TINY, _Adaptive, check_scope
 from agents.base import StepContext
 from agents.certificate import ClosedLoopCertificate
 from consensus_env.scenario.spec import Scenario
@@ -86,10 +86,7 @@ class CertifiedAdaptiveKStar(_Adaptive):
         max_rise: float | None = 1.5,
         name: str = "",
     ) -> None:
-        if scope not in ("central", "local"):
-            raise ValueError(f"scope must be 'central' or 'local', found {scope!r}")
-        if scope == "local" and not multi_agent:
-            raise ValueError("scope='local' gives per-agent gains: it needs multi_agent=True")
+        check_scope(scope, multi_agent)
         if isinstance(prior_rel_sd, bool) or not (
             isinstance(prior_rel_sd, int | float) and 0 < prior_rel_sd < np.inf
         ):
