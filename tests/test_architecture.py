@@ -30,7 +30,7 @@ LAYERS: dict[str, int] = {
     "consensus_env/model/": 1,
     "consensus_env/sim/": 2,
     "consensus_env/exact/": 3,
-    "consensus_env/theory.py": 3,
+    "consensus_env/theory/": 3,
     "consensus_env/open_problems/": 4,
     "consensus_env/scenario/": 5,
     "consensus_env/envs/": 6,
