@@ -40,6 +40,7 @@ from consensus_env.exact.operators import (
     MomentOperators,
     em_interval_matrix,
 )
+from consensus_env.exact.reproducible import arpack_start, expm_multiply
 from consensus_env.exact.results import EMMoments, MSStability
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
@@ -182,7 +183,7 @@ class MomentEngine(MomentOperators):
             out = np.empty_like(t)
             prev, vec = 0.0, p0
             for idx in order:
-                vec = spla.expm_multiply(gen * (t[idx] - prev), vec) if t[idx] > prev else vec
+                vec = expm_multiply(gen * (t[idx] - prev), vec) if t[idx] > prev else vec
                 prev = t[idx]
                 out[idx] = w @ vec
             return out
@@ -206,7 +207,7 @@ class MomentEngine(MomentOperators):
         out = np.empty((t.size, self.D, self.D))
         for i, ti in enumerate(t):
             zz = (
-                spla.expm_multiply(gen * ti, vec0).reshape(self.D, self.D)
+                expm_multiply(gen * ti, vec0).reshape(self.D, self.D)
                 if ti > 0
                 else (vec0.reshape(self.D, self.D))
             )
@@ -243,7 +244,7 @@ class MomentEngine(MomentOperators):
         big_n, n = self.N, self.n
         for idx in order:
             if t[idx] > prev:
-                vec = spla.expm_multiply((t[idx] - prev) * op, vec, traceA=(t[idx] - prev) * tr)
+                vec = expm_multiply((t[idx] - prev) * op, vec, trace=(t[idx] - prev) * tr)
             prev = t[idx]
             q4 = vec.reshape(big_n, n, big_n, n)
             blk = np.einsum("iaja->ij", q4)
@@ -319,7 +320,14 @@ class MomentEngine(MomentOperators):
             alpha = float(ev.real.max())
         else:
             op = self._linear_operator(kmat, project=True)
-            ev = spla.eigs(op, k=2, which="LR", return_eigenvectors=False, tol=1e-10)
+            ev = spla.eigs(
+                op,
+                k=2,
+                which="LR",
+                return_eigenvectors=False,
+                tol=1e-10,
+                v0=arpack_start(op.shape[0]),
+            )
             alpha = float(ev.real.max())
         tol = 1e-10 * max(1.0, abs(alpha))
         return MSStability(stable=alpha < -tol, abscissa=alpha, rate=-alpha)
@@ -422,7 +430,7 @@ class MomentEngine(MomentOperators):
             aug[:-1, :-1] = gen
             aug[-1, :-1] = w
             with np.errstate(over="ignore", invalid="ignore"):
-                out = spla.expm_multiply(aug * tau, np.append(vec, 0.0))
+                out = expm_multiply(aug * tau, np.append(vec, 0.0))
             if not np.all(np.isfinite(out)):
                 return np.inf
             running += out[-1]

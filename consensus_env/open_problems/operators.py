@@ -29,11 +29,9 @@ import numpy as np
 import scipy.linalg as sla
 import scipy.sparse.linalg as spla
 
+from consensus_env.exact.reproducible import ARPACK_SEED, arpack_start
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel, bind_noise
-
-#: Seed of ARPACK's starting vector in :func:`spectral_radius` (reproducible results).
-ARPACK_SEED = 0
 
 __all__ = [
     "ARPACK_SEED",
@@ -160,11 +158,12 @@ def spectral_radius(m: Any) -> float:
     Small dense matrices use LAPACK's full eigenvalue solver; larger ones (and
     operators) ARPACK for the one eigenvalue of largest modulus (the moment
     maps are positive, so it is their real Perron root), which is far cheaper.
-    ARPACK starts from a fixed pseudo-random vector (:data:`ARPACK_SEED`), so the
-    result is the same in every run (SciPy's default start draws fresh entropy).
+    ARPACK starts from the one fixed vector
+    :func:`~consensus_env.exact.reproducible.arpack_start` (seed :data:`ARPACK_SEED`), so
+    the result is the same in every run (SciPy's default start draws fresh entropy).
     """
     if isinstance(m, spla.LinearOperator) or np.shape(m)[0] > 128:
-        v0 = np.random.default_rng(ARPACK_SEED).uniform(-1.0, 1.0, m.shape[0])
+        v0 = arpack_start(m.shape[0])
         try:
             vals = spla.eigs(
                 m, k=1, which="LM", return_eigenvectors=False, tol=1e-12, ncv=24, v0=v0
