@@ -4,7 +4,8 @@ The graph is read with :mod:`ast` from the source of ``consensus_env``, ``agents
 and ``training`` (nothing is imported): every ``import`` and ``from ... import``
 anywhere in a module counts, inside functions and under ``TYPE_CHECKING`` too.
 An edge goes to the most specific module the statement names (``from a.b import
-c`` is an edge to ``a.b.c`` when that is a module, else to ``a.b``).
+c`` is an edge to ``a.b.c`` when that is a module, else to ``a.b``).  The ``## Files``
+tree of docs/architecture.md must list every module and only modules that exist.
 """
 
 from __future__ import annotations
@@ -163,6 +164,60 @@ def documented_layers(doc: Path) -> dict[str, int]:
     return {path: int(layer) for layer, path in rows}
 
 
+#: Column at which the descriptions of the Files tree of docs/architecture.md start.
+DESCRIPTION_COLUMN = 28
+
+
+def documented_files(text: str, root: Path) -> set[str]:
+    """Every path the ``## Files`` tree of ``text`` (docs/architecture.md) lists.
+
+    A line indented less than :data:`DESCRIPTION_COLUMN` starts an entry: its first
+    word is a path relative to the folder entry above it with less indentation.
+    A folder entry's description (its line and the continuation lines below it)
+    may list modules too (``base.py (...)``): relative to that folder, or to its
+    parent when only that file exists (``theory/__init__.py`` under ``theory/``).
+    """
+    block = re.search(r"^## Files\n.*?^```\n(.*?)^```", text, flags=re.M | re.S)
+    if block is None:
+        raise AssertionError("docs/architecture.md: no ``` block under '## Files'")
+    stack: list[tuple[int, str]] = []
+    listed: set[str] = set()
+    folder: str | None = None
+    for line in block.group(1).splitlines():
+        rest = line.lstrip(" ")
+        indent = len(line) - len(rest)
+        if rest and indent < DESCRIPTION_COLUMN:
+            name, _, rest = rest.partition(" ")
+            while stack and stack[-1][0] >= indent:
+                stack.pop()
+            path = (stack[-1][1] if stack else "") + name
+            listed.add(path)
+            folder = path if name.endswith("/") else None
+            if folder is not None:
+                stack.append((indent, path))
+        if folder is not None:
+            parent = folder[: folder.rstrip("/").rfind("/") + 1]
+            for token in re.findall(r"[\w/]+\.py\b", rest):
+                near, far = folder + token, parent + token
+                far_only = (root / far).exists() and not (root / near).exists()
+                listed.add(far if far_only else near)
+    return listed
+
+
+def files_section_mismatches(root: Path, text: str) -> list[str]:
+    """Every module of :data:`PACKAGES` (but ``__init__.py``) the Files tree does not list,
+    and every ``.py`` path it lists that does not exist."""
+    listed = documented_files(text, root)
+    present = {p.relative_to(root).as_posix() for p in modules(root).values()}
+    out = [f"{m} is not listed" for m in sorted(present - listed) if not m.endswith("__init__.py")]
+    out += [
+        f"{m} is listed but does not exist"
+        for m in sorted(listed)
+        if m.endswith(".py") and not (root / m).exists()
+    ]
+    return out
+
+
 def test_no_import_cycle() -> None:
     assert cycles(import_graph(ROOT)) == []
 
@@ -179,6 +234,11 @@ def test_every_table_entry_names_something() -> None:
     for entry in LAYERS:
         target = ROOT / entry.removesuffix("*.py")
         assert target.exists(), entry
+
+
+def test_the_files_section_lists_every_module() -> None:
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    assert files_section_mismatches(ROOT, text) == []
 
 
 # The checks themselves must be able to fail: a graph with a cycle, a back arrow,
@@ -241,3 +301,34 @@ def test_a_back_arrow_and_an_unassigned_module_are_found(tmp_path: Path) -> None
 )
 def test_the_longest_entry_wins(path: str, layer: int) -> None:
     assert layer_of(path) == layer
+
+
+def test_a_module_missing_from_the_files_section_is_found(tmp_path: Path) -> None:
+    root = _tree(
+        tmp_path,
+        {
+            "consensus_env/sim/__init__.py": "",
+            "consensus_env/sim/euler.py": "",
+            "consensus_env/sim/backends/__init__.py": "",
+            "consensus_env/sim/backends/ops.py": "",
+            "consensus_env/theory/__init__.py": "",
+            "consensus_env/theory/setting.py": "",
+            "agents/base.py": "",
+            "agents/robust.py": "",
+        },
+    )
+    text = (
+        "## Files\n\nthe tree\n\n```\n"
+        "consensus_env/              the library\n"
+        "  sim/\n"
+        "    euler.py                the loop\n"
+        "    backends/ops.py         the back ends\n"
+        "  theory/                   every theorem (re-exported by theory/__init__.py),\n"
+        "                            setting.py (the setting)\n"
+        "agents/                     policies: base.py (the protocol), gone.py (stale)\n"
+        "```\n"
+    )
+    assert files_section_mismatches(root, text) == [
+        "agents/robust.py is not listed",
+        "agents/gone.py is listed but does not exist",
+    ]
