@@ -19,6 +19,12 @@ allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
   action range holds no certified gain is refused
   (:class:`~agents.certificate.NoCertifiedGain`, naming the range and the
   certified interval), never played clipped.
+  A scenario with one open-problem field (a ``leader``, ``link_failure``,
+  ``delay_steps``) gets the certificate of :mod:`agents.certificate_open`
+  instead: the same construction on that model's exact one-step moment map
+  (the follower disagreement, the link modes, the delayed history), with
+  the guarantee stated there.  Other fields (``channel_law``, several at
+  once, non-scalar noise under them) are refused with the field and the reason.
 * ``"frozen"`` (opt in): the largest ``alpha k`` whose *constant-gain* closed
   loop is m.s. stable (moment engine verdict, bisection on ``alpha``), shrunk
   by ``margin``; for a common gain Corollary 4.1's ``(0, k_c)``.  Frozen-gain
@@ -26,7 +32,8 @@ allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
   stable as a switched system, so this mode is not a certificate of the
   closed loop, and its rows are named "frozen-gain cap".
 * ``"small_gain"`` (nonlinear noise, ``(N n)^2 > exact_limit``, or random link
-  failures): agent ``i``'s gain is capped at ``margin N / ((N-1) sigma_i^2)``,
+  failures under homogeneous noise beyond the link-mode certificate): agent
+  ``i``'s gain is capped at ``margin N / ((N-1) sigma_i^2)``,
   ``sigma_i`` the largest intensity of its channels -- Theorem 3.2's bound
   applied agent by agent.  A common gain is capped at
   ``margin 2 / (2 sigma_bar^2 (N-1)/N + h l_N)`` (``l_N <= 2 max degree``,
@@ -51,6 +58,12 @@ import numpy as np
 from agents.adaptive import NoiseEstimator
 from agents.base import AgentGains, ConstantGain, Policy, StepContext
 from agents.certificate import ClosedLoopCertificate, NoCertifiedGain
+from agents.certificate_open import (
+    OpenProblemCertificate,
+    UnsupportedModel,
+    open_certificate,
+    open_problem_field,
+)
 from consensus_env.constants import DENSE_MOMENT_LIMIT
 from consensus_env.envs.action_gain import action_from_gain, gain_from_action
 from consensus_env.exact.dense import MomentEngine, ms_gain_threshold
@@ -139,24 +152,28 @@ class SafetyLayer(Policy):
         self._factor = n_agents / (n_agents - 1)
         self.engine: MomentEngine | None = None
         self._k_c: float | None = None
-        self.certificate: ClosedLoopCertificate | None = None
+        self.certificate: ClosedLoopCertificate | OpenProblemCertificate | None = None
         self._cap: np.ndarray | None = None
         self.estimator: NoiseEstimator | None = None
         per_agent = self.multi_agent or scenario.action_mode == "gain"
+        open_field = _open_field(scenario)
         if sigma == "model":
             bound = scenario.build_noise(net).bind(net, n)
             dense = (n_agents * n) ** 2 <= min(exact_limit, DENSE_MOMENT_LIMIT)
-            if bound.is_linear and dense and getattr(scenario, "link_failure", None) is None:
+            if open_field is not None:
+                self.mode = self._open_mode(open_field, dense, exact, bound)
+            elif bound.is_linear and dense:
                 self.engine = MomentEngine(net, bound, n)
                 self.mode = exact
             else:
                 self.mode = "small_gain"
+            if self.mode == "small_gain":
                 self._set_small_gain_caps(bound)
         else:
             self.mode = "estimate"
             self.estimator = NoiseEstimator(net, scenario.control_interval)
         if self.mode == "certificate":
-            self._certify(inner, per_agent, rate_fraction)
+            self._certify(inner, per_agent, rate_fraction, open_field)
         elif self.mode == "frozen":
             self._check_frozen()
         self.certified = self.mode == "certificate" or (
@@ -200,7 +217,29 @@ class SafetyLayer(Policy):
                 f"margin {margin:g}); the layer would play clipped, unstable gains"
             )
 
-    def _certify(self, inner: Policy, per_agent: bool, rate_fraction: float) -> None:
+    def _open_mode(self, field: str, dense: bool, exact: str, bound: BoundNoise) -> str:
+        """``"certificate"`` for a supported open-problem model, ``"small_gain"`` for link
+        failures under homogeneous noise where it does not fit, else a refusal."""
+        sc = self.scenario
+        try:
+            if not dense:
+                raise UnsupportedModel(
+                    f"scenario {sc.name!r} has {field}: (N n)^2 exceeds exact_limit"
+                )
+            if exact == "frozen":
+                raise UnsupportedModel(
+                    f"scenario {sc.name!r} has {field}: exact='frozen' tests the undelayed, "
+                    "leaderless SDE's frozen gains, not this model's"
+                )
+            return "certificate"
+        except UnsupportedModel as exc:
+            if field == "link_failure" and sc.noise == "homogeneous" and bound.is_linear:
+                return "small_gain"  # V = ||delta||^2 holds on every subgraph
+            raise ValueError(f"the safety layer cannot certify this scenario: {exc}") from None
+
+    def _certify(
+        self, inner: Policy, per_agent: bool, rate_fraction: float, field: str | None
+    ) -> None:
         """The closed-loop certificate, anchored at the inner policy's constant gains."""
         sc = self.scenario
         lo, hi = sc.gain_range
@@ -209,13 +248,21 @@ class SafetyLayer(Policy):
             anchors.append(inner.gain)
         elif isinstance(inner, AgentGains):
             anchors.append(inner.values)
-        self.certificate = ClosedLoopCertificate.for_scenario(
-            sc,
-            anchors=anchors,
-            per_agent=per_agent,
-            rate_fraction=rate_fraction,
-            engine=self.engine,
-        )
+        if field is not None:
+            try:
+                self.certificate = open_certificate(
+                    sc, anchors=anchors, rate_fraction=rate_fraction
+                )
+            except UnsupportedModel as exc:
+                raise ValueError(f"the safety layer cannot certify this scenario: {exc}") from None
+        else:
+            self.certificate = ClosedLoopCertificate.for_scenario(
+                sc,
+                anchors=anchors,
+                per_agent=per_agent,
+                rate_fraction=rate_fraction,
+                engine=self.engine,
+            )
         box = self.certificate.interval_in_range()
         if not per_agent and box.low > box.high:
             raise NoCertifiedGain(
@@ -374,8 +421,8 @@ def _check_arguments(
         ``inner`` not a Policy, ``scenario`` not a Scenario.
     ValueError
         A bad option, or a scenario whose stable set the layer does not know
-        (a redrawn graph, a delay, a leader, a channel law, link failures under
-        per-link noise, matrix or control actions).
+        (a redrawn graph, a channel law, several open-problem fields, matrix or
+        control actions).
     """
     if not isinstance(inner, Policy):
         raise TypeError(f"inner must be a Policy, found {type(inner).__name__}")
@@ -400,25 +447,30 @@ def _check_arguments(
         raise ValueError(
             f"scenario {scenario.name!r} redraws its graph; the safety layer needs one graph"
         )
-    # Its certificates are the undelayed, leaderless SDE's (Theorem 3.2 / the moment
-    # engine); a delay or a leader changes the stable set (delay_ring10: k* is
-    # stable without the delay and unstable with it), as do link failures under
-    # per-link noise (homogeneous noise keeps Theorem 3.2's V on every subgraph) and
-    # the discrete-time channel laws (another model than the SDE).
-    unmodelled = [
-        f"{f}={getattr(scenario, f)!r}"
-        for f in ("delay_steps", "leader", "channel_law")
-        if getattr(scenario, f, None) not in (None, 0)
-    ]
-    if getattr(scenario, "link_failure", None) is not None and scenario.noise != "homogeneous":
-        unmodelled.append(f"link_failure with noise={scenario.noise!r}")
-    if unmodelled:
-        raise ValueError(
-            f"the safety layer certifies the undelayed, leaderless SDE; scenario "
-            f"{scenario.name!r} has {', '.join(unmodelled)}, whose stable set it does not know"
-        )
+    # The open-problem fields: one supported model at a time (agents.certificate_open);
+    # refused here with the field and the reason when the certificate has none.
+    _open_field(scenario)
     if scenario.action_mode in ("matrix", "control"):
         raise ValueError(
             f"the safety layer projects scalar gains; found action_mode={scenario.action_mode!r}"
         )
     return sigma
+
+
+def _open_field(scenario: Scenario) -> str | None:
+    """The scenario's one supported open-problem field, ``None`` if it has none.
+
+    Raises
+    ------
+    ValueError
+        Naming the field and the reason for a model without a certificate.
+    """
+    if not any(
+        getattr(scenario, f, None) not in (None, 0)
+        for f in ("channel_law", "link_failure", "leader", "delay_steps")
+    ):
+        return None
+    try:
+        return open_problem_field(scenario)
+    except UnsupportedModel as exc:
+        raise ValueError(f"the safety layer cannot certify this scenario: {exc}") from None

@@ -83,8 +83,10 @@ def test_modes_are_named_for_what_they_certify():
     frozen = SafetyLayer(inner, sc, multi_agent=True, exact="frozen")
     assert not frozen.certified and "not a closed-loop certificate" in frozen.name
     lf = get_scenario("link_failure_ring10")
-    cap = SafetyLayer(ConstantGain(lf, 1.0), lf)
+    cap = SafetyLayer(ConstantGain(lf, 1.0), lf, exact_limit=1)
     assert cap.mode == "small_gain" and cap.certified and cap.name.endswith("small-gain cap")
+    modes = SafetyLayer(ConstantGain(lf, 1.0), lf)  # the link-mode certificate
+    assert modes.mode == "certificate" and modes.name.endswith("+ safety layer")
     with pytest.raises(ValueError, match="channel_law"):
         SafetyLayer(
             ConstantGain(get_scenario("fading_ring10"), 0.1), get_scenario("fading_ring10")
@@ -102,7 +104,7 @@ def test_small_gain_common_cap_is_certified_on_every_subgraph():
     from consensus_env.model.noise import HomogeneousNoise
 
     lf = get_scenario("link_failure_ring10")
-    layer = SafetyLayer(ConstantGain(lf, 1.0), lf)
+    layer = SafetyLayer(ConstantGain(lf, 1.0), lf, exact_limit=1)
     cap = float(layer.project(np.array([[100.0]]))[0, 0])
     assert cap < 10 / (9 * lf.sigma**2)  # below Theorem 3.2's bound
     for net in (lf.build_network(), make_network("path", num_agents=10)):
