@@ -117,6 +117,7 @@ __all__ = [
     "MAX_DIM",
     "OpenProblemCertificate",
     "UnsupportedModel",
+    "check_supported",
     "interval_factor",
     "open_certificate",
     "open_problem_field",
@@ -345,6 +346,39 @@ def open_problem_field(scenario: Scenario) -> str:
     return on[0]
 
 
+def check_supported(scenario: Scenario) -> tuple[str, Any, Any]:
+    """The field, network and bound noise of a scenario the certificate covers.
+
+    Raises
+    ------
+    UnsupportedModel
+        Naming the field and the reason (module docstring, "Where it refuses").
+    """
+    field = open_problem_field(scenario)
+    net = scenario.build_network()
+    noise = scenario.build_noise(net).bind(net, scenario.state_dim)
+    if noise.kind != "scalar":
+        raise UnsupportedModel(
+            f"scenario {scenario.name!r} has {field} with noise={scenario.noise!r}: the "
+            f"open-problem moment operators need scalar linear noise sigma_e x, found noise "
+            f"kind {noise.kind!r}"
+        )
+    d = (net.num_agents - 1) * scenario.state_dim
+    dim = d * (int(scenario.delay_steps) + 1 if field == "delay_steps" else 1)
+    if dim > MAX_DIM:
+        raise UnsupportedModel(
+            f"scenario {scenario.name!r} has {field}: its moment dimension {dim} exceeds "
+            f"MAX_DIM = {MAX_DIM} (the design solves a D^2 x D^2 Lyapunov equation)"
+        )
+    if field == "link_failure" and net.num_links > MAX_LINKS:
+        raise UnsupportedModel(
+            f"scenario {scenario.name!r} has link_failure on M = {net.num_links} links: the "
+            f"certificate has one condition per link state (2^M modes), M <= MAX_LINKS = "
+            f"{MAX_LINKS}"
+        )
+    return field, net, noise
+
+
 def open_certificate(
     scenario: Scenario, *, anchors: Sequence[Any] = (), rate_fraction: float = 0.05
 ) -> OpenProblemCertificate:
@@ -361,22 +395,8 @@ def open_certificate(
         isinstance(rate_fraction, int | float) and 0 < rate_fraction < 1
     ):
         raise ValueError(f"rate_fraction must be in (0, 1), found {rate_fraction!r}")
-    field = open_problem_field(scenario)
-    net = scenario.build_network()
-    noise = scenario.build_noise(net).bind(net, scenario.state_dim)
-    if noise.kind != "scalar":
-        raise UnsupportedModel(
-            f"scenario {scenario.name!r} has {field} with noise={scenario.noise!r}: the "
-            f"open-problem moment operators need scalar linear noise sigma_e x, found noise "
-            f"kind {noise.kind!r}"
-        )
-    built = _BUILDERS[field](scenario, net, noise)
-    maps, free, upper, solve, weights, trans = built
-    if maps.dim > MAX_DIM:
-        raise UnsupportedModel(
-            f"scenario {scenario.name!r} has {field}: its moment dimension {maps.dim} exceeds "
-            f"MAX_DIM = {MAX_DIM} (the design solves a D^2 x D^2 Lyapunov equation)"
-        )
+    field, net, noise = check_supported(scenario)
+    maps, free, upper, solve, weights, trans = _BUILDERS[field](scenario, net, noise)
     lo, hi = scenario.gain_range
     from consensus_env.theory import k_star_sigma_bar
 
@@ -516,11 +536,6 @@ def _links(sc: Scenario, net: Any, noise: Any) -> tuple:
     from consensus_env.open_problems.link_failure import LinkFailures
 
     m = net.num_links
-    if m > MAX_LINKS:
-        raise UnsupportedModel(
-            f"scenario {sc.name!r} has link_failure on M = {m} links: the certificate has one "
-            f"condition per link state (2^M modes), M <= MAX_LINKS = {MAX_LINKS}"
-        )
     lf = LinkFailures(
         net,
         noise,

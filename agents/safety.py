@@ -61,6 +61,7 @@ from agents.certificate import ClosedLoopCertificate, NoCertifiedGain
 from agents.certificate_open import (
     OpenProblemCertificate,
     UnsupportedModel,
+    check_supported,
     open_certificate,
     open_problem_field,
 )
@@ -222,6 +223,7 @@ class SafetyLayer(Policy):
         failures under homogeneous noise where it does not fit, else a refusal."""
         sc = self.scenario
         try:
+            check_supported(sc)
             if not dense:
                 raise UnsupportedModel(
                     f"scenario {sc.name!r} has {field}: (N n)^2 exceeds exact_limit"

@@ -110,7 +110,9 @@ def test_refusals_name_the_field_and_the_reason(over, match):
         SafetyLayer(ConstantGain(sc, 0.5), sc, exact="frozen" if frozen else "certificate")
 
 
-def test_many_homogeneous_links_fall_back_to_the_small_gain_cap():
+def test_link_modes_are_certified_and_many_links_fall_back_to_the_small_gain_cap():
+    sc = get_scenario("link_failure_ring10")
+    assert SafetyLayer(ConstantGain(sc, 0.5), sc).mode == "certificate"  # 2^10 modes
     sc = get_scenario("link_failure_ring10", graph_params={"num_agents": 14})
     layer = SafetyLayer(ConstantGain(sc, 0.5), sc)
     assert layer.mode == "small_gain" and layer.certified
