@@ -112,11 +112,14 @@ def test_safety_layer_options_and_unmodelled_scenarios() -> None:
         SafetyLayer(k, RING, exact_limit="400")
     with pytest.raises(ValueError, match="multi_agent=True, the safety layer multi_agent=False"):
         SafetyLayer(b.exact_optimal_agent_gains(get_scenario("hetero_ring10")), RING)
-    # delay_ring10: k* passes the undelayed certificate but is m.s. unstable with the delay.
-    for name, what in (("delay_ring10", "delay_steps=4"), ("leader_ring10", "leader=")):
-        sc = get_scenario(name)
-        with pytest.raises(ValueError, match=f"certifies the undelayed, leaderless.*{what}"):
-            SafetyLayer(b.k_star_policy(sc), sc)
+    # delay_ring10: k* passes the undelayed certificate but is m.s. unstable with the
+    # delay; the layer certifies the delayed chain itself and plays a gain below 1.43.
+    sc = get_scenario("delay_ring10")
+    layer = SafetyLayer(b.k_star_policy(sc), sc)
+    assert layer.mode == "certificate" and layer.project(np.array([[2.22]]))[0, 0] < 1.43
+    sc = get_scenario("fading_ring10")
+    with pytest.raises(ValueError, match=r"channel_law=.*does not cover"):
+        SafetyLayer(b.k_star_policy(sc), sc)
     # Homogeneous noise keeps the threshold under link failures: accepted.
     sc = get_scenario("link_failure_ring10")
     SafetyLayer(b.k_star_policy(sc), sc)
