@@ -125,6 +125,8 @@ __all__ = [
 
 #: Largest moment dimension ``D`` (the Lyapunov solve of the design is ``D^2 x D^2``).
 MAX_DIM = 50
+#: Gain vectors whose ray polynomials are held at once in :meth:`OpenProblemCertificate.max_step`.
+_ROWS = 32
 #: Fields the certificate supports (one at a time).
 SUPPORTED = ("leader", "link_failure", "delay_steps")
 
@@ -259,14 +261,36 @@ class OpenProblemCertificate:
 
     # --------------------------------------------------------- projection
     def max_step(self, directions: np.ndarray, *, iterations: int = 16) -> np.ndarray:
-        """Largest ``t in [0, 1]`` with ``c + t u`` in ``C`` per row ``u`` (bisection)."""
+        """Largest ``t in [0, 1]`` with ``c + t u`` in ``C`` per row ``u`` (bisection).
+
+        ``Gram_m(c + t u) = G_0 + t G_1 + t^2 G_2`` (quadratic in the gains), with
+        ``G_1 = (Gram(c + u) - Gram(c - u)) / 2`` and ``G_2 = (Gram(c + u) + Gram(c - u))
+        / 2 - G_0``: two evaluations per row, then each bisection step is a sum
+        and a batched Cholesky test of ``beta_m I - Gram_m``.
+        """
         u = np.asarray(directions, dtype=np.float64)
-        lo_t, hi_t = np.zeros(u.shape[0]), np.ones(u.shape[0])
-        for _ in range(iterations):
-            mid = 0.5 * (lo_t + hi_t)
-            ok = self.contains(self.centre + mid[:, None] * u)
-            lo_t, hi_t = np.where(ok, mid, lo_t), np.where(ok, hi_t, mid)
-        return lo_t
+        out = np.zeros(u.shape[0])
+        g0 = self.maps.gram(self.centre[None])
+        dim = g0.shape[-1]
+        diag = np.arange(dim)
+        for lo in range(0, u.shape[0], _ROWS):
+            uc = u[lo : lo + _ROWS]
+            b = uc.shape[0]
+            plus = self.maps.gram(self.centre + uc)
+            minus = self.maps.gram(self.centre - uc)
+            g1 = 0.5 * (plus - minus)
+            g2 = 0.5 * (plus + minus) - g0
+            del plus, minus
+            lo_t, hi_t = np.zeros(b), np.ones(b)
+            for _ in range(iterations):
+                mid = 0.5 * (lo_t + hi_t)
+                m4 = mid[:, None, None, None]
+                x = -(g0 + m4 * (g1 + m4 * g2))
+                x[:, :, diag, diag] += self.betas[None, :, None]
+                ok = positive_definite(x.reshape(-1, dim, dim)).reshape(b, -1).all(axis=1)
+                lo_t, hi_t = np.where(ok, mid, lo_t), np.where(ok, hi_t, mid)
+            out[lo : lo + _ROWS] = lo_t
+        return out
 
     def project(self, gains: Any, *, iterations: int = 16) -> np.ndarray:
         """Project onto ``C`` (module docstring, "Projection"); rows inside are unchanged.
@@ -289,6 +313,11 @@ class OpenProblemCertificate:
         u[:, ~self.free] = 0.0
         t = self.max_step(u, iterations=iterations)
         moved = self.centre + t[:, None] * u
+        for shrink in (1.0 - 1e-6, 0.0):  # rounding at the boundary: step back, else the centre
+            bad = ~self.contains(moved)
+            if not bad.any():
+                break
+            moved[bad] = self.centre + shrink * t[bad, None] * u[bad]
         moved[:, ~self.free] = k[rows][:, ~self.free]
         k[rows] = moved
         return k

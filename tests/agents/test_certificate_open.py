@@ -220,3 +220,23 @@ def test_monte_carlo_agrees_with_the_exact_switched_moment(case):
     mc = runs.rel_disagreement
     se = mc.std(axis=0) / np.sqrt(mc.shape[0])
     assert np.all(np.abs(mc.mean(axis=0) - exact) <= 4 * se + 1e-9), case
+
+
+@pytest.mark.parametrize("case", ["leader_gains", "links_gains", "delay_gains"])
+def test_projection_lands_in_the_set_on_the_ray_to_the_centre(case):
+    sc = _scenario(case)
+    cert = open_certificate(sc)
+    lo, hi = cert.gain_range
+    k = np.random.default_rng(5).uniform(lo, hi, (24, cert.num_agents))
+    inside = cert.contains(k)
+    out = cert.project(k)
+    assert cert.contains(out).all()
+    np.testing.assert_array_equal(out[inside], k[inside])  # inside: untouched
+    u, w = k - cert.centre, out - cert.centre
+    u[:, ~cert.free] = w[:, ~cert.free] = 0
+    t = (w * u).sum(axis=1) / np.maximum((u * u).sum(axis=1), 1e-300)
+    np.testing.assert_allclose(w, t[:, None] * u, atol=1e-9)  # on the ray
+    assert np.all((t >= 0) & (t <= 1)) and (~inside).any()
+    # the far end of the step is outside: the projection goes as far as it can
+    far = cert.centre + np.minimum(1.0, t + 1e-3)[:, None] * u
+    assert not cert.contains(far[~inside]).any()
