@@ -35,6 +35,7 @@ hence convex.  This module builds ``Gram_m(k)`` for batches of gain vectors:
 The per-agent unit operators are those of
 :func:`consensus_env.open_problems.operators.unit_matrices` restricted to one
 agent's row (:func:`agent_unit_operators`), so ``A(k) = sum_i k_i A_i``.
+:func:`build_maps` builds the maps of a scenario's model (leader, delay, links).
 """
 
 from __future__ import annotations
@@ -45,9 +46,17 @@ import numpy as np
 
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise
+from consensus_env.open_problems.delay import noise_free_limit
+from consensus_env.open_problems.link_failure import LinkFailures
 from consensus_env.open_problems.operators import unit_matrices
 
-__all__ = ["LinkModeMaps", "SingleModeMaps", "agent_unit_operators", "delay_pieces"]
+__all__ = [
+    "LinkModeMaps",
+    "SingleModeMaps",
+    "agent_unit_operators",
+    "build_maps",
+    "delay_pieces",
+]
 
 #: Rows of gain vectors whose mode Gram matrices are formed at once (memory bound).
 _CHUNK = 16
@@ -301,3 +310,78 @@ class LinkModeMaps:
             g = g.reshape(b, -1, d, d) + eye
             out[lo : lo + _CHUNK] = 0.5 * (g + g.transpose(0, 1, 3, 2))
         return out
+
+
+# ------------------------------------------------------------- the models
+def _leader(sc: Any, net: Network, noise: BoundNoise) -> tuple:
+    lead = int(sc.leader["agent"])
+    a, g = agent_unit_operators(net, noise)
+    a[lead], g[lead] = 0.0, 0.0  # the env forces the leader's gain to 0
+    h, n, d = sc.dt, sc.state_dim, a.shape[1]
+    v = np.broadcast_to(np.asarray(sc.leader.get("velocity", 0.0), float), (n,))
+    basis = np.kron(net.spectrum().phi, np.eye(n))
+    drive = np.zeros(net.num_agents * n)
+    drive[lead * n : (lead + 1) * n] = v
+    maps = SingleModeMaps(np.eye(d), h * a, g, h, drift=h * basis.T @ drive)
+    free = np.ones(net.num_agents, dtype=bool)
+    free[lead] = False
+    return maps, free, _upper(net, noise), maps.lyapunov, None, None
+
+
+def _delay(sc: Any, net: Network, noise: BoundNoise) -> tuple:
+    a, g = agent_unit_operators(net, noise)
+    f0, fi, hi = delay_pieces(a, g, int(sc.delay_steps), sc.dt)
+    maps = SingleModeMaps(f0, fi, hi, sc.dt)
+    free = np.ones(net.num_agents, dtype=bool)
+    upper = noise_free_limit(net, int(sc.delay_steps), sc.dt)
+    return maps, free, upper, maps.lyapunov, None, None
+
+
+def _links(sc: Any, net: Network, noise: BoundNoise) -> tuple:
+    m = net.num_links
+    lf = LinkFailures(
+        net,
+        noise,
+        float(sc.link_failure["p"]),
+        recover=sc.link_failure.get("recover"),
+        dt=sc.control_interval,
+        substeps=sc.substeps,
+        state_dim=sc.state_dim,
+    )
+    a_links = np.stack(
+        [
+            agent_unit_operators(net, noise, channel_weight=(net.channel_link == link) * 1.0)[0]
+            for link in range(m)
+        ]
+    )
+    _, g = agent_unit_operators(net, noise)
+    link_of = np.zeros(noise.num_brownian, dtype=int)
+    link_of[noise.brownian_index] = net.channel_link
+    maps = LinkModeMaps(a_links, g, link_of, lf.modes(), sc.dt)
+    free = np.ones(net.num_agents, dtype=bool)
+    trans = None if lf.is_iid else lf.link_transition
+
+    def solve(k: np.ndarray, q: np.ndarray) -> np.ndarray | None:
+        op = maps.adjoint_mean(k, lf.p) - np.eye(maps.dim**2)
+        try:
+            return np.linalg.solve(op, -q.reshape(-1)).reshape(q.shape)
+        except np.linalg.LinAlgError:
+            return None
+
+    return maps, free, _upper(net, noise), solve, lf.stationary(), trans
+
+
+def _upper(net: Any, noise: Any) -> float:
+    """Twice Theorem 3.2's bound ``N / ((N - 1) sigma_bar^2)``: where the anchors stop."""
+    big_n = net.num_agents
+    return 2.0 * big_n / ((big_n - 1) * max(float(noise.sigma_bar) ** 2, 1e-300))
+
+
+_BUILDERS = {"leader": _leader, "delay_steps": _delay, "link_failure": _links}
+
+
+def build_maps(field: str, sc: Any, net: Network, noise: BoundNoise) -> tuple:
+    """The maps of the scenario's model and what the design needs with them:
+    ``(maps, free agents, upper anchor gain, Lyapunov solver, mode weights or None,
+    link transition or None)``."""
+    return _BUILDERS[field](sc, net, noise)

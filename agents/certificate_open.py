@@ -103,13 +103,7 @@ from typing import Any
 import numpy as np
 
 from agents.certificate_form import CertifiedInterval, NoCertifiedGain, positive_definite
-from agents.certificate_maps import (
-    LinkModeMaps,
-    SingleModeMaps,
-    agent_unit_operators,
-    delay_pieces,
-)
-from consensus_env.open_problems.delay import noise_free_limit
+from agents.certificate_maps import build_maps
 from consensus_env.open_problems.link_failure import MAX_LINKS
 from consensus_env.scenario.spec import Scenario
 
@@ -425,7 +419,7 @@ def open_certificate(
     ):
         raise ValueError(f"rate_fraction must be in (0, 1), found {rate_fraction!r}")
     field, net, noise = check_supported(scenario)
-    maps, free, upper, solve, weights, trans = _BUILDERS[field](scenario, net, noise)
+    maps, free, upper, solve, weights, trans = build_maps(field, scenario, net, noise)
     lo, hi = scenario.gain_range
     from consensus_env.theory import k_star_sigma_bar
 
@@ -534,73 +528,3 @@ def _betas(b: np.ndarray, rate_fraction: float, kw: dict) -> np.ndarray:
         mid = 0.5 * (lo_e + hi_e)
         lo_e, hi_e = (mid, hi_e) if rate(mid) >= target else (lo_e, mid)
     return base + lo_e
-
-
-# ------------------------------------------------------------- the models
-def _leader(sc: Scenario, net: Any, noise: Any) -> tuple:
-    lead = int(sc.leader["agent"])
-    a, g = agent_unit_operators(net, noise)
-    a[lead], g[lead] = 0.0, 0.0  # the env forces the leader's gain to 0
-    h, n, d = sc.dt, sc.state_dim, a.shape[1]
-    v = np.broadcast_to(np.asarray(sc.leader.get("velocity", 0.0), float), (n,))
-    basis = np.kron(net.spectrum().phi, np.eye(n))
-    drive = np.zeros(net.num_agents * n)
-    drive[lead * n : (lead + 1) * n] = v
-    maps = SingleModeMaps(np.eye(d), h * a, g, h, drift=h * basis.T @ drive)
-    free = np.ones(net.num_agents, dtype=bool)
-    free[lead] = False
-    return maps, free, _upper(net, noise), maps.lyapunov, None, None
-
-
-def _delay(sc: Scenario, net: Any, noise: Any) -> tuple:
-    a, g = agent_unit_operators(net, noise)
-    f0, fi, hi = delay_pieces(a, g, int(sc.delay_steps), sc.dt)
-    maps = SingleModeMaps(f0, fi, hi, sc.dt)
-    free = np.ones(net.num_agents, dtype=bool)
-    upper = noise_free_limit(net, int(sc.delay_steps), sc.dt)
-    return maps, free, upper, maps.lyapunov, None, None
-
-
-def _links(sc: Scenario, net: Any, noise: Any) -> tuple:
-    from consensus_env.open_problems.link_failure import LinkFailures
-
-    m = net.num_links
-    lf = LinkFailures(
-        net,
-        noise,
-        float(sc.link_failure["p"]),
-        recover=sc.link_failure.get("recover"),
-        dt=sc.control_interval,
-        substeps=sc.substeps,
-        state_dim=sc.state_dim,
-    )
-    a_links = np.stack(
-        [
-            agent_unit_operators(net, noise, channel_weight=(net.channel_link == link) * 1.0)[0]
-            for link in range(m)
-        ]
-    )
-    _, g = agent_unit_operators(net, noise)
-    link_of = np.zeros(noise.num_brownian, dtype=int)
-    link_of[noise.brownian_index] = net.channel_link
-    maps = LinkModeMaps(a_links, g, link_of, lf.modes(), sc.dt)
-    free = np.ones(net.num_agents, dtype=bool)
-    trans = None if lf.is_iid else lf.link_transition
-
-    def solve(k: np.ndarray, q: np.ndarray) -> np.ndarray | None:
-        op = maps.adjoint_mean(k, lf.p) - np.eye(maps.dim**2)
-        try:
-            return np.linalg.solve(op, -q.reshape(-1)).reshape(q.shape)
-        except np.linalg.LinAlgError:
-            return None
-
-    return maps, free, _upper(net, noise), solve, lf.stationary(), trans
-
-
-def _upper(net: Any, noise: Any) -> float:
-    """Twice Theorem 3.2's bound ``N / ((N - 1) sigma_bar^2)``: where the anchors stop."""
-    big_n = net.num_agents
-    return 2.0 * big_n / ((big_n - 1) * max(float(noise.sigma_bar) ** 2, 1e-300))
-
-
-_BUILDERS = {"leader": _leader, "delay_steps": _delay, "link_failure": _links}
