@@ -215,11 +215,16 @@ def _add_verify(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_verify(args: argparse.Namespace) -> int:
     from consensus_env.verify import run_verification
+    from training.outputs import record_output
     from training.rundir import claim_run_folder
 
     ident = {"quick": args.quick, "seed": args.seed}
     with claim_run_folder(args.out, kind="verify", identity=ident, overwrite=args.overwrite):
-        run_verification(args.out, quick=args.quick, seed=args.seed)
+        for name in ("report.md", "report.json"):
+            record_output(args.out / name)  # listed before they are written
+        report = run_verification(args.out, quick=args.quick, seed=args.seed)
+        for path in report.files:  # the plots and curves it wrote
+            record_output(path)
     print((args.out / "report.md").read_text()[:4000])
     print(f"wrote {args.out}/report.md and report.json")
     return 0

@@ -7,8 +7,9 @@
 * Every file written through them inside a claimed run folder
   (:class:`training.rundir.RunFolder`, while it is held) is listed in that
   folder's ``run.json`` (``files``), with the SHA-256 of each pickle
-  (``sha256``).  ``--overwrite`` deletes exactly those entries, never a file
-  the tool did not write.
+  (``sha256``), and so is every path declared with :func:`record_output`
+  before a library writes it.  ``--overwrite`` deletes by that list (rules in
+  :mod:`training.run_manifest`), never a file the tool did not write.
 * :func:`check_pickle_trusted` refuses to unpickle a file unless the
   ``run.json`` of the run that wrote it lists its SHA-256, or the user passed
   ``--trust-pickles``: unpickling a crafted file runs its code.
@@ -30,6 +31,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "check_pickle_trusted",
+    "list_new_outputs",
     "record_output",
     "sha256_of",
 ]
@@ -42,6 +44,10 @@ class _Recorder(Protocol):
     root: Path
 
     def record(self, path: Path, *, digest: str | None = None) -> None: ...
+
+    def record_dir(self, path: Path, patterns: tuple[str, ...] = ()) -> None: ...
+
+    def list_new_outputs(self) -> None: ...
 
 
 #: The run folders held by this process (innermost last).
@@ -61,23 +67,43 @@ def sha256_of(path: str | os.PathLike) -> str:
     return h.hexdigest()
 
 
-def record_output(path: str | os.PathLike, *, is_dir: bool = False) -> None:
+def _holder(p: Path) -> _Recorder | None:
+    holders = [f for f in _ACTIVE if f.root in p.parents]
+    return max(holders, key=lambda f: len(f.root.parts)) if holders else None
+
+
+def record_output(
+    path: str | os.PathLike, *, is_dir: bool = False, patterns: tuple[str, ...] = ()
+) -> None:
     """List ``path`` in the ``run.json`` of the innermost held run folder that contains it.
 
-    ``is_dir`` marks a folder the tool fills wholesale (a TensorBoard log); a
-    file is listed as itself, with its SHA-256 when it is a pickle.  A run
-    folder inside another (``compare``'s ``train/``) lists its own files; the
-    outer run lists the inner folder as a whole when it ends.
+    Call it before a library writes ``path`` (then a killed run's list is
+    complete too).  ``is_dir`` marks a folder the tool or a library fills (a
+    TensorBoard log); ``patterns`` are the :mod:`fnmatch` name patterns of
+    the files the library writes there under names the tool does not choose
+    (``--overwrite`` deletes those, and keeps any other file: see
+    :mod:`training.run_manifest`).  A file is listed as itself, with its
+    SHA-256 when it is a pickle.  A run folder inside another (``compare``'s
+    ``train/``) lists its own files; the outer run lists the inner folder.
     """
     p = Path(path).absolute()
-    holders = [f for f in _ACTIVE if f.root in p.parents]
-    if not holders:
+    folder = _holder(p)
+    if folder is None:
         return
-    folder = max(holders, key=lambda f: len(f.root.parts))
+    if is_dir:
+        folder.record_dir(p, tuple(patterns))
+        return
     digest = None
-    if not is_dir and p.suffix in PICKLE_SUFFIXES and p.is_file():
+    if p.suffix in PICKLE_SUFFIXES and p.is_file():
         digest = sha256_of(p)
     folder.record(p, digest=digest)
+
+
+def list_new_outputs() -> None:
+    """At the end of a phase: list, in every held run folder, the files that
+    appeared in its declared folders under the names of the tool's outputs."""
+    for folder in list(_ACTIVE):
+        folder.list_new_outputs()
 
 
 def _tmp_for(path: Path) -> Path:

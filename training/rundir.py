@@ -51,13 +51,22 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
+import sys
 import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from training import outputs
+from training.run_manifest import (
+    LOCK_NAME,
+    MARKER,
+    RunFolderError,
+    clear_listed,
+    is_tool_output,
+    read_marker,
+    write_marker,
+)
 
 __all__ = [
     "LOCK_NAME",
@@ -71,10 +80,6 @@ __all__ = [
     "strict_json_dumps",
 ]
 
-#: The marker file of a run folder.
-MARKER = "run.json"
-#: The lock file (never counted as content).
-LOCK_NAME = ".lock"
 #: The commands that take ``--resume`` (the others are only told of ``--overwrite``).
 RESUMABLE_KINDS = frozenset({"train", "sweep", "compare"})
 
@@ -82,10 +87,6 @@ try:  # POSIX
     import fcntl
 except ImportError:  # pragma: no cover - Windows: O_EXCL fallback below
     fcntl = None  # type: ignore[assignment]
-
-
-class RunFolderError(ValueError):
-    """A run folder cannot be used as asked (message names the argument)."""
 
 
 def path_component(name: Any, *, what: str = "name") -> str:
@@ -159,6 +160,10 @@ class RunFolder:
         self._marker = dict(marker or {"run_id": run_id})
         self._marker.setdefault("files", [])
         self._marker.setdefault("sha256", {})
+        self._marker.setdefault("dirs", {})
+        #: The files kept by ``--overwrite`` (not the tool's), relative to the folder.
+        self.kept: list[str] = []
+        self._dir_before: dict[str, set[Path]] = {}
         self._before = {e.name for e in path.iterdir()} if lock_fd is not None else set()
         if lock_fd is not None:
             outputs._ACTIVE.append(self)
@@ -180,22 +185,39 @@ class RunFolder:
             hashes[rel] = digest
         else:
             hashes.pop(rel, None)
-        _write_marker(self.path, self._marker)
+        write_marker(self.path, self._marker)
 
-    def _list_new_entries(self) -> None:
-        if not self.path.is_dir():
+    def record_dir(self, path: Path, patterns: tuple[str, ...] | list[str] = ()) -> None:
+        """List the folder ``path`` as one the tool fills (``dirs``: the name
+        ``patterns`` of the files a library writes into it; see
+        :mod:`training.run_manifest`)."""
+        p = Path(path).absolute()
+        rel = p.relative_to(self.root).as_posix()
+        dirs = self._marker["dirs"]
+        merged = sorted({*dirs.get(rel, []), *patterns})
+        if rel in self._marker["files"] and dirs.get(rel) == merged:
             return
-        listed = {Path(rel).parts[0] for rel in self._marker["files"]}
-        for entry in sorted(self.path.iterdir()):
-            name = entry.name
-            if name in self._before or name in listed or name in (MARKER, LOCK_NAME):
+        if rel not in self._marker["files"]:
+            self._marker["files"].append(rel)
+        dirs[rel] = merged
+        self._dir_before.setdefault(rel, set(_files_under(p)))
+        write_marker(self.path, self._marker)
+
+    def list_new_outputs(self) -> None:
+        """List the files that appeared in the folders of ``dirs`` since they were
+        declared and that are named as the tool's or the library's outputs
+        (never a file of another name: a user's); a run folder inside lists its own."""
+        for rel, patterns in list(self._marker["dirs"].items()):
+            folder = self.root / rel
+            if not folder.is_dir() or (folder / MARKER).is_file():
                 continue
-            if name.startswith(f".{MARKER}") or ".tmp-" in name:
-                continue
-            digest = None
-            if entry.is_file() and entry.suffix in outputs.PICKLE_SUFFIXES:
-                digest = outputs.sha256_of(entry)
-            self.record(entry, digest=digest)
+            before = self._dir_before.get(rel, set())
+            for f in sorted(set(_files_under(folder)) - before):
+                if is_tool_output(f.name, patterns) and not f.name.startswith("."):
+                    digest = None
+                    if f.suffix in outputs.PICKLE_SUFFIXES:
+                        digest = outputs.sha256_of(f)
+                    self.record(f, digest=digest)
 
     def _undo_claim(self) -> None:
         if self.resumed:
@@ -209,16 +231,18 @@ class RunFolder:
             _remove_created(self.path, self._created)
 
     def release(self) -> None:
-        """List what the run added, then drop the lock (the lock file stays; it is not content).
+        """List what the run's libraries added, then drop the lock (the lock file
+        stays; it is not content).
 
-        Entries of the folder that were not there when it was claimed and
-        are not yet listed (outputs written by a library, such as
-        TensorBoard logs) are listed in ``run.json`` now.
+        Files that appeared in the folders the run declared (``dirs``) under
+        the names of the tool's outputs are listed now (:meth:`list_new_outputs`);
+        nothing else is: a file a user saved into the folder meanwhile is not
+        the run's.
         """
         if self in outputs._ACTIVE:
             outputs._ACTIVE.remove(self)
             try:
-                self._list_new_entries()
+                self.list_new_outputs()
             except OSError:  # a vanished folder or a full disk: keep what is listed
                 pass
         if self._fd is not None:
@@ -238,6 +262,14 @@ class RunFolder:
                 self._undo_claim()
         finally:
             self.release()
+
+
+def _files_under(folder: Path) -> list[Path]:
+    """The files (and links) under ``folder``, not following links."""
+    found = []
+    for here, _, names in os.walk(folder):
+        found.extend(Path(here, n).absolute() for n in names)
+    return found
 
 
 def _lock(path: Path, arg: str) -> int:
@@ -263,60 +295,6 @@ def _lock(path: Path, arg: str) -> int:
     os.ftruncate(fd, 0)
     os.pwrite(fd, str(os.getpid()).encode(), 0)
     return fd
-
-
-def _read_marker(path: Path, arg: str) -> dict[str, Any] | None:
-    marker = path / MARKER
-    if not marker.is_file():
-        return None
-    try:
-        data = json.loads(marker.read_text())
-    except (OSError, ValueError) as exc:
-        raise RunFolderError(f"{arg}: {marker} is unreadable: {exc}") from None
-    if not isinstance(data, dict) or "run_id" not in data:
-        raise RunFolderError(f"{arg}: {marker} is not a run marker of consensus-env")
-    return data
-
-
-def _write_marker(path: Path, data: Mapping[str, Any]) -> None:
-    tmp = path / f".{MARKER}.tmp"
-    tmp.write_text(json.dumps(dict(data), indent=2))
-    os.replace(tmp, path / MARKER)
-
-
-def _delete_listed(path: Path, marker: Mapping[str, Any], arg: str) -> None:
-    """Delete the entries ``run.json`` lists as the run's; nothing else.
-
-    Emptied sub-folders of listed files go too; a listed path outside the
-    folder (a tampered ``run.json``) is refused.
-    """
-    listed = marker.get("files") or []
-    if not isinstance(listed, list) or not all(isinstance(x, str) for x in listed):
-        raise RunFolderError(f"{arg}: {path / MARKER} has a malformed 'files' list")
-    root = path.resolve()
-    parents: set[Path] = set()
-    for rel in listed:
-        target = path / rel
-        if target.is_symlink():
-            target.unlink()
-            continue
-        resolved = target.resolve()
-        if resolved == root or root not in resolved.parents:
-            raise RunFolderError(
-                f"{arg}: {path / MARKER} lists {rel!r}, outside {path}; nothing was deleted"
-            )
-    for rel in listed:
-        target = path / rel
-        if target.is_dir() and not target.is_symlink():
-            shutil.rmtree(target)
-        elif target.exists() or target.is_symlink():
-            target.unlink()
-        parents.update(p for p in (path / rel).parents if root in p.resolve().parents)
-    for parent in sorted(parents, key=lambda p: len(p.parts), reverse=True):
-        try:
-            parent.rmdir()  # only if empty
-        except OSError:
-            pass
 
 
 def _differences(saved: Mapping[str, Any], now: Mapping[str, Any], prefix: str = "") -> list[str]:
@@ -413,7 +391,7 @@ def _check_claimable(path: Path, arg: str, resume: bool) -> None:
     for parent in path.parents:
         if parent.exists() and not parent.is_dir():
             raise RunFolderError(f"{arg}: {parent} (a parent of {path}) is not a folder")
-    if resume and (not path.is_dir() or _read_marker(path, arg) is None):
+    if resume and (not path.is_dir() or read_marker(path, arg) is None):
         raise FileNotFoundError(
             f"--resume: {path} holds no run to continue (no {MARKER}, no complete checkpoint); "
             "start it without --resume"
@@ -433,7 +411,7 @@ def _claim_locked(
 ) -> RunFolder:
     """The claim once the lock is held: resume, refuse, or clear and mark the folder."""
     content = [e for e in path.iterdir() if e.name != LOCK_NAME]
-    marker = _read_marker(path, arg) if content else None
+    marker = read_marker(path, arg) if content else None
     if marker is not None and marker.get("kind") != kind:
         raise RunFolderError(
             f"{arg}: {path} holds a {marker.get('kind')!r} run, not a {kind!r} run; "
@@ -465,11 +443,33 @@ def _claim_locked(
                 f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
                 "it is left alone, choose another folder"
             )
-        _delete_listed(path, marker, arg)
+        clear_listed(path, marker, arg)
     run_id = uuid.uuid4().hex[:12]
     new = {"kind": kind, "run_id": run_id, "identity": ident, "files": [], "sha256": {}}
-    _write_marker(path, new)
-    return RunFolder(path, run_id, False, fd, created, marker=new)
+    new["dirs"] = {}
+    write_marker(path, new)
+    folder = RunFolder(path, run_id, False, fd, created, marker=new)
+    if content:
+        _report_kept(folder, path, arg)
+    return folder
+
+
+def _report_kept(folder: RunFolder, path: Path, arg: str) -> None:
+    """Tell the user which files ``--overwrite`` left (not the tool's) in ``path``."""
+    root = path.absolute()
+    kept = sorted(
+        p.relative_to(root).as_posix()
+        for p in _files_under(path)
+        if p.name not in (MARKER, LOCK_NAME)
+    )
+    folder.kept = kept
+    if kept:
+        shown = ", ".join(kept[:10]) + (f" and {len(kept) - 10} more" if len(kept) > 10 else "")
+        print(
+            f"{arg}: --overwrite kept {len(kept)} file(s) in {path} that the earlier run did "
+            f"not write: {shown}",
+            file=sys.stderr,
+        )
 
 
 def _leave_nothing(path: Path, created: Path | None, lock_existed: bool, fd: int | None) -> None:

@@ -37,6 +37,7 @@ import yaml
 
 from consensus_env.scenario.spec import Scenario
 from training.env_factory import GAIN_TUNING_ID
+from training.outputs import atomic_write_text
 
 __all__ = ["scaled_ppo_agent_gains", "write_scaled_hyperparams"]
 
@@ -89,5 +90,5 @@ def write_scaled_hyperparams(sc: Scenario, path: Path) -> Path:
         f"# PPO settings scaled from scenario {sc.name!r} (T = {sc.max_steps} control "
         f"intervals, A = {sc.num_agents} gains) by training.scaled_hyperparams.\n"
     )
-    path.write_text(head + yaml.safe_dump({GAIN_TUNING_ID: scaled_ppo_agent_gains(sc)}))
+    atomic_write_text(path, head + yaml.safe_dump({GAIN_TUNING_ID: scaled_ppo_agent_gains(sc)}))
     return path

@@ -25,7 +25,12 @@ import pytest
 
 from training import cli
 from training.learners.sb3 import load_checkpoint_model, train
-from training.outputs import UntrustedPickleError, atomic_write_text, check_pickle_trusted
+from training.outputs import (
+    UntrustedPickleError,
+    atomic_write_text,
+    check_pickle_trusted,
+    record_output,
+)
 from training.rundir import LOCK_NAME, MARKER, RunFolderError, claim_run_folder
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -57,10 +62,12 @@ def test_overwrite_keeps_a_file_the_tool_did_not_write(tmp_path: Path) -> None:
     out = tmp_path / "run"
     with claim_run_folder(out, kind="evaluate", identity={}):
         atomic_write_text(out / "results.json", "{}")
+        record_output(out / "plots", is_dir=True)
         (out / "plots").mkdir()
         (out / "plots" / "a.png").write_bytes(b"png")
+        record_output(out / "plots" / "a.png")
     listed = json.loads((out / MARKER).read_text())["files"]
-    assert sorted(listed) == ["plots", "results.json"]
+    assert sorted(listed) == ["plots", "plots/a.png", "results.json"]
     (out / "analysis.ipynb").write_text("my notes")  # saved after the run
     (out / "notes").mkdir()
     (out / "notes" / "todo.txt").write_text("keep")
@@ -99,7 +106,7 @@ record_output(out / "train" / "learning_curve.csv")
 claim_run_folder(out / "train", kind="train", identity={})
 atomic_write_text(out / "train" / "model.zip", "m")
 (out / "train" / "tb").mkdir()
-(out / "train" / "tb" / "events.out").write_text("e")
+(out / "train" / "tb" / "events.out.tfevents.1.host.1.0").write_text("e")
 (out / "train" / "learning_curve.csv").write_text("c")
 atomic_write_text(out / "results.json", "{}")
 os._exit(9)
@@ -112,7 +119,7 @@ def test_overwrite_after_a_killed_run_removes_its_files_and_keeps_a_users(
     out = tmp_path / "ring10"
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     proc = subprocess.run([sys.executable, "-c", _KILLED_RUN, str(out)], env=env, check=False)
-    assert proc.returncode == 9 and (out / "train" / "tb" / "events.out").is_file()
+    assert proc.returncode == 9 and (out / "train" / "tb").is_dir()
     (out / "analysis.ipynb").write_text("my notes")  # saved after the run
     with claim_run_folder(out, kind="compare", identity={}, overwrite=True):
         pass

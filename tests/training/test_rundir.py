@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 
 from training.cli import main
+from training.outputs import atomic_write_text, record_output
 from training.rundir import (
     MARKER,
     RunFolderError,
@@ -41,7 +42,8 @@ def test_fresh_folder_is_claimed_and_a_second_run_is_refused(tmp_path: Path) -> 
 def test_overwrite_replaces_only_run_folders(tmp_path: Path) -> None:
     out = tmp_path / "run"
     with claim_run_folder(out, kind="simulate", identity={}):
-        (out / "old.txt").write_text("old")
+        atomic_write_text(out / "old.txt", "old")  # the tool's writers list what they write
+        record_output(out / "sub", is_dir=True)
         (out / "sub").mkdir()
     with claim_run_folder(out, kind="simulate", identity={}, overwrite=True) as f:
         assert not (out / "old.txt").exists() and not (out / "sub").exists()

@@ -47,6 +47,7 @@ Threads: the exact optimum of an ``N = 16`` draw is a few thousand dense
 from __future__ import annotations
 
 import csv
+import io
 import json
 import time
 from dataclasses import asdict, dataclass
@@ -71,6 +72,7 @@ from training.benchmark.report import (
 )
 from training.benchmark.transfer import LocalEstimateLaw, certificate_for, train_transfer_law
 from training.evaluate import mean_ci, rollout
+from training.outputs import atomic_save, atomic_write_text
 from training.rundir import claim_run_folder, strict_json_dumps
 from training.stats import cvar
 
@@ -434,8 +436,10 @@ def _run_in(
     train = draw_split(cfg.train_draws, split="train", seed=cfg.seed)
     heldout = draw_split(cfg.heldout_draws, split="heldout", seed=cfg.seed)
     (out / "draws").mkdir(parents=True, exist_ok=True)
-    for d in (*train, *heldout):
-        (out / "draws" / f"{d.name}.json").write_text(json.dumps(d.scenario.to_dict(), indent=1))
+    for d in (*train, *heldout):  # each listed in run.json as it is written
+        atomic_write_text(
+            out / "draws" / f"{d.name}.json", json.dumps(d.scenario.to_dict(), indent=1)
+        )
     theta = None
     transfer_info: dict[str, Any] | None = None
     t_train = 0.0
@@ -478,13 +482,15 @@ def _run_in(
     agg = aggregate(rows)
     wall = time.perf_counter() - t_start
     timings["total"] = wall
-    with open(out / "scores.csv", "w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        writer.writeheader()
-        writer.writerows(rows)
+    buf = io.StringIO(newline="")
+    writer = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    writer.writeheader()
+    writer.writerows(rows)
+    atomic_write_text(out / "scores.csv", buf.getvalue())
     table = score_table(agg, cfg.heldout_draws, cfg.seed, cfg.episodes, wall)
-    (out / "table.md").write_text(table + "\nScores per held-out draw:\n\n" + per_draw_table(rows))
-    plot_scores(rows, out / "scores.png")
+    text = table + "\nScores per held-out draw:\n\n" + per_draw_table(rows)
+    atomic_write_text(out / "table.md", text)
+    atomic_save(out / "scores.png", lambda tmp: plot_scores(rows, tmp))
     summary = {
         "config": asdict(cfg),
         "eval_seed": EVAL_SEED,
@@ -496,7 +502,7 @@ def _run_in(
         "timings_seconds": timings,
         "files": ["summary.json", "scores.csv", "table.md", "scores.png", "draws/"],
     }
-    (out / "summary.json").write_text(strict_json_dumps(summary, indent=2))
+    atomic_write_text(out / "summary.json", strict_json_dumps(summary, indent=2))
     return BenchmarkResult(rows=rows, summary=summary, out_dir=out)
 
 

@@ -47,7 +47,7 @@ from training.evaluate import EvaluationReport, evaluate
 from training.learners.registry import Learner, LearnRequest, get_learner, learner_names
 from training.learners.sb3 import TrainResult
 from training.learners.selection import CURVE_FILE
-from training.outputs import atomic_write_text, record_output
+from training.outputs import atomic_write_text, list_new_outputs, record_output
 from training.rundir import claim_run_folder, path_component, strict_json_dumps
 
 __all__ = [
@@ -322,7 +322,7 @@ def _declare_outputs(learner: Learner, folder: Path) -> None:
     """List the files ``learner``'s library writes itself, before it writes them
     (so ``--overwrite`` removes them even after a crash)."""
     for rel in learner.outputs:
-        record_output(folder / rel, is_dir=True)
+        record_output(folder / rel, is_dir=rel.endswith("/"))
 
 
 def _request(
@@ -372,7 +372,11 @@ def _train_main(
     if res is None:
         # A resumed comparison whose training did not finish trains afresh.
         _declare_outputs(learner, request.out_dir)
-        res = learner.train(request, overwrite=resumed)
+        # The folder is this comparison's: what an earlier run left there is its
+        # own (cleared by --overwrite, or unfinished when resumed), or a user's file
+        # that --overwrite kept and the learner's claim keeps again.
+        res = learner.train(request, overwrite=True)
+        list_new_outputs()  # what the learner's library wrote into its folders
         if learner.resumable:
             _record_training(out, res)
     policies = learner.rows(res, request, label)
@@ -388,6 +392,7 @@ def _search(sc: Scenario, out: Path, cfg: CompareSettings, env_id: str, name: st
     t3 = time.perf_counter()
     _declare_outputs(learner, request.out_dir)
     found = learner.train(request)
+    list_new_outputs()
     seconds = time.perf_counter() - t3
     curves = {learner.label: request.out_dir / CURVE_FILE}
     rows = learner.rows(found, request, learner.label)

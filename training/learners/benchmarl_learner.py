@@ -33,6 +33,9 @@ except ImportError:  # pragma: no cover - train_benchmarl refuses with the insta
 
 #: The BenchMARL algorithm config class of each name.
 ALGORITHMS = {"mappo": "MappoConfig", "ippo": "IppoConfig", "maddpg": "MaddpgConfig"}
+#: The files BenchMARL writes into its experiment folder (``<out>/benchmarl/<name>/``):
+#: ``--overwrite`` deletes these there and keeps any other file.
+BENCHMARL_FILES = ("*.pt", "*.pkl", "*.csv", "*.json", "*.yaml", "*.mp4", "events.out.tfevents.*")
 
 
 @dataclass(frozen=True)
@@ -124,12 +127,13 @@ def train_benchmarl(algorithm: str, request: Any) -> BenchMARLResult:
     import torch
 
     from training.benchmarl_task import NoisyConsensusClass
-    from training.outputs import atomic_save
+    from training.outputs import atomic_save, record_output
 
     sc = request.scenario
     steps = request.timesteps
     frames = -(-steps // sc.num_agents) if steps else 10**9
     out = Path(request.out_dir)
+    record_output(out / "benchmarl", is_dir=True, patterns=BENCHMARL_FILES)  # before BenchMARL
     (out / "benchmarl").mkdir(parents=True, exist_ok=True)
     deadline = time.perf_counter() + request.budget_seconds
     threads = torch.get_num_threads()

@@ -33,6 +33,7 @@ from agents.adaptive import EstimateFeedback
 from agents.base import AgentGains, Policy
 from consensus_env.scenario.spec import Scenario
 from training.evaluate import rollout
+from training.outputs import record_output
 
 __all__ = [
     "SearchResult",
@@ -399,6 +400,7 @@ def new_curve_file(
         return None
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     curve = Path(out_dir) / "learning_curve.csv"
+    record_output(curve)  # listed in the run folder's run.json before it is written
     with open(curve, "w", newline="") as fh:
         csv.writer(fh).writerow(header)
     return curve

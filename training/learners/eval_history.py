@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from training.outputs import atomic_save, atomic_write_text
+from training.outputs import atomic_save, atomic_write_text, record_output
 
 __all__ = ["BEST_META", "make_eval_callback"]
 
@@ -106,6 +106,7 @@ def make_eval_callback(
             return cont
 
     kwargs.pop("best_model_save_path", None)
+    record_output(out_dir / "eval", is_dir=True)  # SB3 writes evaluations.npz there
     return RunEvalCallback(
         eval_env, best_model_save_path=None, log_path=str(out_dir / "eval"), **kwargs
     )

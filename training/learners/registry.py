@@ -92,9 +92,9 @@ class Learner(Protocol):
     resumable : bool
         Whether a finished training can be reused by ``compare --resume``.
     outputs : tuple of str
-        Paths (relative to ``out_dir``) its library writes without this tool's
-        writers; a run lists them before training, so ``--overwrite`` removes
-        them even after a crash.
+        Paths (relative to ``out_dir``; a folder ends with ``/``) its library
+        writes without this tool's writers; a run lists them before training,
+        so ``--overwrite`` removes them even after a crash.
     """
 
     name: str
@@ -269,7 +269,7 @@ class BenchMARLLearner:
     role: str = "learner"
     envs: tuple[str, ...] = (_NOISY_CONSENSUS,)
     resumable: bool = False
-    outputs: tuple[str, ...] = ("benchmarl",)
+    outputs: tuple[str, ...] = ("benchmarl/",)
 
     def check(self, scenario: Any, env_id: str, request: dict[str, Any]) -> None:
         _needs(

@@ -52,11 +52,15 @@ from training.learners.selection import tail_callback
 from training.outputs import (
     atomic_save,
     atomic_write_text,
+    record_output,
 )
 from training.progress import training_progress
 from training.rundir import claim_run_folder
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
+
+#: The files SB3's TensorBoard logger writes into ``<out>/tb/<algo>_<n>/``.
+TB_FILES = ("events.out.tfevents.*",)
 
 
 @dataclass
@@ -316,6 +320,8 @@ def _train_in(
 ) -> TrainResult:
     from stable_baselines3.common.callbacks import CallbackList
 
+    # TensorBoard's event files, listed before SB3 writes them (a killed run's too).
+    record_output(out / "tb", is_dir=True, patterns=TB_FILES)
     if resume:
         model = _resumed_model(cfg, out, env)
         resume_step: int | None = int(model.num_timesteps)

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from training.outputs import atomic_save
+from training.outputs import atomic_save, record_output
 from training.stats import cvar
 
 __all__ = [
@@ -88,7 +88,9 @@ class TailTracker:
 
 def start_learning_curve(path: Path) -> None:
     """Write the header of a learning curve (``timesteps, wall_seconds, mean, median,
-    cvar95``) to ``path``, replacing what it held."""
+    cvar95``) to ``path``, replacing what it held (listed in the run folder's
+    ``run.json`` first)."""
+    record_output(path)
     with open(path, "w", newline="") as fh:
         csv.writer(fh).writerow(_FIELDS)
 

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 from pathlib import Path
 from typing import Any
 
+from training.outputs import record_output
 from training.progress import progress_bar
 from training.rundir import strict_json_dumps
 from training.sweeps.jobs import RunOutcome, execute_run
@@ -65,6 +65,36 @@ def atomic_write(path: Path, text: str | bytes) -> None:
     else:
         tmp.write_text(text)
     os.replace(tmp, path)
+    record_output(path)  # in the sweep's run.json
+
+
+def drop_attempt(run_dir: Path) -> None:
+    """Delete what an earlier attempt of a run wrote into ``run_dir``: the files its
+    ``metrics.json`` lists, the record and its traceback; keep any other file
+    (a user's) and remove the folders left empty."""
+    prev = load_metrics(run_dir) or {}
+    listed = {str(f) for f in prev.get("files", [])} | {METRICS, "traceback.txt"}
+    for here, subdirs, names in os.walk(run_dir, topdown=False):
+        for name in names:
+            path = Path(here, name)
+            rel = path.relative_to(run_dir).as_posix()
+            if rel in listed or name.startswith(f".{METRICS}.tmp"):
+                path.unlink()
+        for sub in subdirs:
+            try:
+                Path(here, sub).rmdir()  # only if empty
+            except OSError:
+                pass
+
+
+def list_run_files(out: Path, rec: dict[str, Any]) -> None:
+    """List a stored run's files (its record's ``files``, the record, its traceback)
+    in the sweep's ``run.json``: the trials of Ray write in other processes."""
+    run_dir = out / str(rec.get("run_id"))
+    record_output(run_dir, is_dir=True)
+    for rel in [*rec.get("files", []), METRICS, "traceback.txt"]:
+        if (run_dir / rel).is_file():
+            record_output(run_dir / rel)
 
 
 def _record(run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
@@ -90,16 +120,19 @@ def _record(run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
 def store_run(out: Path, run: Run, outcome: RunOutcome, attempt: int) -> dict[str, Any]:
     """Write the run's files, its traceback if any, then ``metrics.json``."""
     run_dir = out / run.run_id
+    record_output(run_dir, is_dir=True)  # in the sweep's run.json, before it is written
     if run_dir.exists():  # a retried run: drop what an earlier attempt left
-        shutil.rmtree(run_dir, ignore_errors=True)
+        drop_attempt(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     for rel, data in outcome.files.items():
         target = (run_dir / rel).resolve()
         if run_dir.resolve() not in target.parents:
             raise ValueError(f"run {run.run_id} returned a file outside its folder: {rel!r}")
         target.parent.mkdir(parents=True, exist_ok=True)
+        record_output(target)
         target.write_bytes(data)
     if outcome.traceback:
+        record_output(run_dir / "traceback.txt")
         (run_dir / "traceback.txt").write_text(outcome.traceback)
     record = _record(run, outcome, attempt)
     atomic_write(run_dir / METRICS, strict_json_dumps(record, indent=2))

@@ -56,12 +56,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from training.outputs import atomic_save, atomic_write_text, record_output
 from training.rundir import claim_run_folder, path_component
 from training.sweeps.records import (
     METRICS,
     TUNE_KEY,
     atomic_write,
     experiments,
+    list_run_files,
     load_metrics,
     record_run,
     sweep_progress,
@@ -160,6 +162,7 @@ def aggregate(records: Iterable[dict[str, Any]], out: Path) -> tuple[Path, Path]
         writer.writeheader()
         writer.writerows(rows)
     os.replace(tmp, csv_path)
+    record_output(csv_path)
     n_ok = sum(r.get("status") == "ok" for r in rows)
     head = (
         f"# Sweep results\n\n{len(rows)} runs: {n_ok} ok, {len(rows) - n_ok} failed. "
@@ -236,7 +239,7 @@ def plot_metrics(records: list[dict[str, Any]], out: Path) -> list[Path]:
         ax.set_title(f"{name} across the sweep", fontsize=9)
         ax.grid(alpha=0.3)
         path = plots / f"{''.join(c if c.isalnum() or c in '._-' else '_' for c in name)}.png"
-        fig.savefig(path, bbox_inches="tight")
+        atomic_save(path, lambda tmp, fig=fig: fig.savefig(tmp, bbox_inches="tight"))
         paths.append(path)
     return paths
 
@@ -430,6 +433,7 @@ def _collect_records(
         rec = load_metrics(out / run_id)
         if rec is None:
             continue
+        list_run_files(out, rec)
         result.records[run_id] = rec
         if run_id not in before or rec.get("attempt") != before[run_id]:
             result.executed.append(run_id)
@@ -444,7 +448,7 @@ def _write_search(grid: Any, out: Path, metric: str | None, mode: str | None) ->
     frame = grid.get_dataframe()
     keep = [c for c in frame.columns if c.startswith(("config/point/", f"{TUNE_KEY}"))]
     keep += [metric] if metric in frame.columns else []
-    frame[keep].to_csv(out / "search.csv", index=False)
+    atomic_write_text(out / "search.csv", frame[keep].to_csv(index=False))
     try:
         best = grid.get_best_result(metric=metric, mode=mode)
     except RuntimeError:  # no trial reported the metric

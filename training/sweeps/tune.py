@@ -12,6 +12,7 @@ from typing import Any
 
 from ray import tune
 
+from training.outputs import record_output
 from training.sweeps.records import (
     METRICS,
     TUNE_KEY,
@@ -24,6 +25,17 @@ from training.sweeps.session import SweepOptions, quiet_tune, start_ray
 from training.sweeps.spec import Run, SweepSpec
 
 __all__ = ["RunFailed", "progress_callback", "tune_execute"]
+
+#: The files Ray Tune writes into an experiment folder (``<out>/tune/``) and its
+#: trials' folders: ``--overwrite`` deletes these there and keeps any other file.
+RAY_FILES = (
+    "*.json",
+    "*.pkl",
+    "*.csv",
+    "events.out.tfevents.*",
+    "error.txt",
+    ".validate_storage_marker",
+)
 
 
 class RunFailed(RuntimeError):
@@ -258,6 +270,7 @@ def _new_experiment(
             "source": spec.source,
             "point": {k: tune.choice(v) for k, v in spec.grid.items()},
         }
+    record_output(out / name, is_dir=True, patterns=RAY_FILES)  # before Ray writes it
     try:
         return _tuner(name, out, space, opts, progress).fit()
     except tune.TuneError as exc:
