@@ -16,13 +16,19 @@ The rules:
     and nothing is deleted. A mismatch is a :class:`RunFolderError` that
     lists the differing fields, and nothing in the folder changes.
   - ``overwrite=True`` (``--overwrite``): the folder must hold a
-    ``run.json`` (it is a consensus-env run folder); the files and folders
-    that ``run.json`` lists as the run's (``files``: what the run wrote,
-    see :mod:`training.outputs`) are deleted and the folder is claimed
-    afresh.  Nothing else is deleted: a file the tool did not write (a
-    notebook saved beside the results) stays, and a folder without
+    ``run.json`` (it is a consensus-env run folder); what ``run.json``
+    lists as the run's is deleted and the folder is claimed afresh
+    (:func:`training.run_manifest.clear_listed`).  The rule: a listed file
+    goes; inside a folder the tool made (``compare``'s ``train/``, a
+    TensorBoard log, ``checkpoints/``, BenchMARL's folder) a file goes when
+    a manifest lists it or it bears one of the tool's output names
+    (``model.zip``, ``best_model.zip``, ``events.out.tfevents.*``, ...,
+    :data:`training.run_manifest.TOOL_OUTPUTS`, or the library's patterns
+    the folder was declared with), so a killed run's unlisted outputs go
+    too; every other file stays (a notebook saved beside the results or
+    into ``train/``), folders are removed only once empty, and the files
+    kept are named on stderr (:attr:`RunFolder.kept`).  A folder without
     ``run.json`` is never touched.
-
 * A lock (``.lock``, ``fcntl.flock``) is held while the run writes; a second
   writer gets a :class:`RunFolderError` naming the process that holds it.
   The operating system drops the lock when the process dies, so a crashed or
@@ -31,12 +37,14 @@ The rules:
 * While the folder is held, every file written through
   :mod:`training.outputs` is listed in ``run.json`` as it is written (with
   the SHA-256 of each pickle), and so is a path the tool declares before a
-  library writes it (:func:`training.outputs.record_output`: a learner's
-  log folder or curve file), so a crashed run's list is complete too.  A run
-  folder claimed inside a held one (``compare``'s ``train/``) is listed in the
-  outer ``run.json`` at once, as a folder the tool fills wholesale.  Entries
-  that appeared without being listed are listed when the run ends
-  (:meth:`RunFolder.release`).
+  library writes it (:func:`training.outputs.record_output`: TensorBoard's
+  folder, SB3's evaluation log, a learning curve, BenchMARL's folder), so a
+  killed run's list is complete too.  A run folder claimed inside a held one
+  (``compare``'s ``train/``) is listed in the outer ``run.json`` at once, as
+  a folder of the tool's.  When the run ends (:meth:`RunFolder.release`) the
+  files that appeared in its declared folders under its output names are
+  listed; nothing else is: a file a user saves into the folder while the run
+  writes is the user's.
 * Names that come from files (a scenario's or a sweep's ``name``) become one
   path component through :func:`path_component`; :func:`inside` checks that a
   path stays under its root.
