@@ -110,6 +110,25 @@ def test_sweep_without_ray_says_how_to_install(tmp_path, monkeypatch, capsys) ->
 
 
 # ------------------------------------------------------------ serial engine
+def test_a_rerun_and_overwrite_keep_a_users_files(tmp_path: Path) -> None:
+    """A retried run drops only its earlier attempt's files; ``--overwrite`` deletes
+    the sweep's files and keeps what a user saved into its run folders or beside them."""
+    out = tmp_path / "sweep"
+    spec = parse_sweep({"defaults": MC, "grid": {"sigma": [0.3, 0.5]}})
+    run_sweep(spec, out, executor="serial", progress=False)
+    first = spec.runs[0].run_id
+    (out / first / "notes.md").write_text("mine")
+    (out / "notes.md").write_text("mine too")
+    (out / first / "metrics.json").unlink()  # the run is incomplete: --resume reruns it
+    again = run_sweep(spec, out, executor="serial", progress=False, resume=True)
+    assert again.executed == [first]
+    assert (out / first / "notes.md").read_text() == "mine"
+    with claim_run_folder(out, kind="sweep", identity={}, overwrite=True):
+        pass
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file())
+    assert left == [".lock", f"{first}/notes.md", "notes.md", "run.json"]
+
+
 def test_incomplete_or_missing_metrics_are_rerun_on_resume(tmp_path: Path) -> None:
     spec = parse_sweep({"defaults": MC, "grid": {"sigma": [0.3, 0.5, 0.7]}})
     first = run_sweep(spec, tmp_path, executor="serial", progress=False)
