@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -52,7 +53,7 @@ def test_verify_wiring(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
         calls.update(out=out_dir, quick=quick, seed=seed)
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "report.md").write_text("# report\n")
-        return object()
+        return SimpleNamespace(files=[])  # a VerificationReport's written files
 
     monkeypatch.setattr("consensus_env.verify.run_verification", fake)
     assert main(["verify", "--quick", "--seed", "3", "--out", str(tmp_path)]) == 0
