@@ -74,6 +74,8 @@ TOOL_OUTPUTS = (
     "policy.json",
     "policy.pt",
     "mappo.pt",
+    "best_mappo.pt",
+    "train_returns.csv",
     "evaluations.npz",
     "learning_curve.csv",
     "monitor.csv",

@@ -231,7 +231,8 @@ class RunFolder:
         if self.resumed:
             return
         names = {e.name for e in self.path.iterdir()} - self._before
-        if self._marker["files"] or not names <= {MARKER, LOCK_NAME}:
+        wrote = any((self.root / rel).exists() for rel in self._marker["files"])
+        if wrote or not names <= {MARKER, LOCK_NAME}:
             return
         (self.path / MARKER).unlink(missing_ok=True)
         if self._created is not None:

@@ -320,8 +320,6 @@ def _train_in(
 ) -> TrainResult:
     from stable_baselines3.common.callbacks import CallbackList
 
-    # TensorBoard's event files, listed before SB3 writes them (a killed run's too).
-    record_output(out / "tb", is_dir=True, patterns=TB_FILES)
     if resume:
         model = _resumed_model(cfg, out, env)
         resume_step: int | None = int(model.num_timesteps)
@@ -338,6 +336,8 @@ def _train_in(
     remaining = max(0, total - model.num_timesteps)
     if cfg.progress_bar:
         callbacks.append(training_progress(remaining, cfg.budget_seconds))
+    # TensorBoard's event files, listed before SB3's learn writes them (a killed run's too).
+    record_output(out / "tb", is_dir=True, patterns=TB_FILES)
     t0 = time.perf_counter()
     if remaining:
         model.learn(
