@@ -44,6 +44,7 @@ from typing import Any
 __all__ = [
     "LOCK_NAME",
     "MARKER",
+    "RAY_TUNE_FILES",
     "TOOL_OUTPUTS",
     "RunFolderError",
     "clear_listed",
@@ -85,6 +86,17 @@ TOOL_OUTPUTS = (
     "metrics.json",
     "traceback.txt",
     *TEMP_PATTERNS,
+)
+
+
+#: The files Ray Tune writes into an experiment folder and its trials' folders.
+RAY_TUNE_FILES = (
+    "*.json",
+    "*.pkl",
+    "*.csv",
+    "events.out.tfevents.*",
+    "error.txt",
+    ".validate_storage_marker",
 )
 
 

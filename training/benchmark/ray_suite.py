@@ -21,6 +21,9 @@ from typing import Any
 
 import numpy as np
 
+from training.outputs import record_output
+from training.run_manifest import RAY_TUNE_FILES
+
 __all__ = ["score_draws_on_ray"]
 
 
@@ -66,6 +69,8 @@ def score_draws_on_ray(
             "cfg": dict(cfg_dict),
             "theta": None if theta is None else [float(v) for v in theta],
         }
+        # Ray's experiment folder, listed before Ray writes it.
+        record_output(Path(out) / "ray", is_dir=True, patterns=RAY_TUNE_FILES)
         tuner = tune.Tuner(
             tune.with_resources(trial, {"cpu": 1}),
             param_space=space,

@@ -13,6 +13,7 @@ from typing import Any
 from ray import tune
 
 from training.outputs import record_output
+from training.run_manifest import RAY_TUNE_FILES
 from training.sweeps.records import (
     METRICS,
     TUNE_KEY,
@@ -25,17 +26,6 @@ from training.sweeps.session import SweepOptions, quiet_tune, start_ray
 from training.sweeps.spec import Run, SweepSpec
 
 __all__ = ["RunFailed", "progress_callback", "tune_execute"]
-
-#: The files Ray Tune writes into an experiment folder (``<out>/tune/``) and its
-#: trials' folders: ``--overwrite`` deletes these there and keeps any other file.
-RAY_FILES = (
-    "*.json",
-    "*.pkl",
-    "*.csv",
-    "events.out.tfevents.*",
-    "error.txt",
-    ".validate_storage_marker",
-)
 
 
 class RunFailed(RuntimeError):
@@ -270,7 +260,9 @@ def _new_experiment(
             "source": spec.source,
             "point": {k: tune.choice(v) for k, v in spec.grid.items()},
         }
-    record_output(out / name, is_dir=True, patterns=RAY_FILES)  # before Ray writes it
+    # Ray's experiment folder, listed before Ray writes it (``--overwrite`` deletes
+    # Ray's files there and keeps any other file).
+    record_output(out / name, is_dir=True, patterns=RAY_TUNE_FILES)
     try:
         return _tuner(name, out, space, opts, progress).fit()
     except tune.TuneError as exc:
