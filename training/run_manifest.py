@@ -174,6 +174,29 @@ def clear_listed(path: Path, marker: Mapping[str, Any], arg: str) -> list[Path]:
         The manifest is malformed or lists a path outside ``path`` (then
         nothing is deleted).
     """
+    _check_tree(path, marker, arg)
+    return _clear(path, marker, arg)
+
+
+def _inner_marker(folder: Path, arg: str) -> dict[str, Any] | None:
+    """The ``run.json`` of a run folder inside (None: none, or not one of this tool's)."""
+    try:
+        return read_marker(folder, arg) if folder.is_dir() and not folder.is_symlink() else None
+    except RunFolderError:
+        return None  # its files are judged by name only
+
+
+def _check_tree(path: Path, marker: Mapping[str, Any], arg: str) -> None:
+    """Refuse before deleting anything when a manifest, or one of a run folder inside,
+    is malformed or lists a path outside its folder."""
+    files, dirs = _listed(path, marker, arg)
+    for rel in {*files, *dirs}:
+        inner = _inner_marker(path / rel, arg)
+        if inner is not None:
+            _check_tree(path / rel, inner, arg)
+
+
+def _clear(path: Path, marker: Mapping[str, Any], arg: str) -> list[Path]:
     files, dirs = _listed(path, marker, arg)
     folders: list[tuple[Path, list[str]]] = []
     for rel in files:
@@ -196,12 +219,8 @@ def clear_listed(path: Path, marker: Mapping[str, Any], arg: str) -> list[Path]:
 
 def _clear_tool_folder(folder: Path, patterns: list[str], arg: str) -> list[Path]:
     """Rules 2-4 of the module docstring in one folder the run made; the files kept."""
-    inner = None
-    try:
-        inner = read_marker(folder, arg)
-    except RunFolderError:
-        pass  # not a marker of this tool: its files are judged by name only
-    kept = clear_listed(folder, inner, arg) if inner is not None else []
+    inner = _inner_marker(folder, arg)
+    kept = _clear(folder, inner, arg) if inner is not None else []
     for here, subdirs, names in os.walk(folder, topdown=False):
         base = Path(here)
         for name in names:

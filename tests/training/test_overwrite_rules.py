@@ -17,8 +17,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from training.outputs import atomic_write_text, record_output
-from training.rundir import LOCK_NAME, MARKER, claim_run_folder
+from training.rundir import LOCK_NAME, MARKER, RunFolderError, claim_run_folder
 
 ROOT = Path(__file__).resolve().parents[2]
 ENV = {**os.environ, "PYTHONPATH": str(ROOT)}
@@ -156,3 +158,20 @@ def test_a_librarys_folder_keeps_files_not_of_its_names(tmp_path: Path) -> None:
     with claim_run_folder(out, kind="compare", identity={}, overwrite=True) as folder:
         assert folder.kept == ["train/benchmarl/exp_1/notes.txt"]
     assert _left(out) == [LOCK_NAME, MARKER, "train/benchmarl/exp_1/notes.txt"]
+
+
+def test_a_tampered_inner_manifest_stops_overwrite_before_any_deletion(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    with claim_run_folder(out, kind="compare", identity={}):
+        atomic_write_text(out / "results.json", "{}")
+        with claim_run_folder(out / "train", kind="train", identity={}):
+            atomic_write_text(out / "train" / "model.zip", "m")
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    inner = json.loads((out / "train" / MARKER).read_text())
+    inner["files"].append("../../victim.txt")
+    (out / "train" / MARKER).write_text(json.dumps(inner))
+    before = _left(out)
+    with pytest.raises(RunFolderError, match="outside"):
+        claim_run_folder(out, kind="compare", identity={}, overwrite=True)
+    assert _left(out) == before and victim.read_text() == "precious"

@@ -358,6 +358,8 @@ def _run(spec: SweepSpec, out: Path, opts: SweepOptions, t0: float) -> SweepResu
             indent=2,
         ),
     )
+    for run in runs:  # listed before any trial (a Ray worker, too) writes into them
+        record_output(out / run.run_id, is_dir=True)
     result = SweepResult(out_dir=out)
     pending = []
     for run in runs:
