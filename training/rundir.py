@@ -28,7 +28,9 @@ The rules:
     too; every other file stays (a notebook saved beside the results or
     into ``train/``), folders are removed only once empty, and the files
     kept are named on stderr (:attr:`RunFolder.kept`).  A folder without
-    ``run.json`` is never touched.
+    ``run.json`` is never touched, unless it lies inside a run folder this
+    process holds (a learner's folder of ``compare``): it is that run's, and
+    it is claimed with nothing deleted.
 * A lock (``.lock``, ``fcntl.flock``) is held while the run writes; a second
   writer gets a :class:`RunFolderError` naming the process that holds it.
   The operating system drops the lock when the process dies, so a crashed or
@@ -447,12 +449,13 @@ def _claim_locked(
                 + (" (it holds an earlier run)" if marker else "")
                 + f"; {hint}, or choose another folder"
             )
-        if marker is None:
+        if marker is None and not _inside_held_run(path):
             raise RunFolderError(
                 f"--overwrite: {path} is not a consensus-env run folder (no {MARKER}); "
                 "it is left alone, choose another folder"
             )
-        clear_listed(path, marker, arg)
+        if marker is not None:  # else: a folder of the held run around it, nothing listed
+            clear_listed(path, marker, arg)
     run_id = uuid.uuid4().hex[:12]
     new = {"kind": kind, "run_id": run_id, "identity": ident, "files": [], "sha256": {}}
     new["dirs"] = {}
@@ -461,6 +464,14 @@ def _claim_locked(
     if content:
         _report_kept(folder, path, arg)
     return folder
+
+
+def _inside_held_run(path: Path) -> bool:
+    """Whether ``path`` lies inside a run folder this process holds (a learner's
+    folder of ``compare``, which its ``--overwrite`` cleared and may have left a
+    user's file in)."""
+    p = path.absolute()
+    return any(f.root in p.parents for f in outputs._ACTIVE)
 
 
 def _report_kept(folder: RunFolder, path: Path, arg: str) -> None:

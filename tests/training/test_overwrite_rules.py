@@ -175,3 +175,20 @@ def test_a_tampered_inner_manifest_stops_overwrite_before_any_deletion(tmp_path:
     with pytest.raises(RunFolderError, match="outside"):
         claim_run_folder(out, kind="compare", identity={}, overwrite=True)
     assert _left(out) == before and victim.read_text() == "precious"
+
+
+def test_a_learners_folder_holding_only_a_users_file_is_claimed(tmp_path: Path) -> None:
+    """A comparison's ``train/`` that its ``--overwrite`` left holding a user's file
+    (an earlier learner wrote there without a run folder of its own) is claimed again."""
+    out = tmp_path / "run"
+    with claim_run_folder(out, kind="compare", identity={}):
+        (out / "train").mkdir()
+        (out / "train" / "notes.ipynb").write_text("my notes")
+        with claim_run_folder(out / "train", kind="train", identity={}, overwrite=True) as f:
+            atomic_write_text(out / "train" / "model.zip", "m")
+    assert f.kept == ["notes.ipynb"]
+    assert (out / "train" / "notes.ipynb").read_text() == "my notes"
+    # Outside a held run, a folder without run.json is never the tool's to claim.
+    (out / "train" / MARKER).unlink()
+    with pytest.raises(RunFolderError, match="not a consensus-env run folder"):
+        claim_run_folder(out / "train", kind="train", identity={}, overwrite=True)
