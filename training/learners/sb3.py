@@ -52,11 +52,15 @@ from training.learners.selection import tail_callback
 from training.outputs import (
     atomic_save,
     atomic_write_text,
+    record_output,
 )
 from training.progress import training_progress
 from training.rundir import claim_run_folder
 
 __all__ = ["TrainConfig", "TrainResult", "load_checkpoint_model", "train"]
+
+#: The files SB3's TensorBoard logger writes into ``<out>/tb/<algo>_<n>/``.
+TB_FILES = ("events.out.tfevents.*",)
 
 
 @dataclass
@@ -332,6 +336,8 @@ def _train_in(
     remaining = max(0, total - model.num_timesteps)
     if cfg.progress_bar:
         callbacks.append(training_progress(remaining, cfg.budget_seconds))
+    # TensorBoard's event files, listed before SB3's learn writes them (a killed run's too).
+    record_output(out / "tb", is_dir=True, patterns=TB_FILES)
     t0 = time.perf_counter()
     if remaining:
         model.learn(

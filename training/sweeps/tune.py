@@ -12,6 +12,8 @@ from typing import Any
 
 from ray import tune
 
+from training.outputs import record_output
+from training.run_manifest import RAY_TUNE_FILES
 from training.sweeps.records import (
     METRICS,
     TUNE_KEY,
@@ -258,6 +260,9 @@ def _new_experiment(
             "source": spec.source,
             "point": {k: tune.choice(v) for k, v in spec.grid.items()},
         }
+    # Ray's experiment folder, listed before Ray writes it (``--overwrite`` deletes
+    # Ray's files there and keeps any other file).
+    record_output(out / name, is_dir=True, patterns=RAY_TUNE_FILES)
     try:
         return _tuner(name, out, space, opts, progress).fit()
     except tune.TuneError as exc:
