@@ -4,11 +4,15 @@ Simulator, theory toolkit and reinforcement-learning environments for the
 model of Li, Wu and Zhang, "Multi-Agent Consensus With Relative-State-Dependent
 Measurement Noises".  docs/architecture.md says where each part lives.
 
-Importing the package is light: it loads the simulator (numpy, scipy,
-networkx) and registers the Gymnasium ids (``consensus_env/GainTuning-v0``)
-with Gymnasium, but loads neither PettingZoo, stable-baselines3 nor torch.
-``consensus_env.parallel_env`` and ``consensus_env.make_parallel`` import the
-PettingZoo env on first use.
+Importing the package is light: it loads the simulator (numpy only) and
+registers the Gymnasium ids (``consensus_env/GainTuning-v0``) with Gymnasium by
+entry-point strings, so no env module is imported before ``gym.make``; it loads
+neither scipy, NetworkX, numba, PettingZoo, stable-baselines3 nor torch.  Each is
+imported by the code that needs it: scipy's sparse and linear-algebra modules
+by the sparse layouts, the large-graph spectra and the exact and open-problem
+solvers; NetworkX by the random and grid topologies and the graph adapters;
+numba by the compiled back end; ``consensus_env.parallel_env`` and
+``consensus_env.make_parallel`` import the PettingZoo env on first use.
 """
 
 from __future__ import annotations

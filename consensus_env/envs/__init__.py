@@ -4,17 +4,14 @@ Every environment and adapter is importable from here::
 
     from consensus_env.envs import GainTuningEnv, ConsensusVecEnv, parallel_env
 
-The names of modules that load PettingZoo, stable-baselines3 or torch
-(``parallel``, ``sb3``, ``shared_policy``, ``torchrl_env``) are imported on first
-access, so that ``import consensus_env`` stays light.
+Every name but the ids of ``registration`` is imported on first access (PEP 562),
+so that ``import consensus_env`` loads no env module, and PettingZoo,
+stable-baselines3 or torch only with the module that needs it (``parallel``,
+``sb3``, ``shared_policy``, ``torchrl_env``).
 """
 
 from __future__ import annotations
 
-from consensus_env.envs.agent_batch import AgentBatch, agent_batch_for, nominal_scale
-from consensus_env.envs.episode_batch import EpisodeBatch, StepOutcome
-from consensus_env.envs.gain_tuning import GainTuningEnv, gain_matrix_from_action, make_scenario
-from consensus_env.envs.observations import ObservationOptions, global_state, state_bounds
 from consensus_env.envs.registration import (
     ENV_IDS,
     GAIN_TUNING_ID,
@@ -22,13 +19,27 @@ from consensus_env.envs.registration import (
     PARALLEL_ENVS,
     register_envs,
 )
-from consensus_env.envs.rewards import divergence_penalty, step_reward
-from consensus_env.envs.rollout import simulate_scenario
-from consensus_env.envs.vector import GainTuningVectorEnv
 from consensus_env.lazy import lazy_exports
 
-#: name -> module, for the modules that load an RL library.
+#: name -> module: every env and adapter is imported on first access, so that
+#: ``import consensus_env`` (which registers the ids through ``registration``)
+#: loads none of them, and an RL library only with the module that needs it.
 _LAZY = {
+    "AgentBatch": "consensus_env.envs.agent_batch",
+    "agent_batch_for": "consensus_env.envs.agent_batch",
+    "nominal_scale": "consensus_env.envs.agent_batch",
+    "EpisodeBatch": "consensus_env.envs.episode_batch",
+    "StepOutcome": "consensus_env.envs.episode_batch",
+    "GainTuningEnv": "consensus_env.envs.gain_tuning",
+    "gain_matrix_from_action": "consensus_env.envs.gain_tuning",
+    "make_scenario": "consensus_env.envs.gain_tuning",
+    "ObservationOptions": "consensus_env.envs.observations",
+    "global_state": "consensus_env.envs.observations",
+    "state_bounds": "consensus_env.envs.observations",
+    "divergence_penalty": "consensus_env.envs.rewards",
+    "step_reward": "consensus_env.envs.rewards",
+    "simulate_scenario": "consensus_env.envs.rollout",
+    "GainTuningVectorEnv": "consensus_env.envs.vector",
     "NoisyConsensusParallelEnv": "consensus_env.envs.parallel",
     "make_parallel": "consensus_env.envs.parallel",
     "parallel_env": "consensus_env.envs.parallel",

@@ -22,23 +22,20 @@ whether the 0-1 assumption of the paper holds.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import networkx as nx
 import numpy as np
-import scipy.sparse as sp
-import scipy.sparse.linalg as spla
 
-from consensus_env.constants import (
-    DENSE_SPECTRUM_LIMIT,
-    SPECTRUM_LU_FILL,
-    SPECTRUM_MAXITER,
-    SPECTRUM_TOL,
-)
-from consensus_env.model.topologies import TOPOLOGIES, check_topology_params
+from consensus_env.constants import DENSE_SPECTRUM_LIMIT
+from consensus_env.model.topologies import TOPOLOGIES, Links, check_topology_params
+
+if TYPE_CHECKING:
+    import networkx as nx
+    import scipy.sparse as sp
 
 __all__ = [
     "TOPOLOGIES",
@@ -145,14 +142,30 @@ class Network:
             self-loops, asymmetric (directed) adjacency, no edges, or a
             disconnected graph (its components are named) unless allowed.
         """
-        a = _csr_adjacency(adjacency)
-        n_comp = _check_adjacency(a, allow_disconnected)
-        n_rows = a.shape[0]
+        from consensus_env.model.adjacency import check_adjacency, csr_adjacency
+
+        a = csr_adjacency(adjacency)
+        n_comp = check_adjacency(a, allow_disconnected)
         coo = a.tocoo()
-        order = np.lexsort((coo.col, coo.row))
-        receivers = coo.row[order].astype(np.int64)
-        senders = coo.col[order].astype(np.int64)
-        weights = coo.data[order].astype(np.float64)
+        return cls._from_channels(coo.row, coo.col, coo.data, a.shape[0], name, n_comp)
+
+    @classmethod
+    def _from_channels(
+        cls,
+        rows: np.ndarray,
+        cols: np.ndarray,
+        data: np.ndarray,
+        n_rows: int,
+        name: str,
+        components: int,
+    ) -> Network:
+        """The network of the checked entries ``a[rows[e], cols[e]] = data[e]`` (no
+        duplicates): channels sorted by receiver, then sender; ``components`` is
+        its number of connected components."""
+        order = np.lexsort((cols, rows))
+        receivers = rows[order].astype(np.int64)
+        senders = cols[order].astype(np.int64)
+        weights = data[order].astype(np.float64)
         lo = np.minimum(receivers, senders)
         hi = np.maximum(receivers, senders)
         link_keys, channel_link = np.unique(lo * n_rows + hi, return_inverse=True)
@@ -169,8 +182,15 @@ class Network:
             channel_offsets=offsets,
             name=name,
         )
-        net._cache["components"] = int(n_comp)
+        net._cache["components"] = int(components)
         return net
+
+    @classmethod
+    def _from_links(cls, built: Links, name: str) -> Network:
+        """The unweighted network of a named topology's links (connected by construction)."""
+        u, v = built.links[:, 0], built.links[:, 1]
+        rows, cols = np.concatenate([u, v]), np.concatenate([v, u])
+        return cls._from_channels(rows, cols, np.ones(rows.size), built.num_agents, name, 1)
 
     @classmethod
     def from_networkx(
@@ -189,31 +209,9 @@ class Network:
         ValueError
             Directed or multi-graph, or any check of :meth:`from_adjacency`.
         """
-        if not isinstance(graph, nx.Graph):
-            raise TypeError(f"expected a networkx.Graph, found {type(graph).__name__}")
-        if graph.is_directed():
-            raise ValueError(
-                "expected an undirected graph, found a directed one "
-                f"({type(graph).__name__}); use graph.to_undirected() if that is intended"
-            )
-        if graph.is_multigraph():
-            raise ValueError("multigraphs are not supported; expected a simple graph")
-        if graph.number_of_nodes() < 2:
-            raise ValueError(
-                f"a network needs at least 2 agents, found a graph with "
-                f"{graph.number_of_nodes()} nodes"
-            )
-        if weight is not None:
-            for u, v, w in graph.edges(data=weight, default=1):
-                if isinstance(w, bool) or not isinstance(
-                    w, int | float | np.integer | np.floating
-                ):
-                    raise TypeError(
-                        f"edge attribute {weight!r} must be a real number (the weight a_ij), "
-                        f"found {w!r} on edge ({u!r}, {v!r})"
-                    )
-        adjacency = nx.to_scipy_sparse_array(graph, weight=weight, format="csr")
-        name = graph.name or f"networkx graph ({graph.number_of_nodes()} nodes)"
+        from consensus_env.model.topologies import networkx_adjacency
+
+        adjacency, name = networkx_adjacency(graph, weight)
         return cls.from_adjacency(adjacency, allow_disconnected=allow_disconnected, name=name)
 
     # ------------------------------------------------------------ properties
@@ -255,20 +253,27 @@ class Network:
     def adjacency(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
         """Adjacency matrix ``A``; sparse by default above ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
-        a = sp.csr_matrix((self.weights, (self.receivers, self.senders)), shape=(n, n))
         if sparse is None:
             sparse = n > DENSE_SPECTRUM_LIMIT
-        return a if sparse else a.toarray()
+        if sparse:
+            import scipy.sparse as sp
+
+            return sp.csr_matrix((self.weights, (self.receivers, self.senders)), shape=(n, n))
+        a = np.zeros((n, n))
+        a[self.receivers, self.senders] = self.weights  # one entry per channel
+        return a
 
     def laplacian(self, *, sparse: bool | None = None) -> np.ndarray | sp.csr_matrix:
         """Laplacian ``L = D - A`` (section II); sparse by default above
         ``DENSE_SPECTRUM_LIMIT`` agents."""
         n = self.num_agents
-        a = self.adjacency(sparse=True)
-        lap = (sp.diags(self.degrees) - a).tocsr()
         if sparse is None:
             sparse = n > DENSE_SPECTRUM_LIMIT
-        return lap if sparse else lap.toarray()
+        if sparse:
+            import scipy.sparse as sp
+
+            return (sp.diags(self.degrees) - self.adjacency(sparse=True)).tocsr()
+        return np.diag(self.degrees) - self.adjacency(sparse=False)
 
     def spectrum(self) -> Spectrum:
         """Laplacian spectrum ``l_2``, ``l_N`` and the basis ``phi`` (cached).
@@ -305,7 +310,9 @@ class Network:
             phi = self._disagreement_basis(vals, vecs)
             spec = Spectrum(vals, float(vals[1]), float(vals[-1]), phi)
         else:
-            lam2, lam_n = _sparse_extremes(self.laplacian(sparse=True).tocsc())
+            from consensus_env.model.sparse_spectrum import sparse_extremes
+
+            lam2, lam_n = sparse_extremes(self.laplacian(sparse=True).tocsc())
             ok = bool(np.isfinite(lam2) and np.isfinite(lam_n))
             spec = Spectrum(None, lam2, lam_n, None, computed=ok)
         self._cache["spectrum"] = spec
@@ -332,6 +339,8 @@ class Network:
 
     def to_networkx(self) -> nx.Graph:
         """The graph as a :class:`networkx.Graph` (weights on attribute ``weight``)."""
+        import networkx as nx
+
         g = nx.Graph(name=self.name)
         g.add_nodes_from(range(self.num_agents))
         mask = self.receivers < self.senders
@@ -371,202 +380,6 @@ class Network:
         )
 
 
-# ------------------------------------------------------------ adjacency checks
-def _csr_adjacency(adjacency: Any) -> sp.csr_matrix:
-    """``adjacency`` (dense or sparse) as a float64 CSR matrix.
-
-    Raises
-    ------
-    TypeError
-        Complex or non-numeric entries.
-    ValueError
-        Ragged rows or a dense array that is not 2-D.
-    """
-    if sp.issparse(adjacency):
-        if np.issubdtype(adjacency.dtype, np.complexfloating):
-            raise TypeError("adjacency must be real; found complex weights")
-        a = sp.csr_matrix(adjacency, dtype=np.float64)
-    else:
-        try:
-            arr = np.asarray(adjacency)
-        except ValueError:  # numpy's "inhomogeneous shape"
-            raise ValueError(
-                "adjacency must be a square 2-D numeric matrix; found rows of different lengths"
-            ) from None
-        if np.iscomplexobj(arr):
-            raise TypeError("adjacency must be real; found complex weights")
-        if arr.dtype == object or not np.issubdtype(arr.dtype, np.number):
-            raise TypeError(f"adjacency must be a numeric matrix, found dtype {arr.dtype}")
-        if arr.ndim != 2:
-            raise ValueError(f"adjacency must be a square 2-D matrix, found shape {arr.shape}")
-        a = sp.csr_matrix(arr.astype(np.float64))
-    return a
-
-
-def _check_adjacency(a: sp.csr_matrix, allow_disconnected: bool) -> int:
-    """Check the adjacency of :meth:`Network.from_adjacency` (zeros eliminated in place);
-    return its number of connected components.
-
-    Raises
-    ------
-    ValueError
-        Not square, fewer than 2 nodes, NaN/inf, weights past the float range,
-        negative weights, self-loops, asymmetric, no edges, or disconnected
-        unless ``allow_disconnected``.
-    """
-    n_rows, n_cols = a.shape
-    if n_rows != n_cols:
-        raise ValueError(f"adjacency must be square, found shape {a.shape}")
-    if n_rows < 2:
-        raise ValueError(f"a network needs at least 2 agents, found {n_rows}")
-    a.eliminate_zeros()
-    data = a.data
-    if not np.all(np.isfinite(data)):
-        raise ValueError("adjacency contains NaN or inf entries")
-    with np.errstate(over="ignore"):
-        # Gershgorin: every Laplacian eigenvalue is <= 2 max_i d_i; past the
-        # float range the spectrum would be inf or NaN.
-        top = 2.0 * float(np.max(np.abs(a).sum(axis=1))) if a.nnz else 0.0
-    if not np.isfinite(top):
-        raise ValueError(
-            "adjacency weights are too large: twice the largest weighted degree "
-            f"(sum of a row, largest entry {float(np.max(np.abs(data))):.3g}) is past the "
-            "float range, so the Laplacian spectrum cannot be computed; rescale the weights"
-        )
-    if np.any(data < 0):
-        i, j = a.nonzero()
-        bad = [(int(r), int(c)) for r, c, v in zip(i, j, data, strict=True) if v < 0][:5]
-        raise ValueError(f"adjacency weights must be >= 0; negative entries at {bad}")
-    diag = a.diagonal()
-    if np.any(diag != 0):
-        loops = np.flatnonzero(diag).tolist()[:10]
-        raise ValueError(f"self-loops are not allowed; nonzero diagonal at nodes {loops}")
-    asym = abs(a - a.T)
-    if asym.nnz and asym.max() > 1e-12 * max(1.0, abs(a).max()):
-        r, c = asym.nonzero()
-        raise ValueError(
-            "adjacency must be symmetric (undirected graph); found a_ij != a_ji at "
-            f"(i, j) = ({int(r[0])}, {int(c[0])}); directed graphs are not supported"
-        )
-    if a.nnz == 0:
-        raise ValueError("the graph has no edges")
-    n_comp, labels = sp.csgraph.connected_components(a, directed=False)
-    if n_comp > 1 and not allow_disconnected:
-        comps = [np.flatnonzero(labels == c).tolist() for c in range(n_comp)]
-        shown = ", ".join(str(c if len(c) <= 8 else [*c[:8], "..."]) for c in comps[:5])
-        raise ValueError(
-            f"the graph is disconnected: {n_comp} components {shown}"
-            f"{' ...' if n_comp > 5 else ''}; consensus needs a connected graph "
-            "(pass allow_disconnected=True to accept it anyway)"
-        )
-    return int(n_comp)
-
-
-def _eigsh_pair(op: Any, which: str, v0: np.ndarray) -> tuple[float, np.ndarray] | None:
-    """One extreme eigenpair by capped Lanczos, or ``None`` if it did not converge."""
-    try:
-        vals, vecs = spla.eigsh(
-            op, k=1, which=which, v0=v0, maxiter=SPECTRUM_MAXITER, tol=SPECTRUM_TOL
-        )
-    except spla.ArpackNoConvergence:
-        return None
-    return float(vals[0]), vecs[:, 0]
-
-
-def _certified(lap: Any, lam: float, vec: np.ndarray, scale: float) -> bool:
-    """Whether ``(lam, vec)`` is an eigenpair of ``lap`` to ``SPECTRUM_TOL * scale``."""
-    norm = float(np.linalg.norm(vec))
-    if not np.isfinite(lam) or norm == 0:
-        return False
-    res = float(np.linalg.norm(lap @ vec - lam * vec)) / norm
-    return res <= SPECTRUM_TOL * scale * 10
-
-
-def _thin(lap: Any) -> bool:
-    """Whether a sparse LU of ``lap`` is cheap: reverse Cuthill-McKee bandwidth ``b``
-    with ``N b <= SPECTRUM_LU_FILL`` (rings, paths, grids; not expanders)."""
-    from scipy.sparse.csgraph import reverse_cuthill_mckee
-
-    perm = reverse_cuthill_mckee(lap.tocsr(), symmetric_mode=True)
-    where = np.empty_like(perm)
-    where[perm] = np.arange(perm.size)
-    coo = lap.tocoo()
-    band = int(np.abs(where[coo.row] - where[coo.col]).max(initial=0))
-    return lap.shape[0] * max(band, 1) <= SPECTRUM_LU_FILL
-
-
-def _sparse_extremes(lap: Any) -> tuple[float, float]:
-    """``(l_2, l_N)`` of a sparse Laplacian by bounded work (see ``Network.spectrum``)."""
-    n = lap.shape[0]
-    bound = max(2.0 * float(lap.diagonal().max()), 1e-300)
-    v0 = np.cos(np.arange(n) * 0.7 + 0.3)  # fixed start: reproducible
-    ones = np.full(n, 1.0 / np.sqrt(n))
-    eye = sp.identity(n, format="csc")
-    thin = _thin(lap)
-
-    def project(v: np.ndarray) -> np.ndarray:
-        return v - ones * (ones @ v)
-
-    def top_lanczos() -> float:
-        got = _eigsh_pair(lap, "LA", v0)
-        if got is not None and _certified(lap, got[0], got[1], bound):
-            return got[0]
-        return np.nan
-
-    def top_shift_invert() -> float:
-        shift = bound * (1.0 + 1e-6)
-        try:
-            lu = spla.splu((lap - shift * eye).tocsc())
-        except RuntimeError:  # singular factor
-            return np.nan
-        op = spla.LinearOperator((n, n), matvec=lu.solve, dtype=np.float64)
-        got = _eigsh_pair(op, "SA", v0)
-        if got is not None and got[0] < 0:
-            lam = shift + 1.0 / got[0]
-            if _certified(lap, lam, got[1], bound):
-                return lam
-        return np.nan
-
-    def second_lanczos(lam_n: float) -> float:
-        if not np.isfinite(lam_n):
-            return np.nan
-        op = spla.LinearOperator(
-            (n, n), matvec=lambda v: project(lam_n * project(v) - lap @ project(v)), dtype=float
-        )
-        got = _eigsh_pair(op, "LA", project(v0))
-        if got is not None:
-            lam = max(lam_n - got[0], 0.0)
-            if _certified(lap, lam, project(got[1]), bound):
-                return lam
-        return np.nan
-
-    def second_shift_invert() -> float:
-        delta = bound * 1e-8
-        try:
-            lu = spla.splu((lap + delta * eye).tocsc())
-        except RuntimeError:
-            return np.nan
-        op = spla.LinearOperator(
-            (n, n), matvec=lambda v: project(lu.solve(project(v))), dtype=np.float64
-        )
-        got = _eigsh_pair(op, "LA", project(v0))
-        if got is not None and got[0] > 0:
-            lam = max(1.0 / got[0] - delta, 0.0)
-            if _certified(lap, lam, project(got[1]), bound):
-                return lam
-        return np.nan
-
-    # Thin graphs: shift-invert first (Lanczos stalls on their clustered
-    # eigenvalues); others: Lanczos only (their LU would fill in).
-    lam_n = top_shift_invert() if thin else np.nan
-    if not np.isfinite(lam_n):
-        lam_n = top_lanczos()
-    lam2 = second_shift_invert() if thin else np.nan
-    if not np.isfinite(lam2):
-        lam2 = second_lanczos(lam_n)
-    return float(lam2), float(lam_n)
-
-
 def make_network(
     spec: str | nx.Graph | Network | np.ndarray | sp.spmatrix | Sequence[Sequence[float]],
     /,
@@ -603,12 +416,14 @@ def make_network(
         key = spec.lower().replace("-", "_")
         check_topology_params(spec, params)
         try:
-            graph = TOPOLOGIES[key](**params)
+            built = TOPOLOGIES[key](**params)
         except TypeError as exc:
             raise TypeError(f"bad parameters for topology {spec!r}: {exc}") from None
         label = ", ".join(f"{k}={v}" for k, v in params.items())
-        graph.name = f"{key}({label})"
-        return Network.from_networkx(graph, allow_disconnected=allow_disconnected)
+        if isinstance(built, Links):
+            return Network._from_links(built, f"{key}({label})")
+        built.name = f"{key}({label})"
+        return Network.from_networkx(built, allow_disconnected=allow_disconnected)
     if params:
         raise TypeError(f"parameters {sorted(params)} only apply to named topologies")
     if spec is None or isinstance(spec, Mapping | bool | int | float | np.generic):
@@ -616,6 +431,7 @@ def make_network(
             "spec must be a topology name, a networkx graph, a Network or an adjacency "
             f"matrix, found {type(spec).__name__} {spec!r}"
         )
-    if isinstance(spec, nx.Graph):
+    nx_module = sys.modules.get("networkx")  # a graph of networkx means networkx is loaded
+    if nx_module is not None and isinstance(spec, nx_module.Graph):
         return Network.from_networkx(spec, allow_disconnected=allow_disconnected)
     return Network.from_adjacency(spec, allow_disconnected=allow_disconnected)

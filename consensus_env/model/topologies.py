@@ -1,7 +1,11 @@
 """Named topologies: the graph builders of :func:`~consensus_env.model.network.make_network`.
 
-Each entry of :data:`TOPOLOGIES` builds a :class:`networkx.Graph` from its
-parameters, checking their values (sizes at most
+Each entry of :data:`TOPOLOGIES` builds a graph from its parameters: ``ring``,
+``path``, ``star`` and ``complete`` as their :class:`Links` (NetworkX's
+``cycle_graph``, ``path_graph``, ``star_graph`` and ``complete_graph`` edge sets,
+built with numpy, so that the default scenario loads no NetworkX), the others
+as a :class:`networkx.Graph` (NetworkX is imported on first use).  Each checks
+its values (sizes at most
 :data:`~consensus_env.constants.NAMED_TOPOLOGY_MAX_AGENTS` agents and
 :data:`~consensus_env.constants.NAMED_TOPOLOGY_MAX_LINKS` links, probabilities in
 ``[0, 1]``, integer seeds); :func:`check_topology_params` checks their names.
@@ -11,14 +15,38 @@ from __future__ import annotations
 
 import inspect
 from collections.abc import Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
-import networkx as nx
 import numpy as np
 
 from consensus_env.constants import NAMED_TOPOLOGY_MAX_AGENTS, NAMED_TOPOLOGY_MAX_LINKS
 
-__all__ = ["TOPOLOGIES", "check_topology_params"]
+if TYPE_CHECKING:
+    import networkx as nx
+
+__all__ = ["TOPOLOGIES", "Links", "check_topology_params", "networkx_adjacency"]
+
+
+class Links(NamedTuple):
+    """An unweighted connected graph as its undirected links.
+
+    Attributes
+    ----------
+    num_agents : int
+        ``N``.
+    links : ndarray of int64, shape (M, 2)
+        Each undirected link ``{i, j}`` once (``a_ij = a_ji = 1``), no self-loops.
+    """
+
+    num_agents: int
+    links: np.ndarray
+
+
+def _nx() -> Any:
+    """NetworkX, imported on first use (about a quarter of a second)."""
+    import networkx
+
+    return networkx
 
 
 #: Real scalar types accepted as numbers (bool excluded separately).
@@ -78,27 +106,39 @@ def _bool(name: str, value: Any) -> bool:
     return bool(value)
 
 
-def _ring(num_agents: int) -> nx.Graph:
-    return nx.cycle_graph(_agents("num_agents", num_agents, 3))
+def _ring(num_agents: int) -> Links:
+    """``cycle_graph(N)``: links ``{i, i + 1 mod N}``."""
+    n = _agents("num_agents", num_agents, 3)
+    i = np.arange(n, dtype=np.int64)
+    return Links(n, np.stack([i, (i + 1) % n], axis=1))
 
 
-def _path(num_agents: int) -> nx.Graph:
-    return nx.path_graph(_agents("num_agents", num_agents, 2))
+def _path(num_agents: int) -> Links:
+    """``path_graph(N)``: links ``{i, i + 1}``, ``i < N - 1``."""
+    n = _agents("num_agents", num_agents, 2)
+    i = np.arange(n - 1, dtype=np.int64)
+    return Links(n, np.stack([i, i + 1], axis=1))
 
 
-def _star(num_agents: int) -> nx.Graph:
-    return nx.star_graph(_agents("num_agents", num_agents, 2) - 1)
+def _star(num_agents: int) -> Links:
+    """``star_graph(N - 1)``: hub 0, links ``{0, j}``, ``j = 1..N-1``."""
+    n = _agents("num_agents", num_agents, 2)
+    j = np.arange(1, n, dtype=np.int64)
+    return Links(n, np.stack([np.zeros_like(j), j], axis=1))
 
 
-def _complete(num_agents: int) -> nx.Graph:
+def _complete(num_agents: int) -> Links:
+    """``complete_graph(N)``: every link ``{i, j}``, ``i < j``."""
     n = _agents("num_agents", num_agents, 2)
     _links("complete", n * (n - 1) / 2)
-    return nx.complete_graph(n)
+    i, j = np.triu_indices(n, k=1)
+    return Links(n, np.stack([i, j], axis=1).astype(np.int64))
 
 
 def _grid(rows: int, cols: int, periodic: bool = False) -> nx.Graph:
     r, c = _int("rows", rows, 1), _int("cols", cols, 1)
     _agents("rows * cols", r * c, 1)
+    nx = _nx()
     g = nx.grid_2d_graph(r, c, periodic=_bool("periodic", periodic))
     return nx.convert_node_labels_to_integers(g, ordering="sorted")
 
@@ -107,7 +147,7 @@ def _erdos_renyi(num_agents: int, p: float, seed: int | None = None) -> nx.Graph
     n = _agents("num_agents", num_agents, 2)
     prob = _prob("p", p)
     _links("erdos_renyi", prob * n * (n - 1) / 2)
-    return nx.gnp_random_graph(n, prob, seed=_seed(seed))
+    return _nx().gnp_random_graph(n, prob, seed=_seed(seed))
 
 
 def _watts_strogatz(num_agents: int, k: int, p: float, seed: int | None = None) -> nx.Graph:
@@ -122,7 +162,7 @@ def _watts_strogatz(num_agents: int, k: int, p: float, seed: int | None = None) 
         )
     _links("watts_strogatz", n * kk / 2)
     prob, sd = _prob("p", p), _seed(seed)
-    return nx.connected_watts_strogatz_graph(n, kk, prob, tries=200, seed=sd)
+    return _nx().connected_watts_strogatz_graph(n, kk, prob, tries=200, seed=sd)
 
 
 def _random_regular(num_agents: int, degree: int, seed: int | None = None) -> nx.Graph:
@@ -134,7 +174,7 @@ def _random_regular(num_agents: int, degree: int, seed: int | None = None) -> nx
             f"found degree={d}, N={n}"
         )
     _links("random_regular", n * d / 2)
-    return nx.random_regular_graph(d, n, seed=_seed(seed))
+    return _nx().random_regular_graph(d, n, seed=_seed(seed))
 
 
 #: Named topologies accepted by :func:`make_network` and their builders.
@@ -181,3 +221,43 @@ def check_topology_params(topology: str, params: Mapping[str, Any], *, what: str
             f"{what}topology {key!r} takes parameters {names} (required: {required}); found "
             f"{sorted(str(k) for k in params)}: {', '.join(problems)}"
         )
+
+
+def networkx_adjacency(graph: nx.Graph, weight: str | None) -> tuple[Any, str]:
+    """The CSR adjacency and the name of an undirected :class:`networkx.Graph`.
+
+    Nodes are numbered ``0..N-1`` in ``graph.nodes`` order; with ``weight=None``
+    every edge has ``a_ij = 1``, otherwise the named edge attribute is ``a_ij``.
+
+    Raises
+    ------
+    TypeError
+        Not a networkx graph, or a weight that is not a real number.
+    ValueError
+        Directed or multi-graph, or fewer than 2 nodes.
+    """
+    nx = _nx()
+    if not isinstance(graph, nx.Graph):
+        raise TypeError(f"expected a networkx.Graph, found {type(graph).__name__}")
+    if graph.is_directed():
+        raise ValueError(
+            "expected an undirected graph, found a directed one "
+            f"({type(graph).__name__}); use graph.to_undirected() if that is intended"
+        )
+    if graph.is_multigraph():
+        raise ValueError("multigraphs are not supported; expected a simple graph")
+    if graph.number_of_nodes() < 2:
+        raise ValueError(
+            f"a network needs at least 2 agents, found a graph with "
+            f"{graph.number_of_nodes()} nodes"
+        )
+    if weight is not None:
+        for u, v, w in graph.edges(data=weight, default=1):
+            if isinstance(w, bool) or not isinstance(w, _REAL):
+                raise TypeError(
+                    f"edge attribute {weight!r} must be a real number (the weight a_ij), "
+                    f"found {w!r} on edge ({u!r}, {v!r})"
+                )
+    adjacency = nx.to_scipy_sparse_array(graph, weight=weight, format="csr")
+    name = graph.name or f"networkx graph ({graph.number_of_nodes()} nodes)"
+    return adjacency, name

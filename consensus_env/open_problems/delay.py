@@ -51,6 +51,7 @@ from consensus_env.exact.bisection import stability_edge
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise, NoiseModel
 from consensus_env.open_problems.base import OpenProblemModel, check_positive, disagreement_sq
+from consensus_env.open_problems.checks import check_delay
 from consensus_env.open_problems.operators import spectral_radius
 from consensus_env.open_problems.paths import DisagreementPaths
 
@@ -58,17 +59,6 @@ __all__ = ["DelayRun", "DelayedConsensus", "check_delay", "delay_tradeoff", "noi
 
 #: Largest augmented dimension ``(tau + 1)(N - 1) n`` of the exact moments.
 MAX_AUGMENTED_DIM = 400
-
-
-def check_delay(tau: Any) -> int:
-    """``tau`` as a non-negative integer number of steps, else a clear error."""
-    if isinstance(tau, bool) or not isinstance(tau, int | np.integer):
-        if isinstance(tau, float) and tau.is_integer():
-            return check_delay(int(tau))
-        raise TypeError(f"delay tau must be an integer number of steps, found {tau!r}")
-    if tau < 0:
-        raise ValueError(f"delay tau must be >= 0 steps, found {tau}")
-    return int(tau)
 
 
 @dataclass(frozen=True)

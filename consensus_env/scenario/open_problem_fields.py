@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from consensus_env.open_problems.delay import check_delay
+from consensus_env.open_problems.checks import check_delay
 from consensus_env.open_problems.laws import make_law
 from consensus_env.scenario.checks import fail
 

@@ -15,14 +15,16 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
 
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise
 from consensus_env.sim.backends.protocol import Ops
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["DENSE_AGENTS", "DenseLayout", "Layout", "SparseLayout", "make_layout"]
 
@@ -228,6 +230,8 @@ class SparseLayout(Layout):
     def __init__(
         self, network: Network, noise: BoundNoise, ops: Ops, dense_ops: bool = False
     ) -> None:
+        import scipy.sparse as sp  # this layout only: the dense one runs without scipy
+
         super().__init__(network, noise, ops)
         dtype = self.dtype
         self._dense_ops = dense_ops
@@ -278,6 +282,8 @@ class SparseLayout(Layout):
         """``scale * a_e (* channel_e)``: channels -> receivers, ``v = op @ incr``."""
         if channel is None:
             return self._cached(("scat", scale), lambda: self._as_op(self._scat_np * scale))
+        import scipy.sparse as sp
+
         return self._cached(
             ("scat-ch", scale, channel.tobytes()),
             lambda: self._as_op(self._scat_np @ sp.diags(scale * channel.astype(self.dtype))),
@@ -330,6 +336,8 @@ class SparseLayout(Layout):
         m, n, b = state.shape
 
         def build() -> Any:
+            import scipy.sparse as sp
+
             eye = sp.eye(m, dtype=self.dtype, format="csr")
             return self._as_op(sp.vstack([self._diff_np, eye - flow_scale * self._lap_np]).tocsr())
 

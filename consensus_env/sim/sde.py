@@ -29,6 +29,7 @@ The class is the API only: the back end comes from
 
 from __future__ import annotations
 
+import functools
 import warnings
 from collections.abc import Sequence
 from typing import Any, Unpack
@@ -135,7 +136,12 @@ class ConsensusSDE:
         if not self.blowup > 0:
             raise ValueError(f"blowup must be > 0, found {blowup}")
         self._buffer: Any = None  # normals chunk of step(), reused
-        self._layout: layouts.Layout = layouts.make_layout(network, noise, ops)
+
+    @functools.cached_property
+    def _layout(self) -> layouts.Layout:
+        """The integrator's memory layout, built on first use: a compiled back end's
+        fused single-episode step never asks for it (nor, then, for scipy)."""
+        return layouts.make_layout(self.network, self.noise, self.ops)
 
     def _bind(self, noise: Any, state_dim: int) -> BoundNoise:
         """``noise`` bound to the network, checked against what the back end runs."""

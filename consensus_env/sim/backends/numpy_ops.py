@@ -8,10 +8,12 @@ float64 or float32.
 from __future__ import annotations
 
 from contextlib import AbstractContextManager
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["NumbaOps", "NumpyOps"]
 
@@ -73,6 +75,8 @@ class NumpyOps:
         return np.ascontiguousarray(a, dtype=self.dtype)
 
     def sparse(self, a: sp.spmatrix) -> sp.csr_matrix:
+        import scipy.sparse as sp  # the sparse layouts only
+
         return sp.csr_matrix(a, dtype=self.dtype)
 
     def index(self, idx: np.ndarray) -> np.ndarray:

@@ -10,10 +10,12 @@ from __future__ import annotations
 import sys
 import warnings
 from contextlib import AbstractContextManager, nullcontext
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import scipy.sparse as sp
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["TorchOps", "is_torch_tensor"]
 
@@ -141,6 +143,8 @@ class TorchOps:
         return self.from_numpy(np.asarray(a, dtype=self.np_dtype))
 
     def sparse(self, a: sp.spmatrix) -> Any:
+        import scipy.sparse as sp  # the sparse layouts only
+
         csr = sp.csr_matrix(a, dtype=self.np_dtype)
         csr.sort_indices()
         torch = self.torch
