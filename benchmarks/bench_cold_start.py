@@ -7,15 +7,21 @@ Each measurement is a new Python process running::
     env.reset(seed=0); env.step(np.zeros(1, np.float32))
 
 timed from before the first import to after the first step (the interpreter's
-own start-up is reported apart).  With a warm numba cache (the kernels were
-compiled by an earlier process; one untimed process warms it), the median of
-``--rounds`` processes is reported with its range; with ``--anchor PATH``
-(another checkout of the package) the two checkouts run interleaved, A B then
-B A, each with its own numba cache and bytecode cache (``PYTHONPYCACHEPREFIX``,
-so that nothing is written into either checkout), and the ratio is the median
-of the per-round ratios.  ``--empty N`` adds ``N`` processes per checkout with
-an empty numba cache (the first process after an install: the kernels
-compile).  Target: warm median <= 2 s.  Writes
+own start-up is reported apart).  Three cases, each in ``--rounds`` processes
+(median and range; ``--empty`` processes for the last):
+
+* ``warm``: the numba kernels and the bytecode (``.pyc``) of every module cached
+  by an earlier process, as after ``pip install`` and one first run;
+* ``warm, no bytecode cache``: the same with ``PYTHONDONTWRITEBYTECODE=1``, the
+  checkout's modules compiled from source in every process (an environment that
+  sets the variable, or a checkout that cannot write its ``__pycache__``);
+* ``empty numba cache``: the first process after an install (the kernels compile).
+
+With ``--anchor PATH`` (another checkout of the package) the two checkouts run
+interleaved, A B then B A, each with its own numba and bytecode caches in a
+temporary folder (``NUMBA_CACHE_DIR``, ``PYTHONPYCACHEPREFIX``: nothing is
+written into either checkout), and each ratio is the median of the per-round
+ratios.  Target: ``warm`` median <= 2 s.  Writes
 ``benchmarks/results/bench_cold_start.{json,md}``.
 
 Usage::
@@ -68,17 +74,29 @@ print(json.dumps({
 TARGET_S = 2.0
 
 
-def run_once(checkout: Path, numba_cache: Path, pycache: Path) -> dict[str, Any]:
-    """One fresh process of :data:`CHILD` on ``checkout``; its timings (seconds)."""
-    env = {
-        **os.environ,
-        "PYTHONPATH": str(checkout),
-        "NUMBA_CACHE_DIR": str(numba_cache),
-        "PYTHONPYCACHEPREFIX": str(pycache),
-    }
+def run_once(checkout: Path, numba_cache: Path, pycache: Path | None, cwd: Path) -> dict[str, Any]:
+    """One fresh process of :data:`CHILD` on ``checkout``; its timings (seconds).
+
+    ``pycache``: the folder of the bytecode cache (``PYTHONPYCACHEPREFIX``), or
+    ``None`` for no bytecode cache at all (``PYTHONDONTWRITEBYTECODE=1``: the
+    checkout's modules are compiled from source in every process, the
+    installed packages' own ``.pyc`` files are read).
+    """
+    env = {**os.environ, "PYTHONPATH": str(checkout), "NUMBA_CACHE_DIR": str(numba_cache)}
+    env.pop("PYTHONPYCACHEPREFIX", None)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    if pycache is None:
+        env["PYTHONDONTWRITEBYTECODE"] = "1"
+    else:
+        env["PYTHONPYCACHEPREFIX"] = str(pycache)
     t0 = time.perf_counter()
-    proc = subprocess.run(
-        [sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, check=False
+    proc = subprocess.run(  # run from ``cwd``: no checkout on sys.path but ``checkout``
+        [sys.executable, "-c", CHILD],
+        env=env,
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     wall = time.perf_counter() - t0
     if proc.returncode:
@@ -106,38 +124,45 @@ def summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _ratio(a: list[dict[str, Any]], b: list[dict[str, Any]], of: str) -> dict[str, Any]:
+    """Median and range of the per-round ratios of the totals."""
+    r = np.array([x["total_s"] / y["total_s"] for x, y in zip(a, b, strict=True)])
+    return {"of": of, "median": float(np.median(r)), "min": float(r.min()), "max": float(r.max())}
+
+
+#: The runs of a measurement: name -> (numba cache warm, bytecode cached).
+CASES = {
+    "warm": (True, True),
+    "warm, no bytecode cache": (True, False),
+    "empty numba cache": (False, True),
+}
+
+
 def measure(checkouts: dict[str, Path], rounds: int, empty: int, work: Path) -> dict[str, Any]:
-    """Warm-cache rounds (interleaved, alternating order) and empty-cache runs per checkout."""
-    caches = {name: (work / f"numba-{name}", work / f"pyc-{name}") for name in checkouts}
-    for name, path in checkouts.items():  # warm the numba and bytecode caches, untimed
-        run_once(path, *caches[name])
-    warm: dict[str, list[dict[str, Any]]] = {name: [] for name in checkouts}
+    """Each case of :data:`CASES` per checkout, the checkouts interleaved (A B, B A, ...):
+    ``rounds`` processes with a warm numba cache, with and without a bytecode cache,
+    and ``empty`` with an empty numba cache."""
     names = list(checkouts)
-    for r in range(rounds):
-        for name in names if r % 2 == 0 else names[::-1]:
-            warm[name].append(run_once(checkouts[name], *caches[name]))
-    cold: dict[str, list[dict[str, Any]]] = {name: [] for name in checkouts}
-    for i in range(empty):
-        for name in names if i % 2 == 0 else names[::-1]:
-            fresh = work / f"numba-empty-{name}-{i}"
-            cold[name].append(run_once(checkouts[name], fresh, caches[name][1]))
-    out: dict[str, Any] = {
-        name: {"path": str(path), "warm": summary(warm[name])} for name, path in checkouts.items()
-    }
-    for name in checkouts:
-        if cold[name]:
-            out[name]["empty_cache"] = summary(cold[name])
-    if len(names) == 2:
-        a, b = names
-        ratios = np.array(
-            [x["total_s"] / y["total_s"] for x, y in zip(warm[a], warm[b], strict=True)]
-        )
-        out["ratio"] = {
-            "of": f"{a} / {b}, warm total",
-            "median": float(np.median(ratios)),
-            "min": float(ratios.min()),
-            "max": float(ratios.max()),
-        }
+    nb = {name: work / f"numba-{name}" for name in names}
+    pyc = {name: work / f"pyc-{name}" for name in names}
+    for name in names:  # warm the numba and bytecode caches, untimed
+        run_once(checkouts[name], nb[name], pyc[name], work)
+    runs: dict[str, dict[str, list[dict[str, Any]]]] = {c: {n: [] for n in names} for c in CASES}
+    for case, (warm_numba, bytecode) in CASES.items():
+        for i in range(rounds if warm_numba else empty):
+            for name in names if i % 2 == 0 else names[::-1]:
+                cache = nb[name] if warm_numba else work / f"numba-empty-{name}-{i}"
+                got = run_once(checkouts[name], cache, pyc[name] if bytecode else None, work)
+                runs[case][name].append(got)
+    out: dict[str, Any] = {name: {"path": str(checkouts[name])} for name in names}
+    for case, by_name in runs.items():
+        for name, got in by_name.items():
+            if got:
+                out[name][case] = summary(got)
+        if len(names) == 2 and by_name[names[0]]:
+            out.setdefault("ratio", {})[case] = _ratio(
+                by_name[names[0]], by_name[names[1]], f"{names[0]} / {names[1]}"
+            )
     return out
 
 
@@ -147,28 +172,31 @@ def markdown(res: dict[str, Any]) -> str:
         "# Cold start of the default env (fresh processes)",
         "",
         f"Load average before / after: {res['load_before']} / {res['load_after']}; "
-        f"{res['rounds']} warm-cache processes per checkout, interleaved; target: warm "
-        f"median total <= {TARGET_S:g} s.",
+        f"{res['rounds']} warm-cache processes per checkout and case, interleaved; "
+        f"target: warm median total <= {TARGET_S:g} s (seconds; CPU: the process's own).",
         "",
-        "| checkout | cache | import | make | first reset + step | total (median, range) "
+        "| checkout | caches | import | make | first reset + step | total (median, range) "
         "| CPU | loaded |",
         "|---|---|---:|---:|---:|---:|---:|---|",
     ]
     for name in res["checkouts"]:
-        for cache in ("warm", "empty_cache"):
-            s = res["results"][name].get(cache)
+        for case in CASES:
+            s = res["results"][name].get(case)
             if s is None:
                 continue
             t = s["total_s"]
             lines.append(
-                f"| {name} | {cache.replace('_', ' ')} | {s['import_s']['median']:.2f} | "
+                f"| {name} | {case} | {s['import_s']['median']:.2f} | "
                 f"{s['make_s']['median']:.2f} | {s['first_reset_and_step_s']['median']:.2f} | "
                 f"**{t['median']:.2f}** ({t['min']:.2f}-{t['max']:.2f}) | "
                 f"{s['cpu_s']['median']:.2f} | {', '.join(s['loaded'])} |"
             )
-    if "ratio" in res["results"]:
-        r = res["results"]["ratio"]
-        lines += ["", f"Ratio {r['of']}: {r['median']:.2f} ({r['min']:.2f}-{r['max']:.2f})."]
+    for case, r in res["results"].get("ratio", {}).items():
+        lines.append("")
+        lines.append(
+            f"Ratio {r['of']} of the totals, {case}: {r['median']:.2f} "
+            f"({r['min']:.2f}-{r['max']:.2f})."
+        )
     first = res["results"][res["checkouts"][0]]["warm"]["total_s"]["median"]
     verdict = "met" if first <= TARGET_S else f"missed by {first - TARGET_S:.2f} s"
     lines += ["", f"Target (warm median <= {TARGET_S:g} s) for this checkout: {verdict}."]

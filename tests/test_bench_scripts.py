@@ -40,3 +40,18 @@ def test_interleaved_ratio_and_the_moved_flag() -> None:
     assert not flag_moved(r, None)
     assert flag_moved({"ratio": 2.0, "spread": 0.1}, {"ratio": 1.0, "spread": 0.2})
     assert not flag_moved({"ratio": 1.15, "spread": 0.1}, {"ratio": 1.0, "spread": 0.2})
+
+
+def test_bench_cold_start_runs_fresh_processes_and_writes_its_report(tmp_path: Path) -> None:
+    from benchmarks import bench_cold_start
+
+    out = bench_cold_start.main(["--rounds", "1", "--empty", "0", "--out", str(tmp_path)])
+    this = out["results"]["this"]
+    assert set(this) == {"path", "warm", "warm, no bytecode cache"}
+    for case in ("warm", "warm, no bytecode cache"):
+        t = this[case]
+        assert t["runs"] == 1 and t["total_s"]["median"] > 0
+        assert "networkx" not in t["loaded"] and "scipy.sparse" not in t["loaded"]
+    saved = json.loads((tmp_path / "bench_cold_start.json").read_text())
+    assert saved["checkouts"] == ["this"]
+    assert "| this | warm |" in (tmp_path / "bench_cold_start.md").read_text()
