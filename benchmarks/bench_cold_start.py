@@ -130,6 +130,26 @@ def _ratio(a: list[dict[str, Any]], b: list[dict[str, Any]], of: str) -> dict[st
     return {"of": of, "median": float(np.median(r)), "min": float(r.min()), "max": float(r.max())}
 
 
+def _commit(checkout: Path) -> str:
+    """The checkout's commit (short hash, ``+`` when its files differ from it), or ``unknown``."""
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(checkout), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(checkout), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+" if dirty else "")
+
+
 #: The runs of a measurement: name -> (numba cache warm, bytecode cached).
 CASES = {
     "warm": (True, True),
@@ -154,7 +174,7 @@ def measure(checkouts: dict[str, Path], rounds: int, empty: int, work: Path) -> 
                 cache = nb[name] if warm_numba else work / f"numba-empty-{name}-{i}"
                 got = run_once(checkouts[name], cache, pyc[name] if bytecode else None, work)
                 runs[case][name].append(got)
-    out: dict[str, Any] = {name: {"path": str(checkouts[name])} for name in names}
+    out: dict[str, Any] = {name: {"commit": _commit(checkouts[name])} for name in names}
     for case, by_name in runs.items():
         for name, got in by_name.items():
             if got:

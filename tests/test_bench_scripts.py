@@ -47,7 +47,7 @@ def test_bench_cold_start_runs_fresh_processes_and_writes_its_report(tmp_path: P
 
     out = bench_cold_start.main(["--rounds", "1", "--empty", "0", "--out", str(tmp_path)])
     this = out["results"]["this"]
-    assert set(this) == {"path", "warm", "warm, no bytecode cache"}
+    assert set(this) == {"commit", "warm", "warm, no bytecode cache"}
     for case in ("warm", "warm, no bytecode cache"):
         t = this[case]
         assert t["runs"] == 1 and t["total_s"]["median"] > 0
