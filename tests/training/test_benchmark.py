@@ -319,3 +319,62 @@ def test_transfer_law_under_the_certificate_plays_certified_gains() -> None:
     assert not np.array_equal(free.gains, ro.gains)
     with pytest.raises(TypeError, match="certificate"):
         LocalEstimateLaw(sc, theta, certificate="yes")  # type: ignore[arg-type]
+
+
+def test_transfer_law_learns_its_warm_up() -> None:
+    """Seven parameters: theta_5 scales the prior, theta_6 the rise limit; zeros are the
+    five-parameter law bit for bit."""
+    sc = _small_draw().scenario
+    base = [3.0, 0.0, 0.0, 0.0, 0.0]  # exp(3) = 20: the cap binds at step 0
+    kw = {"episodes": 4, "seed": 1, "num_envs": 4, "multi_agent": True}
+    five = rollout(LocalEstimateLaw(sc, base), sc, **kw)
+    seven = rollout(LocalEstimateLaw(sc, [*base, 0.0, 0.0]), sc, **kw)
+    np.testing.assert_array_equal(five.gains, seven.gains)
+    np.testing.assert_array_equal(five.returns, seven.returns)
+    law = LocalEstimateLaw(sc, [*base, np.log(0.25), np.log(4.0)])
+    assert law.prior_sigma2 == pytest.approx(0.25 * PRIOR_SIGMA2)
+    assert law.max_rise == pytest.approx(3.0)
+    ro = rollout(law, sc, **kw)
+    n = sc.num_agents
+    bound = n / ((n - 1) * 0.25 * PRIOR_SIGMA2)  # the cap at the scaled prior, at step 0
+    np.testing.assert_allclose(ro.gains[:, 0], min(bound, sc.gain_range[1]), rtol=1e-5)
+    with pytest.raises(ValueError, match="theta"):
+        LocalEstimateLaw(sc, [0.0] * 6)
+
+
+def test_layer_alone_is_the_projected_top_of_the_range() -> None:
+    """The control row: hi 1 projected along the ray to the certified centre, a constant
+    inside C_alpha, scored exactly."""
+    from training.benchmark.suite import LAYER, layer_alone
+    from training.benchmark.transfer import certificate_for
+
+    sc = _small_draw().scenario
+    cert = certificate_for(sc)
+    pol = layer_alone(sc, cert)
+    assert pol.name == LAYER and pol.open_loop
+    hi = sc.gain_range[1]
+    np.testing.assert_array_equal(pol.values, cert.project(np.full((1, sc.num_agents), hi))[0])
+    assert cert.contains(pol.values[None])[0]
+    u = pol.values - cert.centre
+    assert np.all(u >= -1e-12) and np.any(u > 0)  # on the ray from the centre towards hi 1
+
+
+def test_transfer_law_without_the_layer_is_reported_uncertified(tmp_path: Path) -> None:
+    cfg = replace(
+        BARE,
+        train_draws=1,
+        transfer_budget=0.01,
+        transfer_generations=1,
+        transfer_episodes=2,
+        transfer_layer=False,
+        transfer_warmup=True,
+    )
+    res = run_benchmark(cfg, out_dir=tmp_path / "b")
+    assert len(res.summary["transfer"]["theta"]) == 7
+    agg = res.summary["rows"]
+    free = agg["learned local law (transfer, no layer)"]
+    assert free["certified"] is False and "not certified" in free["flag"]
+    assert agg["learned local law (transfer)"]["certified"] is True
+    assert agg["safety layer alone (top of range)"]["row_kind"] == "baseline"
+    with pytest.raises(ValueError, match="transfer_layer"):
+        replace(BARE, transfer_layer=1).validate()

@@ -72,6 +72,23 @@ def add_benchmark(
         help="cap in seconds on training the transfer law on the training split (0: no row)",
     )
     p.add_argument(
+        "--cmaes-select-tail",
+        action="store_true",
+        help="CMA-ES keeps a candidate only if its episode CVaR95 on the selection episodes "
+        "is at least k*'s (else a blend toward k*, or k*)",
+    )
+    p.add_argument(
+        "--transfer-no-layer",
+        action="store_true",
+        help="train the transfer law without the safety layer and report it alone (the "
+        "decentralised law, uncertified) beside its play under the layer",
+    )
+    p.add_argument(
+        "--transfer-warmup",
+        action="store_true",
+        help="the transfer law also learns its warm-up (prior noise level, rise limit)",
+    )
+    p.add_argument(
         "--adaptive-exact",
         action="store_true",
         help="add the adaptive exact-optimal row (slow for large N)",
@@ -110,10 +127,13 @@ def _cmd_benchmark(args: argparse.Namespace) -> int:
         transfer_budget=args.transfer_budget,
         transfer_generations=args.transfer_generations or None,
         transfer_episodes=args.transfer_episodes,
+        transfer_layer=not args.transfer_no_layer,
+        transfer_warmup=args.transfer_warmup,
         adaptive_exact=args.adaptive_exact,
         ppo_budget=args.ppo_budget,
         learner_seed=args.learner_seed,
         cmaes_select_episodes=args.cmaes_select_episodes,
+        cmaes_select_tail=args.cmaes_select_tail,
     )
     if args.address is not None and not args.ray:
         raise ValueError("--address joins a Ray cluster: it needs --ray")

@@ -28,13 +28,19 @@ draws, at least the worst one).
 Rows
 ----
 ``k* (paper)``, ``exact-optimal per-agent`` (the anchors);
-``best common gain`` (exact-optimal common gain); ``CMA-ES per-agent``
+``best common gain`` (exact-optimal common gain); ``safety layer alone (top
+of range)``, the control of what the layer contributes by itself: the top of
+the gain range for every agent, projected once onto the draw's certified set
+(:func:`layer_alone`; a constant, scored exactly; it reads no observation, but
+the layer knows every channel's ``sigma``); ``CMA-ES per-agent``
 (:func:`training.learners.cmaes.search_agent_gains`, a small fixed number of
 generations on each held-out draw: a learner that trains on the draw);
 ``adaptive k* (local σ̂_i)`` and, optionally, ``adaptive exact-optimal
 (σ̂)`` (:mod:`agents.adaptive`); ``learned local law (transfer)``
 (:mod:`training.benchmark.transfer`, trained on the training split only and
-played zero-shot on the held-out draws); optionally ``PPO (central, per
+played zero-shot on the held-out draws; with ``transfer_layer=False`` it is
+trained and played without the layer, ``learned local law (transfer, no
+layer)``, and played again under it); optionally ``PPO (central, per
 draw)``, the default learner of ``compare`` trained on each held-out draw
 (``ppo_budget``).  A larger suite runs its held-out
 draws on Ray Tune, one trial per draw (``ray=True``).
@@ -59,6 +65,7 @@ from agents.adaptive import AdaptiveExact, ExactAgentReturn
 from agents.adaptive_certified import CertifiedAdaptiveKStar
 from agents.base import AgentGains, Policy
 from agents.baselines import exact_optimal_constant, k_star_policy, policy_expected_return
+from agents.certificate import ClosedLoopCertificate
 from agents.safety import SafetyLayer
 from consensus_env.scenario.spec import Scenario
 from training.benchmark.family import Draw, describe, draw_scenario, draw_split
@@ -79,6 +86,7 @@ __all__ = [
     "BenchmarkConfig",
     "BenchmarkResult",
     "exact_anchors",
+    "layer_alone",
     "normalised_score",
     "run_benchmark",
 ]
@@ -98,15 +106,20 @@ ADAPT_KSTAR, ADAPT_EXACT, TRANSFER, PPO = (
     "learned local law (transfer)",
     "PPO (central, per draw)",
 )
+LAYER = "safety layer alone (top of range)"
+TRANSFER_FREE = "learned local law (transfer, no layer)"
+
 #: Row kinds: the targets apply to "learned" and "adaptive" rows.
 ROW_KIND = {
     KSTAR: "anchor",
     OPT: "anchor",
     COMMON: "baseline",
+    LAYER: "baseline",
     CMAES: "learned",
     ADAPT_KSTAR: "adaptive",
     ADAPT_EXACT: "adaptive",
     TRANSFER: "learned",
+    TRANSFER_FREE: "learned",
     PPO: "learned",
 }
 
@@ -135,6 +148,13 @@ class BenchmarkConfig:
         alone decides).
     transfer_episodes : int
         Episodes per training draw and generation of the transfer law.
+    transfer_layer : bool
+        Train and play the transfer law under the closed-loop safety layer
+        (default); ``False``: train it without the layer and report it without
+        the layer (uncertified: the decentralised law alone) and under it.
+    transfer_warmup : bool
+        Also learn the law's warm-up (prior and rise limit, seven parameters;
+        :mod:`training.benchmark.transfer`).
     adaptive_exact : bool
         Add the adaptive exact-optimal row (an L-BFGS-B solve per episode at
         two refreshes: slow for large ``N``).
@@ -151,6 +171,11 @@ class BenchmarkConfig:
         Fresh episodes on which CMA-ES keeps its mean or falls back to its
         start, k* (``select_episodes`` of
         :func:`~training.learners.cmaes.search_agent_gains`; 0: the mean).
+    cmaes_select_tail : bool
+        The selection also guards the tail (``select_tail`` of
+        :func:`~training.learners.cmaes.search_agent_gains`: a kept candidate's
+        episode CVaR95 on the fresh episodes is at least k*'s, else a blend
+        toward k* or k* itself).
     """
 
     seed: int = 0
@@ -162,10 +187,13 @@ class BenchmarkConfig:
     transfer_budget: float = 600.0
     transfer_generations: int | None = 20
     transfer_episodes: int = 32
+    transfer_layer: bool = True
+    transfer_warmup: bool = False
     adaptive_exact: bool = False
     ppo_budget: float = 0.0
     learner_seed: int | None = None
     cmaes_select_episodes: int = 256
+    cmaes_select_tail: bool = False
 
     @property
     def learners_seed(self) -> int:
@@ -204,8 +232,9 @@ class BenchmarkConfig:
         b = self.transfer_budget
         if b > 0 and self.train_draws == 0:
             raise ValueError("transfer_budget > 0 needs train_draws >= 1 (it trains on them)")
-        if not isinstance(self.adaptive_exact, bool):
-            raise ValueError(f"adaptive_exact must be a bool, found {self.adaptive_exact!r}")
+        for name in ("adaptive_exact", "transfer_layer", "transfer_warmup", "cmaes_select_tail"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be a bool, found {getattr(self, name)!r}")
 
 
 @dataclass
@@ -246,6 +275,21 @@ def exact_anchors(sc: Scenario) -> tuple[Policy, AgentGains, float, float]:
     return kstar, opt, float(r_k), float(r_o)
 
 
+def layer_alone(sc: Scenario, cert: ClosedLoopCertificate | None = None) -> AgentGains:
+    """The top of the gain range for every agent projected onto the certified set:
+    ``k = k_c + t_max (hi 1 - k_c)`` (the ray projection of
+    :class:`~agents.certificate.ClosedLoopCertificate`), a constant.
+
+    It reads no observation; whatever it scores, the layer (which knows every
+    channel's ``sigma``: its centre is the paper's rule at each agent's own
+    channels) contributes by itself.
+    """
+    cert = certificate_for(sc) if cert is None else cert
+    hi = sc.gain_range[1]
+    gains = cert.project(np.full((1, sc.num_agents), hi))[0]
+    return AgentGains(sc, gains, name=LAYER)
+
+
 def normalised_score(value: float, r_kstar: float, r_opt: float) -> float:
     """``(value - R_k*) / (R_opt - R_k*)`` (``nan`` if the gap is not > 0)."""
     gap = r_opt - r_kstar
@@ -268,9 +312,10 @@ def _draw_rows(
     kstar, opt, r_k, r_o = exact_anchors(sc)
     common = exact_optimal_constant(sc, multi_agent=True)
     common.name = COMMON
+    cert = certificate_for(sc)
     timing = {"anchors": time.perf_counter() - t0}
-    learned, certified = _learned_rows(sc, cfg, theta, out, timing)
-    policies: list[Policy] = [kstar, opt, common, *learned]
+    learned, certified = _learned_rows(sc, cfg, theta, out, timing, cert)
+    policies: list[Policy] = [kstar, opt, common, layer_alone(sc, cert), *learned]
     t2 = time.perf_counter()
     runs = {
         p.name: rollout(
@@ -326,6 +371,7 @@ def _learned_rows(
     theta: np.ndarray | None,
     out: Path,
     timing: dict[str, float],
+    cert: ClosedLoopCertificate,
 ) -> tuple[list[Policy], dict[str, bool]]:
     """The learned and adaptive rows of one held-out draw, each under the closed-loop
     safety layer, and whether each is certified; adds the ``cmaes`` and ``ppo``
@@ -346,6 +392,7 @@ def _learned_rows(
             name=CMAES,
             select_episodes=cfg.cmaes_select_episodes,
             certify=True,
+            select_tail=cfg.cmaes_select_tail and cfg.cmaes_select_episodes > 0,
         )
         rows.append(found.policy)
     timing["cmaes"] = time.perf_counter() - t1
@@ -359,8 +406,11 @@ def _learned_rows(
         rows.append(layer)
         certified[ADAPT_EXACT] = bool(layer.certified)
     if theta is not None:
-        rows.append(LocalEstimateLaw(sc, theta, certificate=certificate_for(sc), name=TRANSFER))
+        rows.append(LocalEstimateLaw(sc, theta, certificate=cert, name=TRANSFER))
         certified[TRANSFER] = True
+        if not cfg.transfer_layer:
+            rows.append(LocalEstimateLaw(sc, theta, name=TRANSFER_FREE))
+            certified[TRANSFER_FREE] = False
     t3 = time.perf_counter()
     if cfg.ppo_budget > 0:
         layer = _train_ppo(sc, cfg, out / "ppo" / sc.name)
@@ -452,6 +502,8 @@ def _run_in(
             episodes_per_generation=cfg.transfer_episodes,
             seed=cfg.learners_seed,
             out_dir=out / "transfer",
+            certify=cfg.transfer_layer,
+            warmup=cfg.transfer_warmup,
         )
         theta = res.theta
         t_train = time.perf_counter() - t0

@@ -20,7 +20,12 @@ undetermined (fewer than 10 link-intervals, or a standard error too large)
 the law uses the prior ``sigma_prior^2`` in its place (default ``1.5^2``,
 the noisiest link the benchmark's family draws: a conservative start).
 ``theta = (0, 1, 0, 0, 0)`` without a prior and without the cap is adaptive k*
-(local).  The law reads only the agent's own link measurements, its degree,
+(local).  Two optional parameters learn the warm-up: ``theta_5`` scales the
+prior, ``sigma_prior^2 = 1.5^2 exp(theta_5)``, and ``theta_6`` the rise limit,
+``max_rise = 1 + 0.5 exp(theta_6)`` (``theta_5 = theta_6 = 0``: the fixed
+warm-up above; the return of the mean-square reward is dominated by the first
+steps, so how fast the gains may leave the prior matters as much as where
+they settle).  The law reads only the agent's own link measurements, its degree,
 ``N`` and the clock, so one ``theta`` plays any
 graph of any size.
 
@@ -61,10 +66,12 @@ from training.learners.cmaes import append_curve_row, crn_returns, new_curve_fil
 
 __all__ = ["LocalEstimateLaw", "TransferResult", "train_transfer_law"]
 
-#: Search box of ``theta``.
-THETA_BOUNDS = np.array([[-3.0, 3.0], [0.0, 2.0], [-3.0, 3.0], [-2.0, 2.0], [-2.0, 2.0]])
+#: Search box of ``theta`` (the last two rows: the warm-up parameters).
+THETA_BOUNDS = np.array(
+    [[-3.0, 3.0], [0.0, 2.0], [-3.0, 3.0], [-2.0, 2.0], [-2.0, 2.0], [-3.0, 1.0], [-2.0, 3.0]]
+)
 #: ``theta`` of adaptive k* (local), the search's start.
-THETA_KSTAR = np.array([0.0, 1.0, 0.0, 0.0, 0.0])
+THETA_KSTAR = np.array([0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
 #: ``sigma^2`` assumed while an estimate is undetermined (the family's noisiest link).
 PRIOR_SIGMA2 = 1.5**2
 #: Cap the estimator reports for an undetermined estimate.
@@ -80,8 +87,10 @@ class LocalEstimateLaw(AdaptiveKStar):
     scenario : Scenario
         A per-agent scenario (``action_mode="gain"``) with scalar noise on
         independent channels (as :class:`~agents.adaptive.AdaptiveKStar`).
-    theta : array_like, shape (5,) or (4,)
-        Finite parameters (four: ``theta_4 = 0``).
+    theta : array_like, shape (4,), (5,) or (7,)
+        Finite parameters (four: ``theta_4 = 0``; seven: also the warm-up
+        ``theta_5``, ``theta_6`` of the module docstring, which then replace
+        ``prior_sigma2`` and the rise limit).
     prior_sigma2 : float or None
         ``sigma^2`` used while an agent's estimate is undetermined; ``None``:
         the estimator's cap (a gain at the bottom of the range, as adaptive k*).
@@ -106,10 +115,15 @@ class LocalEstimateLaw(AdaptiveKStar):
     ) -> None:
         super().__init__(scenario, multi_agent=True, scope="local", name=name)
         th = np.asarray(theta, dtype=np.float64).reshape(-1)
-        if th.shape not in ((4,), (5,)) or not np.all(np.isfinite(th)):
-            raise ValueError(f"theta must be 4 or 5 finite numbers, found {theta!r}")
+        if th.shape not in ((4,), (5,), (7,)) or not np.all(np.isfinite(th)):
+            raise ValueError(f"theta must be 4, 5 or 7 finite numbers, found {theta!r}")
         if th.shape == (4,):
             th = np.append(th, 0.0)
+        if th.shape == (7,):
+            if prior_sigma2 is not None:
+                prior_sigma2 = PRIOR_SIGMA2 * float(np.exp(np.clip(th[5], -20.0, 5.0)))
+            self.max_rise = 1.0 + 0.5 * float(np.exp(np.clip(th[6], -20.0, 20.0)))
+            th = th[:5]
         if prior_sigma2 is not None and not (
             isinstance(prior_sigma2, int | float) and 0 < prior_sigma2 < _CAP
         ):
@@ -178,6 +192,7 @@ def train_transfer_law(
     sigma0: float = 0.3,
     out_dir: Path | None = None,
     certify: bool = True,
+    warmup: bool = False,
 ) -> TransferResult:
     """Fit ``theta`` of :class:`LocalEstimateLaw` on training draws (module docstring).
 
@@ -198,7 +213,11 @@ def train_transfer_law(
         training score of the CMA-ES mean, its worst draw).
     certify : bool
         Train the law under each draw's closed-loop certificate (the safety
-        layer it plays under in the benchmark).
+        layer it plays under in the benchmark); ``False``: train the law as it
+        would play without the layer (its own caps only).
+    warmup : bool
+        Also learn the warm-up ``theta_5``, ``theta_6`` (seven parameters
+        instead of five).
 
     Raises
     ------
@@ -214,7 +233,13 @@ def train_transfer_law(
         ) from None
     _check_anchors(anchors, budget_seconds)
     certs = [certificate_for(sc) if certify else None for sc, _, _ in anchors]
-    opt = CMA(mean=THETA_KSTAR.copy(), sigma=float(sigma0), bounds=THETA_BOUNDS, seed=int(seed))
+    dim = 7 if warmup else 5
+    opt = CMA(
+        mean=THETA_KSTAR[:dim].copy(),
+        sigma=float(sigma0),
+        bounds=THETA_BOUNDS[:dim],
+        seed=int(seed),
+    )
     curve = new_curve_file(out_dir, ("generation", "wall_seconds", "mean_score", "worst_score"))
     t0 = time.perf_counter()
     gen = episodes = 0

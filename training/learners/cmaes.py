@@ -35,10 +35,12 @@ from consensus_env.scenario.spec import Scenario
 from training.evaluate import rollout
 
 __all__ = [
+    "TAIL_BLENDS",
     "SearchResult",
     "append_curve_row",
     "check_search",
     "crn_returns",
+    "first_safe",
     "new_curve_file",
     "search",
     "search_agent_gains",
@@ -97,6 +99,7 @@ def search_agent_gains(
     start: str = "range",
     select_episodes: int = 0,
     certify: bool = False,
+    select_tail: bool = False,
 ) -> SearchResult:
     """Per-agent constant gains maximising the simulated mean return (module docstring).
 
@@ -129,6 +132,14 @@ def search_agent_gains(
         *fresh* common-random-number episodes (seeds no generation used); k* is the
         result unless the mean's paired mean return is higher (a choice not made on
         the episodes the search ranked on).
+    select_tail : bool
+        With ``select_episodes``, the selection also guards the tail: a candidate
+        is kept only if its paired mean return beats k*'s *and* its episode
+        CVaR95 (mean of the worst 5 % of the fresh episodes' returns) is at
+        least k*'s.  The candidates, in order: the CMA-ES mean ``z``, then the
+        log-gain blends ``w z + (1 - w) log k*`` for ``w`` in
+        :data:`TAIL_BLENDS` (under the layer too); the first kept one is the
+        result, else k* (:func:`first_safe`).
     certify : bool
         Search under the safety layer: every candidate, and the result, is projected
         onto the scenario's :class:`~agents.certificate.ClosedLoopCertificate`
@@ -161,8 +172,14 @@ def search_agent_gains(
         k = np.exp(z) if cert is None else cert.project(np.exp(z)[None])[0]
         return AgentGains(scenario, k, name=label)
 
+    if not isinstance(select_tail, bool | np.bool_):
+        raise TypeError(f"select_tail must be a bool, found {select_tail!r}")
+    if select_tail and not select_episodes:
+        raise ValueError("select_tail guards the selection: it needs select_episodes > 0")
     found = _run_cma(opt, make, scenario, loop, multi_agent=True)
-    return _select(scenario, found, make, loop, select_episodes) if select_episodes else found
+    if not select_episodes:
+        return found
+    return _select(scenario, found, make, loop, select_episodes, bool(select_tail))
 
 
 def _certificate(scenario: Scenario) -> Any:
@@ -191,28 +208,57 @@ def _start(
     return cma(mean=centre, sigma=sigma0, bounds=bounds, seed=seed, population_size=population)
 
 
+#: Log-gain weights of the CMA-ES mean in the fallbacks of ``select_tail``.
+TAIL_BLENDS = (0.75, 0.5, 0.25)
+
+
+def first_safe(candidates: list[np.ndarray], ref: np.ndarray, tail: bool) -> int | None:
+    """Index of the first candidate's returns (paired with ``ref``, k*'s, on the same
+    episodes) whose mean difference is ``> 0`` and, with ``tail``, whose CVaR95 is
+    ``>= cvar95(ref)``; ``None`` if none is."""
+    from training.stats import cvar
+
+    ref_tail = cvar(ref, 0.95)
+    for i, ret in enumerate(candidates):
+        if float(np.mean(ret - ref)) > 0 and (not tail or cvar(ret, 0.95) >= ref_tail):
+            return i
+    return None
+
+
 def _select(
     scenario: Scenario,
     found: SearchResult,
     make: Callable[[np.ndarray, str], AgentGains],
     loop: _Loop,
     episodes: int,
+    tail: bool = False,
 ) -> SearchResult:
-    """``select_episodes`` of :func:`search_agent_gains`: the CMA-ES mean ``found``
-    against k* (``make`` at ``log k*``: under the layer too) on fresh episodes."""
+    """``select_episodes`` (and ``select_tail``) of :func:`search_agent_gains`: the
+    CMA-ES mean ``found`` (with ``tail`` also its blends toward k*) against k*
+    (``make`` at ``log k*``: under the layer too) on fresh episodes."""
     from agents.baselines import k_star_policy
 
-    start = make(np.full(scenario.num_agents, np.log(k_star_policy(scenario).gain)), loop.name)
+    z_k = np.full(scenario.num_agents, np.log(k_star_policy(scenario).gain))
+    start = make(z_k, loop.name)
     # Fresh episodes: past every generation's seeds (seed * 10^6 + g E, g < 10^6 / E).
     fresh = int(loop.seed) * 1_000_000 + 500_000
-    mine = crn_returns(found.policy, scenario, episodes, fresh)
     ref = crn_returns(start, scenario, episodes, fresh)
-    keep = float(np.mean(mine - ref)) > 0
+    cands = [found.policy]
+    if tail:
+        z = np.log(np.asarray(found.policy.values))
+        cands += [make(w * z + (1.0 - w) * z_k, loop.name) for w in TAIL_BLENDS]
+    pick, played = start, 0
+    for c in cands:  # play only as many as needed: the first kept one wins
+        played += 1
+        if first_safe([crn_returns(c, scenario, episodes, fresh)], ref, tail) == 0:
+            pick = c
+            break
+    n_ep = (1 + played) * episodes
     return SearchResult(
-        policy=found.policy if keep else start,
+        policy=pick,
         generations=found.generations,
-        episodes=found.episodes + 2 * episodes,
-        agent_steps=found.agent_steps + 2 * episodes * scenario.max_steps * scenario.num_agents,
+        episodes=found.episodes + n_ep,
+        agent_steps=found.agent_steps + n_ep * scenario.max_steps * scenario.num_agents,
         wall_seconds=found.wall_seconds,
         curve_path=found.curve_path,
     )

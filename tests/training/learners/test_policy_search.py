@@ -88,3 +88,39 @@ def test_search_under_the_certificate_and_selection_on_fresh_episodes():
         search_agent_gains(sc, select_episodes=-1, **kw)
     with pytest.raises(ValueError, match="start"):
         search_agent_gains(sc, start="middle", **kw)
+
+
+def test_first_safe_guards_the_tail_only_when_asked():
+    """A candidate that wins in the mean with a worse CVaR95 than k* is kept without the
+    tail guard and skipped with it; the next candidate that wins in both is kept."""
+    from training.learners.cmaes import first_safe
+
+    ref = np.full(100, -2.0)
+    heavy = np.full(100, -1.0)
+    heavy[:5] = -10.0  # mean -1.45 > -2, CVaR95 -10 < -2
+    light = np.full(100, -1.8)  # mean and tail both better
+    worse = np.full(100, -3.0)
+    assert first_safe([heavy, light], ref, tail=False) == 0
+    assert first_safe([heavy, light], ref, tail=True) == 1
+    assert first_safe([heavy, worse], ref, tail=True) is None
+    assert first_safe([worse], ref, tail=False) is None
+
+
+def test_tail_aware_selection_picks_the_mean_a_blend_or_kstar():
+    """``select_tail``: the result is the projected CMA-ES mean, one of its log-gain blends
+    toward k*, or k*; it needs ``select_episodes``."""
+    from agents.baselines import k_star_policy
+    from training.learners.cmaes import TAIL_BLENDS
+
+    sc = get_scenario("hetero_ring10", **FAST)
+    kw = dict(budget_seconds=1e9, max_generations=1, episodes_per_generation=4, seed=1)
+    found = search_agent_gains(sc, **kw)
+    picked = search_agent_gains(sc, select_episodes=8, select_tail=True, **kw)
+    z, z_k = np.log(found.policy.values), np.log(k_star_policy(sc).gain)
+    allowed = [z, *(w * z + (1 - w) * z_k for w in TAIL_BLENDS), np.full(10, z_k)]
+    assert any(np.allclose(np.log(picked.policy.values), a, rtol=1e-12) for a in allowed)
+    assert found.episodes + 16 <= picked.episodes <= found.episodes + 8 * (2 + len(TAIL_BLENDS))
+    with pytest.raises(ValueError, match="select_episodes"):
+        search_agent_gains(sc, select_tail=True, **kw)
+    with pytest.raises(TypeError, match="select_tail"):
+        search_agent_gains(sc, select_episodes=8, select_tail="yes", **kw)
