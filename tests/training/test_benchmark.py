@@ -378,3 +378,23 @@ def test_transfer_law_without_the_layer_is_reported_uncertified(tmp_path: Path) 
     assert agg["safety layer alone (top of range)"]["row_kind"] == "baseline"
     with pytest.raises(ValueError, match="transfer_layer"):
         replace(BARE, transfer_layer=1).validate()
+
+
+def test_zero_shot_plays_a_runs_law_with_and_without_the_layer(tmp_path: Path) -> None:
+    from training.benchmark.zero_shot import main
+
+    sc = _small_draw().scenario
+    (tmp_path / "sc.json").write_text(json.dumps(sc.to_dict()))
+    summary = tmp_path / "summary.json"
+    summary.write_text(json.dumps({"transfer": {"theta": [3.0, 0.0, 0.0, 0.0, 0.0]}}))
+    argv = [str(summary), "--scenario", str(tmp_path / "sc.json"), "--episodes", "4"]
+    res = main([*argv, "--out", str(tmp_path / "z.json")])
+    assert json.loads((tmp_path / "z.json").read_text()) == res
+    assert set(res) >= {"no layer", "layer", "layer alone"}
+    for row in ("no layer", "layer", "layer alone"):
+        assert np.isfinite(res[row]["score"]) and res[row]["ci95"] >= 0
+    # the layer alone is a constant: the same on every episode as its exact counterpart
+    assert res["layer alone"]["diverged_fraction"] == 0.0
+    summary.write_text(json.dumps({"transfer": None}))
+    with pytest.raises(ValueError, match="no transfer law"):
+        main(argv)
