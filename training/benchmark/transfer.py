@@ -21,13 +21,13 @@ the law uses the prior ``sigma_prior^2`` in its place (default ``1.5^2``,
 the noisiest link the benchmark's family draws: a conservative start).
 ``theta = (0, 1, 0, 0, 0)`` without a prior and without the cap is adaptive k*
 (local).  Two optional parameters learn the warm-up: ``theta_5`` scales the
-prior, ``sigma_prior^2 = 1.5^2 exp(theta_5)``, and ``theta_6`` the rise limit,
-``max_rise = 1 + 0.5 exp(theta_6)`` (``theta_5 = theta_6 = 0``: the fixed
-warm-up above; the return of the mean-square reward is dominated by the first
-steps, so how fast the gains may leave the prior matters as much as where
-they settle).  The law reads only the agent's own link measurements, its degree,
-``N`` and the clock, so one ``theta`` plays any
-graph of any size.
+prior, ``sigma_prior^2 = 1.5^2 exp(theta_5)`` (``prior_sigma2 exp(theta_5)``),
+and ``theta_6`` sets the rise limit, ``max_rise = 1 + 0.5 exp(theta_6)``
+(``theta_5 = theta_6 = 0``: the fixed warm-up above).  The return of the
+mean-square reward is dominated by the first steps, so how fast the gains
+may leave the prior matters as much as where they settle.  The law reads only
+the agent's own link measurements, its degree, ``N`` and the clock, so one
+``theta`` plays any graph of any size.
 
 Safety layer: with a ``certificate`` (:class:`agents.certificate.ClosedLoopCertificate`
 of the scenario, which the benchmark builds from the model, as the safety
@@ -89,8 +89,8 @@ class LocalEstimateLaw(AdaptiveKStar):
         independent channels (as :class:`~agents.adaptive.AdaptiveKStar`).
     theta : array_like, shape (4,), (5,) or (7,)
         Finite parameters (four: ``theta_4 = 0``; seven: also the warm-up
-        ``theta_5``, ``theta_6`` of the module docstring, which then replace
-        ``prior_sigma2`` and the rise limit).
+        ``theta_5``, ``theta_6`` of the module docstring: ``prior_sigma2`` is
+        scaled by ``exp(theta_5)`` and the rise limit set from ``theta_6``).
     prior_sigma2 : float or None
         ``sigma^2`` used while an agent's estimate is undetermined; ``None``:
         the estimator's cap (a gain at the bottom of the range, as adaptive k*).
@@ -119,15 +119,16 @@ class LocalEstimateLaw(AdaptiveKStar):
             raise ValueError(f"theta must be 4, 5 or 7 finite numbers, found {theta!r}")
         if th.shape == (4,):
             th = np.append(th, 0.0)
-        if th.shape == (7,):
-            if prior_sigma2 is not None:
-                prior_sigma2 = PRIOR_SIGMA2 * float(np.exp(np.clip(th[5], -20.0, 5.0)))
-            self.max_rise = 1.0 + 0.5 * float(np.exp(np.clip(th[6], -20.0, 20.0)))
-            th = th[:5]
         if prior_sigma2 is not None and not (
             isinstance(prior_sigma2, int | float) and 0 < prior_sigma2 < _CAP
         ):
             raise ValueError(f"prior_sigma2 must be a number in (0, {_CAP:g}) or None")
+        if th.shape == (7,):
+            if prior_sigma2 is not None:
+                scaled = prior_sigma2 * float(np.exp(np.clip(th[5], -20.0, 5.0)))
+                prior_sigma2 = min(scaled, 0.5 * _CAP)
+            self.max_rise = 1.0 + 0.5 * float(np.exp(np.clip(th[6], -20.0, 20.0)))
+            th = th[:5]
         if not isinstance(cap_links, bool):
             raise ValueError(f"cap_links must be a bool, found {cap_links!r}")
         if certificate is not None and not isinstance(certificate, ClosedLoopCertificate):
