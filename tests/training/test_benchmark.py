@@ -205,14 +205,8 @@ def test_ray_trials_give_the_serial_scores(tmp_path: Path) -> None:
     serial = run_benchmark(cfg, out_dir=tmp_path / "serial")
     on_ray = run_benchmark(cfg, out_dir=tmp_path / "ray", ray=True)
     key = ("draw", "policy", "score", "score_mc", "tail_score", "exact_return")
-    # Equal to rounding: Ray's workers run BLAS on one thread, which changes the last
-    # bits of the exact optimiser's iterates (the draws and episodes are the same).
-    assert [[r[k] for k in key[:2]] for r in on_ray.rows] == [
-        [r[k] for k in key[:2]] for r in serial.rows
-    ]
-    for a, b in zip(on_ray.rows, serial.rows, strict=True):
-        for k in key[2:]:
-            assert a[k] == pytest.approx(b[k], rel=1e-5, nan_ok=True), (a["policy"], k)
+    # Bit for bit: both run BLAS on one thread (run_benchmark), whatever the machine.
+    assert [[r[k] for k in key] for r in on_ray.rows] == [[r[k] for k in key] for r in serial.rows]
     assert (tmp_path / "ray" / "scores.png").is_file()
 
 

@@ -61,6 +61,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from agents.adaptive import AdaptiveExact, ExactAgentReturn
 from agents.adaptive_certified import CertifiedAdaptiveKStar
@@ -468,6 +469,12 @@ def run_benchmark(
     ``cmaes/<draw>/learning_curve.csv``.  The folder is claimed with
     :func:`training.rundir.claim_run_folder` (kind ``"benchmark"``).
 
+    The whole run, and each Ray trial, runs BLAS on one thread
+    (``threadpoolctl.threadpool_limits(1, "blas")``): a multi-threaded BLAS
+    sums in another order, which moves the last bits of the exact optimiser's
+    iterates and, through them, the optimum's Monte Carlo score.  With one
+    thread the scores are the same bit for bit on any machine and on Ray.
+
     With ``ray`` the held-out draws run as Ray Tune trials, one per draw
     (:mod:`training.benchmark.ray_suite`; ``address`` joins a cluster); the
     scores are the serial run's (same seeds), the timings the trials' sums.
@@ -475,7 +482,10 @@ def run_benchmark(
     cfg = cfg or BenchmarkConfig()
     cfg.validate()
     out = Path(out_dir)
-    with claim_run_folder(out, kind="benchmark", identity=asdict(cfg), overwrite=overwrite):
+    with (
+        claim_run_folder(out, kind="benchmark", identity=asdict(cfg), overwrite=overwrite),
+        threadpool_limits(limits=1, user_api="blas"),
+    ):
         return _run_in(cfg, out, ray, address)
 
 
@@ -567,6 +577,6 @@ def ray_trial(config: dict[str, Any]) -> None:
     cfg = BenchmarkConfig(**config["cfg"])
     draw = draw_scenario(int(config["index"]), split="heldout", seed=cfg.seed)
     theta = None if config["theta"] is None else np.asarray(config["theta"], dtype=np.float64)
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, threadpool_limits(limits=1, user_api="blas"):
         rows, timing = _draw_rows(draw, cfg, theta, Path(tmp))
     tune.report({"index": int(config["index"]), "rows": json.dumps(rows), **timing})
