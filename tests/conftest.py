@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import os
-import re
-import warnings
-from collections.abc import Callable
-from typing import Any
 
-import pytest
-from hypothesis import settings
+# One BLAS/OpenMP thread for the suite and every command it starts, set before numpy
+# loads: the suite's matrices are small (a 100 x 100 moment operator), where a second
+# thread only adds hand-offs, and on a loaded 2-core machine its spin-waits made the
+# exact-moment tests several times slower in CPU seconds. A value set by the caller wins.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import re  # noqa: E402
+import warnings  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from typing import Any  # noqa: E402
+
+import pytest  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 #: The one warning PettingZoo's batteries may raise on these envs: they probe
 #: ``reset`` with the dummy option ``{"options": 1}``, which the env ignores
