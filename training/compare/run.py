@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from agents.base import Policy
 from agents.baselines import policy_expected_return
@@ -179,6 +180,12 @@ class CompareSettings:
 def compare(scenario: Any = "ring10", **settings: Any) -> CompareResult:
     """Run the comparison on ``scenario``; see the module docstring.
 
+    The comparison runs BLAS on one thread (``threadpoolctl``): its matrices
+    are small (moment operators of a few hundred rows), where a second thread
+    only adds hand-offs (on a loaded 2-core machine a 100 x 100
+    ``matrix_power`` took 0.3-0.45 s on one thread against 6.6-20 s on two),
+    and its exact numbers then do not depend on the machine's thread count.
+
     Parameters
     ----------
     scenario : str, Scenario, dict or path
@@ -214,9 +221,12 @@ def compare(scenario: Any = "ring10", **settings: Any) -> CompareResult:
         ident.update(algo=cfg.algo, also=list(cfg.also))
     if cfg.env is not None:
         ident.update(env=env_id)
-    with claim_run_folder(
-        out, kind="compare", identity=ident, overwrite=cfg.overwrite, resume=cfg.resume
-    ) as folder:
+    with (
+        claim_run_folder(
+            out, kind="compare", identity=ident, overwrite=cfg.overwrite, resume=cfg.resume
+        ) as folder,
+        threadpool_limits(limits=1, user_api="blas"),
+    ):
         return _compare_in(sc, out, cfg, learner, env_id, folder.resumed)
 
 
