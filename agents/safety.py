@@ -44,6 +44,7 @@ allows it, and by a labelled heuristic cap otherwise.  ``mode`` says which:
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -90,6 +91,13 @@ class SafetyLayer(Policy):
     rate_fraction : float
         The certificate's ``alpha`` as a fraction of its anchors' certified
         rate (:meth:`~agents.certificate.ClosedLoopCertificate.for_scenario`).
+    anchors : sequence of float or array_like (N,)
+        Further gains the certified set ``C_alpha(P)`` is built to contain
+        (``"certificate"`` mode), besides ``k*``, the rate-optimal common gain,
+        the paper's rule per agent and the inner policy's own constant gains:
+        e.g. the exact per-agent optimum, so that a learned policy near it is
+        not projected toward a common gain.  Unstable ones are dropped
+        (:func:`~agents.certificate_design.design_certificate`).
     name : str, optional
         Default ``"<inner name> + safety layer"`` for the certificate, and a
         name that says what the layer is in the other modes.
@@ -122,9 +130,12 @@ class SafetyLayer(Policy):
         exact_limit: int = 400,
         exact: str = "certificate",
         rate_fraction: float = 0.05,
+        anchors: Sequence[Any] = (),
         name: str = "",
     ) -> None:
         sigma = _check_arguments(inner, scenario, multi_agent, sigma, margin, exact_limit, exact)
+        if isinstance(anchors, str | bytes) or not isinstance(anchors, Sequence | np.ndarray):
+            raise TypeError(f"anchors must be a sequence of gains, found {anchors!r}")
         self.inner = inner
         self.scenario = scenario
         self.multi_agent = bool(multi_agent)
@@ -156,7 +167,7 @@ class SafetyLayer(Policy):
             self.mode = "estimate"
             self.estimator = NoiseEstimator(net, scenario.control_interval)
         if self.mode == "certificate":
-            self._certify(inner, per_agent, rate_fraction)
+            self._certify(inner, per_agent, rate_fraction, anchors)
         elif self.mode == "frozen":
             self._check_frozen()
         self.certified = self.mode == "certificate" or (
@@ -200,8 +211,11 @@ class SafetyLayer(Policy):
                 f"margin {margin:g}); the layer would play clipped, unstable gains"
             )
 
-    def _certify(self, inner: Policy, per_agent: bool, rate_fraction: float) -> None:
-        """The closed-loop certificate, anchored at the inner policy's constant gains."""
+    def _certify(
+        self, inner: Policy, per_agent: bool, rate_fraction: float, extra: Sequence[Any]
+    ) -> None:
+        """The closed-loop certificate, anchored at the inner policy's constant gains
+        and at the gains ``extra``."""
         sc = self.scenario
         lo, hi = sc.gain_range
         anchors: list = []
@@ -209,6 +223,7 @@ class SafetyLayer(Policy):
             anchors.append(inner.gain)
         elif isinstance(inner, AgentGains):
             anchors.append(inner.values)
+        anchors.extend(extra)
         self.certificate = ClosedLoopCertificate.for_scenario(
             sc,
             anchors=anchors,

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from agents.base import Policy
+from agents.base import AgentGains, Policy
 from agents.baselines import policy_expected_return
 from agents.safety import SafetyLayer
 from consensus_env.scenario.spec import Scenario
@@ -63,6 +63,7 @@ __all__ = [
     "learner_env",
     "load_rl_policy",
     "plot_learning_curves",
+    "safety_row",
 ]
 
 
@@ -264,8 +265,7 @@ def _compare_in(
     learned = list(main.policies)
     try:
         # Named by the layer: "+ safety layer" only where the closed loop is certified.
-        rl = learned[0]
-        learned.append(SafetyLayer(rl, sc, multi_agent=rl.multi_agent))
+        learned.append(safety_row(learned[0], sc, base))
     except ValueError as err:  # matrix or control actions, redrawn graphs, no certified gain
         print(f"no safety-layer row: {err}", file=sys.stderr)
     searches = [_search(sc, out, cfg, env_id, name) for name in cfg.also]
@@ -305,6 +305,22 @@ def _compare_in(
     summary.update(model=_relative(model_path, out), files=[_relative(f, out) for f in files])
     atomic_write_text(out / "summary.json", strict_json_dumps(summary, indent=2))
     return CompareResult(report=report, summary=summary, out_dir=out)
+
+
+def safety_row(rl: Policy, sc: Scenario, base: list[Policy]) -> SafetyLayer:
+    """The learned policy ``rl`` under the safety layer, its certificate also anchored at
+    the constant per-agent gains among the baselines ``base`` (the exact per-agent
+    optimum), so that the certified set ``C_alpha(P)`` holds that optimum wherever a
+    common Lyapunov function certifies it with ``k*``: a policy near it is then not
+    projected toward a common gain.
+
+    Raises
+    ------
+    ValueError
+        Where the layer does not apply (:class:`~agents.safety.SafetyLayer`).
+    """
+    anchors = [p.values for p in base if isinstance(p, AgentGains) and not p.oracle]
+    return SafetyLayer(rl, sc, multi_agent=rl.multi_agent, anchors=anchors)
 
 
 def _scaled_hyperparams(sc: Scenario, out: Path, cfg: CompareSettings, env_id: str) -> Path | None:
