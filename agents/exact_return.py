@@ -9,6 +9,7 @@ with the interval matrices of
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Callable
 
 import numpy as np
@@ -16,10 +17,17 @@ from scipy import optimize
 
 from agents.estimator import estimable_network
 from consensus_env.exact.engine import MomentEngine
-from consensus_env.exact.returns import ChannelIntervalOperators, operator_return
+from consensus_env.exact.returns import (
+    ChannelIntervalOperators,
+    constant_return,
+    operator_return,
+)
 from consensus_env.scenario.spec import Scenario
 
-__all__ = ["ExactAgentReturn", "best_log_gain"]
+__all__ = ["OPTIMA_CACHE", "ExactAgentReturn", "best_log_gain"]
+
+#: Results of :meth:`ExactAgentReturn.optimal_gains` kept per instance (least recent dropped).
+OPTIMA_CACHE = 4096
 
 
 class ExactAgentReturn:
@@ -60,6 +68,10 @@ class ExactAgentReturn:
         w_msd, w_drift = eng.readouts()
         self.weight = w_msd + scenario.drift_weight * w_drift
         self.q0 = self._initial_moment(scenario, eng).ravel()
+        self._optima: OrderedDict[tuple[bytes, bytes, int], tuple[np.ndarray, float]] = (
+            OrderedDict()
+        )
+        self._last_log_cost: tuple[tuple[bytes, bytes], float, np.ndarray] | None = None
 
     @staticmethod
     def _initial_moment(sc: Scenario, eng: MomentEngine) -> np.ndarray:
@@ -83,35 +95,78 @@ class ExactAgentReturn:
         return operator_return(self.q0, self.weight, schedule, lambda k: self.operators(k, sigma2))
 
     def __call__(self, gains: np.ndarray, sigma2: np.ndarray) -> float:
-        """Exact expected return of constant gains ``k_i`` (shape (N,) or scalar)."""
+        """Exact expected return of constant gains ``k_i`` (shape (N,) or scalar): (R) of
+        one interval matrix applied ``max_steps`` times, minus the effort."""
         sc = self.scenario
         k = np.broadcast_to(np.asarray(gains, dtype=np.float64), (self.N,))
-        total = self.schedule_return([gains] * sc.max_steps, sigma2)
+        total = constant_return(self.q0, self.weight, self.operators(gains, sigma2), sc.max_steps)
         if not np.isfinite(total):
             return -np.inf
         return total - sc.effort_weight * sc.max_steps * float(np.mean(k**2))
+
+    def value_and_gradient(
+        self, gains: np.ndarray, sigma2: np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        """The return of :meth:`__call__` (up to rounding) and its exact gradient in ``k_i``.
+
+        ``R(k) = -J(k) - c T mean_i k_i^2`` with ``J`` and ``dJ/dk`` from the
+        adjoint sweep of
+        :meth:`~consensus_env.exact.returns.ChannelIntervalOperators.constant_cost`,
+        so ``dR/dk_i = -dJ/dk_i - 2 c T k_i / N``; ``(-inf, 0)`` past float range.
+        """
+        sc = self.scenario
+        k = np.broadcast_to(np.asarray(gains, dtype=np.float64), (self.N,))
+        cost, grad = self.operators.constant_cost(k, sigma2, self.q0, self.weight, sc.max_steps)
+        if not np.isfinite(cost):
+            return -np.inf, np.zeros(self.N)
+        c = sc.effort_weight * sc.max_steps
+        return -cost - c * float(np.mean(k**2)), -grad - 2.0 * c * k / self.N
 
     def optimal_gains(
         self, sigma2: np.ndarray, start: np.ndarray, *, maxiter: int = 40
     ) -> tuple[np.ndarray, float]:
         """Per-agent gains in the scenario's range maximising the exact return at ``sigma2``
-        (L-BFGS-B over ``log k`` from ``start``, minimising ``log(-return)``: the cost
+        (L-BFGS-B over ``z = log k`` from ``start``, minimising ``log(-return)`` on its
+        exact gradient ``k o dR/dk / R`` (:meth:`value_and_gradient`): the cost
         grows exponentially with the gains past the m.s. limit, and its log keeps
-        the line search out of cliffs)."""
+        the line search out of cliffs).
+
+        Deterministic in ``(sigma2, start, maxiter)``: the last
+        :data:`OPTIMA_CACHE` results are kept and returned again (copies) for the
+        same arguments, e.g. batch rows whose estimates coincide.
+        """
+        key = (
+            np.ascontiguousarray(sigma2, dtype=np.float64).tobytes(),
+            np.ascontiguousarray(np.broadcast_to(start, (self.N,)), dtype=np.float64).tobytes(),
+            int(maxiter),
+        )
+        hit = self._optima.get(key)
+        if hit is not None:
+            self._optima.move_to_end(key)
+            return hit[0].copy(), hit[1]
+        found = self._optimise(sigma2, start, maxiter)
+        self._optima[key] = (found[0].copy(), found[1])
+        if len(self._optima) > OPTIMA_CACHE:
+            self._optima.popitem(last=False)
+        return found
+
+    def _optimise(
+        self, sigma2: np.ndarray, start: np.ndarray, maxiter: int
+    ) -> tuple[np.ndarray, float]:
+        """:meth:`optimal_gains` without its cache."""
         lo, hi = self.scenario.gain_range
         lo = max(lo, 1e-6)
-        neg = self._log_cost
-
         z0 = np.log(np.clip(np.broadcast_to(start, (self.N,)), lo, hi))
+        f0 = self._log_cost_and_gradient(z0, sigma2)[0]
         res = optimize.minimize(
-            neg,
+            self._log_cost_and_gradient,
             z0,
             args=(sigma2,),
+            jac=True,
             method="L-BFGS-B",
             bounds=[(np.log(lo), np.log(hi))] * self.N,
             options={"maxiter": maxiter},
         )
-        f0 = neg(z0, sigma2)
         z = res.x if res.fun <= f0 else z0
         return np.exp(z), -_exp_cost(min(res.fun, f0))
 
@@ -125,6 +180,24 @@ class ExactAgentReturn:
         """``log(-return)`` at gains ``exp(z)`` (``1e3`` past float range)."""
         r = self(np.exp(z), sigma2)
         return float(np.log(-r)) if np.isfinite(r) and r < 0 else 1e3
+
+    def _log_cost_and_gradient(
+        self, z: np.ndarray, sigma2: np.ndarray
+    ) -> tuple[float, np.ndarray]:
+        """``log(-R)`` at gains ``k = exp(z)`` and its gradient ``k o dR/dk / R``
+        (``1e3`` and a zero gradient past float range)."""
+        s2 = np.ascontiguousarray(sigma2, dtype=np.float64)
+        key = (np.ascontiguousarray(z, dtype=np.float64).tobytes(), s2.tobytes())
+        if self._last_log_cost is not None and self._last_log_cost[0] == key:
+            return self._last_log_cost[1], self._last_log_cost[2].copy()
+        k = np.exp(z)
+        r, grad = self.value_and_gradient(k, sigma2)
+        if np.isfinite(r) and r < 0:
+            value, dz = float(np.log(-r)), k * grad / r
+        else:
+            value, dz = 1e3, np.zeros(self.N)
+        self._last_log_cost = (key, value, dz)
+        return value, dz.copy()
 
 
 def best_log_gain(
