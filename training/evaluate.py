@@ -19,8 +19,9 @@ Metrics (per policy): mean return with a 95% CI; the paired difference against
 a reference policy (the paper's ``k*``) with its 95% CI; ``E ||delta(t)||^2 /
 ||delta(0)||^2`` over time; the time to reach ``||delta||^2 / ||delta(0)||^2 <=
 epsilon``; the consensus-value error ``E ||avg x(T) - avg x(0)||^2`` at the
-horizon; the divergence rate; and, for open-loop policies with the ``ms``
-reward, the exact expected return from the moment engine.
+horizon; the divergence rate; for open-loop policies with the ``ms``
+reward, the exact expected return from the moment engine; and the wall
+seconds the policy's evaluation took (``eval_seconds``).
 
 Heavy tails (:mod:`training.stats`): beside the normal intervals every row
 carries the bootstrap (BCa) interval of the mean return and the paired
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import csv
 import io
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -91,6 +93,9 @@ class PolicyRollouts:
         Whether the policy is open loop.
     exact_return : float or None
         Exact expected return (open-loop policies, ``ms`` reward).
+    wall_seconds : float
+        Wall time of this policy's evaluation (its episodes and its exact
+        return), set by :func:`evaluate`; ``nan`` for a bare :func:`rollout`.
     """
 
     name: str
@@ -103,6 +108,7 @@ class PolicyRollouts:
     open_loop: bool = False
     oracle: bool = False
     exact_return: float | None = None
+    wall_seconds: float = float("nan")
 
 
 def mean_ci(x: np.ndarray) -> tuple[float, float]:
@@ -312,8 +318,8 @@ class EvaluationReport:
         head = (
             "| policy | mean return ± 95% CI | paired diff vs "
             f"{self.reference} ± 95% CI | exact E[return] | diverged | "
-            f"median time to ε={self.epsilon:g} | E‖avg(T)−avg(0)‖² |\n"
-            "|---|---|---|---|---|---|---|\n"
+            f"median time to ε={self.epsilon:g} | E‖avg(T)−avg(0)‖² | eval s |\n"
+            "|---|---|---|---|---|---|---|---|\n"
         )
         lines = []
         for r in self.rows:
@@ -323,7 +329,8 @@ class EvaluationReport:
                 f"{_pm(r['mean_return'], r['return_ci'], '.4f')} | "
                 f"{_pm(r['paired_diff'], r['paired_ci'], '+.4f', '.4f')} | {exact} | "
                 f"{100 * r['diverged_fraction']:.1f}% | {r['median_time_to_eps']:.3g} | "
-                f"{_pm(r['consensus_error'], r['consensus_error_ci'], '.4g', '.2g')} |"
+                f"{_pm(r['consensus_error'], r['consensus_error_ci'], '.4g', '.2g')} | "
+                f"{r['eval_seconds']:.3g} |"
             )
         return head + "\n".join(lines) + "\n"
 
@@ -446,6 +453,7 @@ def evaluate(
     )
     for p in policies:
         bar.set_postfix_str(p.name, refresh=False)
+        start = time.perf_counter()
         ro = rollout(
             p,
             scenario,
@@ -457,6 +465,7 @@ def evaluate(
         )
         if exact_return is not None and p.open_loop:
             ro.exact_return = exact_return(p)
+        ro.wall_seconds = time.perf_counter() - start
         report.rollouts[p.name] = ro
     bar.close()
     report.paper_bounds = _theorem_4_1_rates(policies[names.index(reference)], scenario)
@@ -524,6 +533,7 @@ def _row(
         "paired_boot_high": pboot[1],
         **tail_summary(ro.returns),
         "exceed_start_fraction": exceed_fraction(ro.rel_disagreement),
+        "eval_seconds": ro.wall_seconds,
     }
 
 

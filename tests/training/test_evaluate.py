@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -104,6 +105,20 @@ def test_compare_end_to_end_tiny(tmp_path: Path, scenario: str) -> None:
     # the default learner: central PPO of all N gains on a per-agent scenario
     assert ("PPO (central)" if scenario == "b" else "PPO") in names and "k* (paper)" in names
     assert any(c["against"].startswith("exact-optimal") for c in res.summary["comparisons"])
+    # Every row's evaluation wall time, in summary.json and in the table.
+    rows = json.loads((out / "summary.json").read_text())["timings_seconds"]["evaluation_rows"]
+    assert set(rows) == set(names) and all(v > 0 for v in rows.values())
+    assert "| eval s |" in (out / "table.md").read_text()
+
+
+def test_each_row_carries_its_evaluation_wall_seconds(tmp_path: Path) -> None:
+    sc = get_scenario("ring10", **FAST)
+    rep = evaluate([ConstantGain(sc, 2.0, name="a"), k_star_policy(sc)], sc, episodes=8)
+    for r in rep.rows:
+        assert r["eval_seconds"] == rep.rollouts[r["policy"]].wall_seconds > 0
+    assert np.isnan(rollout(ConstantGain(sc, 2.0), sc, episodes=2).wall_seconds)
+    rep.write(tmp_path)
+    assert "eval_seconds" in (tmp_path / "results.csv").read_text().splitlines()[0]
 
 
 def test_rows_carry_tail_metrics_consistent_with_rollouts(tmp_path: Path) -> None:

@@ -293,6 +293,8 @@ def _compare_in(
     summary = summarize(report, sc, [p.name for p in learned])
     timings = {"baselines": t_base, "training": main.seconds}
     timings.update(search=sum(s.seconds for s in searches), evaluation=t_eval)
+    # The evaluation's wall time row by row (episodes and exact return of each policy).
+    timings["evaluation_rows"] = {n: ro.wall_seconds for n, ro in report.rollouts.items()}
     res = main.training
     model_path = res.best_model_path or res.model_path
     summary.update(timings_seconds=timings, train_timesteps=res.timesteps, train_env=env_id)
