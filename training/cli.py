@@ -46,6 +46,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 __all__ = ["SMOKE_CAPS", "SMOKE_ENV", "build_parser", "main"]
 
@@ -548,13 +549,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``consensus-env`` console script."""
+    """Entry point of the ``consensus-env`` console script.
+
+    Every command but ``simulate`` runs BLAS on one thread (``threadpoolctl``):
+    their matrices are small (moment operators of a few hundred rows), where
+    a second thread only adds hand-offs, and their exact numbers then do not
+    depend on the machine's thread count.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if os.environ.get(SMOKE_ENV, "") not in ("", "0"):
         _smoke(args)
     try:
-        return int(args.func(args) or 0)
+        if args.command == "simulate":  # large dense batches: BLAS threads pay off
+            return int(args.func(args) or 0)
+        with threadpool_limits(limits=1, user_api="blas"):
+            return int(args.func(args) or 0)
     except (ValueError, TypeError, OSError, pickle.UnpicklingError) as exc:
         # OSError: PermissionError, NotADirectoryError, ... carry the path in the message.
         print(f"consensus-env {args.command}: error: {_describe(exc)}", file=sys.stderr)

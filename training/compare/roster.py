@@ -20,6 +20,7 @@ from agents.baselines import (
     oracle_k_star_policy,
     small_gain_policy,
 )
+from agents.safety import SafetyLayer
 from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 from consensus_env.scenario.returns import supports_exact_return
 from consensus_env.scenario.spec import Scenario, resolve_scenario
@@ -125,11 +126,17 @@ def adaptive_baselines(sc: Scenario) -> list[Policy]:
     Heterogeneous per-agent scenarios get ``adaptive k*`` at each agent's local
     estimate and the adaptive exact-optimal per-agent gains; scenarios with an
     unknown ``sigma`` get ``adaptive k*`` and the adaptive exact-optimal gain at
-    the pooled estimate.  Each is preceded by the certified adaptive ``k*``
+    the pooled estimate.  Both play behind the safety layer
+    (:class:`~agents.safety.SafetyLayer`, ``"<name> + safety layer"``): alone,
+    an estimate that is still poor on a noisy link sends rare episodes past the
+    m.s. limit (on a 12-agent random geometric graph, adaptive k* alone lost
+    9.1 to k* in the mean and the adaptive exact-optimal gains 7.8e10).  They
+    are preceded by the certified adaptive ``k*``
     (:class:`~agents.adaptive_certified.CertifiedAdaptiveKStar`: it moves from
     the conservative ``k*`` only as the estimate's confidence allows, inside the
     closed-loop certificate) where it applies.  None where the estimator does
-    not apply (symmetric coupling, nonlinear or matrix noise, redrawn graphs).
+    not apply (symmetric coupling, nonlinear or matrix noise, redrawn graphs);
+    a baseline the layer cannot certify is left out.
     """
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
     from agents.adaptive_certified import CertifiedAdaptiveKStar
@@ -139,17 +146,24 @@ def adaptive_baselines(sc: Scenario) -> list[Policy]:
     if not (hetero or sc.sigma_range is not None):
         return []
     scope = "local" if hetero else "central"
+    out: list[Policy] = []
     try:
-        certified = [CertifiedAdaptiveKStar(sc, multi_agent=multi, scope=scope)]
+        out.append(CertifiedAdaptiveKStar(sc, multi_agent=multi, scope=scope))
     except ValueError:
-        certified = []
+        pass
     try:
         if multi:
-            return [
-                *certified,
+            inner = [
                 AdaptiveKStar(sc, multi_agent=True, scope=scope),
                 AdaptiveExact(sc, multi_agent=True),
             ]
-        return [*certified, AdaptiveKStar(sc), AdaptiveExact(sc)]
+        else:
+            inner = [AdaptiveKStar(sc), AdaptiveExact(sc)]
     except ValueError:
-        return certified
+        return out
+    for policy in inner:
+        try:
+            out.append(SafetyLayer(policy, sc, multi_agent=multi))
+        except ValueError:
+            pass
+    return out
