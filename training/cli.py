@@ -283,9 +283,10 @@ POLICY_HELP = (
     "adaptive_k_star (k* at the online sigma estimate: pooled, or each agent's own links in "
     "per-agent scenarios), adaptive_k_star_pooled, adaptive_exact (exact-optimal gains at the "
     "estimate), certified_adaptive_k_star (k* at a confidence-weighted estimate, from k*(σ̄) "
-    "up, inside the closed-loop certificate), fixed:<k>, model:<path to .zip> (its "
-    "vecnormalize.pkl is read from the same "
-    "folder) or model:<path to mappo.pt>, safe:<any of these> (behind the safety layer)"
+    "up, inside the closed-loop certificate), fixed:<k>, model:<path to .zip> (played with the "
+    "normalisation statistics saved with it: <name>_vecnormalize.pkl, or vecnormalize.pkl "
+    "beside a model.zip, from the same folder) or model:<path to mappo.pt>, "
+    "safe:<any of these> (behind the safety layer)"
 )
 
 
@@ -294,7 +295,7 @@ def _policy_from_spec(spec: str, sc, trust_pickles: bool = False):
     from agents.adaptive import AdaptiveExact, AdaptiveKStar
     from agents.adaptive_certified import CertifiedAdaptiveKStar
     from training.env_factory import is_multi_agent
-    from training.learners.sb3_policy import load_rl_policy
+    from training.learners.sb3_policy import load_rl_policy, vecnormalize_for
 
     multi = is_multi_agent(sc)
     if spec.startswith("safe:"):
@@ -336,7 +337,7 @@ def _policy_from_spec(spec: str, sc, trust_pickles: bool = False):
     if spec.startswith("model:"):
         path = Path(spec.split(":", 1)[1])
         return load_rl_policy(
-            path, path.parent / "vecnormalize.pkl", sc, name=path.stem, trust_pickles=trust_pickles
+            path, vecnormalize_for(path), sc, name=path.stem, trust_pickles=trust_pickles
         )
     raise ValueError(f"unknown policy {spec!r}; {POLICY_HELP}")
 

@@ -68,6 +68,8 @@ TOOL_OUTPUTS = (
     "best_model.json",
     "best_tail_model.zip",
     "vecnormalize.pkl",
+    "best_model_vecnormalize.pkl",
+    "best_tail_model_vecnormalize.pkl",
     "replay_buffer.pkl",
     "state.pkl",
     "done",

@@ -429,6 +429,7 @@ def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> SafetyLayer:
     from training.compare.run import load_rl_policy
     from training.env_factory import GAIN_TUNING_ID
     from training.learners.sb3 import TrainConfig, train
+    from training.learners.sb3_policy import vecnormalize_for
     from training.scaled_hyperparams import write_scaled_hyperparams
 
     hp = write_scaled_hyperparams(sc, folder / "ppo_scaled.yml")
@@ -448,7 +449,8 @@ def _train_ppo(sc: Scenario, cfg: BenchmarkConfig, folder: Path) -> SafetyLayer:
             progress_bar=False,
         )
     )
-    rl = load_rl_policy(res.best_model_path or res.model_path, res.vecnormalize_path, sc)
+    model = res.best_model_path or res.model_path
+    rl = load_rl_policy(model, vecnormalize_for(model, res.vecnormalize_path), sc)
     return SafetyLayer(rl, sc, multi_agent=rl.multi_agent, name=PPO)
 
 

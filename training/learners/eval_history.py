@@ -13,8 +13,10 @@
   last checkpoint, are replayed by the resumed run) and the best mean reward
   of ``best_model.json``, so a worse model never replaces a better
   ``best_model.zip``;
-* writes ``best_model.zip`` atomically (temporary file, then rename) and
-  then ``best_model.json`` (``mean_reward``, ``timesteps``).
+* writes the VecNormalize statistics of the moment of selection to
+  ``best_model_vecnormalize.pkl`` (with normalisation), ``best_model.zip``
+  atomically (temporary file, then rename) and then ``best_model.json``
+  (``mean_reward``, ``timesteps``).
 
 What SB3 lacks: its EvalCallback starts every ``learn`` with an empty log and
 ``best_mean_reward = -inf``, and overwrites ``best_model.zip`` in place.
@@ -28,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from training.learners.sb3_checkpoints import save_vecnormalize, stats_file_for
 from training.outputs import atomic_save, atomic_write_text, record_output
 
 __all__ = ["BEST_META", "make_eval_callback"]
@@ -100,7 +103,10 @@ def make_eval_callback(
             before = self.best_mean_reward
             cont = super()._on_step()
             if self.best_mean_reward > before:
-                atomic_save(out_dir / "best_model.zip", self.model.save)
+                # The statistics first: a best model is never on disk without its own.
+                best = out_dir / "best_model.zip"
+                save_vecnormalize(self.model.get_env(), stats_file_for(best))
+                atomic_save(best, self.model.save)
                 meta = {"mean_reward": self.best_mean_reward, "timesteps": self.num_timesteps}
                 atomic_write_text(out_dir / BEST_META, json.dumps(meta))
             return cont

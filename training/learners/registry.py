@@ -183,15 +183,17 @@ class SB3Learner:
         return train(self.config(request), overwrite=overwrite)
 
     def rows(self, result: Any, request: LearnRequest, label: str) -> list[Any]:
-        from training.learners.sb3_policy import load_rl_policy
+        from training.learners.sb3_policy import load_rl_policy, vecnormalize_for
         from training.learners.selection import TAIL_MODEL
 
         sc, vn = request.scenario, result.vecnormalize_path
         model = result.best_model_path or result.model_path
-        rows = [load_rl_policy(model, vn, sc, name=label)]
+        # Each selected model with the statistics it was selected with.
+        rows = [load_rl_policy(model, vecnormalize_for(model, vn), sc, name=label)]
         tail = Path(result.out_dir) / TAIL_MODEL
         if tail.exists():
-            rows.append(load_rl_policy(tail, vn, sc, name=f"{label} (CVaR-selected)"))
+            stats = vecnormalize_for(tail, vn)
+            rows.append(load_rl_policy(tail, stats, sc, name=f"{label} (CVaR-selected)"))
         return rows
 
     def info(self, result: Any) -> dict[str, Any] | None:

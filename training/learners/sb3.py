@@ -19,7 +19,12 @@ hyperparameters say so, and trains PPO, SAC or TD3 with
   equals an uninterrupted run with the same seed
   (:mod:`training.learners.sb3_checkpoints`);
 * :class:`~stable_baselines3.common.callbacks.EvalCallback` on a separately
-  seeded environment, keeping the best model as ``<out>/best_model.zip``;
+  seeded environment, keeping the best model as ``<out>/best_model.zip`` with
+  the VecNormalize statistics it was selected with,
+  ``<out>/best_model_vecnormalize.pkl`` (and the best CVaR95 model
+  ``best_tail_model.zip`` with ``best_tail_model_vecnormalize.pkl``): a model
+  selected early plays on the observations it was trained on, not on the
+  end-of-run normalisation;
 * the final model ``<out>/model.zip`` with ``<out>/vecnormalize.pkl``.
 
 Security: SB3 model files (``.zip``) and the ``.pkl`` files written here are
@@ -47,6 +52,7 @@ from training.learners.sb3_checkpoints import (
     load_checkpoint_model,
     resume_checkpoint,
     save_checkpoint,
+    save_vecnormalize,
 )
 from training.learners.selection import tail_callback
 from training.outputs import (
@@ -441,11 +447,8 @@ def _save_outputs(cfg: TrainConfig, hp: dict[str, Any], model: Any, out: Path) -
         # The final state as a checkpoint too: ``--resume`` with more steps
         # continues from here rather than from the last periodic checkpoint.
         save_checkpoint(model, out)
-    vn = None
     norm = find_vecnormalize(model.get_env())
-    if norm is not None:
-        vn = out / "vecnormalize.pkl"
-        atomic_save(vn, lambda tmp: norm.save(str(tmp)))
+    vn = save_vecnormalize(model.get_env(), out / "vecnormalize.pkl")
     atomic_write_text(
         out / "policy.json",
         json.dumps(

@@ -33,6 +33,7 @@ from training.outputs import (
     atomic_write_bytes,
     atomic_write_text,
     check_pickle_trusted,
+    record_output,
 )
 
 __all__ = [
@@ -42,7 +43,12 @@ __all__ = [
     "load_checkpoint_model",
     "resume_checkpoint",
     "save_checkpoint",
+    "save_vecnormalize",
+    "stats_file_for",
 ]
+
+#: The statistics of a run's final model (``model.zip``) and of a checkpoint.
+VECNORMALIZE = "vecnormalize.pkl"
 
 
 def _rng_state() -> dict[str, Any]:
@@ -96,6 +102,32 @@ def find_vecnormalize(env: Any) -> Any:
         env = env.venv
 
 
+def stats_file_for(model_path: Path) -> Path:
+    """The file that holds the VecNormalize statistics a model file was saved with.
+
+    ``vecnormalize.pkl`` beside a ``model.zip`` (the final model, a
+    checkpoint's model), else ``<stem>_vecnormalize.pkl`` beside it
+    (``best_model_vecnormalize.pkl`` beside ``best_model.zip``): the
+    statistics of the moment the model was selected, as RL Zoo keeps a
+    ``vecnormalize.pkl`` beside its ``best_model.zip``.
+    """
+    model_path = Path(model_path)
+    if model_path.name == "model.zip":
+        return model_path.with_name(VECNORMALIZE)
+    return model_path.with_name(f"{model_path.stem}_{VECNORMALIZE}")
+
+
+def save_vecnormalize(env: Any, path: Path) -> Path | None:
+    """Write the statistics of the VecNormalize in ``env``'s wrapper chain to ``path``
+    (listed in the run folder's ``run.json`` first, then written atomically); returns
+    ``path``, or ``None`` when ``env`` does not normalise."""
+    vn = find_vecnormalize(env)
+    if vn is None:
+        return None
+    record_output(path)  # a run killed mid-write still lists it
+    return atomic_save(path, lambda tmp: vn.save(str(tmp)))
+
+
 def layer_state(layer: Any) -> dict[str, Any]:
     from stable_baselines3.common.vec_env import VecEnvWrapper
 
@@ -116,8 +148,7 @@ def save_checkpoint(model: Any, out_dir: Path) -> Path:
     atomic_save(path / "model.zip", model.save)
     env = model.get_env()
     vn = find_vecnormalize(env)
-    if vn is not None:
-        atomic_save(path / "vecnormalize.pkl", lambda tmp: vn.save(str(tmp)))
+    save_vecnormalize(env, path / VECNORMALIZE)
     if hasattr(model, "replay_buffer") and model.replay_buffer is not None:
         atomic_save(path / "replay_buffer.pkl", model.save_replay_buffer)
     state = {

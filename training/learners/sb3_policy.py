@@ -9,6 +9,7 @@ that plays on the same common-random-number episodes as every other row.
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +17,35 @@ from agents.base import SB3Policy
 from consensus_env.scenario.spec import Scenario
 from training.env_factory import GAIN_TUNING_ID, is_multi_agent
 from training.learners.sb3 import load_checkpoint_model
+from training.learners.sb3_checkpoints import VECNORMALIZE, stats_file_for
 
-__all__ = ["load_rl_policy"]
+__all__ = ["load_rl_policy", "vecnormalize_for"]
+
+
+def vecnormalize_for(model_path: Path, fallback: Path | None = None) -> Path | None:
+    """The VecNormalize statistics to play the model file ``model_path`` with.
+
+    Its own (:func:`~training.learners.sb3_checkpoints.stats_file_for`: the
+    statistics of the moment it was saved or selected) when they exist.  A
+    selected model of a run written before those were kept
+    (``best_model.zip`` without ``best_model_vecnormalize.pkl``) falls back to
+    ``fallback`` (default: the ``vecnormalize.pkl`` beside it, the
+    end-of-training statistics) with a warning naming both files; ``None``
+    when neither exists (a run without normalisation).
+    """
+    own = stats_file_for(Path(model_path))
+    if own.exists():
+        return own
+    other = Path(fallback) if fallback is not None else Path(model_path).with_name(VECNORMALIZE)
+    if other == own or not other.exists():
+        return other if fallback is not None else own
+    warnings.warn(
+        f"{own} is missing (a run written before selected models kept their own "
+        f"normalisation statistics); playing {model_path} with {other}, the statistics "
+        "at the end of training, which may differ from those it was selected with",
+        stacklevel=2,
+    )
+    return other
 
 
 def load_rl_policy(

@@ -8,7 +8,8 @@ episodes.  :class:`TailTracker` runs after every evaluation of the
 
 * keeps ``best_tail_model.zip``: the model with the best ``CVaR_95`` of the
   evaluation returns (the mean of the worst 5 % of episodes), beside SB3's
-  ``best_model.zip`` (best mean);
+  ``best_model.zip`` (best mean), with the VecNormalize statistics of the
+  moment it was selected in ``best_tail_model_vecnormalize.pkl``;
 * appends one line per evaluation to ``learning_curve.csv``: environment
   steps, wall seconds since training started, mean, median and ``CVaR_95``
   of the evaluation returns -- the learning curve against steps and wall time.
@@ -23,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from training.learners.sb3_checkpoints import save_vecnormalize, stats_file_for
 from training.outputs import atomic_save, record_output
 from training.stats import cvar
 
@@ -83,7 +85,10 @@ class TailTracker:
         )
         if tail > self.best:
             self.best = tail
-            atomic_save(self.out_dir / TAIL_MODEL, callback.model.save)
+            path = self.out_dir / TAIL_MODEL
+            # The statistics it was selected with, then the model.
+            save_vecnormalize(callback.model.get_env(), stats_file_for(path))
+            atomic_save(path, callback.model.save)
 
 
 def start_learning_curve(path: Path) -> None:

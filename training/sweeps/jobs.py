@@ -141,6 +141,7 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
     from training.env_factory import GAIN_TUNING_ID, NOISY_CONSENSUS_ID
     from training.evaluate import evaluate
     from training.learners.sb3 import train
+    from training.learners.sb3_policy import vecnormalize_for
 
     sc = _scenario(params["scenario"], params["sigma"])
     multi = is_multi_agent(sc)
@@ -153,7 +154,8 @@ def job_train_eval(params: dict[str, Any], out: Path) -> dict[str, Any]:
         )
     res = train(cfg)
     model_path = res.best_model_path or res.model_path
-    rl = load_rl_policy(model_path, res.vecnormalize_path, sc, name="RL")
+    stats = vecnormalize_for(model_path, res.vecnormalize_path)
+    rl = load_rl_policy(model_path, stats, sc, name="RL")
     base = baselines(sc) if ev["baselines"] == "all" else [k_star_policy(sc, multi_agent=multi)]
 
     t0 = time.perf_counter()
