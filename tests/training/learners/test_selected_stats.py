@@ -127,3 +127,26 @@ def test_old_run_without_selection_statistics_falls_back_with_a_warning(
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # the final model has its own: no warning
         assert vecnormalize_for(res.model_path) == out / "vecnormalize.pkl"
+
+
+def test_resumed_run_keeps_the_selection_statistics(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, interrupt_at, train_config
+) -> None:
+    from training.learners.registry import LearnRequest, get_learner
+    from training.outputs import check_pickle_trusted
+
+    _first_evaluation_wins(monkeypatch)
+    seen: dict[str, np.ndarray] = {}
+    out = tmp_path / "run"
+    kw = dict(total_timesteps=800, eval_every=FIRST_EVAL, eval_episodes=4, checkpoint_every=200)
+    cfg = train_config(out, HP, **kw)
+    with pytest.raises(KeyboardInterrupt):
+        train(cfg, callbacks=[_stats_recorder(FIRST_EVAL, seen), interrupt_at(500)])
+    res = train(cfg, resume=True)
+    assert res.timesteps == 800 and seen
+    for name in ("best_model_vecnormalize.pkl", "best_tail_model_vecnormalize.pkl"):
+        check_pickle_trusted(out / name)  # listed by the resumed run's run.json
+    request = LearnRequest(get_scenario("ring10"), cfg.env_id, out, budget_seconds=1.0, seed=0)
+    for pol in get_learner("ppo").rows(res, request, "PPO"):
+        np.testing.assert_array_equal(pol.obs_rms.mean, seen["mean"])
+    assert not np.allclose(_stats(res.vecnormalize_path).mean, seen["mean"])
