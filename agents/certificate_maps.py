@@ -47,8 +47,8 @@ import numpy as np
 from consensus_env.model.network import Network
 from consensus_env.model.noise import BoundNoise
 from consensus_env.open_problems.delay import noise_free_limit
-from consensus_env.open_problems.link_failure import LinkFailures
 from consensus_env.open_problems.operators import unit_matrices
+from consensus_env.scenario.returns import scenario_link_failures
 
 __all__ = [
     "LinkModeMaps",
@@ -339,15 +339,7 @@ def _delay(sc: Any, net: Network, noise: BoundNoise) -> tuple:
 
 def _links(sc: Any, net: Network, noise: BoundNoise) -> tuple:
     m = net.num_links
-    lf = LinkFailures(
-        net,
-        noise,
-        float(sc.link_failure["p"]),
-        recover=sc.link_failure.get("recover"),
-        dt=sc.control_interval,
-        substeps=sc.substeps,
-        state_dim=sc.state_dim,
-    )
+    lf = scenario_link_failures(sc, net, noise)
     a_links = np.stack(
         [
             agent_unit_operators(net, noise, channel_weight=(net.channel_link == link) * 1.0)[0]

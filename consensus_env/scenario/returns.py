@@ -38,7 +38,7 @@ from consensus_env.open_problems.leader import LeaderTracking
 from consensus_env.open_problems.link_failure import LinkFailures
 from consensus_env.scenario.open_problem_fields import has_open_problem_fields
 
-__all__ = ["open_problem_expected_return", "supports_exact_return"]
+__all__ = ["open_problem_expected_return", "scenario_link_failures", "supports_exact_return"]
 
 _CACHE: dict[str, Any] = {}
 
@@ -101,9 +101,10 @@ def _discrete_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
     return (np.eye(d) / d).ravel(), step, np.eye(d).ravel()
 
 
-def _link_failure_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
-    """The averaged (i.i.d.) or mode-conditioned (Markov) interval operators."""
-    lf = LinkFailures(
+def scenario_link_failures(sc: Any, net: Network, noise: Any) -> LinkFailures:
+    """The link-failure model of a scenario's ``link_failure`` field, on its interval grid
+    (``dt`` the control interval, ``substeps`` Euler steps per interval)."""
+    return LinkFailures(
         net,
         noise,
         float(sc.link_failure["p"]),
@@ -112,6 +113,11 @@ def _link_failure_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Mod
         substeps=sc.substeps,
         state_dim=sc.state_dim,
     )
+
+
+def _link_failure_model(sc: Any, net: Network, noise: NoiseModel, d: int) -> Model:
+    """The averaged (i.i.d.) or mode-conditioned (Markov) interval operators."""
+    lf = scenario_link_failures(sc, net, noise)
     p0, w = (np.eye(d) / d).ravel(), np.eye(d).ravel()
     if lf.is_iid:
         return p0, _cached_step(lf.averaged_operator), w
